@@ -1,0 +1,1 @@
+"""A MAVLink-speaking hexarotor simulator of the FPLIR (ArduCopter-like)."""
