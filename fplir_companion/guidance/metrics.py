@@ -1,0 +1,149 @@
+"""Path-following metrics: one definition, used by every command and test (DESIGN.md).
+
+- Following error e(t): distance from the vehicle to the nearest point of the path polyline (3-D),
+  with its horizontal and vertical parts (taken at that nearest point).
+- Corner i window: from the switch at P_i to the next switch (or the end of the run).
+- Per corner: ``max_error_m`` in the window; ``convergence_time_s`` = time from the switch until
+  e(t) enters and stays within a band for the rest of the window: 5 % of the window's peak
+  (``convergence_time_5pct_s``) and 0.05 m (``convergence_time_5cm_s``); None if never.
+- Whole run: ``rms_error_m``, ``max_error_m``, ``duration_s``, ``completed``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.vec import Vec3
+
+BAND_5CM_M = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorSample:
+    """Following error at one instant: total, horizontal and vertical parts (m)."""
+
+    error_m: float
+    horizontal_m: float
+    vertical_m: float
+
+
+def following_error(path: Path, pos_ned_m: Vec3) -> ErrorSample:
+    """e(t) and its horizontal/vertical parts, to the nearest point of the polyline."""
+    best = math.inf
+    best_vec: Vec3 = (0.0, 0.0, 0.0)
+    for seg in path.segments:
+        s = seg.start_ned_m
+        u = seg.u
+        t = (
+            (pos_ned_m[0] - s[0]) * u[0]
+            + (pos_ned_m[1] - s[1]) * u[1]
+            + (pos_ned_m[2] - s[2]) * u[2]
+        )
+        t = min(max(t, 0.0), seg.length_m)
+        vec = (
+            pos_ned_m[0] - (s[0] + t * u[0]),
+            pos_ned_m[1] - (s[1] + t * u[1]),
+            pos_ned_m[2] - (s[2] + t * u[2]),
+        )
+        d = math.sqrt(vec[0] ** 2 + vec[1] ** 2 + vec[2] ** 2)
+        if d < best:
+            best, best_vec = d, vec
+    return ErrorSample(best, math.hypot(best_vec[0], best_vec[1]), abs(best_vec[2]))
+
+
+@dataclass(frozen=True, slots=True)
+class CornerMetrics:
+    """Metrics of one corner window (see module doc)."""
+
+    index: int
+    angle_deg: float
+    acceptance_radius_m: float
+    switch_time_s: float | None
+    max_error_m: float | None
+    convergence_time_5pct_s: float | None
+    convergence_time_5cm_s: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class RunMetrics:
+    """Metrics of a whole run."""
+
+    completed: bool
+    duration_s: float
+    rms_error_m: float
+    max_error_m: float
+    corners: tuple[CornerMetrics, ...]
+
+
+def convergence_time_s(
+    times_s: Sequence[float], errors_m: Sequence[float], band_m: float
+) -> float | None:
+    """Time from ``times_s[0]`` until the error enters and stays within ``band_m`` to the end.
+
+    Returns None when the last sample is outside the band (it never settles in the window).
+    """
+    if not times_s:
+        return None
+    last_out = -1
+    for k in range(len(errors_m) - 1, -1, -1):
+        if errors_m[k] > band_m:
+            last_out = k
+            break
+    if last_out == len(errors_m) - 1:
+        return None
+    return times_s[last_out + 1] - times_s[0]
+
+
+def run_metrics(
+    path: Path,
+    times_s: Sequence[float],
+    errors_m: Sequence[float],
+    switch_times_s: dict[int, float],
+    radii_m: dict[int, float],
+    completed: bool,
+) -> RunMetrics:
+    """Whole-run and per-corner metrics from sampled errors.
+
+    Parameters
+    ----------
+    path:
+        The path flown.
+    times_s, errors_m:
+        Sample times (s, increasing) and following errors e(t) (m), same length.
+    switch_times_s:
+        Time of the switch at each waypoint index reached (0-based waypoint index).
+    radii_m:
+        Acceptance radius used at each switch (m).
+    completed:
+        Whether the last waypoint was reached.
+    """
+    n = len(times_s)
+    if n != len(errors_m):
+        raise ValueError("times_s and errors_m differ in length")
+    rms = math.sqrt(sum(e * e for e in errors_m) / n) if n else 0.0
+    peak = max(errors_m) if n else 0.0
+    duration = times_s[-1] - times_s[0] if n else 0.0
+    corners = []
+    last_wp = len(path.waypoints_ned_m) - 1
+    for wp in range(1, last_wp):
+        angle = math.degrees(path.corner_angles_rad[wp])
+        t0 = switch_times_s.get(wp)
+        if t0 is None:
+            corners.append(
+                CornerMetrics(wp, angle, radii_m.get(wp, math.nan), None, None, None, None)
+            )
+            continue
+        t1 = min((t for k, t in switch_times_s.items() if k > wp), default=math.inf)
+        idx = [
+            k for k in range(n) if t0 <= times_s[k] < t1 or (t1 == math.inf and times_s[k] >= t0)
+        ]
+        ts = [times_s[k] for k in idx]
+        es = [errors_m[k] for k in idx]
+        wpeak = max(es) if es else None
+        c5 = convergence_time_s(ts, es, 0.05 * wpeak) if wpeak is not None else None
+        ccm = convergence_time_s(ts, es, BAND_5CM_M) if es else None
+        corners.append(CornerMetrics(wp, angle, radii_m.get(wp, math.nan), t0, wpeak, c5, ccm))
+    return RunMetrics(completed, duration, rms, peak, tuple(corners))

@@ -1,0 +1,196 @@
+"""Guidance parameters and the named methods (``traditional``, ``adaptive-heading``, ``paper``,
+``improved``).
+
+A method is a frozen ``GuidanceParams``; the four named ones differ only where DESIGN.md says
+they do, so a comparison between them measures the paper's two ideas and our refinements one
+at a time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Literal
+
+from fplir_companion.errors import GuidanceError
+
+Switcher = Literal["fixed", "adaptive"]
+Heading = Literal["los", "adaptive"]
+
+METHODS: tuple[str, ...] = ("traditional", "adaptive-heading", "paper", "improved")
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceParams:
+    """Everything a guidance step needs besides the path.
+
+    Attributes
+    ----------
+    method:
+        Name of the preset these parameters came from (reported in summaries).
+    speed_m_s:
+        Cruise speed V (m/s).
+    lookahead_m:
+        LOS lookahead Δ (m) (paper Table 2: 0.5).
+    switcher:
+        ``fixed`` (Eq. 3, radius R0) or ``adaptive`` (Eq. 5).
+    r0_m, r_min_m, k_m, a_s_m, b_1_rad:
+        Eq. 5 parameters R0, R_min, k, a, b (paper Sec. 4: R0 = 0.5, k = 0.2, a = 2, b = 1).
+    heading:
+        ``los`` (the LOS vector) or ``adaptive`` (Eq. 6 with scaling coefficient ``m_1_m``).
+    m_1_m:
+        Eq. 6 scaling coefficient m (1/m) (paper: 2.5).
+    heading_blend:
+        Weight of Eq. 6 in the direction (0 = pure LOS angle, 1 = pure Eq. 6); only used with
+        ``heading = "adaptive"``.
+    damping, settling_time_s:
+        Requested closed-loop poles of each plane.
+    max_approach_angle_rad:
+        Bound on the desired angle to the path including the cross-track term (< π/2), so the
+        robot always makes progress along the path and converges from any offset.
+    max_turn_rate_rad_s:
+        Bound on the commanded turn rate of the velocity direction (rad/s).
+    los_next_segment:
+        When the LOS sphere reaches past P_i, put the LOS point on the next segment instead of
+        clamping it at P_i (a refinement; the paper keeps it on the current segment).
+    corner_speed:
+        Slow down towards sharp corners (a refinement for the real vehicle; off in the paper
+        comparison).
+    corner_speed_min_ratio:
+        Speed at a hairpin as a fraction of cruise; gentle corners are slowed less.
+    max_accel_m_s2:
+        Along-track acceleration used by the corner speed profile (m/s²).
+    fillet:
+        Switch at, and follow, the arc tangent to both segments of each corner with its turn
+        rate fed forward (``fillet``), instead of an acceptance circle.
+    fillet_lateral_accel_m_s2:
+        Lateral acceleration the arc may need, sets its radius r = V²/a (m/s²).
+    fillet_min_radius_m:
+        Smallest arc radius (m).
+    end_radius_m:
+        Acceptance radius of the last waypoint (m); None: the switcher's.
+    """
+
+    method: str = "traditional"
+    speed_m_s: float = 0.2
+    lookahead_m: float = 0.5
+    switcher: Switcher = "fixed"
+    r0_m: float = 0.5
+    r_min_m: float = 0.2
+    k_m: float = 0.2
+    a_s_m: float = 2.0
+    b_1_rad: float = 1.0
+    heading: Heading = "los"
+    m_1_m: float = 2.5
+    heading_blend: float = 1.0
+    damping: float = 0.8
+    settling_time_s: float = 3.0
+    max_approach_angle_rad: float = math.radians(80.0)
+    max_turn_rate_rad_s: float = 2.0
+    los_next_segment: bool = False
+    corner_speed: bool = False
+    corner_speed_min_ratio: float = 0.6
+    max_accel_m_s2: float = 0.5
+    fillet: bool = False
+    fillet_lateral_accel_m_s2: float = 2.0
+    fillet_min_radius_m: float = 0.02
+    end_radius_m: float | None = None
+
+    def validate(self) -> None:
+        """Raise ``GuidanceError`` naming the first out-of-range parameter."""
+        checks: list[tuple[str, bool]] = [
+            ("speed_m_s", 0.0 < self.speed_m_s <= 10.0),
+            ("lookahead_m", 0.0 < self.lookahead_m <= 50.0),
+            ("r0_m", 0.0 < self.r0_m <= 50.0),
+            ("r_min_m", 0.0 < self.r_min_m <= 50.0),
+            ("k_m", 0.0 <= self.k_m <= 50.0),
+            ("a_s_m", math.isfinite(self.a_s_m)),
+            ("b_1_rad", math.isfinite(self.b_1_rad)),
+            ("m_1_m", 0.0 < self.m_1_m <= 100.0),
+            ("heading_blend", 0.0 <= self.heading_blend <= 1.0),
+            ("damping", 0.1 <= self.damping <= 2.0),
+            ("settling_time_s", 0.2 <= self.settling_time_s <= 60.0),
+            ("max_approach_angle_rad", 0.0 < self.max_approach_angle_rad < math.pi / 2),
+            ("max_turn_rate_rad_s", 0.0 < self.max_turn_rate_rad_s <= 10.0),
+            ("corner_speed_min_ratio", 0.05 <= self.corner_speed_min_ratio <= 1.0),
+            ("max_accel_m_s2", 0.0 < self.max_accel_m_s2 <= 20.0),
+            ("fillet_lateral_accel_m_s2", 0.0 < self.fillet_lateral_accel_m_s2 <= 20.0),
+            ("fillet_min_radius_m", 0.0 < self.fillet_min_radius_m <= 50.0),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise GuidanceError(
+                    f"guidance parameter {name} = {getattr(self, name)!r} is out of range"
+                )
+        if self.end_radius_m is not None and not 0.0 < self.end_radius_m <= 50.0:
+            raise GuidanceError(
+                f"guidance parameter end_radius_m = {self.end_radius_m!r} is out of range"
+            )
+        if self.switcher not in ("fixed", "adaptive"):
+            raise GuidanceError(
+                f"guidance parameter switcher = {self.switcher!r}: use fixed or adaptive"
+            )
+        if self.heading not in ("los", "adaptive"):
+            raise GuidanceError(
+                f"guidance parameter heading = {self.heading!r}: use los or adaptive"
+            )
+
+
+def method_params(name: str, speed_m_s: float = 0.2, **overrides: object) -> GuidanceParams:
+    """The parameters of a named method at a cruise speed.
+
+    ``traditional``
+        LOS heading + fixed circle R0 (paper Sec. 3.1).
+    ``adaptive-heading``
+        Eq. 6 heading + fixed circle (paper Sec. 4.1).
+    ``paper``
+        Eq. 6 heading + Eq. 5 circle: the paper's improved LOS as written, with only the fixes
+        soundness needs (corrected A matrix and law signs, bounded cross-track term, missed-circle
+        switch).
+    ``improved``
+        Our refinement; see ``IMPROVED_CHANGES`` for every change and its reason.
+    """
+    base = GuidanceParams(method=name, speed_m_s=speed_m_s)
+    if name == "traditional":
+        p = base
+    elif name == "adaptive-heading":
+        p = replace(base, heading="adaptive")
+    elif name == "paper":
+        p = replace(base, heading="adaptive", switcher="adaptive")
+    elif name == "improved":
+        p = replace(
+            base,
+            heading="adaptive",
+            switcher="adaptive",
+            fillet=True,
+            settling_time_s=2.0,
+            end_radius_m=0.05,
+        )
+    else:
+        raise GuidanceError(f"unknown method {name!r}: use one of {', '.join(METHODS)}")
+    if overrides:
+        p = replace(p, **overrides)  # type: ignore[arg-type]
+    p.validate()
+    return p
+
+
+#: Every change of ``improved`` from ``paper``, and why (also in the README).
+IMPROVED_CHANGES: tuple[str, ...] = (
+    "Corner fillets replace the acceptance circle (``fillet``): the robot switches at the entry "
+    "tangent point of the arc of radius r = V²/a_lat (a_lat = 2 m/s²) tangent to both segments "
+    "and follows the arc with its turn rate fed forward. Why: with any circle (Eq. 3 or Eq. 5) "
+    "the switch hands the law a step in cross-track and heading error, and the corner peak is "
+    "the closed loop's recovery from it (11-23 cm on paper-abc, whatever the radius); on the "
+    "arc there is no step. Eq. 5's principle — switch earlier at sharp corners and at higher "
+    "speed — becomes exact: T = r / tan(θ/2).",
+    "Faster poles (settling 2 s instead of 3 s, damping 0.8 kept): without the switching step "
+    "there is no overshoot to fear, and the faster loop halves the residual error on the arc.",
+    "A tight end radius (0.05 m): the last waypoint is where the robot lands on the line.",
+    "Kept from the paper: the Eq. 6 heading (near the path, with poles placed, it behaves like "
+    "LOS with lookahead 1/m — the placed poles, not the heading choice, set the response — and "
+    "far from the path it heads straight for it), the state-feedback law with pole placement "
+    "(corrected as in ``gains``).",
+    "Optional, for the real vehicle (off in the paper comparison): a corner speed profile "
+    "(``corner_speed``, down to 60 % of cruise at a hairpin, as the autopilot's own AUTO does) "
+    "and the acceleration feed-forward in every setpoint.",
+)
