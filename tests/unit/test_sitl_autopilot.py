@@ -1,0 +1,297 @@
+"""Unit tests of the ArduCopter-like autopilot on the pure simulation (no sockets, no clock)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sitl.autopilot import (
+    FRAME_BODY_NED,
+    FRAME_BODY_OFFSET_NED,
+    FRAME_LOCAL_NED,
+    FRAME_LOCAL_OFFSET_NED,
+    GuidedTarget,
+    LandedState,
+    Mode,
+    decode_position_target,
+    sqrt_controller,
+    wrap_pi,
+)
+from sitl.dynamics import RigidBodyState, Wind, euler_from_quat, quat_from_yaw
+from sitl.sim import SimConfig, Simulation
+
+Z3 = (0.0, 0.0, 0.0)
+POS_ONLY = 0x0FF8  # ignore vel, accel, force, yaw, yaw rate
+VEL_ONLY = 0x09C7  # ignore pos, accel, yaw rate (yaw used)
+
+
+def _airborne(alt_m: float = 3.0, **cfg: object) -> Simulation:
+    sim = Simulation(SimConfig(**cfg))  # type: ignore[arg-type]
+    ap = sim.autopilot
+    assert ap.set_mode(Mode.GUIDED, 0.0).accepted
+    assert ap.arm(0.0).accepted
+    assert ap.takeoff(alt_m, 0.0).accepted
+    sim.run_for(10.0)
+    assert ap.landed_state == LandedState.IN_AIR
+    return sim
+
+
+def _vel(sim: Simulation, vel: tuple[float, float, float], duration_s: float) -> list[float]:
+    """Stream a velocity setpoint at 10 Hz for ``duration_s``; returns north speed per step."""
+    out: list[float] = []
+    for i in range(round(duration_s * 400)):
+        if i % 40 == 0:
+            t = GuidedTarget("vel", vel_ned_m_s=vel, yaw_rad=0.0)
+            assert sim.autopilot.set_position_target(t, sim.time_s)
+        sim.step()
+        out.append(sim.state.vel_ned_m_s[0])
+    return out
+
+
+def test_sqrt_controller_is_linear_near_and_sqrt_far() -> None:
+    assert sqrt_controller(0.5, 1.0, 2.5) == pytest.approx(0.5)
+    assert sqrt_controller(10.0, 1.0, 2.5) == pytest.approx(math.sqrt(2 * 2.5 * (10 - 1.25)))
+    assert sqrt_controller(-10.0, 1.0, 2.5) == pytest.approx(-math.sqrt(2 * 2.5 * (10 - 1.25)))
+
+
+def test_wrap_pi() -> None:
+    assert wrap_pi(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+
+
+def test_arming_refused_in_unarmable_modes_with_reason() -> None:
+    sim = Simulation(SimConfig())
+    ap = sim.autopilot
+    for mode in (Mode.RTL, Mode.LAND, Mode.BRAKE):
+        assert ap.set_mode(mode, 0.0).accepted
+        res = ap.arm(0.0)
+        assert not res.accepted
+        assert res.reason == f"Arm: Mode {mode.name} not armable"
+    texts = [t for _, t in ap.pop_statustexts()]
+    assert "Arm: Mode LAND not armable" in texts
+    assert not ap.armed
+    assert ap.arm(0.0, force=True).accepted
+
+
+def test_arming_refused_in_the_air() -> None:
+    sim = _airborne()
+    ap = sim.autopilot
+    assert not ap.disarm(sim.time_s).accepted  # flying: refused unless forced
+    assert ap.disarm(sim.time_s, force=True).accepted
+    sim.run_for(0.1)
+    res = ap.arm(sim.time_s)
+    assert res.reason == "Arm: Vehicle not on the ground"
+
+
+def test_unknown_mode_refused() -> None:
+    ap = Simulation(SimConfig()).autopilot
+    assert not ap.set_mode(3, 0.0).accepted
+    assert ap.mode == Mode.STABILIZE
+
+
+def test_takeoff_needs_guided_armed_and_ground() -> None:
+    sim = Simulation(SimConfig())
+    ap = sim.autopilot
+    assert ap.takeoff(3.0, 0.0).reason == "Takeoff: only in GUIDED"
+    ap.set_mode(Mode.GUIDED, 0.0)
+    assert ap.takeoff(3.0, 0.0).reason == "Takeoff: not armed"
+    ap.arm(0.0)
+    assert ap.takeoff(float("nan"), 0.0).reason == "Takeoff: bad altitude"
+    assert ap.takeoff(3.0, 0.0).accepted
+    assert ap.landed_state == LandedState.TAKEOFF
+    sim.run_for(10.0)
+    assert ap.takeoff(5.0, sim.time_s).reason == "Takeoff: already flying"
+    assert sim.state.pos_ned_m[2] == pytest.approx(-3.0, abs=0.05)
+
+
+def test_setpoints_ignored_on_ground_and_outside_guided() -> None:
+    sim = Simulation(SimConfig())
+    ap = sim.autopilot
+    t = GuidedTarget("vel", vel_ned_m_s=(1.0, 0.0, 0.0))
+    ap.set_mode(Mode.GUIDED, 0.0)
+    ap.arm(0.0)
+    assert not ap.set_position_target(t, 0.0)  # landed
+    sim.run_for(2.0)
+    assert sim.state.pos_ned_m == pytest.approx((0.0, 0.0, 0.0))
+    air = _airborne()
+    air.autopilot.set_mode(Mode.LOITER, air.time_s)
+    assert not air.autopilot.set_position_target(t, air.time_s)
+
+
+def test_hover_holds_altitude_within_10cm_in_still_air() -> None:
+    sim = _airborne()
+    downs = []
+    for _ in range(400 * 10):
+        sim.step()
+        downs.append(sim.state.pos_ned_m[2])
+    assert max(abs(d + 3.0) for d in downs) < 0.1
+
+
+def test_hover_in_steady_wind_and_gusts_stays_close() -> None:
+    sim = _airborne(wind=Wind((3.0, 0.0, 0.0), 0.5, seed=1))
+    sim.run_for(10.0)
+    errs = []
+    for _ in range(400 * 10):
+        sim.step()
+        p = sim.state.pos_ned_m
+        errs.append(math.dist(p, (0.0, 0.0, -3.0)))
+    assert max(errs) < 0.5
+
+
+def test_velocity_step_settles_within_2s() -> None:
+    sim = _airborne()
+    vn = _vel(sim, (1.0, 0.0, 0.0), 4.0)
+    outside = [i for i, v in enumerate(vn) if abs(v - 1.0) > 0.05]
+    settle_s = (outside[-1] + 1) / 400.0
+    assert settle_s < 2.0
+    assert max(vn) < 1.1
+
+
+def test_guid_timeout_brakes_to_hover() -> None:
+    sim = _airborne()
+    ap = sim.autopilot
+    assert ap.set_position_target(GuidedTarget("vel", vel_ned_m_s=(2.0, 0.0, 0.0)), sim.time_s)
+    sim.run_for(2.9)
+    assert sim.state.vel_ned_m_s[0] == pytest.approx(2.0, abs=0.1)  # still within GUID_TIMEOUT
+    sim.run_for(5.0)
+    assert math.hypot(*sim.state.vel_ned_m_s[:2]) < 0.05
+    n_stop = sim.state.pos_ned_m[0]
+    sim.run_for(3.0)
+    assert sim.state.pos_ned_m[0] == pytest.approx(n_stop, abs=0.05)
+
+
+def test_nan_velocity_means_stop() -> None:
+    sim = _airborne()
+    _vel(sim, (1.0, 0.0, 0.0), 2.0)
+    st = sim.state
+    t = decode_position_target(
+        FRAME_LOCAL_NED, VEL_ONLY, Z3, (math.nan, 0.0, 0.0), Z3, 0.0, 0.0, st
+    )
+    assert t.kind == "stop"
+    assert sim.autopilot.set_position_target(t, sim.time_s)
+    sim.run_for(4.0)
+    assert math.hypot(*sim.state.vel_ned_m_s[:2]) < 0.05
+
+
+def test_position_target_is_reached() -> None:
+    sim = _airborne()
+    t = decode_position_target(
+        FRAME_LOCAL_NED, POS_ONLY, (4.0, -2.0, -5.0), Z3, Z3, 0, 0, sim.state
+    )
+    assert t.kind == "pos"
+    sim.autopilot.set_position_target(t, sim.time_s)
+    sim.run_for(15.0)
+    assert sim.state.pos_ned_m == pytest.approx((4.0, -2.0, -5.0), abs=0.05)
+
+
+def test_acceleration_target_accelerates_then_times_out() -> None:
+    sim = _airborne()
+    t = GuidedTarget("accel", acc_ned_m_s2=(1.0, 0.0, 0.0))
+    sim.autopilot.set_position_target(t, sim.time_s)
+    sim.run_for(1.5)
+    assert sim.state.vel_ned_m_s[0] > 0.8
+    sim.run_for(8.0)
+    assert abs(sim.state.vel_ned_m_s[0]) < 0.05
+
+
+def test_yaw_and_yaw_rate_targets() -> None:
+    sim = _airborne()
+    ap = sim.autopilot
+    ap.set_position_target(GuidedTarget("vel", vel_ned_m_s=Z3, yaw_rad=1.0), sim.time_s)
+    sim.run_for(5.0)
+
+    assert euler_from_quat(sim.state.quat_wxyz)[2] == pytest.approx(1.0, abs=0.03)
+    ap.set_position_target(GuidedTarget("vel", vel_ned_m_s=Z3, yaw_rate_rad_s=0.2), sim.time_s)
+    y0 = euler_from_quat(sim.state.quat_wxyz)[2]
+    sim.run_for(2.0)
+    assert wrap_pi(euler_from_quat(sim.state.quat_wxyz)[2] - y0) == pytest.approx(0.4, abs=0.05)
+
+
+def test_decode_frames_and_masks() -> None:
+    st = RigidBodyState(pos_ned_m=(10.0, 20.0, -5.0), quat_wxyz=quat_from_yaw(math.pi / 2))
+    local = decode_position_target(FRAME_LOCAL_NED, POS_ONLY, (1.0, 2.0, -3.0), Z3, Z3, 0, 0, st)
+    assert local.pos_ned_m == (1.0, 2.0, -3.0)
+    off = decode_position_target(
+        FRAME_LOCAL_OFFSET_NED, POS_ONLY, (1.0, 2.0, -3.0), Z3, Z3, 0, 0, st
+    )
+    assert off.pos_ned_m == pytest.approx((11.0, 22.0, -8.0))
+    # Facing east: body forward 1 m is 1 m east; body velocity forward is east.
+    body = decode_position_target(FRAME_BODY_NED, POS_ONLY, (1.0, 0.0, 0.0), Z3, Z3, 0, 0, st)
+    assert body.pos_ned_m == pytest.approx((10.0, 21.0, -5.0))
+    bvel = decode_position_target(
+        FRAME_BODY_OFFSET_NED, VEL_ONLY, Z3, (1.0, 0.0, 0.0), Z3, 0.5, 0, st
+    )
+    assert bvel.kind == "vel"
+    assert bvel.vel_ned_m_s == pytest.approx((0.0, 1.0, 0.0), abs=1e-12)
+    assert bvel.yaw_rad == pytest.approx(math.pi / 2 + 0.5)  # relative only in frame 9
+    bned = decode_position_target(FRAME_BODY_NED, VEL_ONLY, Z3, (1.0, 0.0, 0.0), Z3, 0.5, 0, st)
+    assert bned.yaw_rad == pytest.approx(0.5)
+    # Any bit of a group ignores the whole group.
+    one_bit = decode_position_target(
+        FRAME_LOCAL_NED, 0x0001 | 0x1C0 | 0xC00, (9.0, 9.0, 9.0), (1.0, 0.0, 0.0), Z3, 0, 0, st
+    )
+    assert one_bit.kind == "vel"
+    posvel = decode_position_target(
+        FRAME_LOCAL_NED, 0x1C0 | 0xC00, (1.0, 0, 0), (1.0, 0, 0), Z3, 0, 0, st
+    )
+    assert posvel.kind == "posvel"
+    acc = decode_position_target(FRAME_LOCAL_NED, 0x03F | 0xC00, Z3, Z3, (0.5, 0, 0), 0, 0, st)
+    assert acc.kind == "accel"
+    assert acc.yaw_rad is None and acc.yaw_rate_rad_s is None
+    assert decode_position_target(6, POS_ONLY, Z3, Z3, Z3, 0, 0, st).kind == "stop"
+    assert decode_position_target(FRAME_LOCAL_NED, 0x0FFF, Z3, Z3, Z3, 0, 0, st).kind == "stop"
+    inf = decode_position_target(FRAME_LOCAL_NED, VEL_ONLY, Z3, (math.inf, 0, 0), Z3, 0, 0, st)
+    assert inf.kind == "stop"
+
+
+def test_land_mode_lands_and_disarms() -> None:
+    sim = _airborne()
+    ap = sim.autopilot
+    assert ap.land(sim.time_s).accepted
+    assert ap.landed_state == LandedState.LANDING
+    sim.run_for(12.0)
+    assert sim.state.pos_ned_m[2] == 0.0
+    assert ap.landed_state == LandedState.ON_GROUND
+    assert not ap.armed
+
+
+def test_rtl_returns_home_and_lands() -> None:
+    sim = _airborne()
+    ap = sim.autopilot
+    ap.set_position_target(GuidedTarget("pos", pos_ned_m=(6.0, 3.0, -3.0), yaw_rad=0.0), sim.time_s)
+    sim.run_for(10.0)
+    ap.set_mode(Mode.RTL, sim.time_s)
+    sim.run_for(60.0)
+    assert sim.state.pos_ned_m == pytest.approx((0.0, 0.0, 0.0), abs=0.3)
+    assert not ap.armed
+
+
+def test_brake_and_loiter_hold_position() -> None:
+    sim = _airborne()
+    _vel(sim, (2.0, 0.0, 0.0), 3.0)
+    sim.autopilot.set_mode(Mode.BRAKE, sim.time_s)
+    sim.run_for(6.0)
+    p = sim.state.pos_ned_m
+    sim.autopilot.set_mode(Mode.LOITER, sim.time_s)
+    sim.run_for(5.0)
+    assert sim.state.pos_ned_m == pytest.approx(p, abs=0.05)
+    assert math.hypot(*sim.state.vel_ned_m_s) < 0.02
+
+
+def test_auto_disarm_after_delay_on_ground() -> None:
+    sim = Simulation(SimConfig())
+    ap = sim.autopilot
+    ap.set_mode(Mode.GUIDED, 0.0)
+    ap.arm(0.0)
+    sim.run_for(9.5)
+    assert ap.armed
+    sim.run_for(1.0)
+    assert not ap.armed
+
+
+def test_same_inputs_give_identical_trajectories() -> None:
+    a = _airborne(wind=Wind((1.0, 1.0, 0.0), 0.5, seed=3))
+    b = _airborne(wind=Wind((1.0, 1.0, 0.0), 0.5, seed=3))
+    _vel(a, (1.0, 0.5, -0.2), 3.0)
+    _vel(b, (1.0, 0.5, -0.2), 3.0)
+    assert a.state == b.state
