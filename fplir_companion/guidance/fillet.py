@@ -12,7 +12,9 @@ point and following the arc with its turn rate fed forward removes the step: the
 the paper's own principle for Eq. 5 made geometric.
 
 r comes from the lateral acceleration the robot may use: r = V_c² / a_lat at the corner speed
-V_c (never below ``min_radius_m``), shrunk so that T stays within ``max_tangent_fraction`` of
+V_c (never below ``min_radius_m``), and at least long enough that the arc lasts
+``min_arc_periods`` control periods (a gentle corner's arc would otherwise be shorter than one
+step and act like a hard switch); then shrunk so that T stays within ``max_tangent_fraction`` of
 both adjacent segments (short segments, hairpins).
 """
 
@@ -75,6 +77,8 @@ def make_fillets(
     lateral_accel_m_s2: float,
     min_radius_m: float,
     max_tangent_fraction: float = 0.45,
+    control_period_s: float = 0.1,
+    min_arc_periods: float = 5.0,
 ) -> tuple[Fillet | None, ...]:
     """A fillet per waypoint (None at the ends and at straight-through waypoints).
 
@@ -90,6 +94,10 @@ def make_fillets(
         Smallest radius used (m).
     max_tangent_fraction:
         T never exceeds this fraction of either adjacent segment.
+    control_period_s:
+        Longest control period the arc is designed for (s).
+    min_arc_periods:
+        The arc lasts at least this many control periods at the corner speed.
     """
     out: list[Fillet | None] = [None]
     segs = path.segments
@@ -100,7 +108,9 @@ def make_fillets(
             out.append(None)
             continue
         s_in, s_out = segs[i - 1], segs[i]
-        r = fillet_radius_m(corner_speeds_m_s[i], lateral_accel_m_s2, min_radius_m)
+        v_c = corner_speeds_m_s[i]
+        r = fillet_radius_m(v_c, lateral_accel_m_s2, min_radius_m)
+        r = max(r, min_arc_periods * v_c * control_period_s / turn)
         half_tan = math.tan(theta / 2.0)
         t_max = max_tangent_fraction * min(s_in.length_m, s_out.length_m)
         tangent = r / half_tan if half_tan > 1e-9 else math.inf

@@ -16,7 +16,9 @@ The law works in the path frame of the current segment (u along, l lateral, w no
 - Heading: ``los`` aims at P_LOS; ``adaptive`` is Eq. 6, n = (m d n_perp + n_par)/(1 + m d),
   blended with the LOS angle by ``heading_blend``.
 - Law (Eq. 14, signs corrected, see ``gains``): ω = k1 d_e + k2 ψ_e, written as
-  ω = k2 (ψ_des - ψ) with ψ_des = ψ_ref + (k1/k2) d_e. ψ_des is bounded to
+  ω = k2 (ψ_des - ψ) with ψ_des = atan(tan ψ_ref + (k1/k2) d_e) (linearised: ψ_ref + (k1/k2)
+  d_e, the placed law; far off, the reference dominates, see ``_with_cross_track``), and the
+  two planes' turns applied as one rotation of the direction. ψ_des is bounded to
   ±``max_approach_angle_rad`` (< 90°) and ω to ±``max_turn_rate_rad_s``. Literally, once
   |k1 d_e| > k2 π no heading zeroes ω and the robot circles in place; bounded, it always closes
   on the path while moving forward, from any offset. Near the path (the linear region) the law
@@ -33,11 +35,12 @@ from fplir_companion.errors import GuidanceError
 from fplir_companion.guidance.fillet import Fillet, arc_angle_rad, make_fillets, rotate
 from fplir_companion.guidance.gains import PlaneGains, desired_poles, place_gains
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path, nearest_segment
+from fplir_companion.guidance.path import Path, Segment, nearest_segment
 from fplir_companion.guidance.switching import adaptive_radius_m
 from fplir_companion.guidance.vec import Vec3
 
 _TWO_PI = 2.0 * math.pi
+_HALF_PI = 0.5 * math.pi - 1e-9
 #: Below this speed (m/s) the velocity has no usable direction; the law then aligns at once.
 _MIN_DIRECTION_SPEED_M_S = 1e-3
 
@@ -153,6 +156,23 @@ def acceptance_radius_m(p: GuidanceParams, speed_m_s: float, corner_angle_rad: f
     )
 
 
+def _with_cross_track(ref_rad: float, term_rad: float, dist_m: float) -> float:
+    """ψ_des = atan(tan ψ_ref + (k1/k2) d_e): the law's cross-track term, bounded.
+
+    Its linearisation is ψ_ref + (k1/k2) d_e, the placed law. Far from the path tan ψ_ref grows
+    without bound (the reference points at the path), so the cross-track term can never turn
+    the robot away from the path nor make it circle in place. k1 is negative for slow poles at
+    high speed; then the sum is kept on the path's side (``dist_m``'s sign): near the path the
+    placed design already is (1/Δ + k1/k2 > 0), far off this stops the term from steering away.
+    """
+    if ref_rad >= _HALF_PI or ref_rad <= -_HALF_PI:
+        return ref_rad
+    x = math.tan(ref_rad) + term_rad
+    if x * dist_m < 0.0:
+        x = 0.0
+    return math.atan(x)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % _TWO_PI - math.pi
 
@@ -249,7 +269,7 @@ def step(
     d_wp = math.sqrt((px - ex) ** 2 + (py - ey) ** 2 + (pz - ez) ** 2)
     radius, lead = _switch_radius(g, i + 1, v_for_radius)
     switched_at = -1
-    if d_wp <= radius or t >= seg.length_m - lead:
+    if d_wp <= radius or (t >= seg.length_m - lead and _near_line(seg, rx, ry, rz, t, radius, p)):
         switched_at = i + 1
         if i + 1 >= len(segs):
             return _hold(state, g, pos_ned_m, switched_at)
@@ -316,7 +336,10 @@ def step(
             )
 
     # --- projection P' and errors in the path frame ---
+    # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a robot
+    # past the end comes back to P_i instead of following the line's extension.
     tp = t if t > 0.0 else 0.0
+    tp = tp if tp < length else length
     qx, qy, qz = sx + tp * ux, sy + tp * uy, sz + tp * uz
     dx, dy, dz = qx - px, qy - py, qz - pz
     d_e = dx * lx + dy * ly + dz * lz
@@ -363,6 +386,20 @@ def step(
         (0.0, 0.0, 0.0),
         0.0,
     )
+
+
+def _near_line(
+    seg: Segment, rx: float, ry: float, rz: float, t: float, radius: float, p: GuidanceParams
+) -> bool:
+    """Whether the robot is close enough to the segment's line for the missed-circle rule.
+
+    Passing P_i along-track switches only near the line (within twice the larger of the circle
+    and the lookahead); a robot far off the path first closes on the current segment, whose
+    LOS point is clamped at P_i, so no waypoint is skipped however far away it starts.
+    """
+    ox, oy, oz = rx - t * seg.u[0], ry - t * seg.u[1], rz - t * seg.u[2]
+    gate = 2.0 * max(radius, p.lookahead_m)
+    return ox * ox + oy * oy + oz * oz <= gate * gate
 
 
 def _switch_radius(g: Guidance, wp: int, speed_m_s: float) -> tuple[float, float]:
@@ -436,24 +473,47 @@ def _law(
     kh = g.horizontal
     kv = g.vertical
     amax = p.max_approach_angle_rad
-    psi_des = psi_ref + (kh.k_d_rad_s_m / kh.k_angle_1_s) * d_e
+    psi_des = _with_cross_track(psi_ref, (kh.k_d_rad_s_m / kh.k_angle_1_s) * d_e, d_e)
     psi_des = amax if psi_des > amax else (-amax if psi_des < -amax else psi_des)
-    gam_des = gam_ref + (kv.k_d_rad_s_m / kv.k_angle_1_s) * h_e
+    gam_des = _with_cross_track(gam_ref, (kv.k_d_rad_s_m / kv.k_angle_1_s) * h_e, h_e)
     gam_des = amax if gam_des > amax else (-amax if gam_des < -amax else gam_des)
+    cgd = math.cos(gam_des)
+    dnx, dny, dnz = (
+        cgd * (math.cos(psi_des) * ux + math.sin(psi_des) * lx) + math.sin(gam_des) * wx,
+        cgd * (math.cos(psi_des) * uy + math.sin(psi_des) * ly) + math.sin(gam_des) * wy,
+        cgd * (math.cos(psi_des) * uz + math.sin(psi_des) * lz) + math.sin(gam_des) * wz,
+    )
     if speed_now > _MIN_DIRECTION_SPEED_M_S:
-        n_u = (vx * ux + vy * uy + vz * uz) / speed_now
-        n_l = (vx * lx + vy * ly + vz * lz) / speed_now
-        n_w = (vx * wx + vy * wy + vz * wz) / speed_now
-        psi = math.atan2(n_l, n_u)
-        gam = math.atan2(n_w, math.hypot(n_u, n_l))
+        nx, ny, nz = vx / speed_now, vy / speed_now, vz / speed_now
     else:
-        psi, gam = psi_des, gam_des
-    psi_err = (psi_des - psi + math.pi) % _TWO_PI - math.pi
+        nx, ny, nz = dnx, dny, dnz
+    n_u = nx * ux + ny * uy + nz * uz
+    n_l = nx * lx + ny * ly + nz * lz
+    n_w = nx * wx + ny * wy + nz * wz
+    psi = math.atan2(n_l, n_u)
+    gam = math.atan2(n_w, math.hypot(n_u, n_l))
+    # The two planes' laws as one rotation of n towards n_des, at k2 times the angle between
+    # them (about n × n_des). Near the path this is exactly ω = k2 (ψ_des - ψ) in the lateral
+    # plane and k3 (γ_des - γ) in the normal one; far from it, it has no pole (no singularity
+    # when the robot flies along ±w) and always turns the short way.
+    crx, cry, crz = ny * dnz - nz * dny, nz * dnx - nx * dnz, nx * dny - ny * dnx
+    sin_a = math.sqrt(crx * crx + cry * cry + crz * crz)
+    cos_a = nx * dnx + ny * dny + nz * dnz
+    ang = math.atan2(sin_a, cos_a)
+    if sin_a > 1e-9:
+        ox, oy, oz = crx / sin_a, cry / sin_a, crz / sin_a
+    elif cos_a < 0.0:
+        # Exactly backwards: turn about the frame's normal axis.
+        ox, oy, oz = wx, wy, wz
+    else:
+        ox = oy = oz = 0.0
+    rate = g.horizontal.k_angle_1_s * ang
     wmax = p.max_turn_rate_rad_s
-    omega = kh.k_angle_1_s * psi_err
-    omega = wmax if omega > wmax else (-wmax if omega < -wmax else omega)
-    gam_rate = kv.k_angle_1_s * (gam_des - gam)
-    gam_rate = wmax if gam_rate > wmax else (-wmax if gam_rate < -wmax else gam_rate)
+    rate = wmax if rate > wmax else rate
+    ox, oy, oz = rate * ox, rate * oy, rate * oz
+    if frame_rate != 0.0:
+        # On an arc the frame turns about its axis; the direction turns with it (feed-forward).
+        ox, oy, oz = ox + frame_rate * axis[0], oy + frame_rate * axis[1], oz + frame_rate * axis[2]
 
     # --- speed (optional corner profile) and outputs ---
     v = p.speed_m_s
@@ -473,35 +533,18 @@ def _law(
         v = min(v, math.sqrt(v_next * v_next + 2.0 * p.max_accel_m_s2 * to_go))
         if frame_rate != 0.0:
             v = min(v, corner_speed_m_s(p, path.corner_angles_rad[i]))
-    cg, sg = math.cos(gam), math.sin(gam)
-    cp, sp = math.cos(psi), math.sin(psi)
-    # Acceleration of V·n(ψ, γ) turning at (ω, γ̇): V(ω cosγ e_ψ + γ̇ e_γ), in NED.
-    a_u = v * (-omega * cg * sp - gam_rate * sg * cp)
-    a_l = v * (omega * cg * cp - gam_rate * sg * sp)
-    a_w = v * (gam_rate * cg)
+    # Acceleration of V·n turning at Ω: V (Ω × n); the new direction is n turned by Ω·dt.
     acc = (
-        a_u * ux + a_l * lx + a_w * wx,
-        a_u * uy + a_l * ly + a_w * wy,
-        a_u * uz + a_l * lz + a_w * wz,
+        v * (oy * nz - oz * ny),
+        v * (oz * nx - ox * nz),
+        v * (ox * ny - oy * nx),
     )
-    psi_n = psi + omega * dt_s
-    gam_n = gam + gam_rate * dt_s
-    cgn = math.cos(gam_n)
-    n_u2, n_l2, n_w2 = cgn * math.cos(psi_n), cgn * math.sin(psi_n), math.sin(gam_n)
-    nx = n_u2 * ux + n_l2 * lx + n_w2 * wx
-    ny = n_u2 * uy + n_l2 * ly + n_w2 * wy
-    nz = n_u2 * uz + n_l2 * lz + n_w2 * wz
-    if frame_rate != 0.0:
-        # On an arc the frame turns about the axis; the direction turns with it (feed-forward).
-        ax, ay, az = axis
-        cfx, cfy, cfz = ay * nz - az * ny, az * nx - ax * nz, ax * ny - ay * nx
-        acc = (
-            acc[0] + v * frame_rate * cfx,
-            acc[1] + v * frame_rate * cfy,
-            acc[2] + v * frame_rate * cfz,
+    om = math.sqrt(ox * ox + oy * oy + oz * oz)
+    if om > 0.0:
+        turn = om * dt_s
+        nx, ny, nz = rotate(
+            (nx, ny, nz), (ox / om, oy / om, oz / om), math.cos(turn), math.sin(turn)
         )
-        ang = frame_rate * dt_s
-        nx, ny, nz = rotate((nx, ny, nz), axis, math.cos(ang), math.sin(ang))
     if speed_now > _MIN_DIRECTION_SPEED_M_S and v != speed_now:
         # Along-track acceleration towards the commanded speed (the speed profile's a_x).
         a_x = (v - speed_now) / max(dt_s, 0.2)
