@@ -1,11 +1,199 @@
-"""Command line: ``fplir-companion run|demo|compare|check|watch|plot|bench``."""
+"""Command line: ``fplir-companion compare|check|demo|bench``.
+
+User mistakes (bad file, bad key, NaN, unknown method) end with one line on stderr naming the
+file and key, and exit code 2, never a traceback.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
 import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path as FsPath
+from typing import Any
+
+from fplir_companion.errors import ConfigError, FplirError
+from fplir_companion.guidance.params import METHODS, method_params
+from fplir_companion.guidance.path import Path
+
+EXIT_USAGE = 2
 
 
-def main(argv: list[str] | None = None) -> int:
-    del argv
-    print("fplir-companion: not yet built", file=sys.stderr)
-    return 2
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite speed > 0 m/s, got {text!r}")
+    return v
+
+
+def _methods(text: str) -> list[str]:
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    for m in names:
+        if m not in METHODS:
+            raise argparse.ArgumentTypeError(f"unknown method {m!r} (use {', '.join(METHODS)})")
+    if not names:
+        raise argparse.ArgumentTypeError("no method given")
+    return names
+
+
+def _load(path_arg: str | None) -> Path:
+    from fplir_companion.pathfile import default_path_file, load_path
+
+    return load_path(path_arg if path_arg is not None else default_path_file())
+
+
+def _fmt(x: Any, nd: int = 3) -> str:
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def format_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table: one line per run, then one per corner."""
+    lines = [
+        f"{'method':<17} {'speed':>6} {'done':>5} {'time s':>7} {'rms m':>7} {'max m':>7}",
+    ]
+    for s in summaries:
+        lines.append(
+            f"{s['method']:<17} {s['speed_m_s']:>6.2f} {('yes' if s['completed'] else 'NO'):>5} "
+            f"{_fmt(s['duration_s'], 1):>7} {_fmt(s['rms_error_m'], 4):>7} {_fmt(s['max_error_m']):>7}"
+        )
+    lines.append("")
+    lines.append(
+        f"{'method':<17} {'corner':>6} {'angle°':>7} {'R m':>6} {'switch s':>8} "
+        f"{'max m':>7} {'conv5% s':>8} {'conv5cm s':>9}"
+    )
+    for s in summaries:
+        for c in s["corners"]:
+            lines.append(
+                f"{s['method']:<17} {c['index']:>6} {_fmt(c['angle_deg'], 1):>7} "
+                f"{_fmt(c['acceptance_radius_m'], 2):>6} {_fmt(c['switch_time_s'], 1):>8} "
+                f"{_fmt(c['max_error_m']):>7} {_fmt(c['convergence_time_5pct_s'], 1):>8} "
+                f"{_fmt(c['convergence_time_5cm_s'], 1):>9}"
+            )
+    return "\n".join(lines)
+
+
+def _compare(path: Path, speed: float | None, methods: Sequence[str]) -> list[Any]:
+    from fplir_companion.experiments import simulate_kinematic
+
+    v = speed if speed is not None else (path.speed_m_s or 0.2)
+    return [simulate_kinematic(path, method_params(m, v)) for m in methods]
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from fplir_companion.experiments import summary
+
+    if args.model != "kinematic":
+        raise ConfigError("--model", "", "only the kinematic model is available in this build")
+    path = _load(args.path)
+    runs = _compare(path, args.speed, args.methods)
+    summaries = [summary(r) for r in runs]
+    print(f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}")
+    print(format_table(summaries))
+    if args.out is not None:
+        from fplir_companion.plots import plot_runs
+
+        files = plot_runs(runs, FsPath(args.out))
+        print(f"wrote {len(files)} figures to {args.out}")
+    if args.json:
+        print(json.dumps({"runs": summaries}))
+    return 0 if all(s["completed"] for s in summaries) else 1
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from fplir_companion.experiments import summary
+
+    path = _load(args.path)
+    runs = _compare(path, args.speed, [args.method])
+    s = summary(runs[0])
+    print(f"flew {path.name} with {args.method} on the kinematic model")
+    print(format_table([s]))
+    if args.json:
+        print(json.dumps(s))
+    return 0 if s["completed"] else 1
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from fplir_companion.pathfile import load_path
+
+    path = load_path(args.path)
+    angles = ", ".join(f"{math.degrees(a):.1f}" for a in path.corner_angles_rad[1:-1])
+    print(
+        f"{args.path}: ok: {path.name}, {len(path.waypoints_ned_m)} waypoints, "
+        f"{path.length_m:.2f} m, corner angles [{angles}] deg"
+    )
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from fplir_companion.guidance.law import initial_state, make_guidance, step
+
+    path = _load(args.path)
+    for name in METHODS:
+        g = make_guidance(path, method_params(name, path.speed_m_s or 0.2))
+        st = initial_state(g)
+        pos = (0.3, 5.2, -0.1)
+        vel = (0.19, 0.05, -0.02)
+        n = args.steps
+        t0 = time.perf_counter()
+        for _ in range(n):
+            step(g, st, pos, vel, 0.1)
+        us = (time.perf_counter() - t0) / n * 1e6
+        print(f"guidance step {name:<17} {us:6.2f} µs/step (target <= 5)")
+    t0 = time.perf_counter()
+    _compare(path, None, METHODS)
+    print(f"compare, 4 methods on {path.name}: {time.perf_counter() - t0:.3f} s wall (target < 2)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="fplir-companion", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("compare", help="fly several methods on one path and compare")
+    p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
+    p.add_argument("--speed", type=_speed, help="cruise speed, m/s (default: the path's)")
+    p.add_argument("--methods", type=_methods, default=list(METHODS), help="comma-separated")
+    p.add_argument("--model", choices=("kinematic", "sitl"), default="kinematic")
+    p.add_argument("--out", help="folder for PNG figures")
+    p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("demo", help="fly the default scenario and print a summary")
+    p.add_argument("--config", help="companion config file (unused by the kinematic demo)")
+    p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
+    p.add_argument("--speed", type=_speed)
+    p.add_argument("--method", choices=METHODS, default="improved")
+    p.add_argument("--speedup", type=_speed, default=10.0)
+    p.add_argument("--json", action="store_true", help="print the run summary as the last line")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("check", help="validate a path file")
+    p.add_argument("--path", required=True)
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("bench", help="print guidance speed figures")
+    p.add_argument("--path")
+    p.add_argument("--steps", type=int, default=20000)
+    p.set_defaults(func=cmd_bench)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``fplir-companion``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        rc: int = args.func(args)
+    except FplirError as exc:
+        print(f"fplir-companion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    return rc
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

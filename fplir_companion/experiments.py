@@ -91,7 +91,8 @@ def simulate_kinematic(
         outs.append(out)
         if out.switched_at >= 0:
             switches[out.switched_at] = t
-            radii[out.switched_at] = out.acceptance_radius_m if not out.done else math.nan
+            # The radius of the waypoint just reached is the one the previous step reported.
+            radii[out.switched_at] = outs[-2].acceptance_radius_m if len(outs) > 1 else math.nan
         if out.done:
             completed = True
             break
