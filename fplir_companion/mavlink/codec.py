@@ -1,0 +1,432 @@
+"""MAVLink messages <-> the frozen dataclasses the service consumes.
+
+``decode`` turns a parsed pymavlink message into one of the dataclasses below, or ``None`` for
+messages the service does not use and for messages carrying a non-finite value (a NaN position
+must never reach guidance). The ``*_message`` functions build the messages the service sends;
+``setpoint`` refuses non-finite input, so a NaN can never reach the autopilot either (ArduPilot
+reads a NaN velocity as "stop", which must be asked for explicitly, never by accident).
+
+Units: MAVLink's degE7, millimetres and cm/s are converted here; everything returned is SI,
+local NED, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink._dialect import mavlink2
+from fplir_companion.mavlink.flavour import flavour_of_autopilot
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """HEARTBEAT of a component.
+
+    Attributes
+    ----------
+    mav_type, autopilot:
+        MAV_TYPE and MAV_AUTOPILOT of the sender.
+    flavour:
+        ``ardupilot``, ``px4`` or ``None`` (neither, e.g. a ground station).
+    armed:
+        MAV_MODE_FLAG_SAFETY_ARMED is set in ``base_mode``.
+    base_mode, custom_mode:
+        Raw mode fields.
+    mode:
+        Name of ``custom_mode`` in the sender's flavour (``"MODE(n)"`` if unknown).
+    system_status:
+        MAV_STATE.
+    """
+
+    mav_type: int
+    autopilot: int
+    flavour: str | None
+    armed: bool
+    base_mode: int
+    custom_mode: int
+    mode: str
+    system_status: int
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPosition:
+    """LOCAL_POSITION_NED: position and velocity about the autopilot's local origin.
+
+    Attributes
+    ----------
+    time_boot_ms:
+        Autopilot time since boot (ms); guidance takes its dt from this.
+    pos_ned_m:
+        Position (m, local NED).
+    vel_ned_m_s:
+        Velocity (m/s, local NED).
+    """
+
+    time_boot_ms: int
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    """ATTITUDE: Euler angles (rad) and body rates (rad/s); yaw from north, clockwise."""
+
+    time_boot_ms: int
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rates_frd_rad_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalPosition:
+    """GLOBAL_POSITION_INT converted to degrees, metres and m/s.
+
+    Attributes
+    ----------
+    lat_deg, lon_deg:
+        WGS-84 position (deg).
+    alt_msl_m:
+        Altitude above mean sea level (m, up).
+    relative_alt_m:
+        Height above home (m, up).
+    vel_ned_m_s:
+        Ground velocity (m/s, NED).
+    heading_rad:
+        Heading (rad from north) or ``None`` when the autopilot does not know it.
+    """
+
+    time_boot_ms: int
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    relative_alt_m: float
+    vel_ned_m_s: Vec3
+    heading_rad: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class HomePosition:
+    """HOME_POSITION: the home's global position and its place in the local NED frame."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    pos_ned_m: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class ExtendedSysState:
+    """EXTENDED_SYS_STATE: ``landed_state`` is MAV_LANDED_STATE (IN_AIR = 2)."""
+
+    vtol_state: int
+    landed_state: int
+
+    @property
+    def in_air(self) -> bool:
+        """The autopilot reports the vehicle airborne (not taking off or landing)."""
+        return self.landed_state == c.MAV_LANDED_STATE_IN_AIR
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    """COMMAND_ACK: the answer to a COMMAND_LONG."""
+
+    command: int
+    result: int
+    progress: int
+    result_param2: int
+    target_sysid: int
+    target_compid: int
+
+    @property
+    def result_name(self) -> str:
+        """MAV_RESULT name (``ACCEPTED``, ``DENIED``...)."""
+        return c.MAV_RESULT_NAMES.get(self.result, f"RESULT({self.result})")
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    """STATUSTEXT: a human-readable message from the autopilot (MAV_SEVERITY 0 = emergency)."""
+
+    severity: int
+    text: str
+    id: int
+    chunk_seq: int
+
+
+Message = (
+    Heartbeat
+    | LocalPosition
+    | Attitude
+    | GlobalPosition
+    | HomePosition
+    | ExtendedSysState
+    | CommandAck
+    | StatusText
+)
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def _heartbeat(m: Any) -> Heartbeat:
+    fl = flavour_of_autopilot(m.autopilot)
+    return Heartbeat(
+        mav_type=m.type,
+        autopilot=m.autopilot,
+        flavour=fl.name if fl else None,
+        armed=bool(m.base_mode & c.MAV_MODE_FLAG_SAFETY_ARMED),
+        base_mode=m.base_mode,
+        custom_mode=m.custom_mode,
+        mode=fl.mode_name(m.custom_mode) if fl else f"MODE({m.custom_mode})",
+        system_status=m.system_status,
+    )
+
+
+def _local_position(m: Any) -> LocalPosition | None:
+    if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
+        return None
+    return LocalPosition(m.time_boot_ms, (m.x, m.y, m.z), (m.vx, m.vy, m.vz))
+
+
+def _attitude(m: Any) -> Attitude | None:
+    if not _finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
+        return None
+    return Attitude(m.time_boot_ms, m.roll, m.pitch, m.yaw, (m.rollspeed, m.pitchspeed, m.yawspeed))
+
+
+def _global_position(m: Any) -> GlobalPosition:
+    return GlobalPosition(
+        time_boot_ms=m.time_boot_ms,
+        lat_deg=m.lat * 1e-7,
+        lon_deg=m.lon * 1e-7,
+        alt_msl_m=m.alt * 1e-3,
+        relative_alt_m=m.relative_alt * 1e-3,
+        vel_ned_m_s=(m.vx * 0.01, m.vy * 0.01, m.vz * 0.01),
+        heading_rad=None if m.hdg == c.HDG_UNKNOWN else math.radians(m.hdg * 0.01),
+    )
+
+
+def _home_position(m: Any) -> HomePosition | None:
+    if not _finite(m.x, m.y, m.z):
+        return None
+    return HomePosition(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3, (m.x, m.y, m.z))
+
+
+def _statustext(m: Any) -> StatusText:
+    text = m.text
+    if isinstance(text, bytes | bytearray):
+        text = bytes(text).split(b"\0", 1)[0].decode("utf-8", errors="replace")
+    return StatusText(m.severity, str(text).rstrip("\0"), m.id, m.chunk_seq)
+
+
+def _command_ack(m: Any) -> CommandAck:
+    return CommandAck(
+        m.command, m.result, m.progress, m.result_param2, m.target_system, m.target_component
+    )
+
+
+def _extended_sys_state(m: Any) -> ExtendedSysState:
+    return ExtendedSysState(m.vtol_state, m.landed_state)
+
+
+_DECODERS: dict[int, Any] = {
+    c.MSG_ID_HEARTBEAT: _heartbeat,
+    c.MSG_ID_LOCAL_POSITION_NED: _local_position,
+    c.MSG_ID_ATTITUDE: _attitude,
+    c.MSG_ID_GLOBAL_POSITION_INT: _global_position,
+    c.MSG_ID_HOME_POSITION: _home_position,
+    c.MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+    c.MSG_ID_COMMAND_ACK: _command_ack,
+    c.MSG_ID_STATUSTEXT: _statustext,
+}
+
+
+def decode(msg: Any) -> Message | None:
+    """The dataclass of a parsed pymavlink message.
+
+    Parameters
+    ----------
+    msg:
+        A ``MAVLink_message`` from pymavlink's parser.
+
+    Returns
+    -------
+    Message | None
+        ``None`` for messages the service does not consume, bad data, and messages with a
+        non-finite field (they are dropped, never repaired).
+    """
+    decoder = _DECODERS.get(msg.get_msgId())
+    if decoder is None:
+        return None
+    out: Message | None = decoder(msg)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# encoding
+
+#: Velocity + yaw: position, acceleration and yaw rate ignored (0x9C7 = 2503).
+TYPEMASK_VELOCITY_YAW: int = (
+    c.TYPEMASK_POSITION_IGNORE | c.TYPEMASK_ACCEL_IGNORE | c.TYPEMASK_YAW_RATE_IGNORE
+)
+#: Velocity + acceleration feed-forward + yaw: position and yaw rate ignored (0x807 = 2055).
+TYPEMASK_VELOCITY_ACCEL_YAW: int = c.TYPEMASK_POSITION_IGNORE | c.TYPEMASK_YAW_RATE_IGNORE
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """The fields of one SET_POSITION_TARGET_LOCAL_NED, already validated.
+
+    Attributes
+    ----------
+    time_boot_ms:
+        Sender time (ms); the autopilot does not use it for GUIDED but logs it.
+    type_mask:
+        POSITION_TARGET_TYPEMASK built from the named constants.
+    vel_ned_m_s:
+        Velocity target (m/s, local NED).
+    accel_ned_m_s2:
+        Acceleration feed-forward (m/s², local NED); zeros when ignored.
+    yaw_rad:
+        Yaw target (rad from north, wrapped to [-π, π)); set in every message because ArduPilot
+        falls back to auto-yaw (facing the velocity) when yaw is ignored.
+    """
+
+    time_boot_ms: int
+    type_mask: int
+    vel_ned_m_s: Vec3
+    accel_ned_m_s2: Vec3
+    yaw_rad: float
+    coordinate_frame: int = c.MAV_FRAME_LOCAL_NED
+
+
+def _vec3(name: str, v: Sequence[float]) -> Vec3:
+    if len(v) != 3:
+        raise ValueError(f"{name} must have 3 components (north, east, down), got {len(v)}")
+    x, y, z = (float(a) for a in v)
+    if not _finite(x, y, z):
+        raise ValueError(f"{name} must be finite, got {tuple(v)!r}")
+    return (x, y, z)
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """``angle_rad`` wrapped to [-π, π)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def setpoint(
+    vel_ned_m_s: Sequence[float],
+    yaw_rad: float,
+    accel_ned_m_s2: Sequence[float] | None = None,
+    time_boot_ms: int = 0,
+) -> Setpoint:
+    """A velocity (+ acceleration feed-forward) + yaw setpoint in local NED.
+
+    Parameters
+    ----------
+    vel_ned_m_s:
+        Velocity target (m/s, local NED).
+    yaw_rad:
+        Yaw target (rad from north, clockwise).
+    accel_ned_m_s2:
+        Acceleration feed-forward (m/s², local NED), or ``None`` to send velocity only.
+    time_boot_ms:
+        Sender time (ms), wrapped to uint32.
+
+    Raises
+    ------
+    ValueError
+        If any value is non-finite or a vector does not have 3 components.
+    """
+    vel = _vec3("vel_ned_m_s", vel_ned_m_s)
+    if not math.isfinite(yaw_rad):
+        raise ValueError(f"yaw_rad must be finite, got {yaw_rad!r}")
+    if accel_ned_m_s2 is None:
+        accel: Vec3 = (0.0, 0.0, 0.0)
+        mask = TYPEMASK_VELOCITY_YAW
+    else:
+        accel = _vec3("accel_ned_m_s2", accel_ned_m_s2)
+        mask = TYPEMASK_VELOCITY_ACCEL_YAW
+    return Setpoint(int(time_boot_ms) & 0xFFFFFFFF, mask, vel, accel, wrap_pi(float(yaw_rad)))
+
+
+def setpoint_message(sp: Setpoint, target_sysid: int, target_compid: int) -> Any:
+    """The pymavlink SET_POSITION_TARGET_LOCAL_NED message of a setpoint."""
+    vx, vy, vz = sp.vel_ned_m_s
+    ax, ay, az = sp.accel_ned_m_s2
+    return mavlink2.MAVLink_set_position_target_local_ned_message(
+        sp.time_boot_ms,
+        target_sysid,
+        target_compid,
+        sp.coordinate_frame,
+        sp.type_mask,
+        0.0,
+        0.0,
+        0.0,
+        vx,
+        vy,
+        vz,
+        ax,
+        ay,
+        az,
+        sp.yaw_rad,
+        0.0,
+    )
+
+
+def decode_setpoint(msg: Any) -> Setpoint:
+    """The Setpoint of a received SET_POSITION_TARGET_LOCAL_NED (for tests and tools)."""
+    return Setpoint(
+        time_boot_ms=msg.time_boot_ms,
+        type_mask=msg.type_mask,
+        vel_ned_m_s=(msg.vx, msg.vy, msg.vz),
+        accel_ned_m_s2=(msg.afx, msg.afy, msg.afz),
+        yaw_rad=msg.yaw,
+        coordinate_frame=msg.coordinate_frame,
+    )
+
+
+def heartbeat_message() -> Any:
+    """The service's own HEARTBEAT: an onboard controller, not an autopilot."""
+    return mavlink2.MAVLink_heartbeat_message(
+        c.MAV_TYPE_ONBOARD_CONTROLLER,
+        c.MAV_AUTOPILOT_INVALID,
+        0,
+        0,
+        c.MAV_STATE_ACTIVE,
+        c.MAVLINK_VERSION,
+    )
+
+
+def command_long_message(
+    target_sysid: int,
+    target_compid: int,
+    command: int,
+    params: Sequence[float] = (),
+    confirmation: int = 0,
+) -> Any:
+    """A COMMAND_LONG with up to 7 params (missing ones are 0)."""
+    if len(params) > 7:
+        raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    if not _finite(*p):
+        raise ValueError(f"COMMAND_LONG {command} params must be finite, got {p!r}")
+    return mavlink2.MAVLink_command_long_message(
+        target_sysid, target_compid, command, confirmation & 0xFF, *p
+    )
+
+
+def message_interval_us(rate_hz: float) -> float:
+    """MAV_CMD_SET_MESSAGE_INTERVAL param2 for a rate: µs between messages, -1 to stop."""
+    if not math.isfinite(rate_hz) or rate_hz < 0.0:
+        raise ValueError(f"rate_hz must be finite and >= 0, got {rate_hz!r}")
+    return -1.0 if rate_hz == 0.0 else 1e6 / rate_hz
