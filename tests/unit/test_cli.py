@@ -1,0 +1,173 @@
+"""The command line: bad input -> one line on stderr naming file and key, exit 2."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from fplir_companion.cli import main
+
+GOOD = """name = "t"
+frame = "local_ned"
+speed_m_s = 0.3
+[[waypoint]]
+north_m = 0.0
+east_m = 0.0
+down_m = -2.0
+[[waypoint]]
+north_m = 5.0
+east_m = 0.0
+down_m = -2.0
+[[waypoint]]
+north_m = 5.0
+east_m = 5.0
+down_m = -2.0
+"""
+
+BAD = {
+    "bad_toml": ("name = [", "bad TOML"),
+    "nan": (GOOD.replace("east_m = 5.0", "east_m = nan"), "waypoint[3].east_m: must be finite"),
+    "one_waypoint": (GOOD.split("[[waypoint]]\nnorth_m = 5.0")[0], "waypoint: needs at least 2"),
+    "zero_length": (
+        GOOD.replace("east_m = 5.0", "east_m = 0.0").replace(
+            "north_m = 5.0\neast_m = 0.0\ndown_m = -2.0\n[[waypoint]]\nnorth_m = 5.0",
+            "north_m = 5.0\neast_m = 0.0\ndown_m = -2.0\n[[waypoint]]\nnorth_m = 5.0",
+            1,
+        ),
+        "waypoint[3]: repeats waypoint[2]",
+    ),
+    "unknown_key": (
+        GOOD.replace('frame = "local_ned"', 'frame = "local_ned"\ncolour = 3'),
+        "colour: unknown key",
+    ),
+    "unknown_wp_key": (
+        GOOD.replace("down_m = -2.0\n", "down_m = -2.0\nalt = 1\n", 1),
+        "waypoint[1].alt: unknown key",
+    ),
+    "wrong_frame": (GOOD.replace("local_ned", "global"), "frame: must be one of local_ned"),
+    "missing_coord": (GOOD.replace("down_m = -2.0\n", "", 1), "waypoint[1].down_m: missing"),
+    "non_numeric": (
+        GOOD.replace("north_m = 5.0", 'north_m = "5"', 1),
+        "waypoint[2].north_m: must be a number",
+    ),
+    "bool_coord": (
+        GOOD.replace("north_m = 5.0", "north_m = true", 1),
+        "waypoint[2].north_m: must be a number",
+    ),
+    "zero_speed": (GOOD.replace("speed_m_s = 0.3", "speed_m_s = 0.0"), "speed_m_s: must be > 0"),
+    "bad_start": (
+        GOOD.replace('frame = "local_ned"', 'frame = "local_ned"\nstart_ned_m = [1, 2]'),
+        "start_ned_m: must be a list of 3",
+    ),
+}
+
+
+def _one_line(err: str) -> str:
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_path_file_exits_2_with_one_line(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text, expected = BAD[case]
+    f = tmp_path / f"{case}.toml"
+    f.write_text(text)
+    assert main(["check", "--path", str(f)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert str(f) in line
+    assert expected in line
+
+
+def test_unreadable_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "nope.toml"
+    assert main(["check", "--path", str(missing)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert str(missing) in line and "cannot read" in line
+
+
+def test_check_good_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "good.toml"
+    f.write_text(GOOD)
+    assert main(["check", "--path", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "ok" in out and "3 waypoints" in out and "[90.0]" in out
+
+
+def test_every_shipped_path_checks(capsys: pytest.CaptureFixture[str]) -> None:
+    from fplir_companion.pathfile import config_dir
+
+    files = sorted((config_dir() / "paths").glob("*.toml"))
+    assert len(files) >= 5
+    for f in files:
+        assert main(["check", "--path", str(f)]) == 0, f
+
+
+def test_nan_speed_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["compare", "--speed", "nan"])
+    assert exc.value.code == 2
+    assert "finite speed" in capsys.readouterr().err
+
+
+def test_compare_json_last_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "good.toml"
+    f.write_text(GOOD)
+    assert (
+        main(
+            [
+                "compare",
+                "--path",
+                str(f),
+                "--methods",
+                "traditional,improved",
+                "--json",
+                "--out",
+                str(tmp_path / "fig"),
+            ]
+        )
+        == 0
+    )
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    runs = json.loads(last)["runs"]
+    assert [r["method"] for r in runs] == ["traditional", "improved"]
+    keys = {
+        "path",
+        "method",
+        "speed_m_s",
+        "model",
+        "completed",
+        "duration_s",
+        "rms_error_m",
+        "max_error_m",
+        "corners",
+    }
+    assert all(set(r) == keys for r in runs)
+    assert runs[0]["speed_m_s"] == 0.3  # the path's speed
+    corner = runs[1]["corners"][0]
+    assert set(corner) == {
+        "index",
+        "angle_deg",
+        "acceptance_radius_m",
+        "switch_time_s",
+        "max_error_m",
+        "convergence_time_5pct_s",
+        "convergence_time_5cm_s",
+    }
+    assert corner["angle_deg"] == 90.0
+    assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
+        "t-0.3ms-corner1.png",
+        "t-0.3ms-overview.png",
+    ]
+
+
+def test_demo_json_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--json", "--speed", "0.5"]) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert s["path"] == "paper-abc" and s["method"] == "improved" and s["completed"] is True
+    assert s["speed_m_s"] == 0.5
