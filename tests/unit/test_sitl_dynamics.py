@@ -10,9 +10,9 @@ import pytest
 
 from sitl.dynamics import (
     GRAVITY_M_S2,
+    ZERO_ROTORS,
     RigidBodyState,
     VehicleParams,
-    ZERO_ROTORS,
     Wind,
     euler_from_quat,
     quat_from_euler,
