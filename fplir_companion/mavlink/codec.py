@@ -414,12 +414,16 @@ def command_long_message(
     params: Sequence[float] = (),
     confirmation: int = 0,
 ) -> Any:
-    """A COMMAND_LONG with up to 7 params (missing ones are 0)."""
+    """A COMMAND_LONG with up to 7 params (missing ones are 0).
+
+    NaN is allowed: MAVLink uses it for "keep the current value" (e.g. NAV_TAKEOFF yaw);
+    infinities are refused.
+    """
     if len(params) > 7:
         raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
     p = [float(x) for x in params] + [0.0] * (7 - len(params))
-    if not _finite(*p):
-        raise ValueError(f"COMMAND_LONG {command} params must be finite, got {p!r}")
+    if any(math.isinf(x) for x in p):
+        raise ValueError(f"COMMAND_LONG {command} params must be finite or NaN, got {p!r}")
     return mavlink2.MAVLink_command_long_message(
         target_sysid, target_compid, command, confirmation & 0xFF, *p
     )

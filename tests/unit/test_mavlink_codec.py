@@ -174,7 +174,8 @@ def test_command_long_and_interval() -> None:
     with pytest.raises(ValueError, match="finite"):
         codec.message_interval_us(math.nan)
     with pytest.raises(ValueError, match="finite"):
-        codec.command_long_message(1, 1, 400, (math.nan,))
+        codec.command_long_message(1, 1, 400, (math.inf,))
+    assert math.isnan(codec.command_long_message(1, 1, 22, (0, 0, 0, math.nan)).param4)
     with pytest.raises(ValueError, match="at most 7"):
         codec.command_long_message(1, 1, 400, (0.0,) * 8)
 

@@ -1,0 +1,512 @@
+"""MavlinkLink against a tiny fake autopilot over loopback UDP (127.0.0.1, ports chosen free).
+
+The fake is a thread with a plain UDP socket and pymavlink's MAVLink 2 packer/parser: it sends
+heartbeats, answers COMMAND_LONG as each test configures (accept, refuse, stay silent, report
+progress) and records everything the link sends. Every wait has a deadline.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import socket
+import threading
+import time
+from collections.abc import AsyncIterator, Callable, Iterator
+from typing import Any
+
+import pytest
+
+from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink._dialect import mavlink2
+from fplir_companion.mavlink.codec import Heartbeat, LocalPosition, Message
+from fplir_companion.mavlink.connection import MavlinkLink, open_link
+from fplir_companion.mavlink.flavour import ARDUPILOT, PX4
+
+pytestmark = pytest.mark.timeout(20)
+
+LOOPBACK = "127.0.0.1"
+
+
+class FakeAutopilot:
+    """A MAVLink 2 peer on 127.0.0.1 that behaves as each test asks."""
+
+    def __init__(self, sysid: int = 1, compid: int = 1, autopilot: int = 3) -> None:
+        self.sysid = sysid
+        self.compid = compid
+        self.autopilot = autopilot
+        self.custom_mode = c.COPTER_MODE_LOITER
+        self.heartbeat_rate_hz = 0.0
+        self.ack_result = c.MAV_RESULT_ACCEPTED
+        self.ignore_commands = 0  # the first N COMMAND_LONGs get no answer
+        self.in_progress_first = False
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LOOPBACK, 0))
+        self.sock.settimeout(0.01)
+        self.port: int = self.sock.getsockname()[1]
+        self.peer: tuple[str, int] | None = None
+        self.received: list[Any] = []
+        self.raw_magic: set[int] = set()
+        self._lock = threading.Lock()
+        self._tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._rx = mavlink2.MAVLink(None)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._main, name="fake-autopilot", daemon=True)
+
+    def start(self, peer: tuple[str, int] | None = None) -> FakeAutopilot:
+        self.peer = peer
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.sock.close()
+
+    # --- sending ---
+
+    def send(self, msg: Any, sysid: int | None = None, compid: int | None = None) -> None:
+        if sysid is None and compid is None:
+            with self._lock:
+                buf = msg.pack(self._tx)
+                self._tx.seq = (self._tx.seq + 1) % 256
+        else:
+            other = mavlink2.MAVLink(
+                None,
+                srcSystem=self.sysid if sysid is None else sysid,
+                srcComponent=self.compid if compid is None else compid,
+            )
+            buf = msg.pack(other)
+        self.send_raw(bytes(buf))
+
+    def send_raw(self, data: bytes) -> None:
+        assert self.peer is not None, "the link has not spoken yet"
+        self.sock.sendto(data, self.peer)
+
+    def heartbeat(self) -> Any:
+        base = c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        return mavlink2.MAVLink_heartbeat_message(
+            c.MAV_TYPE_HEXAROTOR, self.autopilot, base, self.custom_mode, c.MAV_STATE_ACTIVE, 3
+        )
+
+    # --- what was received ---
+
+    def of_type(self, mtype: str) -> list[Any]:
+        with self._lock:
+            return [m for m in self.received if m.get_type() == mtype]
+
+    def wait_until(self, cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > deadline:
+                raise AssertionError("condition not met in time")
+            time.sleep(0.005)
+
+    async def await_until(self, cond: Callable[[], bool], timeout_s: float = 3.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > deadline:
+                raise AssertionError("condition not met in time")
+            await asyncio.sleep(0.005)
+
+    # --- thread ---
+
+    def _main(self) -> None:
+        next_hb = time.monotonic()
+        while not self._stop.is_set():
+            if self.heartbeat_rate_hz > 0 and self.peer and time.monotonic() >= next_hb:
+                self.send(self.heartbeat())
+                next_hb = time.monotonic() + 1.0 / self.heartbeat_rate_hz
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if self.peer is None:
+                self.peer = addr
+            self.raw_magic.add(data[0])
+            for m in self._rx.parse_buffer(data) or []:
+                with self._lock:
+                    self.received.append(m)
+                if m.get_type() == "COMMAND_LONG":
+                    self._answer(m)
+
+    def _answer(self, m: Any) -> None:
+        if self.ignore_commands > 0:
+            self.ignore_commands -= 1
+            return
+        if self.in_progress_first:
+            self.in_progress_first = False
+            self.send(
+                mavlink2.MAVLink_command_ack_message(
+                    m.command,
+                    c.MAV_RESULT_IN_PROGRESS,
+                    50,
+                    0,
+                    m.get_srcSystem(),
+                    m.get_srcComponent(),
+                )
+            )
+        if m.command == c.MAV_CMD_DO_SET_MODE and self.ack_result == c.MAV_RESULT_ACCEPTED:
+            if self.autopilot == c.MAV_AUTOPILOT_PX4:
+                self.custom_mode = (int(m.param2) << 16) | (int(m.param3) << 24)
+            else:
+                self.custom_mode = int(m.param2)
+        self.send(
+            mavlink2.MAVLink_command_ack_message(
+                m.command, self.ack_result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+            )
+        )
+
+
+@pytest.fixture
+def fake() -> Iterator[FakeAutopilot]:
+    f = FakeAutopilot().start()
+    yield f
+    f.stop()
+
+
+@contextlib.asynccontextmanager
+async def linked(fake: FakeAutopilot, **kwargs: Any) -> AsyncIterator[MavlinkLink]:
+    """A link (udpout to the fake) whose first HEARTBEAT has reached the fake."""
+    kwargs.setdefault("command_timeout_s", 0.3)
+    kwargs.setdefault("command_retries", 2)
+    async with open_link(f"udpout:{LOOPBACK}:{fake.port}", **kwargs) as link:
+        await fake.await_until(lambda: fake.peer is not None)
+        yield link
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((LOOPBACK, 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def local_position(t_ms: int, north_m: float = 1.0) -> Any:
+    return mavlink2.MAVLink_local_position_ned_message(t_ms, north_m, 2.0, -3.0, 0.1, 0.0, 0.0)
+
+
+async def wait_latest(
+    link: MavlinkLink, cond: Callable[[LocalPosition], bool], timeout_s: float = 3.0
+) -> LocalPosition:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        pos = link.latest(LocalPosition)
+        if pos is not None and cond(pos):
+            return pos
+        if time.monotonic() > deadline:
+            raise AssertionError(f"latest LocalPosition never satisfied the condition: {pos}")
+        await asyncio.sleep(0.002)
+
+
+# --- heartbeats and flavour ------------------------------------------------------------------
+
+
+async def test_own_heartbeat_is_mavlink2_onboard_controller(fake: FakeAutopilot) -> None:
+    async with linked(fake, heartbeat_rate_hz=5.0):
+        await fake.await_until(lambda: len(fake.of_type("HEARTBEAT")) >= 2)
+    hb = fake.of_type("HEARTBEAT")[0]
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
+    assert hb.type == c.MAV_TYPE_ONBOARD_CONTROLLER
+    assert hb.autopilot == c.MAV_AUTOPILOT_INVALID
+    assert fake.raw_magic == {0xFD}  # MAVLink 2 only
+
+
+@pytest.mark.parametrize(("autopilot", "flavour"), [(3, ARDUPILOT), (12, PX4)])
+async def test_wait_heartbeat_learns_flavour(autopilot: int, flavour: Any) -> None:
+    fake = FakeAutopilot(autopilot=autopilot).start()
+    fake.heartbeat_rate_hz = 50.0
+    try:
+        async with linked(fake) as link:
+            assert link.flavour is None
+            hb = await link.wait_heartbeat(timeout_s=3.0)
+            assert link.flavour is flavour
+            assert hb.autopilot == autopilot
+            assert hb.armed is False
+    finally:
+        fake.stop()
+
+
+async def test_configured_flavour_is_kept(fake: FakeAutopilot) -> None:
+    async with linked(fake, flavour="px4") as link:
+        assert link.flavour is PX4
+
+
+async def test_wait_heartbeat_times_out_with_link_error(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match=r"no HEARTBEAT from sysid 1 compid 1 .* within 0.3 s"):
+            await link.wait_heartbeat(timeout_s=0.3)
+        assert time.monotonic() - t0 < 2.0
+
+
+async def test_heartbeat_from_other_autopilot_is_ignored() -> None:
+    fake = FakeAutopilot(sysid=2).start()
+    fake.heartbeat_rate_hz = 50.0
+    try:
+        async with linked(fake) as link:
+            await fake.await_until(lambda: len(fake.of_type("HEARTBEAT")) >= 1)
+            with pytest.raises(LinkError, match="no HEARTBEAT"):
+                await link.wait_heartbeat(timeout_s=0.3)
+            assert link.stats.foreign > 0
+    finally:
+        fake.stop()
+
+
+async def test_udpin_link_answers_the_first_sender() -> None:
+    port = free_udp_port()
+    fake = FakeAutopilot().start(peer=(LOOPBACK, port))
+    fake.heartbeat_rate_hz = 50.0
+    try:
+        async with open_link(f"udpin:{LOOPBACK}:{port}", heartbeat_rate_hz=10.0) as link:
+            await link.wait_heartbeat(timeout_s=3.0)
+            await fake.await_until(lambda: len(fake.of_type("HEARTBEAT")) >= 1)
+    finally:
+        fake.stop()
+
+
+# --- commands ----------------------------------------------------------------------------------
+
+
+async def test_message_interval_is_acknowledged(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        ack = await link.request_message_interval(c.MSG_ID_LOCAL_POSITION_NED, 20.0)
+    assert ack.result_name == "ACCEPTED"
+    cmd = fake.of_type("COMMAND_LONG")[0]
+    assert cmd.command == c.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert (cmd.target_system, cmd.target_component) == (1, 1)
+    assert cmd.param1 == 32
+    assert cmd.param2 == pytest.approx(50_000.0)
+
+
+async def test_command_retried_until_acknowledged(fake: FakeAutopilot) -> None:
+    fake.ignore_commands = 2
+    async with linked(fake, command_timeout_s=0.2, command_retries=3) as link:
+        ack = await link.command_long(c.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+    assert ack.command == c.MAV_CMD_COMPONENT_ARM_DISARM
+    assert [m.confirmation for m in fake.of_type("COMMAND_LONG")] == [0, 1, 2]
+
+
+async def test_command_timeout_raises_mission_error(fake: FakeAutopilot) -> None:
+    fake.ignore_commands = 1000
+    async with linked(fake, command_timeout_s=0.15, command_retries=1) as link:
+        t0 = time.monotonic()
+        with pytest.raises(MissionError, match=r"arm: no COMMAND_ACK .* after 2 attempts"):
+            await link.arm()
+        assert time.monotonic() - t0 < 2.0
+    assert len(fake.of_type("COMMAND_LONG")) == 2
+
+
+async def test_refused_command_raises_mission_error(fake: FakeAutopilot) -> None:
+    fake.ack_result = c.MAV_RESULT_DENIED
+    async with linked(fake) as link:
+        with pytest.raises(MissionError, match="arm refused by the autopilot: DENIED"):
+            await link.arm()
+    assert len(fake.of_type("COMMAND_LONG")) == 1  # a refusal is an answer: no retry
+
+
+async def test_in_progress_ack_keeps_waiting(fake: FakeAutopilot) -> None:
+    fake.in_progress_first = True
+    async with linked(fake) as link:
+        ack = await link.takeoff(2.0)
+    assert ack.result == c.MAV_RESULT_ACCEPTED
+    cmd = fake.of_type("COMMAND_LONG")[0]
+    assert (cmd.command, cmd.param7) == (c.MAV_CMD_NAV_TAKEOFF, pytest.approx(2.0))
+
+
+async def test_set_mode_ardupilot_guided(fake: FakeAutopilot) -> None:
+    fake.heartbeat_rate_hz = 50.0
+    async with linked(fake) as link:
+        await link.wait_heartbeat(3.0)
+        await link.set_mode("GUIDED")
+        hb = await link.wait_for(Heartbeat, lambda h: h.mode == "GUIDED", timeout_s=3.0)
+        assert ARDUPILOT.in_control(hb.custom_mode)
+    cmd = fake.of_type("COMMAND_LONG")[0]
+    assert (cmd.command, cmd.param1, cmd.param2) == (c.MAV_CMD_DO_SET_MODE, 1.0, 4.0)
+    assert fake.custom_mode == c.COPTER_MODE_GUIDED
+
+
+async def test_set_mode_px4_offboard() -> None:
+    fake = FakeAutopilot(autopilot=c.MAV_AUTOPILOT_PX4).start()
+    fake.heartbeat_rate_hz = 50.0
+    try:
+        async with linked(fake) as link:
+            await link.wait_heartbeat(3.0)
+            await link.set_mode("OFFBOARD")
+            await link.set_mode(PX4.hold_mode)
+    finally:
+        fake.stop()
+    modes = [(m.param1, m.param2, m.param3) for m in fake.of_type("COMMAND_LONG")]
+    assert modes == [(1.0, 6.0, 0.0), (1.0, 4.0, 3.0)]
+
+
+async def test_set_mode_needs_a_flavour(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        with pytest.raises(LinkError, match=r"flavour .* unknown"):
+            await link.set_mode("GUIDED")
+
+
+# --- setpoints -------------------------------------------------------------------------------
+
+
+async def test_setpoint_reaches_the_autopilot(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        link.send_setpoint((0.2, 0.1, -0.05), yaw_rad=0.5)
+        link.send_setpoint((0.0, 0.0, 0.0), yaw_rad=0.0, accel_ned_m_s2=(0.1, 0.0, 0.0))
+        with pytest.raises(ValueError, match="finite"):
+            link.send_setpoint((math.nan, 0.0, 0.0), yaw_rad=0.0)
+        await fake.await_until(lambda: len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED")) >= 2)
+    sps = fake.of_type("SET_POSITION_TARGET_LOCAL_NED")
+    assert len(sps) == 2  # the NaN one was never sent
+    first, second = sps
+    assert (first.get_srcSystem(), first.get_srcComponent()) == (1, 191)
+    assert (first.target_system, first.target_component) == (1, 1)
+    assert first.coordinate_frame == c.MAV_FRAME_LOCAL_NED
+    assert first.type_mask == 2503
+    assert (first.vx, first.vy, first.vz, first.yaw) == pytest.approx((0.2, 0.1, -0.05, 0.5))
+    assert second.type_mask == 2055
+    assert second.afx == pytest.approx(0.1)
+
+
+# --- receive path ----------------------------------------------------------------------------
+
+
+async def test_only_target_sysid_compid_is_accepted(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        q = link.subscribe()
+        fake.send(local_position(1, north_m=-99.0), sysid=2)
+        fake.send(local_position(2, north_m=-98.0), compid=0)
+        fake.send(local_position(3, north_m=-97.0), compid=191)
+        fake.send(local_position(4, north_m=7.0))
+        pos = await wait_latest(link, lambda p: p.time_boot_ms == 4)
+        assert pos.pos_ned_m == pytest.approx((7.0, 2.0, -3.0))
+        seen: list[Message] = []
+        while not q.empty():
+            seen.append(q.get_nowait())
+        assert seen == [pos]
+        assert link.stats.foreign == 3
+
+
+async def test_garbage_and_nan_are_ignored(fake: FakeAutopilot) -> None:
+    rng_bytes = os.urandom(4096)
+    async with linked(fake) as link:
+        q = link.subscribe()
+        fake.send(local_position(1))
+        await wait_latest(link, lambda p: p.time_boot_ms == 1)
+        fake.send_raw(rng_bytes[:300])
+        fake.send_raw(b"\xfd\x1c\x00\x00\x00\x01\x01\x20\x00\x00" + rng_bytes[300:330])
+        good = bytes(local_position(2).pack(mavlink2.MAVLink(None, 1, 1)))
+        fake.send_raw(good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]]))  # bad CRC
+        fake.send(mavlink2.MAVLink_local_position_ned_message(3, math.nan, 0, 0, 0, 0, 0))
+        fake.send(mavlink2.MAVLink_local_position_ned_message(4, 0, math.inf, 0, 0, 0, 0))
+        for i in range(5, 10):  # a false header may swallow the next frame; send several
+            fake.send(local_position(i, north_m=5.0))
+        pos = await wait_latest(link, lambda p: p.time_boot_ms == 9)
+        assert pos.pos_ned_m == pytest.approx((5.0, 2.0, -3.0))
+        while not q.empty():
+            m = q.get_nowait()
+            assert isinstance(m, LocalPosition)
+            assert all(math.isfinite(v) for v in (*m.pos_ned_m, *m.vel_ned_m_s))
+            assert m.time_boot_ms not in (2, 3, 4)
+        assert link.stats.bad_data > 0
+        assert link.stats.rejected >= 2  # the NaN and inf positions
+        # and the link still works both ways
+        ack = await link.request_message_interval(c.MSG_ID_ATTITUDE, 20.0)
+        assert ack.result == c.MAV_RESULT_ACCEPTED
+
+
+async def test_burst_of_2000_msg_per_s_keeps_latest_and_loop_free(fake: FakeAutopilot) -> None:
+    n = 2000
+    async with linked(fake) as link:
+        max_lag_s = 0.0
+        stop = asyncio.Event()
+
+        async def ticker() -> None:
+            nonlocal max_lag_s
+            loop = asyncio.get_running_loop()
+            while not stop.is_set():
+                t = loop.time()
+                await asyncio.sleep(0.002)
+                max_lag_s = max(max_lag_s, loop.time() - t - 0.002)
+
+        def blast() -> None:
+            # 2000 messages in about one second: 20 every 10 ms.
+            t0 = time.monotonic()
+            for i in range(n):
+                fake.send(local_position(i, north_m=float(i)))
+                if i % 20 == 19:
+                    delay = t0 + (i + 1) / n - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+
+        async with asyncio.TaskGroup() as tg:
+            tick = tg.create_task(ticker())
+            t0 = time.monotonic()
+            await asyncio.to_thread(blast)
+            pos = await wait_latest(link, lambda p: p.time_boot_ms == n - 1, timeout_s=5.0)
+            elapsed_s = time.monotonic() - t0
+            stop.set()
+            await tick
+        assert pos.pos_ned_m[0] == pytest.approx(n - 1)
+        assert elapsed_s < 3.0
+        assert link.stats.accepted >= 0.99 * n
+        assert max_lag_s < 0.1, f"event loop stalled {max_lag_s * 1e3:.1f} ms"
+
+
+async def test_wait_for_next_message(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        task = asyncio.create_task(
+            link.wait_for(LocalPosition, lambda p: p.time_boot_ms >= 10, timeout_s=3.0)
+        )
+        deadline = time.monotonic() + 3.0
+        i = 0
+        while not task.done() and time.monotonic() < deadline:
+            fake.send(local_position(i))
+            i += 1
+            await asyncio.sleep(0.005)
+        pos = await asyncio.wait_for(task, 1.0)
+        assert pos.time_boot_ms >= 10
+        assert link.latest_age_s(LocalPosition) < 1.0
+        with pytest.raises(TimeoutError):
+            await link.wait_for(LocalPosition, lambda p: p.time_boot_ms < 0, timeout_s=0.05)
+
+
+async def test_closed_link_refuses_to_send(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        pass
+    with pytest.raises(LinkError, match="closed"):
+        link.send_setpoint((0.0, 0.0, 0.0), 0.0)
+
+
+# --- opening -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        "tcp:127.0.0.1:{closed}",
+        "udpin:127.0.0.1:99999",
+        "udpin:127.0.0.1",
+        "/nonexistent/ttyACM9,921600",
+    ],
+)
+async def test_unopenable_url_is_one_line_link_error(url: str) -> None:
+    url = url.format(closed=free_tcp_port())
+    with pytest.raises(LinkError) as info:
+        async with open_link(url):
+            pass
+    msg = str(info.value)
+    assert msg.startswith(f"cannot open MAVLink connection {url!r}: ")
+    assert "\n" not in msg
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        port: int = s.getsockname()[1]
+        return port
