@@ -476,7 +476,11 @@ class MavlinkLink:
     def _write(self, buf: bytes) -> None:
         with self._io_lock:
             try:
-                self._file.write(buf)
+                if isinstance(self._file, mavutil.mavtcp):
+                    # Send directly: pymavlink's mavtcp prints and swallows a broken pipe.
+                    self._file.port.sendall(buf)
+                else:
+                    self._file.write(buf)
             except OSError as exc:
                 raise LinkError(f"cannot send on {self.url}: {exc}") from exc
 

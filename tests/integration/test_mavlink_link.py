@@ -510,3 +510,30 @@ def free_tcp_port() -> int:
         s.bind((LOOPBACK, 0))
         port: int = s.getsockname()[1]
         return port
+
+
+# --- failures while in use -------------------------------------------------------------------
+
+
+async def test_tcp_link_and_peer_closing_fails_loudly() -> None:
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind((LOOPBACK, 0))
+    server.listen(1)
+    server.settimeout(3.0)
+    port = server.getsockname()[1]
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink2.MAVLink_heartbeat_message(13, 3, 1, 5, 4, 3)
+    try:
+        with pytest.raises(
+            LinkError, match=r"(connection closed by the autopilot|Connection reset|Broken pipe)"
+        ):
+            async with open_link(f"tcp:{LOOPBACK}:{port}", heartbeat_rate_hz=20.0) as link:
+                conn, _ = await asyncio.to_thread(server.accept)
+                with conn:
+                    conn.sendall(bytes(hb.pack(tx)) * 2)
+                    got = await link.wait_heartbeat(timeout_s=3.0)
+                    assert got.mode == "LOITER"
+                # the autopilot went away: the body must not outlive the link
+                await asyncio.wait_for(asyncio.Event().wait(), timeout=5.0)
+    finally:
+        server.close()
