@@ -266,6 +266,8 @@ async def test_udpin_link_answers_the_first_sender() -> None:
         async with open_link(f"udpin:{LOOPBACK}:{port}", heartbeat_rate_hz=10.0) as link:
             await link.wait_heartbeat(timeout_s=3.0)
             await fake.await_until(lambda: len(fake.of_type("HEARTBEAT")) >= 1)
+        # Our heartbeat reached the sender the udpin link learnt its peer from.
+        assert fake.of_type("HEARTBEAT")[0].type == c.MAV_TYPE_ONBOARD_CONTROLLER
     finally:
         fake.stop()
 
