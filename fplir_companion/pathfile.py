@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -92,15 +93,66 @@ def parse_path(data: dict[str, Any], src: str) -> Path:
                 raise PathFileError(src, f"waypoint[{i}].{key}", "missing")
             coords.append(_number(src, f"waypoint[{i}].{key}", w[key]))
         wps.append((coords[0], coords[1], coords[2]))
-    for i in range(len(wps) - 1):
-        if math.dist(wps[i], wps[i + 1]) <= 1e-9:
-            raise PathFileError(
-                src, f"waypoint[{i + 2}]", f"repeats waypoint[{i + 1}] (zero-length segment)"
-            )
+    keys = [f"waypoint[{i}]" for i in range(1, len(wps) + 1)]
+    return build_path(src, name, wps, keys, "waypoint", speed_m_s=speed, start_ned_m=start)
+
+
+def build_path(
+    src: str,
+    name: str,
+    waypoints_ned_m: Sequence[Vec3],
+    keys: Sequence[str],
+    list_key: str,
+    *,
+    speed_m_s: float | None = None,
+    start_ned_m: Vec3 | None = None,
+) -> Path:
+    """Check the rules every path source shares and build the path.
+
+    One home for the rules (at least 2 waypoints, all finite, no zero-length segment), so a
+    TOML file and an imported mission fail with the same words; only the keys differ.
+
+    Parameters
+    ----------
+    src:
+        Where the waypoints came from (a file name), used in error messages.
+    name:
+        Name of the path.
+    waypoints_ned_m:
+        P_1..P_n, local NED (m).
+    keys:
+        ``keys[i]`` names waypoint i in its source (``waypoint[3]``, ``mission.items[5]``).
+    list_key:
+        The key of the whole waypoint list (``waypoint``, ``mission.items``).
+    speed_m_s:
+        Cruise speed (m/s), or None.
+    start_ned_m:
+        Simulation start, local NED (m), or None.
+
+    Raises
+    ------
+    PathFileError
+        A rule is broken; the message names ``src`` and the key.
+    """
+    if len(waypoints_ned_m) < 2:
+        raise PathFileError(
+            src, list_key, f"needs at least 2 waypoints, got {len(waypoints_ned_m)}"
+        )
+    for key, p in zip(keys, waypoints_ned_m, strict=True):
+        if not all(math.isfinite(x) for x in p):
+            raise PathFileError(src, key, f"must be finite, got {p}")
+    for i in range(len(waypoints_ned_m) - 1):
+        if math.dist(waypoints_ned_m[i], waypoints_ned_m[i + 1]) <= 1e-9:
+            raise PathFileError(src, keys[i + 1], f"repeats {keys[i]} (zero-length segment)")
     try:
-        return Path(name=name, waypoints_ned_m=tuple(wps), speed_m_s=speed, start_ned_m=start)
+        return Path(
+            name=name,
+            waypoints_ned_m=tuple(waypoints_ned_m),
+            speed_m_s=speed_m_s,
+            start_ned_m=start_ned_m,
+        )
     except GuidanceError as exc:  # pragma: no cover - the checks above come first
-        raise PathFileError(src, "waypoint", str(exc)) from exc
+        raise PathFileError(src, list_key, str(exc)) from exc
 
 
 def load_path(file: str | FsPath) -> Path:
