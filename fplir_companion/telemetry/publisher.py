@@ -1,0 +1,627 @@
+"""Telemetry publisher: the service's state, guidance and events as JSON over Eclipse Zenoh.
+
+The control loop calls ``publish_*`` at up to the setpoint rate; a publication must never slow
+it down, and zenoh being down must never stop it (DESIGN.md, Zenoh telemetry). So each call
+only encodes the payload (JSON, UTF-8, with ``vehicle_id`` added) and appends it to a bounded
+queue; when the queue is full the *oldest* message is dropped and counted, because the newest
+state is the one a ground station wants. A dedicated worker thread owns every zenoh call (they
+may block while a router is unreachable): it opens the session, declares the publishers, the
+liveliness token and the status queryable, and drains the queue.
+
+Key expressions (fixed contract)::
+
+    fplir/<vehicle_id>/state      publish_state
+    fplir/<vehicle_id>/guidance   publish_guidance
+    fplir/<vehicle_id>/events     publish_event
+    fplir/<vehicle_id>/alive      liveliness token, present while the session is up
+    fplir/<vehicle_id>/status     queryable: the latest ``set_status`` dict, plus
+                                  ``vehicle_id``, ``t_s`` and ``telemetry`` (the ``stats()``)
+
+The payload fields are listed in :mod:`fplir_companion.telemetry.ground`.
+
+Error handling
+--------------
+* A wrong ``[zenoh]`` section (malformed endpoint, listen port in use, bad TLS key) raises
+  ``ConfigError("[zenoh]", key, reason)`` from :meth:`ZenohTelemetry.open`.
+* An unreachable router (client mode, nothing listening at ``connect``) is not an error of the
+  caller: ``open`` returns, the worker retries with back-off, and publications queue up and are
+  dropped oldest-first until the link exists.
+* ``publish_*``, ``set_status`` and ``stats`` never raise and never wait on I/O.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from fplir_companion.config import ZenohConfig
+from fplir_companion.errors import ConfigError
+
+#: The ``source`` of every ConfigError raised here: the config file section.
+CONFIG_SECTION = "[zenoh]"
+
+#: Channels of the queue and their key expression suffixes.
+STATE = "state"
+GUIDANCE = "guidance"
+EVENTS = "events"
+CHANNELS: tuple[str, ...] = (STATE, GUIDANCE, EVENTS)
+
+
+def key_expr(vehicle_id: str, suffix: str) -> str:
+    """The key expression ``fplir/<vehicle_id>/<suffix>``."""
+    return f"fplir/{vehicle_id}/{suffix}"
+
+
+class Telemetry(Protocol):
+    """What the service publishes through; ``NullTelemetry`` and ``ZenohTelemetry`` implement it."""
+
+    def publish_state(self, payload: dict[str, Any]) -> None:
+        """Queue a ``state`` sample; never blocks, never raises."""
+
+    def publish_guidance(self, payload: dict[str, Any]) -> None:
+        """Queue a ``guidance`` sample; never blocks, never raises."""
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        """Queue an ``events`` sample; never blocks, never raises."""
+
+    def set_status(self, status: dict[str, Any]) -> None:
+        """Replace the dict the ``status`` queryable answers with."""
+
+    def stats(self) -> dict[str, int]:
+        """Counters: ``published``, ``dropped``, ``errors`` (and implementation extras)."""
+
+    def close(self) -> None:
+        """Stop publishing; bounded in time, idempotent."""
+
+
+# --------------------------------------------------------------------------------------------
+# encoding
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by ``None`` (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _default(obj: Any) -> Any:
+    """JSON fallback for numpy scalars/arrays and other sequences the service may hand over."""
+    for attr in ("tolist", "item"):
+        fn = getattr(obj, attr, None)
+        if callable(fn):
+            return _finite(fn())
+    if isinstance(obj, set | frozenset):
+        return sorted(obj, key=str)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def encode_payload(payload: Mapping[str, Any], vehicle_id: str) -> bytes:
+    """One telemetry message: ``payload`` plus ``vehicle_id`` as compact UTF-8 JSON.
+
+    NaN and infinities become ``null`` (NaN is how the service says "uncontrolled", but it is
+    not JSON and most ground tools reject it).
+
+    Raises
+    ------
+    TypeError, ValueError
+        If a value cannot be represented in JSON.
+    """
+    body = dict(payload)
+    body["vehicle_id"] = vehicle_id
+    try:
+        text = json.dumps(body, separators=(",", ":"), allow_nan=False, default=_default)
+    except ValueError:
+        text = json.dumps(_finite(body), separators=(",", ":"), allow_nan=False, default=_default)
+    return text.encode("utf-8")
+
+
+# --------------------------------------------------------------------------------------------
+# the transport seam
+
+
+class SinkUnreachable(Exception):
+    """The sink could not be opened because its peer is not there (retry later)."""
+
+
+class Sink(Protocol):
+    """Where the worker thread delivers messages (zenoh in production, a fake in unit tests).
+
+    Only the worker thread calls a sink, so it may block.
+    """
+
+    def put(self, channel: str, data: bytes) -> None:
+        """Deliver one encoded message of ``channel`` (``state``, ``guidance``, ``events``)."""
+
+    def close(self) -> None:
+        """Withdraw everything the sink declared (the liveliness token first)."""
+
+
+#: Opens the sink; receives a function returning the encoded status reply. Raises
+#: ``SinkUnreachable`` to be retried, anything else to give up.
+SinkFactory = Callable[[Callable[[], bytes]], Sink]
+
+
+@dataclass(frozen=True, slots=True)
+class QueueOptions:
+    """Sizing and timing of the publication queue and its worker.
+
+    Attributes
+    ----------
+    capacity:
+        Messages kept while the sink is slow or absent; older ones are dropped.
+    close_timeout_s:
+        Upper bound of ``close()``: time to flush the queue and undeclare (s).
+    retry_initial_s, retry_max_s:
+        Back-off between attempts to open an unreachable sink (s).
+    open_wait_s:
+        How long ``open`` waits for the first attempt, so that configuration errors are
+        raised to the caller while a slow network does not hold it up (s).
+    """
+
+    capacity: int = 1000
+    close_timeout_s: float = 2.0
+    retry_initial_s: float = 0.25
+    retry_max_s: float = 5.0
+    open_wait_s: float = 5.0
+
+
+class QueuedTelemetry:
+    """``Telemetry`` over any ``Sink``: bounded drop-oldest queue plus one worker thread.
+
+    Parameters
+    ----------
+    vehicle_id:
+        Added to every payload and to the status reply.
+    sink_factory:
+        Called once (or again after ``SinkUnreachable``) in the worker thread.
+    options:
+        Queue size and timeouts.
+    clock:
+        Monotonic clock (s) for the status reply's ``t_s`` when the status has none.
+    """
+
+    def __init__(
+        self,
+        vehicle_id: str,
+        sink_factory: SinkFactory,
+        options: QueueOptions | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self._opts = options or QueueOptions()
+        if self._opts.capacity < 1:
+            raise ValueError("capacity must be at least 1")
+        self._factory = sink_factory
+        self._clock = clock
+        self._cv = threading.Condition()
+        self._queue: deque[tuple[str, bytes]] = deque()
+        self._status: dict[str, Any] = {}
+        self._published = 0
+        self._dropped = 0
+        self._errors = 0
+        self._connected = False
+        self._stopping = False
+        self._closed = False
+        self._flush_deadline_s = math.inf
+        # Set once the first attempt to open the sink has finished; carries its fatal error.
+        self._first_attempt = threading.Event()
+        self._fatal: BaseException | None = None
+        self._thread = threading.Thread(
+            target=self._run, name=f"telemetry-{vehicle_id}", daemon=True
+        )
+        self._thread.start()
+
+    # ---------------------------------------------------------------- caller side (never blocks)
+
+    def publish_state(self, payload: dict[str, Any]) -> None:
+        """Queue ``payload`` on ``fplir/<vehicle_id>/state``."""
+        self._enqueue(STATE, payload)
+
+    def publish_guidance(self, payload: dict[str, Any]) -> None:
+        """Queue ``payload`` on ``fplir/<vehicle_id>/guidance``."""
+        self._enqueue(GUIDANCE, payload)
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        """Queue ``payload`` on ``fplir/<vehicle_id>/events``."""
+        self._enqueue(EVENTS, payload)
+
+    def set_status(self, status: dict[str, Any]) -> None:
+        """Replace the status the queryable answers with (a shallow copy is kept)."""
+        try:
+            snapshot = dict(status)
+        except Exception:
+            with self._cv:
+                self._errors += 1
+            return
+        with self._cv:
+            self._status = snapshot
+
+    def stats(self) -> dict[str, int]:
+        """``published``, ``dropped``, ``errors``, plus ``queued`` and ``connected`` (0/1)."""
+        with self._cv:
+            return {
+                "published": self._published,
+                "dropped": self._dropped,
+                "errors": self._errors,
+                "queued": len(self._queue),
+                "connected": int(self._connected),
+            }
+
+    def close(self) -> None:
+        """Flush what is queued, undeclare, stop the worker; returns within ``close_timeout_s``.
+
+        Messages still queued at the deadline are counted as dropped.
+        """
+        with self._cv:
+            if self._closed:
+                return
+            self._closed = True
+            self._stopping = True
+            self._flush_deadline_s = time.monotonic() + 0.5 * self._opts.close_timeout_s
+            self._cv.notify_all()
+        self._thread.join(self._opts.close_timeout_s)
+        with self._cv:
+            # Whatever the worker could not send is lost: count it so the numbers add up.
+            self._dropped += len(self._queue)
+            self._queue.clear()
+
+    def wait_first_attempt(self, timeout_s: float) -> BaseException | None:
+        """Wait (bounded) for the first attempt to open the sink; its fatal error, if any."""
+        self._first_attempt.wait(timeout_s)
+        return self._fatal
+
+    def _enqueue(self, channel: str, payload: Mapping[str, Any]) -> None:
+        try:
+            data = encode_payload(payload, self.vehicle_id)
+        except Exception:
+            # A bad payload is the service's bug, but telemetry must not take the loop down.
+            with self._cv:
+                self._errors += 1
+            return
+        with self._cv:
+            if self._closed:
+                self._dropped += 1
+                return
+            if len(self._queue) >= self._opts.capacity:
+                self._queue.popleft()
+                self._dropped += 1
+            self._queue.append((channel, data))
+            self._cv.notify()
+
+    def _status_reply(self) -> bytes:
+        """The status queryable's answer, built on demand in a zenoh thread."""
+        with self._cv:
+            body = dict(self._status)
+        body.setdefault("t_s", self._clock())
+        body["telemetry"] = self.stats()
+        try:
+            return encode_payload(body, self.vehicle_id)
+        except Exception:
+            with self._cv:
+                self._errors += 1
+            return encode_payload(
+                {"t_s": self._clock(), "telemetry": self.stats()}, self.vehicle_id
+            )
+
+    # ---------------------------------------------------------------- worker thread
+
+    def _run(self) -> None:
+        sink = self._open_sink()
+        if sink is None:
+            return
+        try:
+            self._drain(sink)
+        finally:
+            try:
+                sink.close()
+            except Exception:
+                with self._cv:
+                    self._errors += 1
+            with self._cv:
+                self._connected = False
+
+    def _open_sink(self) -> Sink | None:
+        """Open the sink, retrying while it is unreachable; ``None`` when stopping or fatal."""
+        delay_s = self._opts.retry_initial_s
+        while True:
+            try:
+                sink = self._factory(self._status_reply)
+            except SinkUnreachable:
+                with self._cv:
+                    self._errors += 1
+                self._first_attempt.set()
+            except Exception as exc:
+                with self._cv:
+                    self._errors += 1
+                    self._fatal = exc
+                self._first_attempt.set()
+                return None
+            else:
+                with self._cv:
+                    self._connected = True
+                self._first_attempt.set()
+                if self._stopping_now():
+                    sink.close()
+                    return None
+                return sink
+            with self._cv:
+                if self._cv.wait_for(lambda: self._stopping, timeout=delay_s):
+                    return None
+            delay_s = min(2.0 * delay_s, self._opts.retry_max_s)
+
+    def _stopping_now(self) -> bool:
+        with self._cv:
+            return self._stopping
+
+    def _drain(self, sink: Sink) -> None:
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: self._queue or self._stopping)
+                if self._stopping and (
+                    not self._queue or time.monotonic() >= self._flush_deadline_s
+                ):
+                    return
+                channel, data = self._queue.popleft()
+            try:
+                sink.put(channel, data)
+            except Exception:
+                with self._cv:
+                    self._errors += 1
+            else:
+                with self._cv:
+                    self._published += 1
+
+
+class NullTelemetry:
+    """``Telemetry`` when zenoh is disabled: counts every call, sends nothing."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._published = 0
+        self.status: dict[str, Any] = {}
+
+    def _count(self) -> None:
+        with self._lock:
+            self._published += 1
+
+    def publish_state(self, payload: dict[str, Any]) -> None:
+        """Count one state sample."""
+        self._count()
+
+    def publish_guidance(self, payload: dict[str, Any]) -> None:
+        """Count one guidance sample."""
+        self._count()
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        """Count one event."""
+        self._count()
+
+    def set_status(self, status: dict[str, Any]) -> None:
+        """Keep the status (nobody can query it)."""
+        self.status = dict(status)
+
+    def stats(self) -> dict[str, int]:
+        """``published`` counts calls; nothing is ever dropped."""
+        with self._lock:
+            return {"published": self._published, "dropped": 0, "errors": 0}
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+# --------------------------------------------------------------------------------------------
+# zenoh
+
+
+def zenoh_config(cfg: ZenohConfig) -> Any:
+    """The ``zenoh.Config`` for ``cfg``.
+
+    Keys set: ``mode``, ``listen/endpoints``, ``connect/endpoints``,
+    ``scouting/multicast/enabled`` and each ``[zenoh.tls]`` entry under ``transport/link/tls``.
+
+    Raises
+    ------
+    ConfigError
+        ``("[zenoh]", key, reason)`` for a value zenoh rejects.
+    """
+    import zenoh
+
+    for name, endpoints in (("listen", cfg.listen), ("connect", cfg.connect)):
+        for i, ep in enumerate(endpoints):
+            problem = _endpoint_problem(ep)
+            if problem:
+                raise ConfigError(CONFIG_SECTION, f"{name}[{i}]", f"{ep!r}: {problem}")
+    conf = zenoh.Config()
+    items: list[tuple[str, str, Any]] = [
+        ("mode", "mode", cfg.mode),
+        ("listen", "listen/endpoints", list(cfg.listen)),
+        ("connect", "connect/endpoints", list(cfg.connect)),
+        ("multicast_scouting", "scouting/multicast/enabled", cfg.multicast_scouting),
+    ]
+    items += [(f"tls.{k}", f"transport/link/tls/{k}", v) for k, v in cfg.tls.items()]
+    for key, path, value in items:
+        try:
+            conf.insert_json5(path, json.dumps(value))
+        except zenoh.ZError as exc:
+            raise ConfigError(CONFIG_SECTION, key, _zenoh_reason(exc, value)) from exc
+    return conf
+
+
+#: Protocols whose address is ``host:port``; zenoh only finds a bad port when it dials, and a
+#: client would then retry a typo for ever as if the router were down.
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+
+
+def _endpoint_problem(endpoint: str) -> str:
+    """What is wrong with the address of an IP endpoint, or ``""``."""
+    proto, _, rest = endpoint.partition("/")
+    if proto not in _IP_PROTOCOLS:
+        return ""
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    host, sep, port = address.rpartition(":")
+    if not sep or not host:
+        return f"use {proto}/HOST:PORT"
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        return f"port {port!r} is not a number in 0..65535"
+    return ""
+
+
+def _zenoh_reason(exc: BaseException, value: Any = None) -> str:
+    """One readable line from a zenoh error (drop the Rust source locations)."""
+    text = " ".join(str(exc).split())
+    for marker in (" at /", ' at "/'):
+        cut = text.find(marker)
+        if cut > 0:
+            text = text[:cut]
+    text = text.replace("[", "").replace("]", "").rstrip(". ") or type(exc).__name__
+    prefix = f"{value!r}: " if value is not None and not isinstance(value, bool) else ""
+    return f"{prefix}zenoh rejected it: {text}"
+
+
+def _open_error_key(message: str, cfg: ZenohConfig) -> str:
+    """Which ``[zenoh]`` key an error of ``zenoh.open`` is most likely about."""
+    lowered = message.lower()
+    for ep in cfg.listen:
+        if ep in message:
+            return "listen"
+    for ep in cfg.connect:
+        if ep in message:
+            return "connect"
+    if "tls" in lowered or "certificate" in lowered:
+        return "tls"
+    if "listener" in lowered or "bind" in lowered:
+        return "listen"
+    if cfg.listen and not cfg.connect:
+        return "listen"
+    if cfg.connect and not cfg.listen:
+        return "connect"
+    return ""
+
+
+class _ZenohSink:
+    """The zenoh session of one vehicle: publishers, liveliness token, status queryable."""
+
+    def __init__(self, cfg: ZenohConfig, vehicle_id: str, status_reply: Callable[[], bytes]):
+        import zenoh
+
+        conf = zenoh_config(cfg)
+        # Typed loosely: zenoh's stubs leave close()/undeclare() unannotated.
+        session: Any
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            message = str(exc)
+            if cfg.mode == "client" and "unable to connect" in message.lower():
+                raise SinkUnreachable(message) from exc
+            raise ConfigError(
+                CONFIG_SECTION, _open_error_key(message, cfg), _zenoh_reason(exc)
+            ) from exc
+        self._session: Any = session
+        self._status_key = key_expr(vehicle_id, "status")
+        self._encoding = zenoh.Encoding.APPLICATION_JSON
+        self._status_reply = status_reply
+        try:
+            # DROP: a congested link loses samples instead of stalling this thread, and the
+            # queue in front already keeps only the newest ones.
+            drop = zenoh.CongestionControl.DROP
+            self._publishers = {
+                STATE: session.declare_publisher(
+                    key_expr(vehicle_id, STATE), congestion_control=drop
+                ),
+                GUIDANCE: session.declare_publisher(
+                    key_expr(vehicle_id, GUIDANCE), congestion_control=drop
+                ),
+                EVENTS: session.declare_publisher(
+                    key_expr(vehicle_id, EVENTS),
+                    congestion_control=drop,
+                    priority=zenoh.Priority.INTERACTIVE_HIGH,
+                ),
+            }
+            self._queryable = session.declare_queryable(self._status_key, self._on_query)
+            self._token: Any = session.liveliness().declare_token(key_expr(vehicle_id, "alive"))
+        except zenoh.ZError as exc:
+            session.close()
+            raise ConfigError(CONFIG_SECTION, "", _zenoh_reason(exc)) from exc
+
+    def _on_query(self, query: Any) -> None:
+        # Runs in a zenoh thread; an exception here would only be logged by zenoh.
+        try:
+            with query:
+                query.reply(self._status_key, self._status_reply(), encoding=self._encoding)
+        except Exception:  # pragma: no cover - depends on the querier going away mid-reply
+            pass
+
+    def put(self, channel: str, data: bytes) -> None:
+        self._publishers[channel].put(data, encoding=self._encoding)
+
+    def close(self) -> None:
+        # The token first, so that ground stations see the vehicle leave even if the rest of
+        # the teardown is slow.
+        try:
+            self._token.undeclare()
+        finally:
+            self._session.close()
+
+
+class ZenohTelemetry(QueuedTelemetry):
+    """``Telemetry`` over a zenoh session configured from ``[zenoh]``.
+
+    Build it with :meth:`open`.
+    """
+
+    @classmethod
+    def open(
+        cls, cfg: ZenohConfig, vehicle_id: str, options: QueueOptions | None = None
+    ) -> ZenohTelemetry:
+        """Open the session (in the worker thread) and return once it is up or pending.
+
+        Waits at most ``options.open_wait_s`` for the first attempt, so that a configuration
+        mistake is reported here; an unreachable router is not waited for.
+
+        Parameters
+        ----------
+        cfg:
+            The ``[zenoh]`` section.
+        vehicle_id:
+            The ``<vehicle_id>`` of the key expressions.
+        options:
+            Queue size and timeouts (defaults: ``QueueOptions()``).
+
+        Raises
+        ------
+        ConfigError
+            ``("[zenoh]", key, reason)``: zenoh rejected an endpoint, the listen port is in
+            use, a TLS key is wrong.
+        """
+        zenoh_config(cfg)  # syntax errors are raised here, in the caller's thread
+
+        def factory(status_reply: Callable[[], bytes]) -> Sink:
+            return _ZenohSink(cfg, vehicle_id, status_reply)
+
+        opts = options or QueueOptions()
+        tel = cls(vehicle_id, factory, opts)
+        fatal = tel.wait_first_attempt(opts.open_wait_s)
+        if fatal is not None:
+            tel.close()
+            if isinstance(fatal, ConfigError):
+                raise fatal
+            raise ConfigError(CONFIG_SECTION, "", _zenoh_reason(fatal)) from fatal
+        return tel
+
+
+def open_telemetry(cfg: ZenohConfig, vehicle_id: str) -> Telemetry:
+    """``ZenohTelemetry.open`` when ``cfg.enabled``, else a ``NullTelemetry``."""
+    if not cfg.enabled:
+        return NullTelemetry()
+    return ZenohTelemetry.open(cfg, vehicle_id)
