@@ -619,6 +619,16 @@ class Autopilot:
         else:
             an_des = ae_des = 0.0
             ad_des = sqrt_controller(vz - vt[2], kj, prm.jerk_m_s3)
+        if mode == Mode.GUIDED and sub in (Submode.VEL, Submode.POSVEL) and not timed_out:
+            # The acceleration sent with a velocity target is feed-forward of the shaped target
+            # (ArduCopter's set_velaccel -> shape_vel_accel): a velocity that turns at a known
+            # rate is followed without the shaping's lag.
+            an_des += self._acc_ff[0]
+            ae_des += self._acc_ff[1]
+            ad_des += self._acc_ff[2]
+            ah = math.hypot(an_des, ae_des)
+            if ah > prm.accel_xy_m_s2:
+                an_des, ae_des = an_des * prm.accel_xy_m_s2 / ah, ae_des * prm.accel_xy_m_s2 / ah
         ad_des = min(max(ad_des, -prm.accel_z_m_s2), prm.accel_z_m_s2)
         atn = at[0] + min(max(an_des - at[0], -jerk_step), jerk_step)
         ate = at[1] + min(max(ae_des - at[1], -jerk_step), jerk_step)
