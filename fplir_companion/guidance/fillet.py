@@ -13,8 +13,9 @@ the paper's own principle for Eq. 5 made geometric.
 
 r comes from the lateral acceleration the robot may use: r = V_c² / a_lat at the corner speed
 V_c (never below ``min_radius_m``), and at least long enough that the arc lasts
-``min_arc_periods`` control periods (a gentle corner's arc would otherwise be shorter than one
-step and act like a hard switch); then shrunk so that T stays within ``max_tangent_fraction`` of
+``min_arc_s`` (a gentle corner's arc would otherwise be shorter than one control step and act
+like a hard switch, and a real vehicle needs a few of its own time constants to enter a turn);
+then shrunk so that T stays within ``max_tangent_fraction`` of
 both adjacent segments (short segments, hairpins).
 """
 
@@ -77,8 +78,7 @@ def make_fillets(
     lateral_accel_m_s2: float,
     min_radius_m: float,
     max_tangent_fraction: float = 0.45,
-    control_period_s: float = 0.1,
-    min_arc_periods: float = 5.0,
+    min_arc_s: float = 0.5,
 ) -> tuple[Fillet | None, ...]:
     """A fillet per waypoint (None at the ends and at straight-through waypoints).
 
@@ -94,10 +94,8 @@ def make_fillets(
         Smallest radius used (m).
     max_tangent_fraction:
         T never exceeds this fraction of either adjacent segment.
-    control_period_s:
-        Longest control period the arc is designed for (s).
-    min_arc_periods:
-        The arc lasts at least this many control periods at the corner speed.
+    min_arc_s:
+        The arc lasts at least this long at the corner speed (s).
     """
     out: list[Fillet | None] = [None]
     segs = path.segments
@@ -110,7 +108,7 @@ def make_fillets(
         s_in, s_out = segs[i - 1], segs[i]
         v_c = corner_speeds_m_s[i]
         r = fillet_radius_m(v_c, lateral_accel_m_s2, min_radius_m)
-        r = max(r, min_arc_periods * v_c * control_period_s / turn)
+        r = max(r, min_arc_s * v_c / turn)
         half_tan = math.tan(theta / 2.0)
         t_max = max_tangent_fraction * min(s_in.length_m, s_out.length_m)
         tangent = r / half_tan if half_tan > 1e-9 else math.inf

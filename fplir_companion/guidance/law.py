@@ -123,7 +123,11 @@ def make_guidance(path: Path, params: GuidanceParams) -> Guidance:
     if params.fillet:
         speeds = tuple(corner_speed_m_s(params, a) for a in path.corner_angles_rad)
         fillets = make_fillets(
-            path, speeds, params.fillet_lateral_accel_m_s2, params.fillet_min_radius_m
+            path,
+            speeds,
+            params.fillet_lateral_accel_m_s2,
+            params.fillet_min_radius_m,
+            min_arc_s=params.fillet_min_arc_s,
         )
     return Guidance(path=path, params=params, horizontal=gains, vertical=gains, fillets=fillets)
 
@@ -531,8 +535,15 @@ def _law(
             lead = f_next.tangent_m if f_next is not None else 0.0
         to_go = max(length - lead - t, 0.0)
         v = min(v, math.sqrt(v_next * v_next + 2.0 * p.max_accel_m_s2 * to_go))
-        if frame_rate != 0.0:
-            v = min(v, corner_speed_m_s(p, path.corner_angles_rad[i]))
+        if i > 0:
+            # Out of the previous corner, speed up at the same acceleration, no faster.
+            v_prev = corner_speed_m_s(p, path.corner_angles_rad[i])
+            f_prev = g.fillets[i] if g.fillets else None
+            gone = t - (f_prev.tangent_m if f_prev is not None else 0.0)
+            if frame_rate != 0.0 or gone < 0.0:
+                v = min(v, v_prev)
+            else:
+                v = min(v, math.sqrt(v_prev * v_prev + 2.0 * p.max_accel_m_s2 * gone))
     # Acceleration of V·n turning at Ω: V (Ω × n); the new direction is n turned by Ω·dt.
     acc = (
         v * (oy * nz - oz * ny),

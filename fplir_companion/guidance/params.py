@@ -67,8 +67,15 @@ class GuidanceParams:
         Lateral acceleration the arc may need, sets its radius r = V²/a (m/s²).
     fillet_min_radius_m:
         Smallest arc radius (m).
+    fillet_min_arc_s:
+        Shortest time on an arc at the corner speed (s): at least a few control periods, and
+        a few of the vehicle's own time constants on a real vehicle.
     end_radius_m:
         Acceptance radius of the last waypoint (m); None: the switcher's.
+    lead_time_s:
+        The service steps guidance at the position the vehicle will have this much later
+        (from its measured velocity), compensating the autopilot's response lag (s); 0 in the
+        kinematic model, which has none.
     """
 
     method: str = "traditional"
@@ -94,7 +101,9 @@ class GuidanceParams:
     fillet: bool = False
     fillet_lateral_accel_m_s2: float = 2.0
     fillet_min_radius_m: float = 0.02
+    fillet_min_arc_s: float = 0.5
     end_radius_m: float | None = None
+    lead_time_s: float = 0.0
 
     def validate(self) -> None:
         """Raise ``GuidanceError`` naming the first out-of-range parameter."""
@@ -116,6 +125,8 @@ class GuidanceParams:
             ("max_accel_m_s2", 0.0 < self.max_accel_m_s2 <= 20.0),
             ("fillet_lateral_accel_m_s2", 0.0 < self.fillet_lateral_accel_m_s2 <= 20.0),
             ("fillet_min_radius_m", 0.0 < self.fillet_min_radius_m <= 50.0),
+            ("fillet_min_arc_s", 0.0 < self.fillet_min_arc_s <= 60.0),
+            ("lead_time_s", 0.0 <= self.lead_time_s <= 2.0),
         ]
         for name, ok in checks:
             if not ok:
@@ -172,6 +183,45 @@ def method_params(name: str, speed_m_s: float = 0.2, **overrides: object) -> Gui
         p = replace(p, **overrides)  # type: ignore[arg-type]
     p.validate()
     return p
+
+
+#: ``improved`` on a real vehicle (the service): values measured against the SITL's autopilot.
+VEHICLE_PROFILE: dict[str, float | bool] = {
+    "corner_speed": True,
+    "corner_speed_min_ratio": 0.3,
+    "max_accel_m_s2": 0.25,
+    "fillet_min_arc_s": 1.0,
+    "settling_time_s": 1.5,
+    "lead_time_s": 0.1,
+}
+
+
+def for_vehicle(p: GuidanceParams, keep: frozenset[str] = frozenset()) -> GuidanceParams:
+    """``improved`` as the service flies it on a real vehicle (other methods unchanged).
+
+    The kinematic model follows its commands at once; a multicopter behind its autopilot
+    answers a velocity setpoint after a few tenths of a second, so the refinements that are off
+    in the paper comparison are on here:
+
+    - a corner speed profile (down to 30 % of cruise at a hairpin, 0.25 m/s² in and out);
+    - arcs that last at least 1 s, several of the autopilot's time constants, so the vehicle
+      can enter the turn the feed-forward asks for;
+    - guidance evaluated 0.1 s ahead on the measured velocity (latency compensation);
+    - settling 1.5 s: the lag compensation leaves margin for a faster loop.
+
+    Parameters
+    ----------
+    p:
+        Parameters of a named method.
+    keep:
+        Field names the user set explicitly (config overrides), left as they are.
+    """
+    if p.method != "improved":
+        return p
+    changes = {k: v for k, v in VEHICLE_PROFILE.items() if k not in keep}
+    out = replace(p, **changes)  # type: ignore[arg-type]
+    out.validate()
+    return out
 
 
 #: Every change of ``improved`` from ``paper``, and why (also in the README).
