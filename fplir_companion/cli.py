@@ -7,11 +7,15 @@ file and key, and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
 import json
+import logging
 import math
+import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -105,29 +109,132 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0 if all(s["completed"] for s in summaries) else 1
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from fplir_companion.experiments import summary
+def _load_config(arg: str | None) -> Any:
+    from fplir_companion.config import CompanionConfig, load_config
 
-    path = _load(args.path)
-    runs = _compare(path, args.speed, [args.method])
-    s = summary(runs[0])
-    print(f"flew {path.name} with {args.method} on the kinematic model")
+    return load_config(arg) if arg is not None else CompanionConfig()
+
+
+def _service_path(args: argparse.Namespace, cfg: Any) -> Path:
+    from fplir_companion.pathimport import load_any_path
+
+    if args.path is not None:
+        return load_any_path(args.path)
+    if cfg.mission.path is not None:
+        return load_any_path(cfg.mission.path)
+    return _load(None)
+
+
+def _install_stop(stop: asyncio.Event) -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from fplir_companion.service import run_service, service_params
+    from fplir_companion.telemetry.notify import SystemdNotifier
+
+    cfg = _load_config(args.config)
+    path = _service_path(args, cfg)
+    params = service_params(cfg, None, path.speed_m_s)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+
+    async def main() -> int:
+        stop = asyncio.Event()
+        _install_stop(stop)
+        with _telemetry(cfg) as tel:
+            await run_service(
+                cfg,
+                path,
+                params,
+                stop=stop,
+                telemetry=tel,
+                notifier=SystemdNotifier.from_env(),
+                connection=args.connection,
+            )
+        return 0
+
+    return asyncio.run(main())
+
+
+@contextlib.contextmanager
+def _telemetry(cfg: Any) -> Iterator[Any]:
+    from fplir_companion.telemetry.publisher import NullTelemetry, ZenohTelemetry
+
+    tel = ZenohTelemetry.open(cfg.zenoh, cfg.vehicle_id) if cfg.zenoh.enabled else NullTelemetry()
+    try:
+        yield tel
+    finally:
+        tel.close()
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from fplir_companion.service import ServiceOptions, run_service, service_params
+    from fplir_companion.sitl_process import start_sitl
+
+    cfg = _load_config(args.config)
+    path = _service_path(args, cfg)
+    cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
+    if args.config is None:
+        # The built-in demo needs no zenoh router and must not collide with a running service.
+        cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    speed = args.speed if args.speed is not None else path.speed_m_s
+    params = service_params(cfg, args.method, speed)
+    start = path.start_ned_m or path.waypoints_ned_m[0]
+    budget_s = 3.0 * (path.length_m / params.speed_m_s) / args.speedup + 60.0
+
+    def progress(line: str) -> None:
+        if not args.json:
+            print(line, flush=True)
+
+    async def main() -> dict[str, Any]:
+        stop = asyncio.Event()
+        _install_stop(stop)
+        sitl = start_sitl(speedup=args.speedup, start_ned_m=start)
+        try:
+            print(
+                f"SITL up ({sitl.ready_line}); flying {path.name} with {params.method}", flush=True
+            )
+            with _telemetry(cfg) as tel:
+                report = await run_service(
+                    cfg,
+                    path,
+                    params,
+                    stop=stop,
+                    telemetry=tel,
+                    connection=sitl.service_url,
+                    options=ServiceOptions(
+                        exit_when_done=True, mission_timeout_s=budget_s, progress=progress
+                    ),
+                )
+        finally:
+            sitl.stop()
+        s = dict(report.summary)
+        s["failsafes"] = report.failsafes
+        return s
+
+    s = asyncio.run(main())
+    failsafes = s.pop("failsafes")
     print(format_table([s]))
+    if failsafes:
+        print(f"failsafes: {', '.join(failsafes)}")
     if args.json:
         print(json.dumps(s))
-    return 0 if s["completed"] else 1
+    return 0 if s["completed"] and not failsafes else 1
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from fplir_companion.pathfile import load_path
+    from fplir_companion.checks import check_report
 
-    path = load_path(args.path)
-    angles = ", ".join(f"{math.degrees(a):.1f}" for a in path.corner_angles_rad[1:-1])
-    print(
-        f"{args.path}: ok: {path.name}, {len(path.waypoints_ned_m)} waypoints, "
-        f"{path.length_m:.2f} m, corner angles [{angles}] deg"
-    )
-    return 0
+    min_clearance = args.min_clearance
+    if min_clearance is None:
+        min_clearance = _load_config(args.config).safety.min_clearance_m
+    ok, line = check_report(args.path, args.conductors, min_clearance)
+    print(line)
+    return 0 if ok else 1
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -164,18 +271,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("demo", help="fly the default scenario and print a summary")
-    p.add_argument("--config", help="companion config file (unused by the kinematic demo)")
+    p = sub.add_parser("run", help="the companion service")
+    p.add_argument("--config", required=True, help="companion config file (TOML)")
+    p.add_argument("--path", help="path file (default: the config's mission.path)")
+    p.add_argument("--connection", help="pymavlink URL (default: the config's)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("demo", help="fly a path in the built-in SITL and print a summary")
+    p.add_argument("--config", help="companion config file (default: built-in defaults)")
     p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
     p.add_argument("--speed", type=_speed)
     p.add_argument("--method", choices=METHODS, default="improved")
-    p.add_argument("--speedup", type=_speed, default=10.0)
+    p.add_argument("--speedup", type=_speed, default=10.0, help="SITL speed-up (default 10)")
     p.add_argument("--json", action="store_true", help="print the run summary as the last line")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("check", help="validate a path file")
-    p.add_argument("--path", required=True)
+    p = sub.add_parser("check", help="validate a path file (and its clearance to conductors)")
+    p.add_argument("--path", required=True, help="TOML, QGroundControl .plan or QGC WPL 110")
+    p.add_argument("--conductors", help="conductor file (TOML)")
+    p.add_argument("--config", help="companion config: safety.min_clearance_m")
+    p.add_argument("--min-clearance", type=_speed, help="clearance limit, m (default: config's)")
     p.set_defaults(func=cmd_check)
+
+    from fplir_companion.telemetry.ground import add_plot_parser, add_watch_parser
+
+    add_watch_parser(sub)
+    add_plot_parser(sub)
 
     p = sub.add_parser("bench", help="print guidance speed figures")
     p.add_argument("--path")

@@ -119,12 +119,16 @@ def _r(x: float | None, nd: int = 4) -> float | None:
 
 def summary(run: Run) -> dict[str, Any]:
     """The run summary JSON object of DESIGN.md."""
-    m = run.metrics
+    return summary_of(run.path, run.params, run.model, run.metrics)
+
+
+def summary_of(path: Path, params: GuidanceParams, model: str, m: RunMetrics) -> dict[str, Any]:
+    """The run summary JSON object of DESIGN.md from metrics (any model, the SITL included)."""
     return {
-        "path": run.path.name,
-        "method": run.params.method,
-        "speed_m_s": run.params.speed_m_s,
-        "model": run.model,
+        "path": path.name,
+        "method": params.method,
+        "speed_m_s": params.speed_m_s,
+        "model": model,
         "completed": m.completed,
         "duration_s": _r(m.duration_s, 2),
         "rms_error_m": _r(m.rms_error_m),

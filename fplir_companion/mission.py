@@ -1,0 +1,344 @@
+"""The mission state machine of the service: who flies, when, and what goes out (pure).
+
+::
+
+    WAIT_LINK ──heartbeat──▶ WAIT_HANDOVER ──armed, airborne, GUIDED/OFFBOARD──▶ FOLLOW
+                                 ▲   ▲                                           │  │  │
+                                 │   └───────── mode taken away (no setpoint) ◀──┘  │  │
+                                 │                                                  │  │
+                                 └── mode taken away ◀── HOLD ◀── following error ──┘  │
+                                                                                       ▼
+                                                                  DONE ◀── last waypoint
+
+``MissionLogic`` is fed decoded autopilot messages and the current time, and answers with the
+setpoint to send (or none) and the events to publish. It opens no socket and reads no clock,
+so every rule of DESIGN.md's safety behaviour is a unit test:
+
+- **Hand-over**: it flies only while the vehicle is armed, airborne (landed_state IN_AIR, or,
+  where EXTENDED_SYS_STATE is not sent, within 10 % of the take-off height with a steady climb
+  rate) and in the control mode (GUIDED, or OFFBOARD on PX4). It never sends a setpoint during
+  a take-off or a landing. Taking over mid-path, guidance starts on the nearest segment.
+- **Mode taken away** (pilot, ground station): no further setpoint from that message on, an
+  event, and back to WAIT_HANDOVER; it never switches the mode back itself.
+- **Stale telemetry**: no LOCAL_POSITION_NED for ``telemetry_timeout_s`` (the service's clock):
+  zero-velocity setpoints (brake) at the setpoint rate and an event; guidance resumes with the
+  next fresh position.
+- **Following error** above ``max_following_error_m``, or clearance to a conductor below
+  ``min_clearance_m``: brake and hold (zero-velocity setpoints) until the pilot takes over.
+- **Limits**: every setpoint is finite, its speed at most ``max_speed_m_s`` and its
+  acceleration at most ``max_accel_m_s2``; a non-finite guidance output brakes instead.
+
+Time: guidance steps once per fresh LOCAL_POSITION_NED with dt from the autopilot's
+``time_boot_ms``, so a run against the SITL at ``--speedup 10`` behaves like one at 1×;
+staleness is judged on the service's own clock (``now_s``), as a real link loss is.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from fplir_companion.config import SafetyConfig
+from fplir_companion.guidance.law import (
+    GuidanceOutput,
+    GuidanceState,
+    initial_state,
+    make_guidance,
+    step,
+)
+from fplir_companion.guidance.metrics import following_error
+from fplir_companion.guidance.params import GuidanceParams
+from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.vec import Vec3
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink.codec import ExtendedSysState, Heartbeat, LocalPosition
+
+#: dt below which a position is a duplicate, above which guidance restarts its turn (s).
+_MIN_DT_S = 1e-3
+_MAX_DT_S = 0.5
+#: Airborne without EXTENDED_SYS_STATE: this fraction of the take-off height, and this climb rate.
+_AIRBORNE_HEIGHT_FRACTION = 0.9
+_STEADY_CLIMB_M_S = 0.15
+
+
+class Phase(StrEnum):
+    """Mission phases (DESIGN.md, issue: WAIT_LINK → WAIT_HANDOVER → FOLLOW → DONE, HOLD)."""
+
+    WAIT_LINK = "WAIT_LINK"
+    WAIT_HANDOVER = "WAIT_HANDOVER"
+    FOLLOW = "FOLLOW"
+    HOLD = "HOLD"
+    DONE = "DONE"
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Something worth telling a ground station: a phase change, a failsafe, a waypoint."""
+
+    t_s: float
+    event: str
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A velocity setpoint to send (NED, SI), with the acceleration feed-forward and yaw."""
+
+    vel_ned_m_s: Vec3
+    accel_ned_m_s2: Vec3 | None
+    yaw_rad: float
+    brake: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One guidance step, kept for the run summary (vehicle time)."""
+
+    t_s: float
+    pos_ned_m: Vec3
+    error_m: float
+    output: GuidanceOutput
+
+
+@dataclass
+class MissionLogic:
+    """The service's decisions, given messages and the time (see module doc).
+
+    Parameters
+    ----------
+    path:
+        The path to fly.
+    params:
+        Guidance parameters.
+    safety:
+        Failsafe thresholds and limits.
+    in_control:
+        Whether a HEARTBEAT's custom_mode is the control mode (GUIDED / OFFBOARD).
+    takeoff_altitude_m:
+        Take-off height (m, up) for the airborne test without EXTENDED_SYS_STATE.
+    clearance_m:
+        Optional ``pos -> distance to the nearest conductor (m)``.
+    """
+
+    path: Path
+    params: GuidanceParams
+    safety: SafetyConfig
+    in_control: Callable[[int], bool]
+    takeoff_altitude_m: float = 2.0
+    clearance_m: Callable[[Vec3], float] | None = None
+    phase: Phase = Phase.WAIT_LINK
+    events: list[Event] = field(default_factory=list)
+    samples: list[Sample] = field(default_factory=list)
+    failsafes: list[str] = field(default_factory=list)
+    switch_times_s: dict[int, float] = field(default_factory=dict)
+    radii_m: dict[int, float] = field(default_factory=dict)
+    completed: bool = False
+
+    def __post_init__(self) -> None:
+        self._guidance = make_guidance(self.path, self.params)
+        self._gstate: GuidanceState = initial_state(self._guidance)
+        self._armed = False
+        self._mode_ok = False
+        self._mode = ""
+        self._landed_state: int | None = None
+        self._last_pos: LocalPosition | None = None
+        self._last_pos_rx_s: float | None = None
+        self._last_step_ms: int | None = None
+        self._vel_ref: Vec3 = (0.0, 0.0, 0.0)
+        self._stale = False
+        self._hold_yaw_rad = 0.0
+        self._last_out: GuidanceOutput | None = None
+
+    # --- inputs --------------------------------------------------------------------------------
+
+    def on_heartbeat(self, now_s: float, hb: Heartbeat) -> None:
+        """Track armed and mode; a mode taken away stops the stream at once."""
+        was_ok = self._mode_ok and self._armed
+        self._armed = hb.armed
+        self._mode_ok = self.in_control(hb.custom_mode)
+        if hb.mode != self._mode:
+            self._event(now_s, "mode", f"{self._mode or '-'} -> {hb.mode}")
+            self._mode = hb.mode
+        if self.phase == Phase.WAIT_LINK:
+            self._set_phase(now_s, Phase.WAIT_HANDOVER, "autopilot heartbeat")
+        elif (
+            self.phase in (Phase.FOLLOW, Phase.HOLD)
+            and was_ok
+            and not (self._mode_ok and self._armed)
+        ):
+            why = "disarmed" if not hb.armed else f"mode {hb.mode}"
+            self._event(now_s, "handover_lost", f"{why}: streaming stopped, not switching back")
+            self._set_phase(now_s, Phase.WAIT_HANDOVER, why)
+
+    def on_extended_sys_state(self, ess: ExtendedSysState) -> None:
+        """Track landed_state (ON_GROUND, TAKEOFF, IN_AIR, LANDING)."""
+        self._landed_state = ess.landed_state
+
+    def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
+        """A fresh LOCAL_POSITION_NED: maybe take over, step guidance, answer a setpoint."""
+        prev = self._last_pos
+        self._last_pos = lp
+        self._last_pos_rx_s = now_s
+        if self._stale:
+            self._stale = False
+            self._event(now_s, "telemetry_fresh", "position stream back: resuming")
+        if self.phase == Phase.WAIT_HANDOVER and self._can_fly(lp, prev):
+            self._take_over(now_s, lp)
+        if self.phase == Phase.HOLD:
+            return self._brake() if self._flying_allowed() else None
+        if self.phase != Phase.FOLLOW:
+            return None
+        if not self._flying_allowed():
+            return None
+        return self._follow(now_s, lp)
+
+    def on_tick(self, now_s: float) -> Setpoint | None:
+        """Called when no position arrived for a setpoint period: staleness and holds."""
+        if self.phase not in (Phase.FOLLOW, Phase.HOLD) or not self._flying_allowed():
+            return None
+        age = math.inf if self._last_pos_rx_s is None else now_s - self._last_pos_rx_s
+        if age > self.safety.telemetry_timeout_s:
+            if not self._stale:
+                self._stale = True
+                self.failsafes.append("stale_telemetry")
+                self._event(now_s, "telemetry_stale", f"no position for {age:.2f} s: braking")
+            # Guidance must restart its turn from the new position when data comes back.
+            self._last_step_ms = None
+            return self._brake()
+        if self.phase == Phase.HOLD:
+            return self._brake()
+        return None
+
+    def hold_setpoint(self) -> Setpoint:
+        """A brake setpoint (zero velocity, current yaw), e.g. on shutdown."""
+        return self._brake()
+
+    @property
+    def streaming(self) -> bool:
+        """Whether the service is the one flying (setpoints are expected from it)."""
+        return self.phase in (Phase.FOLLOW, Phase.HOLD) and self._flying_allowed()
+
+    @property
+    def last_output(self) -> GuidanceOutput | None:
+        """The latest guidance output (diagnostics)."""
+        return self._last_out
+
+    @property
+    def mode(self) -> str:
+        """The autopilot's mode name, as last seen."""
+        return self._mode
+
+    @property
+    def armed(self) -> bool:
+        """Whether the vehicle is armed, as last seen."""
+        return self._armed
+
+    # --- internals -----------------------------------------------------------------------------
+
+    def _flying_allowed(self) -> bool:
+        return self._armed and self._mode_ok
+
+    def _can_fly(self, lp: LocalPosition, prev: LocalPosition | None) -> bool:
+        if not self._flying_allowed():
+            return False
+        if self._landed_state is not None:
+            return self._landed_state == c.MAV_LANDED_STATE_IN_AIR
+        # No EXTENDED_SYS_STATE: the take-off height reached and a steady climb rate.
+        height_m = -lp.pos_ned_m[2]
+        steady = prev is not None and abs(lp.vel_ned_m_s[2]) < _STEADY_CLIMB_M_S
+        return steady and height_m >= _AIRBORNE_HEIGHT_FRACTION * self.takeoff_altitude_m
+
+    def _take_over(self, now_s: float, lp: LocalPosition) -> None:
+        self._gstate = initial_state(self._guidance, lp.pos_ned_m)
+        self._vel_ref = lp.vel_ned_m_s
+        self._last_step_ms = None
+        self._hold_yaw_rad = self.path.segments[self._gstate.segment].yaw_rad
+        self._set_phase(
+            now_s, Phase.FOLLOW, f"handed over; starting on segment {self._gstate.segment + 1}"
+        )
+
+    def _follow(self, now_s: float, lp: LocalPosition) -> Setpoint:
+        if self._last_step_ms is None:
+            dt_s = 1.0 / 20.0
+        else:
+            dt_s = ((lp.time_boot_ms - self._last_step_ms) & 0xFFFFFFFF) / 1000.0
+            if dt_s < _MIN_DT_S:
+                return self._repeat()
+            dt_s = min(dt_s, _MAX_DT_S)
+        self._last_step_ms = lp.time_boot_ms
+        t_s = lp.time_boot_ms / 1000.0
+        prev_out = self._last_out
+        lead = self.params.lead_time_s
+        v = lp.vel_ned_m_s
+        p = lp.pos_ned_m
+        # Latency compensation: guidance acts on where the vehicle will be when it answers.
+        p_lead = (p[0] + lead * v[0], p[1] + lead * v[1], p[2] + lead * v[2]) if lead else p
+        self._gstate, out = step(self._guidance, self._gstate, p_lead, self._vel_ref, dt_s)
+        self._last_out = out
+        err = following_error(self.path, lp.pos_ned_m).error_m
+        self.samples.append(Sample(t_s, lp.pos_ned_m, err, out))
+        if out.switched_at >= 0:
+            self.switch_times_s[out.switched_at] = t_s
+            if prev_out is not None:
+                self.radii_m[out.switched_at] = prev_out.acceptance_radius_m
+            self._event(now_s, "waypoint", f"reached waypoint {out.switched_at + 1}")
+        self._hold_yaw_rad = out.yaw_rad
+        if out.done:
+            self.completed = True
+            self._set_phase(now_s, Phase.DONE, "last waypoint reached")
+            return self._brake()
+        if err > self.safety.max_following_error_m:
+            return self._fault(now_s, "following_error", f"{err:.2f} m from the path")
+        if self.clearance_m is not None:
+            clr = self.clearance_m(lp.pos_ned_m)
+            if clr < self.safety.min_clearance_m:
+                return self._fault(now_s, "clearance", f"{clr:.2f} m from a conductor")
+        sp = self._limited(out)
+        if sp is None:
+            return self._fault(now_s, "non_finite", "guidance output not finite")
+        self._vel_ref = sp.vel_ned_m_s
+        return sp
+
+    def _repeat(self) -> Setpoint:
+        out = self._last_out
+        if out is None:
+            return self._brake()
+        sp = self._limited(out)
+        return sp if sp is not None else self._brake()
+
+    def _limited(self, out: GuidanceOutput) -> Setpoint | None:
+        vals = (*out.vel_ned_m_s, *out.accel_ned_m_s2, out.yaw_rad)
+        if not all(math.isfinite(x) for x in vals):
+            return None
+        return Setpoint(
+            _clip_norm(out.vel_ned_m_s, self.safety.max_speed_m_s),
+            _clip_norm(out.accel_ned_m_s2, self.safety.max_accel_m_s2),
+            out.yaw_rad,
+        )
+
+    def _fault(self, now_s: float, name: str, detail: str) -> Setpoint:
+        self.failsafes.append(name)
+        self._event(now_s, name, f"{detail}: braking and holding")
+        self._set_phase(now_s, Phase.HOLD, name)
+        return self._brake()
+
+    def _brake(self) -> Setpoint:
+        return Setpoint((0.0, 0.0, 0.0), None, self._hold_yaw_rad, brake=True)
+
+    def _set_phase(self, now_s: float, phase: Phase, why: str) -> None:
+        if phase != self.phase:
+            self._event(now_s, "phase", f"{self.phase} -> {phase}: {why}")
+            self.phase = phase
+
+    def _event(self, now_s: float, name: str, detail: str) -> None:
+        self.events.append(Event(now_s, name, detail))
+
+
+def _clip_norm(v: Vec3, limit: float) -> Vec3:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if n <= limit:
+        return v
+    s = limit / n
+    return (v[0] * s, v[1] * s, v[2] * s)

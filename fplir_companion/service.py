@@ -1,0 +1,540 @@
+"""The companion service: MAVLink in, guidance, setpoints out, telemetry, failsafes (asyncio).
+
+``run_service`` opens the link (``mavlink.open_link``), learns the autopilot's flavour, asks for
+the streams it needs, and runs its tasks in one ``asyncio.TaskGroup`` so that no task dies
+silently — a crash of any of them ends the service with that error:
+
+- **control**: every decoded message goes through ``MissionLogic`` (pure, ``mission.py``); one
+  guidance step per fresh LOCAL_POSITION_NED, its setpoint sent at once. When no position
+  arrives for a setpoint period it ticks the logic, which brakes on stale telemetry and keeps a
+  hold streaming. It pings the systemd watchdog, so a stalled control loop gets the service
+  killed.
+- **actions**: commands that wait for an ACK (``auto_start``: mode, arm, take-off; at the end:
+  hold or land), off the control path.
+- **telemetry**: the ``state`` publication at ``telemetry_rate_hz`` and the status queryable.
+- **stop**: the stop event (SIGTERM/SIGINT): brake, hand over to the hold mode, return.
+
+Receiving runs on the link's own thread and sending is one non-blocking ``sendto``, so
+receive, guidance and send never wait on each other; telemetry goes through the publisher's
+bounded queue and never waits on zenoh.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from fplir_companion.config import CompanionConfig
+from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.experiments import summary_of
+from fplir_companion.guidance.metrics import run_metrics
+from fplir_companion.guidance.params import GuidanceParams, for_vehicle
+from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.vec import Vec3
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink.codec import (
+    Attitude,
+    ExtendedSysState,
+    Heartbeat,
+    LocalPosition,
+    StatusText,
+)
+from fplir_companion.mavlink.connection import MavlinkLink, open_link
+from fplir_companion.mission import Event, MissionLogic, Phase, Sample, Setpoint
+from fplir_companion.telemetry.notify import SystemdNotifier
+from fplir_companion.telemetry.publisher import NullTelemetry
+
+log = logging.getLogger("fplir_companion.service")
+
+#: Lowest take-off height when the path starts on the ground (m): clear of ground effect.
+MIN_TAKEOFF_HEIGHT_M = 0.5
+#: Period of the systemd watchdog pings (s): well inside any sane WatchdogSec.
+WATCHDOG_PERIOD_S = 0.25
+#: How long the service waits for the autopilot's first HEARTBEAT (s).
+HEARTBEAT_WAIT_S = 10.0
+
+
+class TelemetrySink(Protocol):
+    """What the service needs of a telemetry publisher (``telemetry.publisher`` implements it)."""
+
+    def publish_state(self, payload: dict[str, Any]) -> None:
+        """Publish a ``state`` sample (never blocks)."""
+
+    def publish_guidance(self, payload: dict[str, Any]) -> None:
+        """Publish a ``guidance`` sample (never blocks)."""
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        """Publish an event (never blocks)."""
+
+    def set_status(self, status: dict[str, Any]) -> None:
+        """Update what the status queryable answers."""
+
+
+class Notifier(Protocol):
+    """What the service needs of the systemd notifier (``telemetry.notify`` implements it)."""
+
+    def ready(self) -> None:
+        """READY=1."""
+
+    def status(self, text: str) -> None:
+        """STATUS=..."""
+
+    def watchdog(self) -> None:
+        """WATCHDOG=1."""
+
+    def stopping(self) -> None:
+        """STOPPING=1."""
+
+
+@dataclass
+class ServiceOptions:
+    """How ``run_service`` behaves beyond the config.
+
+    Attributes
+    ----------
+    exit_when_done:
+        Return once the path is complete (``demo``); ``run`` keeps serving until stopped.
+    mission_timeout_s:
+        Give up (``MissionError``) after this much wall time without completing (demo/tests).
+    progress:
+        Called with a one-line progress text about once per simulated second.
+    land_when_done:
+        Overrides ``mission.on_done`` when not None.
+    """
+
+    exit_when_done: bool = False
+    mission_timeout_s: float | None = None
+    progress: Callable[[str], None] | None = None
+    land_when_done: bool | None = None
+
+
+@dataclass
+class ServiceReport:
+    """What a run did: completion, failsafes, and the run summary of DESIGN.md."""
+
+    completed: bool
+    failsafes: list[str]
+    summary: dict[str, Any]
+    setpoints_sent: int = 0
+    events: list[dict[str, Any]] = field(default_factory=list)
+    samples: list[Sample] = field(default_factory=list)
+
+
+def service_params(
+    cfg: CompanionConfig, method: str | None, speed_m_s: float | None
+) -> GuidanceParams:
+    """Guidance parameters the service flies with: the config's, ``improved`` with its vehicle
+    profile (``guidance.params.for_vehicle``) except where the config sets a value itself."""
+    params = cfg.guidance.params_for(method, speed_m_s)
+    return for_vehicle(params, keep=frozenset(cfg.guidance.overrides))
+
+
+async def run_service(
+    cfg: CompanionConfig,
+    path: Path,
+    params: GuidanceParams,
+    *,
+    stop: asyncio.Event,
+    telemetry: TelemetrySink | None = None,
+    notifier: Notifier | None = None,
+    options: ServiceOptions | None = None,
+    connection: str | None = None,
+    clearance_m: Callable[[Vec3], float] | None = None,
+) -> ServiceReport:
+    """Run the service until ``stop`` is set (or, with ``exit_when_done``, the path is done).
+
+    Raises
+    ------
+    LinkError
+        The connection cannot be opened, or no autopilot HEARTBEAT arrives.
+    MissionError
+        A command of ``auto_start`` was refused, or ``mission_timeout_s`` ran out.
+    """
+    opts = options or ServiceOptions()
+    tel: TelemetrySink = telemetry if telemetry is not None else NullTelemetry()
+    ntf: Notifier = notifier if notifier is not None else SystemdNotifier(env={})
+    url = connection or cfg.mavlink.connection
+    m = cfg.mavlink
+    async with open_link(
+        url,
+        sysid=m.sysid,
+        compid=m.compid,
+        target_sysid=m.target_sysid,
+        target_compid=m.target_compid,
+        flavour=m.flavour,
+        command_timeout_s=m.command_timeout_s,
+        command_retries=m.command_retries,
+        heartbeat_rate_hz=m.heartbeat_rate_hz,
+    ) as link:
+        svc = _Service(cfg, path, params, link, stop, tel, ntf, opts, clearance_m)
+        return await svc.run()
+
+
+class _Service:
+    def __init__(
+        self,
+        cfg: CompanionConfig,
+        path: Path,
+        params: GuidanceParams,
+        link: MavlinkLink,
+        stop: asyncio.Event,
+        tel: TelemetrySink,
+        ntf: Notifier,
+        opts: ServiceOptions,
+        clearance_m: Callable[[Vec3], float] | None,
+    ) -> None:
+        self.cfg = cfg
+        self.path = path
+        self.params = params
+        self.link = link
+        self.stop = stop
+        self.tel = tel
+        self.ntf = ntf
+        self.opts = opts
+        self.clearance_m = clearance_m
+        self.done = asyncio.Event()
+        self.logic: MissionLogic | None = None
+        self.sent = 0
+        self.prestream = False
+        self.last_attitude: Attitude | None = None
+        self.last_position: LocalPosition | None = None
+        self._events_seen = 0
+        self._t0 = time.monotonic()
+
+    async def run(self) -> ServiceReport:
+        hb = await self.link.wait_heartbeat(timeout_s=HEARTBEAT_WAIT_S)
+        fl = self.link.flavour
+        assert fl is not None  # wait_heartbeat learnt it or raised
+        self.logic = MissionLogic(
+            self.path,
+            self.params,
+            self.cfg.safety,
+            fl.in_control,
+            takeoff_altitude_m=self._takeoff_height_m(None),
+            clearance_m=self.clearance_m,
+        )
+        self.logic.on_heartbeat(self._now(), hb)
+        log.info(
+            "autopilot %s (%s), mode %s", fl.name, hb.mode, "armed" if hb.armed else "disarmed"
+        )
+        await self._request_streams()
+        self.ntf.ready()
+        self._flush_events()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._control(), name="control")
+                tg.create_task(self._actions(), name="actions")
+                tg.create_task(self._telemetry(), name="telemetry")
+                tg.create_task(self._watch_stop(), name="stop")
+        except BaseExceptionGroup as eg:
+            # One task failed and the group cancelled the others: raise that failure itself.
+            first = next(
+                (e for e in eg.exceptions if not isinstance(e, asyncio.CancelledError)),
+                eg.exceptions[0],
+            )
+            raise first from eg
+        finally:
+            await self._shutdown()
+        return self._report()
+
+    # --- tasks ---------------------------------------------------------------------------------
+
+    async def _control(self) -> None:
+        logic = self._logic()
+        q = self.link.subscribe(maxsize=4096)
+        period_s = 1.0 / self.cfg.rates.setpoint_rate_hz
+        last_sent = time.monotonic()
+        last_watchdog = 0.0
+        next_progress = 0.0
+        try:
+            while not self.stop.is_set():
+                try:
+                    msg = await asyncio.wait_for(q.get(), timeout=period_s)
+                except TimeoutError:
+                    msg = None
+                now = self._now()
+                sp: Setpoint | None = None
+                if isinstance(msg, LocalPosition):
+                    self.last_position = msg
+                    sp = logic.on_position(now, msg)
+                    if sp is not None and not sp.brake:
+                        self._publish_guidance(msg)
+                    t_sim = msg.time_boot_ms / 1000.0
+                    if self.opts.progress is not None and t_sim >= next_progress:
+                        next_progress = t_sim + 2.0
+                        self.opts.progress(self._progress_line(msg))
+                elif isinstance(msg, Heartbeat):
+                    logic.on_heartbeat(now, msg)
+                elif isinstance(msg, ExtendedSysState):
+                    logic.on_extended_sys_state(msg)
+                elif isinstance(msg, Attitude):
+                    self.last_attitude = msg
+                elif isinstance(msg, StatusText):
+                    log.info("autopilot: %s", msg.text)
+                if sp is None and time.monotonic() - last_sent >= period_s:
+                    sp = logic.on_tick(now)
+                    if sp is None and self.prestream:
+                        sp = logic.hold_setpoint()
+                if sp is not None:
+                    self._send(sp)
+                    last_sent = time.monotonic()
+                if time.monotonic() - last_watchdog >= WATCHDOG_PERIOD_S:
+                    # From the control loop itself: a stalled loop stops the pings.
+                    self.ntf.watchdog()
+                    last_watchdog = time.monotonic()
+                self._flush_events()
+                if logic.phase == Phase.DONE and not self.done.is_set():
+                    self.done.set()
+        finally:
+            self.link.unsubscribe(q)
+
+    async def _actions(self) -> None:
+        logic = self._logic()
+        if self.cfg.mission.auto_start:
+            await self._auto_start()
+        deadline = (
+            None
+            if self.opts.mission_timeout_s is None
+            else time.monotonic() + self.opts.mission_timeout_s
+        )
+        stop_wait = asyncio.ensure_future(self.stop.wait())
+        done_wait = asyncio.ensure_future(self.done.wait())
+        try:
+            timeout = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            await asyncio.wait(
+                {stop_wait, done_wait}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED
+            )
+        finally:
+            stop_wait.cancel()
+            done_wait.cancel()
+        if self.stop.is_set():
+            return
+        if not self.done.is_set():
+            raise MissionError(
+                f"mission not completed within {self.opts.mission_timeout_s:g} s "
+                f"(phase {logic.phase}, failsafes {logic.failsafes or 'none'})"
+            )
+        land = self.opts.land_when_done
+        if land is None:
+            land = self.cfg.mission.on_done == "land"
+        fl = self.link.flavour
+        assert fl is not None
+        mode = fl.land_mode if land else fl.hold_mode
+        self._event("mission", f"path complete: switching to {mode}")
+        with contextlib.suppress(MissionError, ValueError):
+            await self.link.set_mode(mode)
+        if self.opts.exit_when_done:
+            self.stop.set()
+
+    async def _auto_start(self) -> None:
+        logic = self._logic()
+        fl = self.link.flavour
+        assert fl is not None
+        lp = await self._first_position()
+        if logic.armed and -lp.pos_ned_m[2] > MIN_TAKEOFF_HEIGHT_M * 0.5:
+            self._event("auto_start", "already armed and airborne")
+        else:
+            height = self._takeoff_height_m(lp)
+            logic.takeoff_altitude_m = height
+            self._event("auto_start", f"arming in {fl.control_mode}, take-off to {height:.2f} m")
+            if fl.setpoint_lead_s > 0.0:
+                await self._prestream(fl.setpoint_lead_s)
+            await self.link.set_mode(fl.control_mode)
+            await self.link.arm()
+            await self.link.takeoff(height)
+            self.prestream = False
+            return
+        if fl.setpoint_lead_s > 0.0:
+            await self._prestream(fl.setpoint_lead_s)
+        await self.link.set_mode(fl.control_mode)
+        self.prestream = False
+
+    async def _prestream(self, lead_s: float) -> None:
+        """PX4: a setpoint stream must run before OFFBOARD is accepted (COM_OF_LOSS_T)."""
+        self.prestream = True
+        self._event("prestream", f"streaming setpoints {lead_s:g} s before requesting offboard")
+        await asyncio.sleep(lead_s * 1.2)
+
+    async def _telemetry(self) -> None:
+        period_s = 1.0 / self.cfg.rates.telemetry_rate_hz
+        logic = self._logic()
+        while not self.stop.is_set():
+            lp = self.last_position
+            att = self.last_attitude
+            if lp is not None:
+                self.tel.publish_state(
+                    {
+                        "t_s": lp.time_boot_ms / 1000.0,
+                        "pos_ned_m": list(lp.pos_ned_m),
+                        "vel_ned_m_s": list(lp.vel_ned_m_s),
+                        "attitude_rad": None
+                        if att is None
+                        else [att.roll_rad, att.pitch_rad, att.yaw_rad],
+                        "mode": logic.mode,
+                        "armed": logic.armed,
+                        "phase": str(logic.phase),
+                    }
+                )
+            self.tel.set_status(self._status())
+            self.ntf.status(f"{logic.phase} mode={logic.mode or '-'}")
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.stop.wait(), timeout=period_s)
+
+    async def _watch_stop(self) -> None:
+        await self.stop.wait()
+
+    # --- helpers -------------------------------------------------------------------------------
+
+    async def _request_streams(self) -> None:
+        rate = self.cfg.mavlink.stream_rate_hz
+        for msg_id, hz in (
+            (c.MSG_ID_LOCAL_POSITION_NED, rate),
+            (c.MSG_ID_ATTITUDE, rate),
+            (c.MSG_ID_EXTENDED_SYS_STATE, 5.0),
+        ):
+            try:
+                await self.link.request_message_interval(msg_id, hz)
+            except MissionError as exc:
+                # Some autopilots refuse intervals they already stream; the staleness rule
+                # covers a stream that really is missing.
+                log.warning("%s", exc)
+
+    async def _first_position(self) -> LocalPosition:
+        lp = self.link.latest(LocalPosition)
+        if lp is not None:
+            return lp
+        try:
+            return await self.link.wait_for(LocalPosition, timeout_s=5.0)
+        except TimeoutError:
+            raise LinkError("no LOCAL_POSITION_NED from the autopilot within 5 s") from None
+
+    def _takeoff_height_m(self, lp: LocalPosition | None) -> float:
+        """Take-off height for ``auto_start`` (m above the take-off point).
+
+        Below the path's first waypoint: its height, at least ``MIN_TAKEOFF_HEIGHT_M`` (a path
+        that starts on the ground starts flying just above it). Elsewhere:
+        ``mission.takeoff_altitude_m``.
+        """
+        p1 = self.path.waypoints_ned_m[0]
+        if lp is None:
+            return max(MIN_TAKEOFF_HEIGHT_M, -p1[2])
+        horiz = math.hypot(lp.pos_ned_m[0] - p1[0], lp.pos_ned_m[1] - p1[1])
+        if horiz < 1.0:
+            return max(MIN_TAKEOFF_HEIGHT_M, lp.pos_ned_m[2] - p1[2])
+        return self.cfg.mission.takeoff_altitude_m
+
+    def _send(self, sp: Setpoint) -> None:
+        try:
+            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
+        except ValueError as exc:  # non-finite: never reaches the autopilot
+            log.error("setpoint refused: %s", exc)
+            return
+        self.sent += 1
+
+    def _publish_guidance(self, lp: LocalPosition) -> None:
+        out = self._logic().last_output
+        if out is None:
+            return
+        self.tel.publish_guidance(
+            {
+                "t_s": lp.time_boot_ms / 1000.0,
+                "segment": out.segment,
+                "proj_ned_m": list(out.proj_ned_m),
+                "los_ned_m": list(out.los_ned_m),
+                "d_e_m": out.d_e_m,
+                "h_e_m": out.h_e_m,
+                "psi_e_rad": out.psi_e_rad,
+                "gamma_e_rad": out.gamma_e_rad,
+                "acceptance_radius_m": out.acceptance_radius_m,
+                "dist_to_wp_m": out.dist_to_wp_m,
+                "vel_sp_ned_m_s": list(out.vel_ned_m_s),
+                "accel_sp_ned_m_s2": list(out.accel_ned_m_s2),
+                "yaw_sp_rad": out.yaw_rad,
+            }
+        )
+
+    def _progress_line(self, lp: LocalPosition) -> str:
+        logic = self._logic()
+        out = logic.last_output
+        err = logic.samples[-1].error_m if logic.samples else math.nan
+        seg = "-" if out is None else f"{out.segment + 1}/{len(self.path.segments)}"
+        return (
+            f"t={lp.time_boot_ms / 1000.0:6.1f} s  {logic.phase!s:<13} mode={logic.mode:<8} "
+            f"segment={seg:<5} error={err:.3f} m"
+        )
+
+    def _status(self) -> dict[str, Any]:
+        logic = self._logic()
+        out = logic.last_output
+        return {
+            "t_s": self._now(),
+            "phase": str(logic.phase),
+            "mode": logic.mode,
+            "armed": logic.armed,
+            "segment": None if out is None else out.segment,
+            "d_e_m": None if out is None else out.d_e_m,
+            "h_e_m": None if out is None else out.h_e_m,
+            "link_age_s": self.link.latest_age_s(LocalPosition),
+            "method": self.params.method,
+            "path": self.path.name,
+            "failsafes": list(logic.failsafes),
+            "setpoints_sent": self.sent,
+        }
+
+    def _flush_events(self) -> None:
+        logic = self._logic()
+        for ev in logic.events[self._events_seen :]:
+            log.info("%s: %s", ev.event, ev.detail)
+            self.tel.publish_event({"t_s": ev.t_s, "event": ev.event, "detail": ev.detail})
+        self._events_seen = len(logic.events)
+
+    def _event(self, name: str, detail: str) -> None:
+        self._logic().events.append(Event(self._now(), name, detail))
+        self._flush_events()
+
+    async def _shutdown(self) -> None:
+        """Brake and hand over to the hold mode if the service was flying."""
+        logic = self.logic
+        if logic is None:
+            return
+        self.ntf.stopping()
+        if not logic.streaming or logic.phase == Phase.DONE:
+            return
+        for _ in range(3):
+            with contextlib.suppress(LinkError, ValueError):
+                self._send(logic.hold_setpoint())
+        fl = self.link.flavour
+        if fl is not None:
+            self._event("shutdown", f"braked; handing over to {fl.hold_mode}")
+            with contextlib.suppress(MissionError, LinkError, ValueError):
+                await asyncio.wait_for(self.link.set_mode(fl.hold_mode), timeout=3.0)
+
+    def _report(self) -> ServiceReport:
+        logic = self._logic()
+        s = logic.samples
+        metrics = run_metrics(
+            self.path,
+            [x.t_s for x in s],
+            [x.error_m for x in s],
+            logic.switch_times_s,
+            logic.radii_m,
+            logic.completed,
+        )
+        summary = summary_of(self.path, self.params, "sitl", metrics)
+        events = [{"t_s": e.t_s, "event": e.event, "detail": e.detail} for e in logic.events]
+        return ServiceReport(
+            logic.completed, list(logic.failsafes), summary, self.sent, events, list(s)
+        )
+
+    def _logic(self) -> MissionLogic:
+        assert self.logic is not None
+        return self.logic
+
+    def _now(self) -> float:
+        return time.monotonic() - self._t0
