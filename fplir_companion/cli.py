@@ -19,7 +19,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path as FsPath
 from typing import Any
 
-from fplir_companion.errors import ConfigError, FplirError
+from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import Path
 
@@ -92,10 +92,11 @@ def _compare(path: Path, speed: float | None, methods: Sequence[str]) -> list[An
 def cmd_compare(args: argparse.Namespace) -> int:
     from fplir_companion.experiments import summary
 
-    if args.model != "kinematic":
-        raise ConfigError("--model", "", "only the kinematic model is available in this build")
     path = _load(args.path)
-    runs = _compare(path, args.speed, args.methods)
+    if args.model == "sitl":
+        runs = _compare_sitl(path, args.speed, args.methods, args.speedup)
+    else:
+        runs = _compare(path, args.speed, args.methods)
     summaries = [summary(r) for r in runs]
     print(f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}")
     print(format_table(summaries))
@@ -107,6 +108,26 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"runs": summaries}))
     return 0 if all(s["completed"] for s in summaries) else 1
+
+
+def _compare_sitl(
+    path: Path, speed: float | None, methods: Sequence[str], speedup: float
+) -> list[Any]:
+    from dataclasses import replace
+
+    from fplir_companion.config import CompanionConfig
+    from fplir_companion.service import service_params
+    from fplir_companion.simflight import fly_in_sitl, report_to_run
+
+    cfg = CompanionConfig()
+    cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    v = speed if speed is not None else path.speed_m_s
+    runs = []
+    for m in methods:
+        params = service_params(cfg, m, v)
+        report = asyncio.run(fly_in_sitl(cfg, path, params, speedup=speedup))
+        runs.append(report_to_run(report, path, params))
+    return runs
 
 
 def _load_config(arg: str | None) -> Any:
@@ -172,58 +193,40 @@ def _telemetry(cfg: Any) -> Iterator[Any]:
 def cmd_demo(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from fplir_companion.service import ServiceOptions, run_service, service_params
-    from fplir_companion.sitl_process import start_sitl
+    from fplir_companion.service import service_params
+    from fplir_companion.simflight import fly_in_sitl
 
     cfg = _load_config(args.config)
     path = _service_path(args, cfg)
-    cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
     if args.config is None:
         # The built-in demo needs no zenoh router and must not collide with a running service.
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     speed = args.speed if args.speed is not None else path.speed_m_s
     params = service_params(cfg, args.method, speed)
-    start = path.start_ned_m or path.waypoints_ned_m[0]
-    budget_s = 3.0 * (path.length_m / params.speed_m_s) / args.speedup + 60.0
 
     def progress(line: str) -> None:
         if not args.json:
             print(line, flush=True)
 
-    async def main() -> dict[str, Any]:
+    async def main() -> Any:
         stop = asyncio.Event()
         _install_stop(stop)
-        sitl = start_sitl(speedup=args.speedup, start_ned_m=start)
-        try:
-            print(
-                f"SITL up ({sitl.ready_line}); flying {path.name} with {params.method}", flush=True
+        print(
+            f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})", flush=True
+        )
+        with _telemetry(cfg) as tel:
+            return await fly_in_sitl(
+                cfg, path, params, speedup=args.speedup, stop=stop, telemetry=tel, progress=progress
             )
-            with _telemetry(cfg) as tel:
-                report = await run_service(
-                    cfg,
-                    path,
-                    params,
-                    stop=stop,
-                    telemetry=tel,
-                    connection=sitl.service_url,
-                    options=ServiceOptions(
-                        exit_when_done=True, mission_timeout_s=budget_s, progress=progress
-                    ),
-                )
-        finally:
-            sitl.stop()
-        s = dict(report.summary)
-        s["failsafes"] = report.failsafes
-        return s
 
-    s = asyncio.run(main())
-    failsafes = s.pop("failsafes")
+    report = asyncio.run(main())
+    s = report.summary
     print(format_table([s]))
-    if failsafes:
-        print(f"failsafes: {', '.join(failsafes)}")
+    if report.failsafes:
+        print(f"failsafes: {', '.join(report.failsafes)}")
     if args.json:
         print(json.dumps(s))
-    return 0 if s["completed"] and not failsafes else 1
+    return 0 if s["completed"] and not report.failsafes else 1
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -267,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_speed, help="cruise speed, m/s (default: the path's)")
     p.add_argument("--methods", type=_methods, default=list(METHODS), help="comma-separated")
     p.add_argument("--model", choices=("kinematic", "sitl"), default="kinematic")
+    p.add_argument("--speedup", type=_speed, default=10.0, help="SITL speed-up (--model sitl)")
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
     p.set_defaults(func=cmd_compare)
