@@ -27,6 +27,8 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/fplir-companion bench
+	$(PY) bench/bench_sitl.py
+	$(PY) bench/bench_latency.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
