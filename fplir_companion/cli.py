@@ -146,6 +146,34 @@ def _service_path(args: argparse.Namespace, cfg: Any) -> Path:
     return _load(None)
 
 
+def _clearance(cfg: Any, path: Path) -> Any:
+    """Pre-flight clearance check of the path, and the in-flight clearance function (or None).
+
+    Raises
+    ------
+    ConfigError
+        If the path passes closer to a conductor than ``safety.min_clearance_m``.
+    """
+    if cfg.mission.conductors is None:
+        return None
+    from fplir_companion.conductorfile import load_conductors
+    from fplir_companion.errors import ConfigError
+    from fplir_companion.guidance.conductors import clearance_m, path_clearance
+
+    wires = load_conductors(cfg.mission.conductors)
+    limit = cfg.safety.min_clearance_m
+    d, name, where = path_clearance(path, wires)
+    if d < limit:
+        at = ", ".join(f"{x:.2f}" for x in where)
+        raise ConfigError(
+            str(cfg.mission.conductors),
+            name,
+            f"path {path.name} passes {d:.2f} m from it at NED ({at}); "
+            f"safety.min_clearance_m is {limit:g} m",
+        )
+    return lambda pos: clearance_m(wires, pos)[0]
+
+
 def _install_stop(stop: asyncio.Event) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -159,6 +187,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = _load_config(args.config)
     path = _service_path(args, cfg)
     params = service_params(cfg, None, path.speed_m_s)
+    clearance = _clearance(cfg, path)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
 
     async def main() -> int:
@@ -173,6 +202,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 telemetry=tel,
                 notifier=SystemdNotifier.from_env(),
                 connection=args.connection,
+                clearance_m=clearance,
             )
         return 0
 

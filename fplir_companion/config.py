@@ -194,12 +194,16 @@ class MissionConfig:
     path:
         The path file, resolved against the config file's folder, or ``None`` when it comes
         from the command line.
+    conductors:
+        A conductor file (resolved like ``path``): the path is checked against
+        ``safety.min_clearance_m`` before flight, and every position while flying.
     """
 
     auto_start: bool = False
     takeoff_altitude_m: float = 2.0
     on_done: OnDone = "hold"
     path: Path | None = None
+    conductors: Path | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -497,14 +501,16 @@ def _guidance_key(message: str, overrides: Mapping[str, object]) -> str:
 def _mission(r: _Reader, t: Mapping[str, Any], base_dir: Path) -> MissionConfig:
     d = MissionConfig()
     r.check_keys("mission", t, _field_names(MissionConfig))
-    path: Path | None = None
-    if "path" in t:
-        raw = r.string("mission.path", t["path"])
-        if not raw:
-            raise ConfigError(r.source, "mission.path", "must not be empty")
-        path = base_dir / raw
-        if not path.is_file():
-            raise ConfigError(r.source, "mission.path", f"no such file: {path}")
+    files: dict[str, Path | None] = {"path": None, "conductors": None}
+    for key in files:
+        if key in t:
+            raw = r.string(f"mission.{key}", t[key])
+            if not raw:
+                raise ConfigError(r.source, f"mission.{key}", "must not be empty")
+            file = base_dir / raw
+            if not file.is_file():
+                raise ConfigError(r.source, f"mission.{key}", f"no such file: {file}")
+            files[key] = file
     return MissionConfig(
         auto_start=r.boolean("mission.auto_start", t.get("auto_start", d.auto_start)),
         takeoff_altitude_m=r.number(
@@ -514,7 +520,8 @@ def _mission(r: _Reader, t: Mapping[str, Any], base_dir: Path) -> MissionConfig:
             120.0,
         ),
         on_done=r.choice("mission.on_done", t.get("on_done", d.on_done), ON_DONE),  # type: ignore[arg-type]
-        path=path,
+        path=files["path"],
+        conductors=files["conductors"],
     )
 
 
