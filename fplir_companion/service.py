@@ -255,28 +255,36 @@ class _Service:
         try:
             while not self.stop.is_set():
                 try:
-                    msg = await asyncio.wait_for(q.get(), timeout=period_s)
+                    batch = [await asyncio.wait_for(q.get(), timeout=period_s)]
                 except TimeoutError:
-                    msg = None
+                    batch = []
+                while not q.empty():
+                    batch.append(q.get_nowait())
                 now = self._now()
                 sp: Setpoint | None = None
-                if isinstance(msg, LocalPosition):
-                    self.last_position = msg
-                    sp = logic.on_position(now, msg)
+                # In arrival order, except that only the newest position steps guidance: when the
+                # loop fell behind (a loaded computer), acting on stale positions only adds lag.
+                newest: LocalPosition | None = None
+                for msg in batch:
+                    if isinstance(msg, LocalPosition):
+                        newest = msg
+                    elif isinstance(msg, Heartbeat):
+                        logic.on_heartbeat(now, msg)
+                    elif isinstance(msg, ExtendedSysState):
+                        logic.on_extended_sys_state(msg)
+                    elif isinstance(msg, Attitude):
+                        self.last_attitude = msg
+                    elif isinstance(msg, StatusText):
+                        log.info("autopilot: %s", msg.text)
+                if newest is not None:
+                    self.last_position = newest
+                    sp = logic.on_position(now, newest)
                     if sp is not None and not sp.brake:
-                        self._publish_guidance(msg)
-                    t_sim = msg.time_boot_ms / 1000.0
+                        self._publish_guidance(newest)
+                    t_sim = newest.time_boot_ms / 1000.0
                     if self.opts.progress is not None and t_sim >= next_progress:
                         next_progress = t_sim + 2.0
-                        self.opts.progress(self._progress_line(msg))
-                elif isinstance(msg, Heartbeat):
-                    logic.on_heartbeat(now, msg)
-                elif isinstance(msg, ExtendedSysState):
-                    logic.on_extended_sys_state(msg)
-                elif isinstance(msg, Attitude):
-                    self.last_attitude = msg
-                elif isinstance(msg, StatusText):
-                    log.info("autopilot: %s", msg.text)
+                        self.opts.progress(self._progress_line(newest))
                 if sp is None and time.monotonic() - last_sent >= period_s:
                     sp = logic.on_tick(now)
                     if sp is None and self.prestream:
