@@ -122,11 +122,16 @@ def _compare_sitl(
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     v = speed if speed is not None else path.speed_m_s
+
+    async def fly(params: Any) -> Any:
+        stop = asyncio.Event()
+        _install_stop(stop)
+        return await fly_in_sitl(cfg, path, params, speedup=speedup, stop=stop)
+
     runs = []
     for m in methods:
         params = service_params(cfg, m, v)
-        report = asyncio.run(fly_in_sitl(cfg, path, params, speedup=speedup))
-        runs.append(report_to_run(report, path, params))
+        runs.append(report_to_run(asyncio.run(fly(params)), path, params))
     return runs
 
 

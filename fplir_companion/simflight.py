@@ -13,6 +13,7 @@ from dataclasses import replace
 from typing import Any
 
 from fplir_companion.config import CompanionConfig
+from fplir_companion.errors import MissionError
 from fplir_companion.experiments import Run
 from fplir_companion.guidance.metrics import run_metrics
 from fplir_companion.guidance.params import GuidanceParams
@@ -49,8 +50,11 @@ async def fly_in_sitl(
     cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
     start = path.start_ned_m or path.waypoints_ned_m[0]
     sitl = start_sitl(speedup=speedup, start_ned_m=start, extra_args=sitl_args)
+    budget_s = flight_budget_s(path, params, speedup)
     try:
-        return await run_service(
+        # The mission bound runs from take-off; this one bounds the whole flight, start-up and
+        # shutdown included, so a flight can never hang its caller.
+        flight = run_service(
             cfg,
             path,
             params,
@@ -58,11 +62,14 @@ async def fly_in_sitl(
             telemetry=telemetry,
             connection=sitl.service_url,
             options=ServiceOptions(
-                exit_when_done=True,
-                mission_timeout_s=flight_budget_s(path, params, speedup),
-                progress=progress,
+                exit_when_done=True, mission_timeout_s=budget_s, progress=progress
             ),
         )
+        return await asyncio.wait_for(flight, budget_s + 60.0)
+    except TimeoutError:
+        raise MissionError(
+            f"flight of {path.name} did not end within {budget_s + 60.0:.0f} s"
+        ) from None
     finally:
         sitl.stop()
 

@@ -22,6 +22,15 @@ from typing import Any
 from fplir_companion.errors import LinkError
 
 READY_PREFIX = "fplir-sitl ready"
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """Linux: the SITL gets SIGTERM when its parent dies, however the parent dies."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -100,7 +109,14 @@ def start_sitl(
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # stderr to a file, not a pipe: a chatty child must never block on a full pipe.
     err_file = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 - owned by the handle
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err_file, text=True, env=env)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=err_file,
+        text=True,
+        env=env,
+        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+    )
     deadline = time.monotonic() + ready_timeout_s
     sel = selectors.DefaultSelector()
     assert proc.stdout is not None
