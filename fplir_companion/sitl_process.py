@@ -15,7 +15,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,12 +25,25 @@ READY_PREFIX = "fplir-sitl ready"
 _PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
-    """Linux: the SITL gets SIGTERM when its parent dies, however the parent dies."""
-    with contextlib.suppress(Exception):
+def _pdeathsig_hook() -> Callable[[], None] | None:
+    """Linux: a pre-exec hook giving the child SIGTERM when its parent dies, however it dies.
+
+    libc is loaded here, in the parent: the hook itself only makes one system call, since a
+    forked child of a threaded process must not import or allocate.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
         import ctypes
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+    def hook() -> None:  # pragma: no cover - runs in the child before exec
+        prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
+
+    return hook
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -115,7 +128,7 @@ def start_sitl(
         stderr=err_file,
         text=True,
         env=env,
-        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+        preexec_fn=_pdeathsig_hook(),
     )
     deadline = time.monotonic() + ready_timeout_s
     sel = selectors.DefaultSelector()
