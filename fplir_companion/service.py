@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import logging
 import math
 import time
@@ -206,6 +207,10 @@ class _Service:
         self.last_position: LocalPosition | None = None
         self._events_seen = 0
         self._t0 = time.monotonic()
+        # Which configuration is flying, for the status queryable: config, path and parameters.
+        self.config_digest = hashlib.sha256(
+            repr((cfg, path.waypoints_ned_m, params)).encode()
+        ).hexdigest()[:16]
 
     async def run(self) -> ServiceReport:
         hb = await self.link.wait_heartbeat(timeout_s=HEARTBEAT_WAIT_S)
@@ -493,6 +498,7 @@ class _Service:
             "path": self.path.name,
             "failsafes": list(logic.failsafes),
             "setpoints_sent": self.sent,
+            "config_digest": self.config_digest,
         }
 
     def _flush_events(self) -> None:
