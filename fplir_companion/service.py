@@ -526,8 +526,13 @@ class _Service:
         fl = self.link.flavour
         if fl is not None:
             self._event("shutdown", f"braked; handing over to {fl.hold_mode}")
-            with contextlib.suppress(MissionError, LinkError, ValueError):
+            try:
                 await asyncio.wait_for(self.link.set_mode(fl.hold_mode), timeout=3.0)
+            except (MissionError, LinkError, ValueError, TimeoutError) as exc:
+                # The brake is out and the request was sent; an unacknowledged hand-over (the
+                # link is down, a SIGTERM during a failsafe) must not turn a stop into a crash.
+                reason = str(exc) or "no COMMAND_ACK within 3 s"
+                log.error("hand-over to %s not confirmed: %s", fl.hold_mode, reason)
 
     def _report(self) -> ServiceReport:
         logic = self._logic()

@@ -400,6 +400,53 @@ def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: FsPath) -> None:
         sitl.stop()
 
 
+async def test_stop_during_a_link_loss_still_brakes_hands_over_and_returns(
+    tmp_path: FsPath,
+) -> None:
+    """SIGTERM while no ACK can come back: brake, ask for LOITER anyway, end cleanly."""
+    path = load_path(write_path(tmp_path, L_PATH))
+    with sitl_via_relay(tmp_path, speedup=5) as (relay, sitl, port):
+        cfg = service_config(port, auto_start=True)
+        async with service_task(cfg, path) as (task, stop):
+
+            def mid_leg() -> bool:
+                p = last_position(relay)
+                return p is not None and p.x > 1.2
+
+            await wait_until(mid_leg, 30.0, "the vehicle along the first leg", task)
+            relay.cut_to_service.set()
+            t_cut = time.monotonic()
+            await wait_until(
+                lambda: [r for r in relay.setpoints() if r.t_s > t_cut and is_zero(r)],
+                2.0,
+                "zero-velocity setpoints",
+                task,
+            )
+            t_stop = time.monotonic()
+            stop.set()
+            # Bounded: the hand-over is not acknowledged, and must not hang or crash the exit.
+            report = await asyncio.wait_for(asyncio.shield(task), timeout=8.0)
+            t_end = time.monotonic()
+        pilot = await asyncio.to_thread(Pilot, sitl.tcp_url)
+        try:
+            loiter = await asyncio.to_thread(
+                pilot.wait, "HEARTBEAT", lambda m: m.custom_mode == LOITER, 5.0
+            )
+        finally:
+            pilot.close()
+    assert loiter.custom_mode == LOITER
+    assert t_end - t_stop < 5.0
+    asks = [
+        r
+        for r in relay.to_sitl("COMMAND_LONG")
+        if r.t_s >= t_stop and r.msg.command == c.MAV_CMD_DO_SET_MODE
+    ]
+    assert asks and all(int(r.msg.param2) == LOITER for r in asks)
+    after = [r for r in relay.setpoints() if r.t_s >= t_stop]
+    assert after and all(is_zero(r) for r in after)
+    assert "stale_telemetry" in report.failsafes
+
+
 # --- d. garbage ------------------------------------------------------------------------------
 
 
