@@ -178,6 +178,10 @@ class MissionLogic:
 
     def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
         """A fresh LOCAL_POSITION_NED: maybe take over, step guidance, answer a setpoint."""
+        if not all(math.isfinite(x) for x in (*lp.pos_ned_m, *lp.vel_ned_m_s)):
+            # The codec drops these already; here too a NaN must neither reach guidance (it
+            # raises, ending the service) nor count as fresh: a stream of them goes stale.
+            return None
         prev = self._last_pos
         self._last_pos = lp
         self._last_pos_rx_s = now_s

@@ -401,3 +401,23 @@ def test_duplicate_position_repeats_the_last_setpoint() -> None:
     assert a is not None and b is not None and b2 is not None
     assert len(logic.samples) == n
     assert b2.vel_ned_m_s == pytest.approx(b.vel_ned_m_s)
+
+
+def test_a_non_finite_position_is_not_fresh_and_goes_stale() -> None:
+    # The codec drops non-finite messages; the logic must still never pass one to guidance.
+    logic = handed_over(SafetyConfig(telemetry_timeout_s=0.5))
+    flown = list(fly(logic, PATH.waypoints_ned_m[0], 0.1, 10))
+    t_last, pos_last, _ = flown[-1]
+    n = len(logic.samples)
+    for i in range(1, 20):
+        t = t_last + i * DT_S
+        bad = position(t, (math.nan, pos_last[1], pos_last[2]), (0.5, math.inf, 0.0))
+        assert logic.on_position(t, bad) is None
+        tick = logic.on_tick(t + 0.001)
+        if t + 0.001 - t_last <= 0.5:
+            assert tick is None
+        else:
+            assert tick is not None and tick.brake and tick.vel_ned_m_s == (0.0, 0.0, 0.0)
+    assert len(logic.samples) == n
+    assert logic.failsafes == ["stale_telemetry"]
+    assert phase_of(logic) == Phase.FOLLOW
