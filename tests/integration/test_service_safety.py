@@ -7,7 +7,7 @@ so the assertions are about what really crossed the wire and when:
 
 - a pilot (a pymavlink GCS over the SITL's TCP port) hands over and takes back control;
 - SITL -> service traffic cut for 2 s;
-- SIGTERM mid-path;
+- SIGTERM mid-path, and a stop during a link loss (no ACK for the hand-over);
 - garbage, NaN and foreign positions on the service's port;
 - a fake PX4 autopilot: the setpoint stream before the OFFBOARD request.
 
