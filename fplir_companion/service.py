@@ -11,7 +11,8 @@ silently — a crash of any of them ends the service with that error:
   killed.
 - **actions**: commands that wait for an ACK (``auto_start``: mode, arm, take-off; at the end:
   hold or land), off the control path.
-- **telemetry**: the ``state`` publication at ``telemetry_rate_hz`` and the status queryable.
+- **telemetry**: the status queryable and the systemd STATUS line; the ``state`` publication
+  itself is clocked by the positions in **control** (``telemetry_rate_hz`` of vehicle time).
 - **stop**: the stop event (SIGTERM/SIGINT): brake, hand over to the hold mode, return.
 
 Receiving runs on the link's own thread and sending is one non-blocking ``sendto``, so
@@ -205,6 +206,7 @@ class _Service:
         self.prestream = False
         self.last_attitude: Attitude | None = None
         self.last_position: LocalPosition | None = None
+        self._state_due_s: float | None = None
         self._events_seen = 0
         self._t0 = time.monotonic()
         # Which configuration is flying, for the status queryable: config, path and parameters.
@@ -284,6 +286,7 @@ class _Service:
                 if newest is not None:
                     self.last_position = newest
                     sp = logic.on_position(now, newest)
+                    self._publish_state(newest)
                     if sp is not None and not sp.brake:
                         self._publish_guidance(newest)
                     t_sim = newest.time_boot_ms / 1000.0
@@ -378,22 +381,6 @@ class _Service:
         period_s = 1.0 / self.cfg.rates.telemetry_rate_hz
         logic = self._logic()
         while not self.stop.is_set():
-            lp = self.last_position
-            att = self.last_attitude
-            if lp is not None:
-                self.tel.publish_state(
-                    {
-                        "t_s": lp.time_boot_ms / 1000.0,
-                        "pos_ned_m": list(lp.pos_ned_m),
-                        "vel_ned_m_s": list(lp.vel_ned_m_s),
-                        "attitude_rad": None
-                        if att is None
-                        else [att.roll_rad, att.pitch_rad, att.yaw_rad],
-                        "mode": logic.mode,
-                        "armed": logic.armed,
-                        "phase": str(logic.phase),
-                    }
-                )
             self.tel.set_status(self._status())
             self.ntf.status(f"{logic.phase} mode={logic.mode or '-'}")
             with contextlib.suppress(TimeoutError):
@@ -449,6 +436,35 @@ class _Service:
             log.error("setpoint refused: %s", exc)
             return
         self.sent += 1
+
+    def _publish_state(self, lp: LocalPosition) -> None:
+        """Publish ``lp`` as ``state`` when due: ``telemetry_rate_hz`` of *vehicle* time.
+
+        Clocked by the positions themselves (not a wall-clock timer), so that the rate holds
+        per simulated second in a sped-up SITL as it does per second on the robot; due times
+        advance by whole periods, so the average never falls below the rate.
+        """
+        period_s = 1.0 / self.cfg.rates.telemetry_rate_hz
+        t_s = lp.time_boot_ms / 1000.0
+        due = self._state_due_s
+        if due is None or abs(t_s - due) > 2.0 * period_s:  # first, a gap, or a reboot
+            due = t_s
+        if t_s + 0.001 < due:  # 1 ms: time_boot_ms is truncated to whole milliseconds
+            return
+        self._state_due_s = due + period_s
+        att = self.last_attitude
+        logic = self._logic()
+        self.tel.publish_state(
+            {
+                "t_s": t_s,
+                "pos_ned_m": list(lp.pos_ned_m),
+                "vel_ned_m_s": list(lp.vel_ned_m_s),
+                "attitude_rad": None if att is None else [att.roll_rad, att.pitch_rad, att.yaw_rad],
+                "mode": logic.mode,
+                "armed": logic.armed,
+                "phase": str(logic.phase),
+            }
+        )
 
     def _publish_guidance(self, lp: LocalPosition) -> None:
         out = self._logic().last_output
