@@ -199,7 +199,7 @@ class MissionLogic:
         return self._follow(now_s, lp)
 
     def on_tick(self, now_s: float) -> Setpoint | None:
-        """Called when no position arrived for a setpoint period: staleness and holds."""
+        """Called when no position arrived for a setpoint period: repeats, staleness, holds."""
         if self.phase not in (Phase.FOLLOW, Phase.HOLD) or not self._flying_allowed():
             return None
         age = math.inf if self._last_pos_rx_s is None else now_s - self._last_pos_rx_s
@@ -213,7 +213,9 @@ class MissionLogic:
             return self._brake()
         if self.phase == Phase.HOLD:
             return self._brake()
-        return None
+        # Positions are late but not stale yet: repeat the last setpoint, so the stream keeps
+        # its rate (ArduPilot's GUIDED and PX4's offboard both watch it).
+        return self._repeat()
 
     def hold_setpoint(self) -> Setpoint:
         """A brake setpoint (zero velocity, current yaw), e.g. on shutdown."""

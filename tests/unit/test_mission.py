@@ -241,11 +241,12 @@ def test_stale_telemetry_brakes_after_the_timeout_and_resumes_on_fresh_data() ->
     safety = SafetyConfig(telemetry_timeout_s=0.5)
     logic = handed_over(safety)
     flown = list(fly(logic, PATH.waypoints_ned_m[0], 0.1, 20))
-    t_last, pos_last, _ = flown[-1]
+    t_last, pos_last, last_sp = flown[-1]
+    assert last_sp is not None and not last_sp.brake
 
-    # Within the timeout: ticks send nothing (guidance answers per position).
+    # Within the timeout: ticks repeat the last setpoint, so the stream keeps its rate.
     for dt in (0.05, 0.25, 0.49):
-        assert logic.on_tick(t_last + dt) is None
+        assert logic.on_tick(t_last + dt) == last_sp
     assert logic.failsafes == []
 
     # Past it: zero velocity, at every tick, one failsafe and one event.
@@ -264,7 +265,8 @@ def test_stale_telemetry_brakes_after_the_timeout_and_resumes_on_fresh_data() ->
     assert sp is not None and not sp.brake
     assert speed(sp.vel_ned_m_s) > 0.05
     assert "telemetry_fresh" in [e.event for e in logic.events]
-    assert logic.on_tick(t_back + 0.1) is None  # fresh again: no more braking
+    again = logic.on_tick(t_back + 0.1)  # fresh again: the new setpoint, no more braking
+    assert again == sp
 
 
 def test_mission_completes_through_a_stale_gap() -> None:
@@ -415,7 +417,7 @@ def test_a_non_finite_position_is_not_fresh_and_goes_stale() -> None:
         assert logic.on_position(t, bad) is None
         tick = logic.on_tick(t + 0.001)
         if t + 0.001 - t_last <= 0.5:
-            assert tick is None
+            assert tick is not None and not tick.brake  # the last good setpoint, repeated
         else:
             assert tick is not None and tick.brake and tick.vel_ned_m_s == (0.0, 0.0, 0.0)
     assert len(logic.samples) == n
