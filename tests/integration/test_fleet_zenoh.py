@@ -1,0 +1,524 @@
+"""Issue 5 "Must show": the service seen over zenoh, a dead endpoint, systemd notify, a fleet.
+
+All on 127.0.0.1 with ports chosen free at run time; the vehicle is the real ``fplir-sitl``
+(``sitl_process.start_sitl``). Every wait polls a condition against a deadline, and every
+process and session is closed in ``finally``.
+
+a. An outside zenoh client (client mode, multicast scouting off) connected to the service's
+   ``listen`` endpoint receives state (≥ 10 Hz of vehicle time), guidance and events with the
+   DESIGN.md fields, sees the liveliness token and gets an answer from the status queryable.
+b. With zenoh pointed at a dead endpoint the same flight completes with no failsafe and corner
+   errors within 0.02 m of the flight with zenoh disabled.
+c. ``fplir-companion run`` under a fake systemd (a unix datagram socket as NOTIFY_SOCKET):
+   READY=1 once the link is up, WATCHDOG=1 while it runs, STATUS= with the phase, STOPPING=1 and
+   exit 0 on SIGTERM.
+d. Five SITLs and five services through a zenoh router on this 2-core machine: all complete,
+   each keeps ≥ 10 Hz of setpoints in vehicle time, and ``watch --once --json`` on the router
+   sees all five.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import replace
+from pathlib import Path as FsPath
+from typing import Any
+
+import pytest
+import zenoh
+
+from fplir_companion.config import CompanionConfig, ZenohConfig, parse_config
+from fplir_companion.fleet import MIN_SETPOINT_RATE_HZ, run_fleet
+from fplir_companion.guidance.path import Path
+from fplir_companion.pathfile import load_path
+from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
+from fplir_companion.sitl_process import free_udp_port, start_sitl
+from fplir_companion.telemetry.publisher import NullTelemetry, Telemetry, ZenohTelemetry
+
+pytestmark = pytest.mark.integration
+
+HEIGHT_M = 1.0
+SPEED_M_S = 0.5
+#: Two 3 m level segments and one right-angle corner.
+SHORT_PATH: tuple[tuple[float, float, float], ...] = (
+    (0.0, 0.0, -HEIGHT_M),
+    (3.0, 0.0, -HEIGHT_M),
+    (3.0, 3.0, -HEIGHT_M),
+)
+#: The fleet's path: two 4 m segments, long enough for a ground station to look at it.
+FLEET_PATH: tuple[tuple[float, float, float], ...] = (
+    (0.0, 0.0, -HEIGHT_M),
+    (4.0, 0.0, -HEIGHT_M),
+    (4.0, 4.0, -HEIGHT_M),
+)
+SPEEDUP = 5.0
+FLEET_SPEEDUP = 4.0
+#: Fields of each payload (DESIGN.md, telemetry.ground).
+STATE_FIELDS = {"t_s", "vehicle_id", "pos_ned_m", "vel_ned_m_s", "attitude_rad", "mode", "armed"}
+GUIDANCE_FIELDS = {
+    "t_s",
+    "vehicle_id",
+    "segment",
+    "proj_ned_m",
+    "los_ned_m",
+    "d_e_m",
+    "h_e_m",
+    "acceptance_radius_m",
+    "vel_sp_ned_m_s",
+}
+EVENT_FIELDS = {"t_s", "vehicle_id", "event", "detail"}
+STATUS_FIELDS = {"t_s", "vehicle_id", "phase", "segment", "d_e_m", "h_e_m", "link_age_s"}
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def write_path(tmp_path: FsPath, waypoints: Sequence[Sequence[float]]) -> FsPath:
+    lines = ['name = "zenoh-test"', 'frame = "local_ned"', f"speed_m_s = {SPEED_M_S}", ""]
+    for n, e, d in waypoints:
+        lines += ["[[waypoint]]", f"north_m = {n}", f"east_m = {e}", f"down_m = {d}", ""]
+    file = tmp_path / "path.toml"
+    file.write_text("\n".join(lines), encoding="utf-8")
+    return file
+
+
+def service_config(port: int, vehicle_id: str, zenoh_cfg: ZenohConfig) -> CompanionConfig:
+    cfg = parse_config(
+        {
+            "vehicle_id": vehicle_id,
+            "mavlink": {"connection": f"udpin:127.0.0.1:{port}"},
+            "mission": {"auto_start": True, "takeoff_altitude_m": HEIGHT_M},
+        },
+        source="test",
+    )
+    return replace(cfg, zenoh=zenoh_cfg)
+
+
+def client_session(endpoint: str) -> Any:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+async def fly(
+    cfg: CompanionConfig, path: Path, tel: Telemetry, on_task: Callable[..., Any] | None = None
+) -> ServiceReport:
+    """Fly ``path`` once in a fresh SITL; ``on_task(task)`` runs while it flies."""
+    sitl = start_sitl(
+        speedup=SPEEDUP,
+        start_ned_m=path.waypoints_ned_m[0],
+        udp_port=int(cfg.mavlink.connection.rsplit(":", 1)[1]),
+    )
+    stop = asyncio.Event()
+    params = service_params(cfg, None, path.speed_m_s)
+    task = asyncio.create_task(
+        run_service(
+            cfg,
+            path,
+            params,
+            stop=stop,
+            telemetry=tel,
+            options=ServiceOptions(exit_when_done=True, mission_timeout_s=60.0),
+        )
+    )
+    try:
+        if on_task is not None:
+            await on_task(task)
+        return await asyncio.wait_for(asyncio.shield(task), timeout=60.0)
+    finally:
+        stop.set()
+        if not task.done():
+            try:
+                await asyncio.wait_for(asyncio.shield(task), timeout=10.0)
+            except BaseException:
+                task.cancel()
+                with contextlib.suppress(BaseException):
+                    await task
+        sitl.stop()
+
+
+async def wait_until(
+    cond: Callable[[], Any], timeout_s: float, what: str, task: asyncio.Task[Any] | None = None
+) -> Any:
+    """Poll ``cond`` until truthy (returned) or ``timeout_s`` passes (the test fails)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = cond()
+        if value:
+            return value
+        if task is not None and task.done():
+            task.result()
+            pytest.fail(f"the service ended while waiting for {what}")
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
+        await asyncio.sleep(0.02)
+
+
+class Inbox:
+    """What the outside client received: samples by key, liveliness changes."""
+
+    def __init__(self) -> None:
+        self.samples: dict[str, list[dict[str, Any]]] = {}
+        self.alive: queue.Queue[tuple[str, bool]] = queue.Queue()
+        self.lock = threading.Lock()
+
+    def on_sample(self, sample: Any) -> None:
+        payload = json.loads(sample.payload.to_bytes().decode("utf-8"))
+        with self.lock:
+            self.samples.setdefault(str(sample.key_expr), []).append(payload)
+
+    def on_alive(self, sample: Any) -> None:
+        self.alive.put((str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    def get(self, key: str) -> list[dict[str, Any]]:
+        with self.lock:
+            return list(self.samples.get(key, []))
+
+
+def rate_hz(t_s: Sequence[float]) -> float:
+    """Samples per second over their own span (the figure the service's setpoints use too)."""
+    return len(t_s) / (t_s[-1] - t_s[0])
+
+
+def corner_errors(report: ServiceReport) -> list[float]:
+    return [c["max_error_m"] for c in report.summary["corners"]]
+
+
+# --- a. outside client -----------------------------------------------------------------------
+
+
+async def test_outside_client_sees_state_guidance_events_alive_status(
+    tmp_path: FsPath,
+) -> None:
+    vid = "fplir7"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    zcfg = ZenohConfig(mode="peer", listen=(endpoint,), connect=(), multicast_scouting=False)
+    cfg = service_config(free_udp_port(), vid, zcfg)
+    path = load_path(write_path(tmp_path, SHORT_PATH))
+    inbox = Inbox()
+    statuses: list[dict[str, Any]] = []
+    tel = ZenohTelemetry.open(cfg.zenoh, vid)
+    session = client_session(endpoint)
+    try:
+        subs = [
+            session.declare_subscriber(f"fplir/{vid}/{kind}", inbox.on_sample)
+            for kind in ("state", "guidance", "events")
+        ]
+        alive_sub = session.liveliness().declare_subscriber(
+            f"fplir/{vid}/alive", inbox.on_alive, history=True
+        )
+        alive = await asyncio.to_thread(inbox.alive.get, True, 10.0)
+        assert alive == (f"fplir/{vid}/alive", True)
+
+        def query_status() -> list[dict[str, Any]]:
+            out = []
+            for reply in session.get(f"fplir/{vid}/status", timeout=5.0):
+                assert reply.ok is not None, reply.err
+                out.append(json.loads(reply.ok.payload.to_bytes().decode("utf-8")))
+            return out
+
+        async def while_flying(task: asyncio.Task[Any]) -> None:
+            await wait_until(
+                lambda: inbox.get(f"fplir/{vid}/guidance"), 30.0, "guidance samples", task
+            )
+            # The status queryable answers mid-flight, from the zenoh side of the service.
+            await wait_until(lambda: len(inbox.get(f"fplir/{vid}/guidance")) > 5, 10.0, "follow")
+            statuses.extend(await asyncio.to_thread(query_status))
+
+        report = await fly(cfg, path, tel, while_flying)
+        # Everything published during the flight has arrived before the session goes.
+        await wait_until(
+            lambda: any("-> DONE" in e["detail"] for e in inbox.get(f"fplir/{vid}/events")),
+            5.0,
+            "the DONE phase event",
+        )
+        del subs, alive_sub
+    finally:
+        tel.close()
+        session.close()
+
+    assert report.completed and not report.failsafes
+
+    states = inbox.get(f"fplir/{vid}/state")
+    assert states and all(s.keys() >= STATE_FIELDS and s["vehicle_id"] == vid for s in states)
+    follow = [s["t_s"] for s in states if s.get("phase") == "FOLLOW"]
+    t_state = [s["t_s"] for s in states]
+    assert t_state == sorted(t_state)
+    print(
+        f"state: {len(states)} samples, {rate_hz(t_state):.2f} Hz of vehicle time over the run, "
+        f"{rate_hz(follow):.2f} Hz while following"
+    )
+    assert rate_hz(t_state) >= 10.0 and rate_hz(follow) >= 10.0
+    assert max(b - a for a, b in itertools.pairwise(t_state)) <= 0.25
+
+    guidance = inbox.get(f"fplir/{vid}/guidance")
+    assert all(g.keys() >= GUIDANCE_FIELDS and g["vehicle_id"] == vid for g in guidance)
+    assert {g["segment"] for g in guidance} == {0, 1}
+    assert len(guidance) >= 0.9 * len(report.samples)
+
+    events = inbox.get(f"fplir/{vid}/events")
+    assert all(e.keys() >= EVENT_FIELDS and e["vehicle_id"] == vid for e in events)
+    phases = [e["detail"] for e in events if e["event"] == "phase"]
+    assert any("-> FOLLOW" in p for p in phases) and any("-> DONE" in p for p in phases)
+    assert any(e["event"] == "waypoint" for e in events)
+
+    assert len(statuses) == 1
+    status = statuses[0]
+    assert status.keys() >= STATUS_FIELDS and status["vehicle_id"] == vid
+    assert status["phase"] == "FOLLOW" and status["segment"] in (0, 1)
+    assert isinstance(status["d_e_m"], float) and abs(status["d_e_m"]) < 0.5
+    assert 0.0 <= status["link_age_s"] < 1.0
+    assert status["telemetry"]["connected"] == 1
+
+
+# --- b. dead endpoint ------------------------------------------------------------------------
+
+
+async def test_dead_endpoint_flies_like_zenoh_disabled(tmp_path: FsPath) -> None:
+    path = load_path(write_path(tmp_path, SHORT_PATH))
+    off = ZenohConfig(enabled=False)
+    base = await fly(service_config(free_udp_port(), "fplir1", off), path, NullTelemetry())
+
+    dead = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+    zcfg = ZenohConfig(mode="client", listen=(), connect=(dead,), multicast_scouting=False)
+    cfg = service_config(free_udp_port(), "fplir1", zcfg)
+    t0 = time.monotonic()
+    tel = ZenohTelemetry.open(cfg.zenoh, cfg.vehicle_id)
+    open_s = time.monotonic() - t0
+    try:
+        report = await fly(cfg, path, tel)
+        queued = tel.stats()["queued"]
+    finally:
+        tel.close()
+    stats = tel.stats()
+
+    print(f"corners zenoh off {corner_errors(base)}, dead endpoint {corner_errors(report)}")
+    print(f"dead endpoint: open {open_s:.2f} s, telemetry {stats}")
+    assert base.completed and not base.failsafes
+    assert report.completed and not report.failsafes
+    # Nothing went anywhere, and everything queued while flying was counted as dropped.
+    assert stats["connected"] == 0 and stats["published"] == 0
+    assert queued > 0 and stats["dropped"] >= queued
+    assert corner_errors(report) == pytest.approx(corner_errors(base), abs=0.02)
+    assert report.summary["max_error_m"] == pytest.approx(base.summary["max_error_m"], abs=0.02)
+
+
+# --- c. systemd notify -----------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def notify_socket(tmp_path: FsPath) -> Iterator[tuple[socket.socket, str]]:
+    """A bound unix datagram socket in ``tmp_path`` (in a short temp dir if that path is too
+    long for AF_UNIX)."""
+    path = tmp_path / "notify.sock"
+    short_dir: str | None = None
+    if len(str(path)) > 100:
+        short_dir = tempfile.mkdtemp(prefix="fplir-notify-")
+        path = FsPath(short_dir) / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    try:
+        sock.bind(str(path))
+        yield sock, str(path)
+    finally:
+        sock.close()
+        path.unlink(missing_ok=True)
+        if short_dir is not None:
+            os.rmdir(short_dir)
+
+
+def receive(
+    sock: socket.socket, until: Callable[[], bool], timeout_s: float, out: list[Any]
+) -> bool:
+    """Append ``(t, message)`` datagrams to ``out`` until ``until()`` or the deadline."""
+    deadline = time.monotonic() + timeout_s
+    while not until():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        sock.settimeout(min(left, 0.2))
+        try:
+            data = sock.recv(4096)
+        except TimeoutError:
+            continue
+        out.append((time.monotonic(), data.decode("utf-8")))
+    return True
+
+
+def test_notify_socket_ready_watchdog_status_stopping(tmp_path: FsPath) -> None:
+    path_file = write_path(tmp_path, SHORT_PATH)
+    port = free_udp_port()
+    cfg_file = tmp_path / "companion.toml"
+    cfg_file.write_text(
+        "\n".join(
+            [
+                'vehicle_id = "fplir1"',
+                "[mavlink]",
+                f'connection = "udpin:127.0.0.1:{port}"',
+                "[mission]",
+                "auto_start = true",
+                f"takeoff_altitude_m = {HEIGHT_M}",
+                'on_done = "hold"',
+                f'path = "{path_file.name}"',
+                "[zenoh]",
+                'mode = "peer"',
+                f'listen = ["tcp/127.0.0.1:{free_tcp_port()}"]',
+                "multicast_scouting = false",
+                "",
+            ]
+        ),
+        encoding="utf-8",
+    )
+    msgs: list[tuple[float, str]] = []
+
+    def texts() -> list[str]:
+        return [m for _, m in msgs]
+
+    sitl = start_sitl(speedup=SPEEDUP, start_ned_m=SHORT_PATH[0], udp_port=port)
+    log_path = tmp_path / "service.log"
+    proc: subprocess.Popen[bytes] | None = None
+    try:
+        with notify_socket(tmp_path) as (sock, sock_path):
+            env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="2000000")
+            env.pop("WATCHDOG_PID", None)
+            with open(log_path, "wb") as log:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "fplir_companion", "run", "--config", str(cfg_file)],
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                )
+            assert receive(sock, lambda: "READY=1" in texts(), 20.0, msgs), log_path.read_text()
+            assert receive(sock, lambda: any("FOLLOW" in m for m in texts()), 30.0, msgs), (
+                log_path.read_text()
+            )
+            n_ready = len(msgs)
+            # A few seconds of running: the pings keep coming from the control loop.
+            t_end = time.monotonic() + 2.0
+            receive(sock, lambda: time.monotonic() > t_end, 5.0, msgs)
+            assert proc.poll() is None, log_path.read_text()
+            assert len(msgs) > n_ready
+            proc.send_signal(signal.SIGTERM)
+            rc = proc.wait(timeout=15.0)
+            receive(sock, lambda: "STOPPING=1" in texts(), 2.0, msgs)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(10.0)
+        sitl.stop()
+
+    text = log_path.read_text()
+    assert rc == 0, text[-2000:]
+    assert "Traceback" not in text
+    all_texts = texts()
+    assert all_texts.count("READY=1") == 1
+    ready_at = all_texts.index("READY=1")
+    # READY only once the link is up: before it nothing else, after it the control loop pings.
+    assert ready_at == 0
+    pings = [t for t, m in msgs if m == "WATCHDOG=1"]
+    assert len(pings) >= 6
+    gaps = [b - a for a, b in itertools.pairwise(pings)]
+    print(f"notify: {len(msgs)} datagrams, {len(pings)} pings, longest gap {max(gaps):.2f} s")
+    assert max(gaps) < 1.0  # half of WATCHDOG_USEC
+    statuses = [m for m in all_texts if m.startswith("STATUS=")]
+    assert any(m.startswith("STATUS=FOLLOW") for m in statuses)
+    assert any("mode=GUIDED" in m for m in statuses)
+    assert all_texts[-1] == "STOPPING=1"
+
+
+# --- d. fleet --------------------------------------------------------------------------------
+
+
+async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: FsPath) -> None:
+    path = load_path(write_path(tmp_path, FLEET_PATH))
+    cfg = parse_config({"mission": {"takeoff_altitude_m": HEIGHT_M}}, source="test")
+    params = service_params(cfg, None, path.speed_m_s)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    lines: list[str] = []
+    t0 = time.monotonic()
+    task = asyncio.create_task(
+        run_fleet(
+            cfg,
+            path,
+            params,
+            vehicles=5,
+            speedup=FLEET_SPEEDUP,
+            router_endpoint=endpoint,
+            progress=lines.append,
+        )
+    )
+    watch_out = b""
+    try:
+        # The router and all five telemetry sessions are up once the first line is out.
+        await wait_until(lambda: lines, 30.0, "the fleet to start", task)
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "fplir_companion.telemetry.ground",
+            "watch",
+            "--connect",
+            endpoint,
+            "--once",
+            "--json",
+            "--timeout",
+            "20",
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
+        try:
+            watch_out, watch_err = await asyncio.wait_for(proc.communicate(), timeout=30.0)
+        finally:
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+        assert proc.returncode == 0, watch_err.decode()
+        rows = await asyncio.wait_for(asyncio.shield(task), timeout=60.0)
+    finally:
+        if not task.done():
+            task.cancel()
+            with contextlib.suppress(BaseException):
+                await task
+    wall_s = time.monotonic() - t0
+
+    snapshot = json.loads(watch_out.decode().strip().splitlines()[-1])
+    ids = [f"fplir{k}" for k in range(1, 6)]
+    assert sorted(snapshot["vehicles"]) == ids
+    assert all(v["alive"] and v["samples"]["state"] > 0 for v in snapshot["vehicles"].values())
+
+    print(f"fleet of 5 at speed-up {FLEET_SPEEDUP:g}: {wall_s:.1f} s wall")
+    for r in rows:
+        print(
+            f"  {r['vehicle_id']}: {r['setpoint_rate_hz']:.1f} Hz of vehicle time "
+            f"({r['setpoints_sent']} setpoints / {r['duration_s']:.1f} s), longest step gap "
+            f"{r['max_step_gap_s']:.3f} s, max error {r['max_error_m']:.3f} m, "
+            f"dropped {r['telemetry']['dropped']}"
+        )
+    assert [r["vehicle_id"] for r in rows] == ids
+    assert [r["sysid"] for r in rows] == [1, 2, 3, 4, 5]
+    assert [r["east_offset_m"] for r in rows] == [0.0, 5.0, 10.0, 15.0, 20.0]
+    for r in rows:
+        assert r["completed"] and not r["failsafes"], r
+        assert r["setpoint_rate_hz"] >= MIN_SETPOINT_RATE_HZ, r
+        assert r["max_step_gap_s"] < 0.3, r
+        assert r["max_error_m"] < 0.3, r
+        assert r["telemetry"]["connected"] == 1 and r["telemetry"]["published"] > 0
