@@ -262,7 +262,11 @@ class _Service:
         try:
             while not self.stop.is_set():
                 try:
-                    batch = [await asyncio.wait_for(q.get(), timeout=period_s)]
+                    # Not asyncio.wait_for: on Python 3.11 it swallows a cancellation that
+                    # arrives as a message does, and this loop (never idle) then outlives the
+                    # TaskGroup's cancel: a crashed sibling task or a cancelled service hangs.
+                    async with asyncio.timeout(period_s):
+                        batch = [await q.get()]
                 except TimeoutError:
                     batch = []
                 while not q.empty():
