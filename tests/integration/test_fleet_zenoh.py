@@ -522,3 +522,73 @@ async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: FsPath) -> No
         assert r["max_step_gap_s"] < 0.3, r
         assert r["max_error_m"] < 0.3, r
         assert r["telemetry"]["connected"] == 1 and r["telemetry"]["published"] > 0
+
+
+# --- e. fleet clean-up -----------------------------------------------------------------------
+
+
+def sitl_children() -> list[int]:
+    """Pids of this process's ``sitl.server`` children (Linux /proc)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = FsPath(f"/proc/{entry}/stat").read_text()
+            cmdline = FsPath(f"/proc/{entry}/cmdline").read_bytes()
+        except OSError:
+            continue
+        # ppid is the 2nd field after the parenthesised command name.
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == os.getpid() and b"sitl.server" in cmdline:
+            pids.append(int(entry))
+    return pids
+
+
+@pytest.mark.parametrize("how", ["stop", "cancel"])
+async def test_fleet_leaves_nothing_running_when_stopped_or_cancelled(
+    tmp_path: FsPath, how: str
+) -> None:
+    path = load_path(write_path(tmp_path, FLEET_PATH))
+    cfg = parse_config({"mission": {"takeoff_altitude_m": HEIGHT_M}}, source="test")
+    params = service_params(cfg, None, path.speed_m_s)
+    port = free_tcp_port()
+    lines: list[str] = []
+    stop = asyncio.Event()
+    assert sitl_children() == []
+    task = asyncio.create_task(
+        run_fleet(
+            cfg,
+            path,
+            params,
+            vehicles=2,
+            speedup=FLEET_SPEEDUP,
+            router_endpoint=f"tcp/127.0.0.1:{port}",
+            progress=lines.append,
+            stop=stop,
+        )
+    )
+    try:
+        await wait_until(
+            lambda: sum("FOLLOW" in line for line in lines) >= 2, 30.0, "both following", task
+        )
+        assert len(sitl_children()) == 2
+        if how == "stop":
+            stop.set()
+            rows = await asyncio.wait_for(asyncio.shield(task), timeout=20.0)
+            # Stopped mid-path: braked and handed over, not completed.
+            assert [r["completed"] for r in rows] == [False, False]
+        else:
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await asyncio.wait_for(asyncio.shield(task), timeout=20.0)
+    finally:
+        if not task.done():
+            task.cancel()
+            with contextlib.suppress(BaseException):
+                await task
+    assert sitl_children() == []
+    # The router is closed: its port can be bound again.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", port))
