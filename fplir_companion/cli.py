@@ -238,6 +238,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     speed = args.speed if args.speed is not None else path.speed_m_s
     params = service_params(cfg, args.method, speed)
+    if args.vehicles > 1:
+        from fplir_companion.fleet import cmd_fleet_demo
+
+        return cmd_fleet_demo(
+            args, replace(cfg, mission=replace(cfg.mission, auto_start=True)), path, params
+        )
 
     def progress(line: str) -> None:
         if not args.json:
@@ -322,6 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_speed)
     p.add_argument("--method", choices=METHODS, default="improved")
     p.add_argument("--speedup", type=_speed, default=10.0, help="SITL speed-up (default 10)")
+    from fplir_companion.fleet import add_fleet_args
+
+    add_fleet_args(p)
     p.add_argument("--json", action="store_true", help="print the run summary as the last line")
     p.set_defaults(func=cmd_demo)
 

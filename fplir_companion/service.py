@@ -523,9 +523,15 @@ class _Service:
 
     def _flush_events(self) -> None:
         logic = self._logic()
+        lp = self.last_position
         for ev in logic.events[self._events_seen :]:
             log.info("%s: %s", ev.event, ev.detail)
-            self.tel.publish_event({"t_s": ev.t_s, "event": ev.event, "detail": ev.detail})
+            # t_s in vehicle time like state and guidance, so ground tools can line them up;
+            # the service's own clock rides along.
+            t_s = ev.t_s if lp is None else lp.time_boot_ms / 1000.0
+            self.tel.publish_event(
+                {"t_s": t_s, "service_t_s": ev.t_s, "event": ev.event, "detail": ev.detail}
+            )
         self._events_seen = len(logic.events)
 
     def _event(self, name: str, detail: str) -> None:
