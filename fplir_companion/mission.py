@@ -227,6 +227,11 @@ class MissionLogic:
         return self.phase in (Phase.FOLLOW, Phase.HOLD) and self._flying_allowed()
 
     @property
+    def in_control_mode(self) -> bool:
+        """Whether the vehicle is armed and in the service's control mode, as last seen."""
+        return self._flying_allowed()
+
+    @property
     def last_output(self) -> GuidanceOutput | None:
         """The latest guidance output (diagnostics)."""
         return self._last_out

@@ -204,6 +204,9 @@ class _Service:
         self.logic: MissionLogic | None = None
         self.sent = 0
         self.prestream = False
+        # Set once auto_start has commanded the vehicle: from then on a stop hands it over to
+        # the hold mode even before the service flies (a SIGTERM during its own take-off).
+        self.owns_flight = False
         self.last_attitude: Attitude | None = None
         self.last_position: LocalPosition | None = None
         self._state_due_s: float | None = None
@@ -366,6 +369,7 @@ class _Service:
             if fl.setpoint_lead_s > 0.0:
                 await self._prestream(fl.setpoint_lead_s)
             await self.link.set_mode(fl.control_mode)
+            self.owns_flight = True
             await self.link.arm()
             await self.link.takeoff(height)
             self.prestream = False
@@ -544,7 +548,11 @@ class _Service:
         if logic is None:
             return
         self.ntf.stopping()
-        if not logic.streaming or logic.phase == Phase.DONE:
+        # Only while the vehicle is still ours: armed in GUIDED/OFFBOARD and either flying the
+        # path or in the take-off this service commanded. Never after a pilot took it back.
+        if logic.phase == Phase.DONE or not logic.in_control_mode:
+            return
+        if not (logic.streaming or self.owns_flight):
             return
         for _ in range(3):
             with contextlib.suppress(LinkError, ValueError):

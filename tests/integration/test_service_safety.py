@@ -706,3 +706,43 @@ async def test_px4_streams_setpoints_before_asking_for_offboard(tmp_path: FsPath
     for _, m in fake.setpoints:
         assert m.coordinate_frame == c.MAV_FRAME_LOCAL_NED
         assert all(math.isfinite(v) for v in (m.vx, m.vy, m.vz, m.yaw))
+
+
+def test_sigterm_during_its_own_take_off_hands_over_to_loiter(tmp_path: FsPath) -> None:
+    path_file = write_path(tmp_path, [(0.0, 0.0, -4.0), (3.0, 0.0, -4.0)])
+    port = free_udp_port()
+    cfg_file = tmp_path / "companion.toml"
+    cfg_file.write_text(
+        f'[mavlink]\nconnection = "udpin:{LOOPBACK}:{port}"\n'
+        f'[mission]\nauto_start = true\npath = "{path_file.name}"\n[zenoh]\nenabled = false\n',
+        encoding="utf-8",
+    )
+    sitl = start_sitl(tmp_path, speedup=2, udp_ports=[port])
+    log_path = tmp_path / "service.log"
+    proc: subprocess.Popen[bytes] | None = None
+    pilot: Pilot | None = None
+    try:
+        pilot = Pilot(sitl.tcp_url)
+        with open(log_path, "wb") as log:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "fplir_companion", "run", "--config", str(cfg_file)],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
+        # Climbing to the path's 4 m in its own take-off: not yet following the path.
+        climbing = pilot.wait("LOCAL_POSITION_NED", lambda m: -m.z > 1.0 and m.vz < -0.2, 30.0)
+        assert -climbing.z < 3.5
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=10.0)
+        assert rc == 0, log_path.read_text()[-2000:]
+        pilot.wait("HEARTBEAT", lambda m: m.custom_mode == LOITER, 5.0)
+        modes = pilot.heartbeat_modes(1.5)  # 2 heartbeats a wall second at speed-up 2
+        assert len(modes) >= 2 and set(modes) == {LOITER}
+        assert "Traceback" not in log_path.read_text()
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(10.0)
+        if pilot is not None:
+            pilot.close()
+        sitl.stop()
