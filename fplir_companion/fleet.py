@@ -32,7 +32,6 @@ import contextlib
 import itertools
 import json
 import signal
-import socket
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -44,7 +43,7 @@ from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.service import ServiceOptions, ServiceReport, run_service
-from fplir_companion.sitl_process import SitlProcess, free_udp_port, start_sitl
+from fplir_companion.sitl_process import SitlProcess, free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import ZenohTelemetry
 
 #: Sideways spacing of the vehicles' lanes (m, east).
@@ -57,9 +56,7 @@ Progress = Callable[[str], None]
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     """A zenoh TCP endpoint ``tcp/HOST:PORT`` on a port that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return f"tcp/{host}:{int(s.getsockname()[1])}"
+    return f"tcp/{host}:{free_tcp_port(host)}"
 
 
 class ZenohRouter:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import selectors
 import signal
 import socket
@@ -22,6 +23,7 @@ from typing import Any
 from fplir_companion.errors import LinkError
 
 READY_PREFIX = "fplir-sitl ready"
+_SERVE_RE = re.compile(r"serve=tcpin:[\d.]+:(\d+)")
 _PR_SET_PDEATHSIG = 1
 
 
@@ -47,28 +49,65 @@ def _pdeathsig_hook() -> Callable[[], None] | None:
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
-    """A UDP port on ``host`` that was free a moment ago."""
+    """A UDP port on ``host`` that was free a moment ago (bind port 0, read it, close)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
 
 
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def sitl_command() -> list[str]:
+    """The command that runs the SITL with this interpreter."""
+    return [sys.executable, "-m", "sitl.server"]
+
+
 @dataclass
 class SitlProcess:
-    """A running ``fplir-sitl`` child and the UDP port it sends to."""
+    """A running ``fplir-sitl`` child: where it sends (UDP), where it serves (TCP, optional).
+
+    Attributes
+    ----------
+    process:
+        The child; its stdout stays open (the ready and stopped lines) until ``stop``.
+    udp_ports:
+        Loopback UDP ports it sends to (``--out``), the first one for the service.
+    ready_line:
+        The line it printed when ready.
+    tcp_port:
+        Its TCP server's port (``--serve``), or None when it serves none.
+    """
 
     process: subprocess.Popen[str]
-    udp_port: int
+    udp_ports: list[int]
     ready_line: str
+    tcp_port: int | None = None
     stderr_file: Any = None
+
+    @property
+    def udp_port(self) -> int:
+        """The first UDP port it sends to."""
+        return self.udp_ports[0]
 
     @property
     def service_url(self) -> str:
         """The pymavlink URL the service listens on to talk to this SITL."""
         return f"udpin:127.0.0.1:{self.udp_port}"
 
+    @property
+    def tcp_url(self) -> str:
+        """The pymavlink URL of its TCP server (a ground station, a pilot)."""
+        if self.tcp_port is None:
+            raise LinkError("this SITL serves no TCP (started without serve_tcp)")
+        return f"tcp:127.0.0.1:{self.tcp_port}"
+
     def stop(self, timeout_s: float = 5.0) -> int | None:
-        """End the SITL: SIGTERM, a bounded wait, SIGKILL as a last resort."""
+        """End the SITL: SIGTERM, a bounded wait, SIGKILL as a last resort; the exit code."""
         p = self.process
         if p.poll() is None:
             with contextlib.suppress(ProcessLookupError):
@@ -88,37 +127,53 @@ class SitlProcess:
 def start_sitl(
     *,
     speedup: float = 10.0,
-    start_ned_m: Sequence[float] = (0.0, 0.0, 0.0),
+    start_ned_m: Sequence[float] | None = (0.0, 0.0, 0.0),
     sysid: int = 1,
     udp_port: int | None = None,
+    udp_ports: Sequence[int] | None = None,
+    serve_tcp: bool = False,
     extra_args: Sequence[str] = (),
     ready_timeout_s: float = 15.0,
 ) -> SitlProcess:
-    """Start ``fplir-sitl`` sending to a free loopback UDP port; wait for its ready line.
+    """Start ``fplir-sitl`` on loopback and wait (bounded) for its ready line.
+
+    Parameters
+    ----------
+    speedup:
+        ``--speedup``.
+    start_ned_m:
+        ``--start``: the robot stands on the ground below this point; None for the SITL's own.
+    sysid:
+        ``--sysid``.
+    udp_port, udp_ports:
+        Where it sends (``--out udpout:127.0.0.1:P``): one port, several, or (neither) one free
+        port; the default 14540/14550 are never used.
+    serve_tcp:
+        Also serve TCP on a free port (``--serve tcpin:127.0.0.1:0``), read back from the ready
+        line.
+    extra_args:
+        More command-line arguments.
+    ready_timeout_s:
+        Bound on the wait for the ready line.
 
     Raises
     ------
     LinkError
-        If it exits or stays silent for ``ready_timeout_s`` (its stderr is in the message).
+        If it exits or stays silent for ``ready_timeout_s`` (its last stderr line is in the
+        message).
     """
-    port = udp_port if udp_port is not None else free_udp_port()
-    n, e, _ = start_ned_m
-    cmd = [
-        sys.executable,
-        "-m",
-        "sitl.server",
-        "--serve",
-        "none",
-        "--out",
-        f"udpout:127.0.0.1:{port}",
-        "--speedup",
-        f"{speedup:g}",
-        "--start",
-        f"{n:g},{e:g},0",
-        "--sysid",
-        str(sysid),
-        *extra_args,
-    ]
+    if udp_ports is not None:
+        ports = list(udp_ports)
+    else:
+        ports = [udp_port if udp_port is not None else free_udp_port()]
+    cmd = [*sitl_command(), "--serve", "tcpin:127.0.0.1:0" if serve_tcp else "none"]
+    for p in ports:
+        cmd += ["--out", f"udpout:127.0.0.1:{p}"]
+    cmd += ["--speedup", f"{speedup:g}", "--sysid", str(sysid)]
+    if start_ned_m is not None:
+        n, e, _ = start_ned_m
+        cmd += ["--start", f"{n:g},{e:g},0"]
+    cmd += list(extra_args)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # stderr to a file, not a pipe: a chatty child must never block on a full pipe.
     err_file = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 - owned by the handle
@@ -142,13 +197,15 @@ def start_sitl(
                 continue
             line = proc.stdout.readline()
             if line.startswith(READY_PREFIX):
-                return SitlProcess(proc, port, line.strip(), err_file)
+                m = _SERVE_RE.search(line)
+                tcp = int(m.group(1)) if m else None
+                return SitlProcess(proc, ports, line.strip(), tcp, err_file)
             if not line and proc.poll() is not None:
                 break
     finally:
         sel.close()
     err = ""
-    SitlProcess(proc, port, "").stop()
+    SitlProcess(proc, ports, "").stop()
     with contextlib.suppress(Exception):
         err_file.seek(0)
         err = err_file.read().strip().splitlines()[-1]

@@ -45,7 +45,7 @@ from fplir_companion.fleet import MIN_SETPOINT_RATE_HZ, run_fleet
 from fplir_companion.guidance.path import Path
 from fplir_companion.pathfile import load_path
 from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
-from fplir_companion.sitl_process import free_udp_port, start_sitl
+from fplir_companion.sitl_process import free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import NullTelemetry, Telemetry, ZenohTelemetry
 
 pytestmark = pytest.mark.integration
@@ -84,12 +84,6 @@ STATUS_FIELDS = {"t_s", "vehicle_id", "phase", "segment", "d_e_m", "h_e_m", "lin
 
 
 # --- helpers ---------------------------------------------------------------------------------
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def write_path(tmp_path: FsPath, waypoints: Sequence[Sequence[float]]) -> FsPath:

@@ -25,6 +25,7 @@ from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mavlink.codec import Heartbeat, LocalPosition, Message
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.flavour import ARDUPILOT, PX4
+from fplir_companion.sitl_process import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -178,13 +179,6 @@ async def linked(fake: FakeAutopilot, **kwargs: Any) -> AsyncIterator[MavlinkLin
     async with open_link(f"udpout:{LOOPBACK}:{fake.port}", **kwargs) as link:
         await fake.await_until(lambda: fake.peer is not None)
         yield link
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((LOOPBACK, 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def local_position(t_ms: int, north_m: float = 1.0) -> Any:
@@ -505,13 +499,6 @@ async def test_unopenable_url_is_one_line_link_error(url: str) -> None:
     msg = str(info.value)
     assert msg.startswith(f"cannot open MAVLink connection {url!r}: ")
     assert "\n" not in msg
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((LOOPBACK, 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 # --- failures while in use -------------------------------------------------------------------
