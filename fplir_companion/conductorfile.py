@@ -14,13 +14,13 @@ tables from 1 (``conductor[2]``), arrays from 0 (``conductor[2].points_ned_m[1][
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path as FsPath
 from typing import Any
 
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.vec import Vec3
+from fplir_companion.tomlfile import read_toml
 
 _TOP_KEYS = ("conductor", "frame")
 _CONDUCTOR_KEYS = ("name", "points_ned_m")
@@ -109,14 +109,5 @@ def load_conductors(file: str | FsPath) -> tuple[Conductor, ...]:
         Unreadable file, bad TOML, or any schema violation; the message names file and key.
     """
     src = str(file)
-    try:
-        text = FsPath(file).read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise ConfigError(src, "", f"cannot read: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(src, "", "not UTF-8 text") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(src, "", f"bad TOML: {exc}") from exc
+    data = read_toml(file)
     return parse_conductors(data, src)

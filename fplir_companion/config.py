@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 import types
 import typing
 from collections.abc import Mapping
@@ -36,6 +35,7 @@ from typing import Any, Literal
 
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.guidance.params import METHODS, GuidanceParams, method_params
+from fplir_companion.tomlfile import read_toml
 
 Flavour = Literal["auto", "ardupilot", "px4"]
 OnDone = Literal["hold", "land"]
@@ -274,14 +274,7 @@ def load_config(path: str | Path) -> CompanionConfig:
     """
     file = Path(path)
     src = str(file)
-    try:
-        text = file.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(src, "", f"cannot read the file: {exc}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(src, "", f"invalid TOML: {exc}") from exc
+    data = read_toml(file)
     return parse_config(data, source=src, base_dir=file.parent)
 
 

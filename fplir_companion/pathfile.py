@@ -17,7 +17,6 @@ Every mistake raises ``PathFileError`` naming the file and the key (``waypoint[3
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path as FsPath
 from typing import Any
@@ -25,6 +24,7 @@ from typing import Any
 from fplir_companion.errors import GuidanceError, PathFileError
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
+from fplir_companion.tomlfile import read_toml
 
 _TOP_KEYS = {"name", "frame", "speed_m_s", "start_ned_m", "waypoint"}
 _WP_KEYS = ("north_m", "east_m", "down_m")
@@ -164,16 +164,7 @@ def load_path(file: str | FsPath) -> Path:
         Unreadable file, bad TOML, or any schema violation; the message names file and key.
     """
     src = str(file)
-    try:
-        text = FsPath(file).read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise PathFileError(src, "", f"cannot read: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise PathFileError(src, "", "not UTF-8 text") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise PathFileError(src, "", f"bad TOML: {exc}") from exc
+    data = read_toml(file, PathFileError)
     return parse_path(data, src)
 
 

@@ -207,13 +207,13 @@ def test_serial_and_tcp_urls_are_accepted(tmp_path: Path) -> None:
 
 def test_bad_toml_names_the_file(tmp_path: Path) -> None:
     f = write(tmp_path, "[mavlink\nsysid = 1\n")
-    with pytest.raises(ConfigError, match=re.escape(f"{f}: invalid TOML")):
+    with pytest.raises(ConfigError, match=re.escape(f"{f}: bad TOML")):
         load_config(f)
 
 
 def test_missing_file_names_the_file(tmp_path: Path) -> None:
     f = tmp_path / "nope.toml"
-    with pytest.raises(ConfigError, match=re.escape(f"{f}: cannot read the file")):
+    with pytest.raises(ConfigError, match=re.escape(f"{f}: cannot read")):
         load_config(f)
 
 
