@@ -5,8 +5,31 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path as FsPath
+from typing import Any
 
 from fplir_companion.experiments import Run
+
+
+def label_overview(
+    ax3: Any, axy: Any, axz: Any, axe: Any, error_label: str, error_title: str
+) -> None:
+    """Axes, titles, grids and legends of the four-panel overview (3-D, xoy, xoz, error)."""
+    ax3.set_xlabel("east (m)")
+    ax3.set_ylabel("north (m)")
+    ax3.set_zlabel("altitude (m)")
+    axy.set_xlabel("east (m)")
+    axy.set_ylabel("north (m)")
+    axy.set_title("xoy projection")
+    axy.axis("equal")
+    axz.set_xlabel("north (m)")
+    axz.set_ylabel("altitude (m)")
+    axz.set_title("xoz projection")
+    axe.set_xlabel("time (s)")
+    axe.set_ylabel(error_label)
+    axe.set_title(error_title)
+    for a in (axy, axz, axe):
+        a.grid(True)
+        a.legend(fontsize="small")
 
 
 def plot_runs(runs: Sequence[Run], out_dir: FsPath) -> list[FsPath]:
@@ -40,22 +63,7 @@ def plot_runs(runs: Sequence[Run], out_dir: FsPath) -> list[FsPath]:
         axy.plot(e, n, label=r.params.method)
         axz.plot(n, u, label=r.params.method)
         axe.plot(r.times_s, r.errors_m, label=r.params.method)
-    ax3.set_xlabel("east (m)")
-    ax3.set_ylabel("north (m)")
-    ax3.set_zlabel("altitude (m)")
-    axy.set_xlabel("east (m)")
-    axy.set_ylabel("north (m)")
-    axy.set_title("xoy projection")
-    axy.axis("equal")
-    axz.set_xlabel("north (m)")
-    axz.set_ylabel("altitude (m)")
-    axz.set_title("xoz projection")
-    axe.set_xlabel("time (s)")
-    axe.set_ylabel("following error (m)")
-    axe.set_title("following error")
-    for a in (axy, axz, axe):
-        a.grid(True)
-        a.legend(fontsize="small")
+    label_overview(ax3, axy, axz, axe, "following error (m)", "following error")
     fig.suptitle(f"{path.name} at {runs[0].params.speed_m_s:g} m/s")
     fig.tight_layout()
     f = out_dir / f"{stem}-overview.png"

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from fplir_companion.config import ZenohConfig
-from fplir_companion.errors import ConfigError, FplirError, LinkError
+from fplir_companion.errors import ConfigError, LinkError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 EXIT_USAGE = 2
@@ -544,6 +544,8 @@ def plot_recording(path: Path, out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from fplir_companion.plots import label_overview
+
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -570,22 +572,7 @@ def plot_recording(path: Path, out_dir: Path) -> list[Path]:
         axz.plot(n, u, label=vehicle)
         axe.plot(tr.t_guid_s, tr.cross_track_m, label="cross-track d_e")
         axe.plot(tr.t_guid_s, tr.vertical_m, label="vertical h_e")
-        ax3.set_xlabel("east (m)")
-        ax3.set_ylabel("north (m)")
-        ax3.set_zlabel("altitude (m)")
-        axy.set_xlabel("east (m)")
-        axy.set_ylabel("north (m)")
-        axy.set_title("xoy projection")
-        axy.axis("equal")
-        axz.set_xlabel("north (m)")
-        axz.set_ylabel("altitude (m)")
-        axz.set_title("xoz projection")
-        axe.set_xlabel("time (s)")
-        axe.set_ylabel("error (m)")
-        axe.set_title("cross-track and vertical error")
-        for a in (axy, axz, axe):
-            a.grid(True)
-            a.legend(fontsize="small")
+        label_overview(ax3, axy, axz, axe, "error (m)", "cross-track and vertical error")
         fig.suptitle(f"{vehicle}: {path.name}")
         fig.tight_layout()
         f = out_dir / f"{path.stem}-{vehicle}.png"
@@ -620,18 +607,10 @@ def add_plot_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m fplir_companion.telemetry.ground watch|plot ...`` (same as the CLI's)."""
-    ap = argparse.ArgumentParser(prog="fplir-ground", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    add_watch_parser(sub)
-    add_plot_parser(sub)
-    args = ap.parse_args(argv)
-    try:
-        rc: int = args.func(args)
-    except FplirError as exc:
-        print(f"fplir-companion: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    return rc
+    """``python -m fplir_companion.telemetry.ground watch|plot ...``: the CLI's own commands."""
+    from fplir_companion.cli import main as cli_main
+
+    return cli_main(argv)
 
 
 if __name__ == "__main__":  # pragma: no cover
