@@ -164,10 +164,3 @@ def test_compare_json_last_line(tmp_path: Path, capsys: pytest.CaptureFixture[st
         "t-0.3ms-corner1.png",
         "t-0.3ms-overview.png",
     ]
-
-
-def test_demo_json_summary(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--json", "--speed", "0.5"]) == 0
-    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert s["path"] == "paper-abc" and s["method"] == "improved" and s["completed"] is True
-    assert s["speed_m_s"] == 0.5

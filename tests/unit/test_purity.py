@@ -11,8 +11,11 @@ ROOT = Path(__file__).resolve().parents[2]
 PURE = [
     *sorted((ROOT / "fplir_companion" / "guidance").glob("*.py")),
     ROOT / "fplir_companion" / "experiments.py",
+    ROOT / "fplir_companion" / "mission.py",
     ROOT / "sitl" / "kinematic.py",
     ROOT / "sitl" / "dynamics.py",
+    ROOT / "sitl" / "autopilot.py",
+    ROOT / "sitl" / "sim.py",
 ]
 FORBIDDEN_MODULES = {"asyncio", "socket", "pymavlink", "zenoh", "time", "datetime", "threading"}
 
