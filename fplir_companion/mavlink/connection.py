@@ -170,6 +170,9 @@ class MavlinkLink:
         self._command_lock: asyncio.Lock | None = None
         self._t0_s = time.monotonic()
         self._rx_error: BaseException | None = None
+        # udpin: the sender of the datagram being parsed, and the autopilot's address.
+        self._rx_addr: Any = None
+        self._peer: Any = None
         self._closed = False
 
     # --- lifecycle ----------------------------------------------------------------------------
@@ -479,6 +482,11 @@ class MavlinkLink:
                 if isinstance(self._file, mavutil.mavtcp):
                     # Send directly: pymavlink's mavtcp prints and swallows a broken pipe.
                     self._file.port.sendall(buf)
+                elif isinstance(self._file, mavutil.mavudp) and self._file.udp_server:
+                    # udpin: only to the autopilot, once it has been heard from; pymavlink would
+                    # send to every recent sender, a stranger on this port included.
+                    if self._peer is not None:
+                        self._file.port.sendto(buf, self._peer)
                 else:
                     self._file.write(buf)
             except OSError as exc:
@@ -543,6 +551,15 @@ class MavlinkLink:
                 f.port = None
                 f.fd = f.listen.fileno()
             return bytes(data)
+        if isinstance(f, mavutil.mavudp) and f.udp_server:
+            # Read the socket directly to know each datagram's sender: replies go to the
+            # autopilot only (see _peer), never to whoever else sends to this port.
+            try:
+                data, addr = f.port.recvfrom(65536)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return b""
+            self._rx_addr = addr
+            return bytes(data)
         out = f.recv(65536) if isinstance(f, mavutil.mavtcpin | mavutil.mavserial) else f.recv()
         return bytes(out) if out else b""
 
@@ -566,6 +583,9 @@ class MavlinkLink:
             if m.get_srcSystem() != self.target_sysid or m.get_srcComponent() != self.target_compid:
                 counts[1] += 1
                 continue
+            if self._rx_addr is not None:
+                # udpin: the autopilot is where its own messages come from.
+                self._peer = self._rx_addr
             decoded = codec.decode(m)
             if decoded is None:
                 counts[2] += 1

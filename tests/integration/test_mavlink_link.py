@@ -266,6 +266,37 @@ async def test_udpin_link_answers_the_first_sender() -> None:
         fake.stop()
 
 
+async def test_udpin_link_sends_only_to_its_autopilot() -> None:
+    port = free_udp_port()
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind((LOOPBACK, 0))
+    stranger.setblocking(False)
+    fake = FakeAutopilot().start(peer=(LOOPBACK, port))
+    fake.heartbeat_rate_hz = 50.0
+    try:
+        async with open_link(f"udpin:{LOOPBACK}:{port}", heartbeat_rate_hz=20.0) as link:
+            await link.wait_heartbeat(timeout_s=3.0)
+            # A stranger writes to the port: garbage, and a heartbeat from another system.
+            foreign = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
+            for _ in range(20):
+                stranger.sendto(b"\xfd\x00garbage", (LOOPBACK, port))
+                stranger.sendto(
+                    foreign.heartbeat_encode(2, 3, 0, 0, 4).pack(foreign), (LOOPBACK, port)
+                )
+            link.send_setpoint((0.1, 0.0, 0.0), 0.0)
+            n0 = len(fake.of_type("HEARTBEAT"))
+            await fake.await_until(lambda: len(fake.of_type("HEARTBEAT")) >= n0 + 3)
+        got = b""
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                got += stranger.recv(65536)
+        assert got == b""  # nothing of ours went to the stranger
+        assert fake.of_type("SET_POSITION_TARGET_LOCAL_NED")  # the autopilot got the setpoint
+    finally:
+        fake.stop()
+        stranger.close()
+
+
 # --- commands ----------------------------------------------------------------------------------
 
 
