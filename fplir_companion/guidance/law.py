@@ -317,7 +317,7 @@ def step(
                 vx * ux + vy * uy + vz * uz if speed_now > _MIN_DIRECTION_SPEED_M_S else p.speed_m_s
             )
             frame_rate = max(v_along, 0.0) / max(rp, 0.5 * r)
-            return _law(
+            out = _law(
                 g,
                 i,
                 switched_at,
@@ -338,6 +338,8 @@ def step(
                 ax,
                 frame_rate,
             )
+            # The same segment: the state is unchanged (and immutable), no new object needed.
+            return (state if state.segment == i else GuidanceState(i)), out
 
     # --- projection P' and errors in the path frame ---
     # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a robot
@@ -369,7 +371,7 @@ def step(
         lpx, lpy, lpz = nsx + s * nux, nsy + s * nuy, nsz + s * nuz
     else:
         lpx, lpy, lpz = ex, ey, ez
-    return _law(
+    out = _law(
         g,
         i,
         switched_at,
@@ -390,6 +392,7 @@ def step(
         (0.0, 0.0, 0.0),
         0.0,
     )
+    return (state if state.segment == i else GuidanceState(i)), out
 
 
 def _near_line(
@@ -442,7 +445,7 @@ def _law(
     h_e: float,
     axis: Vec3,
     frame_rate: float,
-) -> tuple[GuidanceState, GuidanceOutput]:
+) -> GuidanceOutput:
     """The heading reference and the state-feedback law, in the frame (u, l, w)."""
     p = g.params
     path = g.path
@@ -482,11 +485,12 @@ def _law(
     gam_des = _with_cross_track(gam_ref, (kv.k_d_rad_s_m / kv.k_angle_1_s) * h_e, h_e)
     gam_des = amax if gam_des > amax else (-amax if gam_des < -amax else gam_des)
     cgd = math.cos(gam_des)
-    dnx, dny, dnz = (
-        cgd * (math.cos(psi_des) * ux + math.sin(psi_des) * lx) + math.sin(gam_des) * wx,
-        cgd * (math.cos(psi_des) * uy + math.sin(psi_des) * ly) + math.sin(gam_des) * wy,
-        cgd * (math.cos(psi_des) * uz + math.sin(psi_des) * lz) + math.sin(gam_des) * wz,
-    )
+    sgd = math.sin(gam_des)
+    cpd = cgd * math.cos(psi_des)
+    spd = cgd * math.sin(psi_des)
+    dnx = cpd * ux + spd * lx + sgd * wx
+    dny = cpd * uy + spd * ly + sgd * wy
+    dnz = cpd * uz + spd * lz + sgd * wz
     if speed_now > _MIN_DIRECTION_SPEED_M_S:
         nx, ny, nz = vx / speed_now, vy / speed_now, vz / speed_now
     else:
@@ -581,4 +585,4 @@ def _law(
         radius,
         d_wp,
     )
-    return GuidanceState(i), out
+    return out
