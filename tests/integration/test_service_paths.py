@@ -65,3 +65,35 @@ def test_paper_abc_tighter_than_autopilot_auto(speed: float) -> None:
     assert s["completed"] and s["failsafes"] == []
     assert s["speed_m_s"] == speed
     assert _worst(s) < AUTO_WORST_CORNER_M[speed]
+
+
+@pytest.mark.timeout(120)
+def test_a_flight_at_speedup_10_matches_the_same_flight_at_1x(tmp_path: FsPath) -> None:
+    # Guidance steps on the autopilot's time_boot_ms, so wall-clock speed must not matter.
+    f = tmp_path / "l.toml"
+    f.write_text(
+        'name = "l"\nspeed_m_s = 0.5\n'
+        "[[waypoint]]\nnorth_m = 0.0\neast_m = 0.0\ndown_m = -1.0\n"
+        "[[waypoint]]\nnorth_m = 3.0\neast_m = 0.0\ndown_m = -1.0\n"
+        "[[waypoint]]\nnorth_m = 3.0\neast_m = 3.0\ndown_m = -1.0\n",
+        encoding="utf-8",
+    )
+    cfg = CompanionConfig()
+    cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    path = load_path(f)
+    params = service_params(cfg, "improved", None)
+    reports = [asyncio.run(fly_in_sitl(cfg, path, params, speedup=s)) for s in (1.0, 10.0)]
+    for r in reports:
+        assert r.completed and r.failsafes == []
+    slow, fast = (r.summary for r in reports)
+    # The take-off is commanded in wall time, so the flight starts at another vehicle time;
+    # from the hand-over on, the flights are the same.
+    t0_slow, t0_fast = (r.samples[0].t_s for r in reports)
+    assert fast["duration_s"] == pytest.approx(slow["duration_s"], abs=0.1)
+    assert fast["corners"][0]["switch_time_s"] - t0_fast == pytest.approx(
+        slow["corners"][0]["switch_time_s"] - t0_slow, abs=0.1
+    )
+    assert fast["corners"][0]["max_error_m"] == pytest.approx(
+        slow["corners"][0]["max_error_m"], abs=0.002
+    )
+    assert fast["rms_error_m"] == pytest.approx(slow["rms_error_m"], abs=0.001)
