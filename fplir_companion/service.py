@@ -13,7 +13,9 @@ silently — a crash of any of them ends the service with that error:
   hold or land), off the control path.
 - **telemetry**: the status queryable and the systemd STATUS line; the ``state`` publication
   itself is clocked by the positions in **control** (``telemetry_rate_hz`` of vehicle time).
-- **stop**: the stop event (SIGTERM/SIGINT): brake, hand over to the hold mode, return.
+
+The stop event (SIGTERM/SIGINT) ends every task; then the service brakes, hands over to the hold
+mode if it was flying, and returns.
 
 Receiving runs on the link's own thread and sending is one non-blocking ``sendto``, so
 receive, guidance and send never wait on each other; telemetry goes through the publisher's
@@ -241,7 +243,6 @@ class _Service:
                 tg.create_task(self._control(), name="control")
                 tg.create_task(self._actions(), name="actions")
                 tg.create_task(self._telemetry(), name="telemetry")
-                tg.create_task(self._watch_stop(), name="stop")
         except BaseExceptionGroup as eg:
             # One task failed and the group cancelled the others: raise that failure itself.
             first = next(
@@ -393,9 +394,6 @@ class _Service:
             self.ntf.status(f"{logic.phase} mode={logic.mode or '-'}")
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self.stop.wait(), timeout=period_s)
-
-    async def _watch_stop(self) -> None:
-        await self.stop.wait()
 
     # --- helpers -------------------------------------------------------------------------------
 
