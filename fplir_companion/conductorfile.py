@@ -13,27 +13,17 @@ tables from 1 (``conductor[2]``), arrays from 0 (``conductor[2].points_ned_m[1][
 
 from __future__ import annotations
 
-import math
 from pathlib import Path as FsPath
 from typing import Any
 
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.tomlfile import read_toml
+from fplir_companion.tomlfile import number, read_toml
 
 _TOP_KEYS = ("conductor", "frame")
 _CONDUCTOR_KEYS = ("name", "points_ned_m")
 FRAMES = ("local_ned",)
-
-
-def _number(src: str, key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(src, key, f"must be a number, got {type(value).__name__} {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ConfigError(src, key, f"must be finite, got {value!r}")
-    return x
 
 
 def parse_conductors(data: dict[str, Any], src: str) -> tuple[Conductor, ...]:
@@ -91,7 +81,7 @@ def parse_conductors(data: dict[str, Any], src: str) -> tuple[Conductor, ...]:
                 raise ConfigError(
                     src, f"{key}[{j}]", "must be a list of 3 numbers [north, east, down]"
                 )
-            n, e, d = (_number(src, f"{key}[{j}][{k}]", x) for k, x in enumerate(p))
+            n, e, d = (number(src, f"{key}[{j}][{k}]", x) for k, x in enumerate(p))
             pts.append((n, e, d))
         try:
             out.append(Conductor(name=name, points_ned_m=tuple(pts)))

@@ -24,20 +24,11 @@ from typing import Any
 from fplir_companion.errors import GuidanceError, PathFileError
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.tomlfile import read_toml
+from fplir_companion.tomlfile import number, read_toml
 
 _TOP_KEYS = {"name", "frame", "speed_m_s", "start_ned_m", "waypoint"}
 _WP_KEYS = ("north_m", "east_m", "down_m")
 FRAMES = ("local_ned",)
-
-
-def _number(src: str, key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise PathFileError(src, key, f"must be a number, got {type(value).__name__} {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise PathFileError(src, key, f"must be finite, got {value!r}")
-    return x
 
 
 def parse_path(data: dict[str, Any], src: str) -> Path:
@@ -61,7 +52,7 @@ def parse_path(data: dict[str, Any], src: str) -> Path:
         raise PathFileError(src, "frame", f"must be one of {', '.join(FRAMES)}, got {frame!r}")
     speed: float | None = None
     if "speed_m_s" in data:
-        speed = _number(src, "speed_m_s", data["speed_m_s"])
+        speed = number(src, "speed_m_s", data["speed_m_s"], PathFileError)
         if speed <= 0.0:
             raise PathFileError(src, "speed_m_s", f"must be > 0, got {speed}")
     start: Vec3 | None = None
@@ -71,7 +62,7 @@ def parse_path(data: dict[str, Any], src: str) -> Path:
             raise PathFileError(
                 src, "start_ned_m", "must be a list of 3 numbers [north, east, down]"
             )
-        n, e, d = (_number(src, f"start_ned_m[{k}]", x) for k, x in enumerate(raw))
+        n, e, d = (number(src, f"start_ned_m[{k}]", x, PathFileError) for k, x in enumerate(raw))
         start = (n, e, d)
     wps_raw = data.get("waypoint")
     if wps_raw is None:
@@ -91,7 +82,7 @@ def parse_path(data: dict[str, Any], src: str) -> Path:
         for key in _WP_KEYS:
             if key not in w:
                 raise PathFileError(src, f"waypoint[{i}].{key}", "missing")
-            coords.append(_number(src, f"waypoint[{i}].{key}", w[key]))
+            coords.append(number(src, f"waypoint[{i}].{key}", w[key], PathFileError))
         wps.append((coords[0], coords[1], coords[2]))
     keys = [f"waypoint[{i}]" for i in range(1, len(wps) + 1)]
     return build_path(src, name, wps, keys, "waypoint", speed_m_s=speed, start_ned_m=start)

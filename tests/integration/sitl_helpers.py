@@ -6,6 +6,7 @@ tests always get the TCP server too, so a pilot or ground-station client can con
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from fplir_companion.sitl_process import (
@@ -18,7 +19,14 @@ from fplir_companion.sitl_process import start_sitl as _start
 
 SitlHandle = SitlProcess
 
-__all__ = ["SitlHandle", "free_tcp_port", "free_udp_port", "sitl_command", "start_sitl"]
+__all__ = [
+    "SitlHandle",
+    "free_tcp_port",
+    "free_udp_port",
+    "sitl_command",
+    "start_sitl",
+    "write_path",
+]
 
 
 def start_sitl(
@@ -44,3 +52,15 @@ def start_sitl(
         extra_args=extra_args or (),
         ready_timeout_s=ready_timeout_s,
     )
+
+
+def write_path(
+    tmp_path: Path, waypoints: Sequence[Sequence[float]], speed_m_s: float, name: str = "test"
+) -> Path:
+    """A TOML path file of ``waypoints`` (NED m) at ``speed_m_s`` in ``tmp_path``."""
+    lines = [f'name = "{name}"', 'frame = "local_ned"', f"speed_m_s = {speed_m_s}", ""]
+    for n, e, d in waypoints:
+        lines += ["[[waypoint]]", f"north_m = {n}", f"east_m = {e}", f"down_m = {d}", ""]
+    file = tmp_path / "path.toml"
+    file.write_text("\n".join(lines), encoding="utf-8")
+    return file

@@ -47,6 +47,7 @@ from fplir_companion.pathfile import load_path
 from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
 from fplir_companion.sitl_process import free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import NullTelemetry, Telemetry, ZenohTelemetry
+from tests.integration import sitl_helpers
 
 pytestmark = pytest.mark.integration
 
@@ -87,12 +88,7 @@ STATUS_FIELDS = {"t_s", "vehicle_id", "phase", "segment", "d_e_m", "h_e_m", "lin
 
 
 def write_path(tmp_path: FsPath, waypoints: Sequence[Sequence[float]]) -> FsPath:
-    lines = ['name = "zenoh-test"', 'frame = "local_ned"', f"speed_m_s = {SPEED_M_S}", ""]
-    for n, e, d in waypoints:
-        lines += ["[[waypoint]]", f"north_m = {n}", f"east_m = {e}", f"down_m = {d}", ""]
-    file = tmp_path / "path.toml"
-    file.write_text("\n".join(lines), encoding="utf-8")
-    return file
+    return sitl_helpers.write_path(tmp_path, waypoints, SPEED_M_S, "zenoh-test")
 
 
 def service_config(port: int, vehicle_id: str, zenoh_cfg: ZenohConfig) -> CompanionConfig:

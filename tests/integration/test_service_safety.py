@@ -40,6 +40,7 @@ from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
 from fplir_companion.pathfile import load_path
 from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
+from tests.integration import sitl_helpers
 from tests.integration.relay import LOOPBACK, Record, UdpRelay
 from tests.integration.sitl_helpers import SitlHandle, free_udp_port, start_sitl
 
@@ -69,12 +70,7 @@ SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"
 
 
 def write_path(tmp_path: FsPath, waypoints: Sequence[Sequence[float]]) -> FsPath:
-    lines = ['name = "safety-test"', 'frame = "local_ned"', f"speed_m_s = {SPEED_M_S}", ""]
-    for n, e, d in waypoints:
-        lines += ["[[waypoint]]", f"north_m = {n}", f"east_m = {e}", f"down_m = {d}", ""]
-    file = tmp_path / "path.toml"
-    file.write_text("\n".join(lines), encoding="utf-8")
-    return file
+    return sitl_helpers.write_path(tmp_path, waypoints, SPEED_M_S, "safety-test")
 
 
 def service_config(port: int, *, auto_start: bool) -> CompanionConfig:
