@@ -186,6 +186,11 @@ class VehicleTable:
                 "vehicles": {k: self._rows[k].snapshot(now_s) for k in sorted(self._rows)},
             }
 
+    def count(self) -> int:
+        """How many vehicles the table knows."""
+        with self._lock:
+            return len(self._rows)
+
     def ready(self) -> bool:
         """At least one vehicle has sent its state, and every live one has."""
         with self._lock:
@@ -309,18 +314,26 @@ class GroundStation:
                 f"zenoh: cannot connect to {', '.join(connect)}: {_zenoh_reason(exc)}"
             ) from exc
         who = vehicle or "*"
+        self._sample_put = zenoh.SampleKind.PUT
         try:
+            # Vehicles first, data second: the tokens alive now are fetched before any sample
+            # can arrive, so "every live vehicle has reported" (--once) cannot be judged on the
+            # first vehicle heard alone.
+            self._alive = self._session.liveliness().declare_subscriber(
+                f"fplir/{who}/alive", self._on_alive, history=True
+            )
+            for reply in self._session.liveliness().get(f"fplir/{who}/alive", timeout=1.0):
+                ok = reply.ok
+                parsed = split_key(str(ok.key_expr)) if ok is not None else None
+                if parsed is not None:
+                    self.table.set_alive(parsed[0], True)
             self._subs = [
                 self._session.declare_subscriber(f"fplir/{who}/{kind}", self._on_sample)
                 for kind in _KINDS
             ]
-            self._alive = self._session.liveliness().declare_subscriber(
-                f"fplir/{who}/alive", self._on_alive, history=True
-            )
         except zenoh.ZError as exc:
             self._session.close()
             raise ConfigError("--vehicle", "", _zenoh_reason(exc, vehicle)) from exc
-        self._sample_put = zenoh.SampleKind.PUT
 
     def _on_sample(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -346,9 +359,24 @@ class GroundStation:
             self.recorder.write(key, {"alive": alive})
         self.table.set_alive(parsed[0], alive)
 
-    def wait_ready(self, timeout_s: float) -> bool:
-        """Wait until ``table.ready()``, at most ``timeout_s`` (s)."""
-        return self.table.wait_ready(timeout_s)
+    def wait_ready(self, timeout_s: float, settle_s: float = 0.5) -> bool:
+        """Wait until ``table.ready()`` and no new vehicle appeared for ``settle_s``.
+
+        Vehicles are heard one by one (through a router, their tokens and first samples arrive
+        over some tenths of a second), so a snapshot waits for the list to stop growing; the
+        whole wait is at most ``timeout_s`` (s).
+        """
+        end_s = time.monotonic() + timeout_s
+        if not self.table.wait_ready(timeout_s):
+            return False
+        while True:
+            n = self.table.count()
+            left_s = end_s - time.monotonic()
+            if left_s <= 0.0:
+                return self.table.ready()
+            time.sleep(min(settle_s, left_s))
+            if self.table.count() == n and self.table.ready():
+                return True
 
     def close(self) -> None:
         """Undeclare everything and close the session."""
