@@ -142,13 +142,21 @@ def _load_config(arg: str | None) -> Any:
     return load_config(arg) if arg is not None else CompanionConfig()
 
 
-def _service_path(args: argparse.Namespace, cfg: Any) -> Path:
+def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> Path:
+    """The path to fly: ``--path``, else ``[mission] path``, else (``default``) paper-abc.
+
+    ``run`` has no default: a real robot flies only a path someone chose.
+    """
     from fplir_companion.pathimport import load_any_path
 
     if args.path is not None:
         return load_any_path(args.path)
     if cfg.mission.path is not None:
         return load_any_path(cfg.mission.path)
+    if not default:
+        from fplir_companion.errors import ConfigError
+
+        raise ConfigError(cfg.source, "mission.path", "no path to fly: set it or give --path")
     return _load(None)
 
 
@@ -191,7 +199,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from fplir_companion.telemetry.notify import SystemdNotifier
 
     cfg = _load_config(args.config)
-    path = _service_path(args, cfg)
+    path = _service_path(args, cfg, default=False)
     params = service_params(cfg, None, path.speed_m_s)
     clearance = _clearance(cfg, path)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
@@ -233,7 +241,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from fplir_companion.simflight import fly_in_sitl
 
     cfg = _load_config(args.config)
-    path = _service_path(args, cfg)
+    path = _service_path(args, cfg, default=True)
     if args.config is None:
         # The built-in demo needs no zenoh router and must not collide with a running service.
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))

@@ -164,3 +164,21 @@ def test_compare_json_last_line(tmp_path: Path, capsys: pytest.CaptureFixture[st
         "t-0.3ms-corner1.png",
         "t-0.3ms-overview.png",
     ]
+
+
+def test_run_without_a_path_is_refused_before_any_link(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "companion.toml"
+    cfg.write_text('[mavlink]\nconnection = "udpin:127.0.0.1:9"\n[zenoh]\nenabled = false\n')
+    assert main(["run", "--config", str(cfg)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"{cfg}: mission.path: no path to fly" in line
+
+
+def test_run_with_a_bad_config_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "companion.toml"
+    cfg.write_text("[safety]\nmax_speed_m_s = nan\n")
+    assert main(["run", "--config", str(cfg)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert str(cfg) in line and "safety.max_speed_m_s" in line
