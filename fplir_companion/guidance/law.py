@@ -23,6 +23,13 @@ The law works in the path frame of the current segment (u along, l lateral, w no
   |k1 d_e| > k2 π no heading zeroes ω and the robot circles in place; bounded, it always closes
   on the path while moving forward, from any offset. Near the path (the linear region) the law
   is exactly the placed one. The vertical plane is the same with (h_e, γ_e).
+- Corner arcs (``fillet``, the ``improved`` method; see ``fillet``): the switch comes at the arc's
+  entry tangent point, and on the arc the frame (u, l, w) turns with the robot's angle along it:
+  the reference is the nearest arc point and the arc's turn rate is fed forward.
+- Switching (Eq. 3 / Eq. 5, see ``switching``) happens before the errors are formed, one
+  waypoint per step; passing P_i along-track near the line also switches (a missed circle).
+- Speed: cruise, or (``corner_speed``) a profile slowing into and speeding out of corners at
+  ``max_accel_m_s2``; the along-track acceleration is part of the feed-forward.
 """
 
 from __future__ import annotations
