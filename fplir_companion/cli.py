@@ -195,7 +195,7 @@ def _install_stop(stop: asyncio.Event) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from fplir_companion.service import run_service, service_params
+    from fplir_companion.service import ServiceOptions, run_service, service_params
     from fplir_companion.telemetry.notify import SystemdNotifier
 
     cfg = _load_config(args.config)
@@ -217,6 +217,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 notifier=SystemdNotifier.from_env(),
                 connection=args.connection,
                 clearance_m=clearance,
+                options=ServiceOptions(record=False),
             )
         return 0
 

@@ -120,6 +120,9 @@ class MissionLogic:
         Take-off height (m, up) for the airborne test without EXTENDED_SYS_STATE.
     clearance_m:
         Optional ``pos -> distance to the nearest conductor (m)``.
+    record:
+        Keep every guidance step in ``samples`` (for a run summary); off in a service that
+        runs for days, whose memory must not grow with time.
     """
 
     path: Path
@@ -128,6 +131,7 @@ class MissionLogic:
     in_control: Callable[[int], bool]
     takeoff_altitude_m: float = 2.0
     clearance_m: Callable[[Vec3], float] | None = None
+    record: bool = True
     phase: Phase = Phase.WAIT_LINK
     events: list[Event] = field(default_factory=list)
     samples: list[Sample] = field(default_factory=list)
@@ -217,6 +221,11 @@ class MissionLogic:
         # its rate (ArduPilot's GUIDED and PX4's offboard both watch it).
         return self._repeat()
 
+    def take_events(self) -> list[Event]:
+        """The events since the last call (the caller publishes them; none are kept here)."""
+        out, self.events = self.events, []
+        return out
+
     def hold_setpoint(self) -> Setpoint:
         """A brake setpoint (zero velocity, current yaw), e.g. on shutdown."""
         return self._brake()
@@ -289,7 +298,8 @@ class MissionLogic:
         self._gstate, out = step(self._guidance, self._gstate, p_lead, self._vel_ref, dt_s)
         self._last_out = out
         err = following_error(self.path, lp.pos_ned_m).error_m
-        self.samples.append(Sample(t_s, lp.pos_ned_m, err, out))
+        if self.record:
+            self.samples.append(Sample(t_s, lp.pos_ned_m, err, out))
         if out.switched_at >= 0:
             self.switch_times_s[out.switched_at] = t_s
             if prev_out is not None:

@@ -110,12 +110,16 @@ class ServiceOptions:
         Called with a one-line progress text about once per simulated second.
     land_when_done:
         Overrides ``mission.on_done`` when not None.
+    record:
+        Keep every step and event for the report (demo, compare, tests); ``run``, which serves
+        for days, keeps none, so its memory does not grow with flight time.
     """
 
     exit_when_done: bool = False
     mission_timeout_s: float | None = None
     progress: Callable[[str], None] | None = None
     land_when_done: bool | None = None
+    record: bool = True
 
 
 @dataclass
@@ -212,7 +216,7 @@ class _Service:
         self.last_attitude: Attitude | None = None
         self.last_position: LocalPosition | None = None
         self._state_due_s: float | None = None
-        self._events_seen = 0
+        self._event_log: list[Event] = []
         self._t0 = time.monotonic()
         # Which configuration is flying, for the status queryable: config, path and parameters.
         self.config_digest = hashlib.sha256(
@@ -230,6 +234,7 @@ class _Service:
             fl.in_control,
             takeoff_altitude_m=self._takeoff_height_m(None),
             clearance_m=self.clearance_m,
+            record=self.opts.record,
         )
         self.logic.on_heartbeat(self._now(), hb)
         log.info(
@@ -526,7 +531,9 @@ class _Service:
     def _flush_events(self) -> None:
         logic = self._logic()
         lp = self.last_position
-        for ev in logic.events[self._events_seen :]:
+        for ev in logic.take_events():
+            if self.opts.record:
+                self._event_log.append(ev)
             log.info("%s: %s", ev.event, ev.detail)
             # t_s in vehicle time like state and guidance, so ground tools can line them up;
             # the service's own clock rides along.
@@ -534,7 +541,6 @@ class _Service:
             self.tel.publish_event(
                 {"t_s": t_s, "service_t_s": ev.t_s, "event": ev.event, "detail": ev.detail}
             )
-        self._events_seen = len(logic.events)
 
     def _event(self, name: str, detail: str) -> None:
         self._logic().events.append(Event(self._now(), name, detail))
@@ -578,7 +584,7 @@ class _Service:
             logic.completed,
         )
         summary = summary_of(self.path, self.params, "sitl", metrics)
-        events = [{"t_s": e.t_s, "event": e.event, "detail": e.detail} for e in logic.events]
+        events = [{"t_s": e.t_s, "event": e.event, "detail": e.detail} for e in self._event_log]
         return ServiceReport(
             logic.completed, list(logic.failsafes), summary, self.sent, events, list(s)
         )

@@ -423,3 +423,15 @@ def test_a_non_finite_position_is_not_fresh_and_goes_stale() -> None:
     assert len(logic.samples) == n
     assert logic.failsafes == ["stale_telemetry"]
     assert phase_of(logic) == Phase.FOLLOW
+
+
+def test_without_record_a_long_flight_keeps_no_history() -> None:
+    logic = handed_over()
+    logic.record = False
+    sent = [sp for _, _, sp in fly(logic, PATH.waypoints_ned_m[0], 0.1, int(80 / DT_S))]
+    assert logic.completed and any(sp is not None and not sp.brake for sp in sent)
+    assert logic.samples == []  # nothing kept per step
+    events = logic.take_events()
+    assert "waypoint" in [e.event for e in events]
+    assert logic.take_events() == []  # drained: the list does not grow with flight time
+    assert logic.switch_times_s  # per-waypoint facts are still kept (bounded by the path)
