@@ -1,7 +1,7 @@
-"""Command line: ``fplir-companion compare|check|demo|bench``.
+"""Command line: ``fplir-companion run|demo|compare|check|watch|plot|bench``.
 
-User mistakes (bad file, bad key, NaN, unknown method) end with one line on stderr naming the
-file and key, and exit code 2, never a traceback.
+User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
+stderr naming the file and key, and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
