@@ -299,11 +299,15 @@ def step(
     delta = p.lookahead_m
     d2 = delta * delta
     frame_rate = 0.0
+    ax: Vec3 = (0.0, 0.0, 0.0)
+    r = rp = 0.0
+    on_arc = False
     arc = g.fillets[i] if g.fillets else None
     if arc is not None and t < arc.tangent_m:
         phi, rp = arc_angle_rad(arc, pos_ned_m)
         if phi < arc.turn_rad:
-            # --- on the corner arc: rotating frame, nearest arc point, turn fed forward ---
+            # --- on the corner arc: the frame turns with the robot's angle along it ---
+            on_arc = True
             phi = phi if phi > 0.0 else 0.0
             c, s_ = math.cos(phi), math.sin(phi)
             ax = arc.axis
@@ -313,40 +317,71 @@ def step(
             rho = rotate(arc.rho_entry, ax, c, s_)
             cx, cy, cz = arc.center_ned_m
             r = arc.radius_m
+            # The reference: the nearest point of the arc.
             qx, qy, qz = cx + r * rho[0], cy + r * rho[1], cz + r * rho[2]
-            dx, dy, dz = qx - px, qy - py, qz - pz
-            d_e = dx * lx + dy * ly + dz * lz
-            h_e = dx * wx + dy * wy + dz * wz
-            d_sq = dx * dx + dy * dy + dz * dz
-            along = math.sqrt(d2 - d_sq) if d_sq < d2 else 0.0
-            lpx, lpy, lpz = qx + along * ux, qy + along * uy, qz + along * uz
-            v_along = (
-                vx * ux + vy * uy + vz * uz if speed_now > _MIN_DIRECTION_SPEED_M_S else p.speed_m_s
-            )
-            frame_rate = max(v_along, 0.0) / max(rp, 0.5 * r)
-            out = _law(
-                g,
-                i,
-                switched_at,
-                pos_ned_m,
-                vel_ned_m_s,
-                speed_now,
-                dt_s,
-                t,
-                radius,
-                d_wp,
-                (ux, uy, uz),
-                (lx, ly, lz),
-                (wx, wy, wz),
-                (qx, qy, qz),
-                (lpx, lpy, lpz),
-                d_e,
-                h_e,
-                ax,
-                frame_rate,
-            )
-            # The same segment: the state is unchanged (and immutable), no new object needed.
-            return (state if state.segment == i else GuidanceState(i)), out
+    if not on_arc:
+        # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a
+        # robot past the end comes back to P_i instead of following the line's extension.
+        tp = t if t > 0.0 else 0.0
+        tp = tp if tp < length else length
+        qx, qy, qz = sx + tp * ux, sy + tp * uy, sz + tp * uz
+
+    # --- errors in the path frame ---
+    dx, dy, dz = qx - px, qy - py, qz - pz
+    d_e = dx * lx + dy * ly + dz * lz
+    h_e = dx * wx + dy * wy + dz * wz
+    d_sq = dx * dx + dy * dy + dz * dz
+    along = math.sqrt(d2 - d_sq) if d_sq < d2 else 0.0
+
+    # --- LOS point (Eq. 2) with fallback: on the arc's tangent, clamped at P_i, or continued
+    # on the next segment ---
+    if on_arc:
+        lpx, lpy, lpz = qx + along * ux, qy + along * uy, qz + along * uz
+        v_along = (
+            vx * ux + vy * uy + vz * uz if speed_now > _MIN_DIRECTION_SPEED_M_S else p.speed_m_s
+        )
+        # The arc's turn rate, fed forward: the frame turns at the robot's angular rate.
+        frame_rate = max(v_along, 0.0) / max(rp, 0.5 * r)
+    elif tp + along <= length:
+        t_los = tp + along
+        lpx, lpy, lpz = sx + t_los * ux, sy + t_los * uy, sz + t_los * uz
+    elif p.los_next_segment and i + 1 < len(segs):
+        nxt = segs[i + 1]
+        nsx, nsy, nsz = nxt.start_ned_m
+        nux, nuy, nuz = nxt.u
+        # Sphere |P_i + s·u_next - P| = Δ, forward root s >= 0 (P_i is inside the sphere here).
+        ox, oy, oz = nsx - px, nsy - py, nsz - pz
+        bq = ox * nux + oy * nuy + oz * nuz
+        cq = ox * ox + oy * oy + oz * oz - d2
+        disc = bq * bq - cq
+        s = -bq + math.sqrt(disc) if disc > 0.0 else 0.0
+        s = min(max(s, 0.0), nxt.length_m)
+        lpx, lpy, lpz = nsx + s * nux, nsy + s * nuy, nsz + s * nuz
+    else:
+        lpx, lpy, lpz = ex, ey, ez
+    out = _law(
+        g,
+        i,
+        switched_at,
+        pos_ned_m,
+        vel_ned_m_s,
+        speed_now,
+        dt_s,
+        t,
+        radius,
+        d_wp,
+        (ux, uy, uz),
+        (lx, ly, lz),
+        (wx, wy, wz),
+        (qx, qy, qz),
+        (lpx, lpy, lpz),
+        d_e,
+        h_e,
+        ax,
+        frame_rate,
+    )
+    # The same segment: the state is unchanged (and immutable), no new object needed.
+    return (state if state.segment == i else GuidanceState(i)), out
 
     # --- projection P' and errors in the path frame ---
     # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a robot
