@@ -11,7 +11,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import math
 import os
 import signal
 import sys
@@ -20,6 +19,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path as FsPath
 from typing import Any
 
+from fplir_companion.argtypes import positive
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import Path
@@ -27,14 +27,9 @@ from fplir_companion.guidance.path import Path
 EXIT_USAGE = 2
 
 
-def _speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite speed > 0 m/s, got {text!r}")
-    return v
+_speed = positive("m/s")
+_factor = positive()
+_metres = positive("m")
 
 
 def _methods(text: str) -> list[str]:
@@ -321,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_speed, help="cruise speed, m/s (default: the path's)")
     p.add_argument("--methods", type=_methods, default=list(METHODS), help="comma-separated")
     p.add_argument("--model", choices=("kinematic", "sitl"), default="kinematic")
-    p.add_argument("--speedup", type=_speed, default=10.0, help="SITL speed-up (--model sitl)")
+    p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (--model sitl)")
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
     p.set_defaults(func=cmd_compare)
@@ -337,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
     p.add_argument("--speed", type=_speed)
     p.add_argument("--method", choices=METHODS, default="improved")
-    p.add_argument("--speedup", type=_speed, default=10.0, help="SITL speed-up (default 10)")
+    p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (default 10)")
     from fplir_companion.fleet import add_fleet_args
 
     add_fleet_args(p)
@@ -348,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--path", required=True, help="TOML, QGroundControl .plan or QGC WPL 110")
     p.add_argument("--conductors", help="conductor file (TOML)")
     p.add_argument("--config", help="companion config: safety.min_clearance_m")
-    p.add_argument("--min-clearance", type=_speed, help="clearance limit, m (default: config's)")
+    p.add_argument("--min-clearance", type=_metres, help="clearance limit, m (default: config's)")
     p.set_defaults(func=cmd_check)
 
     from fplir_companion.telemetry.ground import add_plot_parser, add_watch_parser

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from fplir_companion.argtypes import positive
 from fplir_companion.config import ZenohConfig
 from fplir_companion.errors import ConfigError, LinkError
 
@@ -387,14 +388,7 @@ class GroundStation:
 # commands
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return v
+_positive = positive()
 
 
 def cmd_watch(args: argparse.Namespace) -> int:

@@ -112,7 +112,7 @@ def test_nan_speed_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["compare", "--speed", "nan"])
     assert exc.value.code == 2
-    assert "finite speed" in capsys.readouterr().err
+    assert "--speed: must be a finite number > 0 m/s" in capsys.readouterr().err
 
 
 def test_compare_json_last_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
