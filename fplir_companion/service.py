@@ -394,7 +394,17 @@ class _Service:
     async def _telemetry(self) -> None:
         period_s = 1.0 / self.cfg.rates.telemetry_rate_hz
         logic = self._logic()
+        hb_lost = False
         while not self.stop.is_set():
+            # The autopilot's heartbeat is watched here (off the control path): its loss is an
+            # event for the ground; positions stopping with it already brake the vehicle.
+            hb_age = self.link.latest_age_s(Heartbeat)
+            if (hb_age > self.cfg.mavlink.heartbeat_timeout_s) != hb_lost:
+                hb_lost = not hb_lost
+                if hb_lost:
+                    self._event("heartbeat_lost", f"no autopilot HEARTBEAT for {hb_age:.1f} s")
+                else:
+                    self._event("heartbeat_back", "autopilot HEARTBEAT received again")
             self.tel.set_status(self._status())
             self.ntf.status(f"{logic.phase} mode={logic.mode or '-'}")
             with contextlib.suppress(TimeoutError):
@@ -521,6 +531,7 @@ class _Service:
             "d_e_m": None if out is None else out.d_e_m,
             "h_e_m": None if out is None else out.h_e_m,
             "link_age_s": self.link.latest_age_s(LocalPosition),
+            "heartbeat_age_s": self.link.latest_age_s(Heartbeat),
             "method": self.params.method,
             "path": self.path.name,
             "failsafes": list(logic.failsafes),

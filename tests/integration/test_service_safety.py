@@ -29,6 +29,7 @@ import sys
 import threading
 import time
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -279,6 +280,8 @@ async def test_traffic_cut_brakes_after_the_timeout_and_resumes(tmp_path: FsPath
     path = load_path(write_path(tmp_path, L_PATH))
     with sitl_via_relay(tmp_path, speedup=5) as (relay, _sitl, port):
         cfg = service_config(port, auto_start=True)
+        # A heartbeat timeout inside the 2 s cut, so its loss and return are seen too.
+        cfg = replace(cfg, mavlink=replace(cfg.mavlink, heartbeat_timeout_s=1.0))
         timeout_s = cfg.safety.telemetry_timeout_s
         opts = ServiceOptions(exit_when_done=True, mission_timeout_s=60.0)
         async with service_task(cfg, path, opts) as (task, _stop):
@@ -330,6 +333,8 @@ async def test_traffic_cut_brakes_after_the_timeout_and_resumes(tmp_path: FsPath
     assert "stale_telemetry" in report.failsafes
     events = [e["event"] for e in report.events]
     assert "telemetry_stale" in events and "telemetry_fresh" in events
+    assert events.count("heartbeat_lost") == 1 and events.count("heartbeat_back") == 1
+    assert events.index("heartbeat_lost") < events.index("heartbeat_back")
 
 
 # --- c. SIGTERM ------------------------------------------------------------------------------
