@@ -37,12 +37,6 @@ class Run:
     metrics: RunMetrics
 
 
-def _initial_course_rad(path: Path, start: Vec3) -> tuple[float, float]:
-    """Course and climb angle at the start: the paper starts with χ = γ = 0 (facing north)."""
-    del path, start
-    return 0.0, 0.0
-
-
 def simulate_kinematic(
     path: Path,
     params: GuidanceParams,
@@ -71,8 +65,8 @@ def simulate_kinematic(
     if max_duration_s is None:
         approach = min(math.dist(start, w) for w in path.waypoints_ned_m)
         max_duration_s = 3.0 * (path.length_m + 2.0 * approach) / params.speed_m_s + 30.0
-    course, climb = _initial_course_rad(path, start)
-    ks = kinematic.initial_state(start, params.speed_m_s, course, climb)
+    # The paper starts at cruise speed with χ = γ = 0 (facing north, level).
+    ks = kinematic.initial_state(start, params.speed_m_s, 0.0, 0.0)
     gs = initial_state(g)
     t = 0.0
     times: list[float] = []

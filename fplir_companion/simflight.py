@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
 
 from fplir_companion.config import CompanionConfig
 from fplir_companion.errors import MissionError
@@ -101,10 +100,3 @@ def report_to_run(report: ServiceReport, path: Path, params: GuidanceParams) -> 
         radii,
         metrics,
     )
-
-
-def summary_with_failsafes(report: ServiceReport) -> dict[str, Any]:
-    """The run summary, plus the failsafes that fired (not part of the fixed JSON)."""
-    out = dict(report.summary)
-    out["failsafes"] = list(report.failsafes)
-    return out

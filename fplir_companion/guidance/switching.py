@@ -60,22 +60,3 @@ def adaptive_radius_m(
     """
     theta_it = math.pi - 2.0 * corner_angle_rad
     return max(r0_m + k_m * sig(a_s_m * speed_m_s + b_1_rad * theta_it), r_min_m)
-
-
-def should_switch(
-    distance_to_wp_m: float, radius_m: float, along_m: float, length_m: float
-) -> bool:
-    """Eq. 3, plus the missed-circle rule: inside the circle, or projection past P_i.
-
-    Parameters
-    ----------
-    distance_to_wp_m:
-        |P - P_i| (m).
-    radius_m:
-        Acceptance radius R_i (m).
-    along_m:
-        Along-track coordinate of P' on the current segment (m).
-    length_m:
-        Length of the current segment (m).
-    """
-    return distance_to_wp_m <= radius_m or along_m >= length_m
