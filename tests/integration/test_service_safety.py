@@ -340,32 +340,28 @@ async def test_traffic_cut_brakes_after_the_timeout_and_resumes(tmp_path: FsPath
 # --- c. SIGTERM ------------------------------------------------------------------------------
 
 
-def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: FsPath) -> None:
-    path_file = write_path(tmp_path, L_PATH)
+@contextlib.contextmanager
+def service_process(
+    tmp_path: FsPath, path_file: FsPath, speedup: float
+) -> Iterator[tuple[subprocess.Popen[bytes], Pilot, FsPath]]:
+    """``fplir-companion run`` as a real process (auto_start) against a SITL, and a watcher.
+
+    The watcher connects before the service starts, so no part of its flight can be missed;
+    everything is stopped on exit (the service killed if it is still running).
+    """
     port = free_udp_port()
     cfg_file = tmp_path / "companion.toml"
     cfg_file.write_text(
-        "\n".join(
-            [
-                "[mavlink]",
-                f'connection = "udpin:{LOOPBACK}:{port}"',
-                "[mission]",
-                "auto_start = true",
-                f"takeoff_altitude_m = {HEIGHT_M}",
-                f'path = "{path_file.name}"',
-                "[zenoh]",
-                "enabled = false",
-                "",
-            ]
-        ),
+        f'[mavlink]\nconnection = "udpin:{LOOPBACK}:{port}"\n'
+        f"[mission]\nauto_start = true\ntakeoff_altitude_m = {HEIGHT_M}\n"
+        f'path = "{path_file.name}"\n[zenoh]\nenabled = false\n',
         encoding="utf-8",
     )
-    sitl = start_sitl(tmp_path, speedup=5, udp_ports=[port])
+    sitl = start_sitl(tmp_path, speedup=speedup, udp_ports=[port])
     log_path = tmp_path / "service.log"
     proc: subprocess.Popen[bytes] | None = None
     pilot: Pilot | None = None
     try:
-        # Watching before the service starts, so no part of its flight can be missed.
         pilot = Pilot(sitl.tcp_url)
         with open(log_path, "wb") as log:
             proc = subprocess.Popen(
@@ -373,6 +369,19 @@ def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: FsPath) -> None:
                 stdout=log,
                 stderr=subprocess.STDOUT,
             )
+        yield proc, pilot, log_path
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(10.0)
+        if pilot is not None:
+            pilot.close()
+        sitl.stop()
+
+
+def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: FsPath) -> None:
+    path_file = write_path(tmp_path, L_PATH)
+    with service_process(tmp_path, path_file, speedup=5) as (proc, pilot, log_path):
         pilot.wait("HEARTBEAT", lambda m: m.custom_mode == GUIDED, 20.0)
         moving = pilot.wait(
             "LOCAL_POSITION_NED", lambda m: m.x > 1.2 and math.hypot(m.vx, m.vy) > 0.2, 30.0
@@ -392,13 +401,6 @@ def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: FsPath) -> None:
         text = log_path.read_text()
         assert "Traceback" not in text
         assert "LOITER" in text
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait(10.0)
-        if pilot is not None:
-            pilot.close()
-        sitl.stop()
 
 
 async def test_stop_during_a_link_loss_still_brakes_hands_over_and_returns(
@@ -711,25 +713,7 @@ async def test_px4_streams_setpoints_before_asking_for_offboard(tmp_path: FsPath
 
 def test_sigterm_during_its_own_take_off_hands_over_to_loiter(tmp_path: FsPath) -> None:
     path_file = write_path(tmp_path, [(0.0, 0.0, -4.0), (3.0, 0.0, -4.0)])
-    port = free_udp_port()
-    cfg_file = tmp_path / "companion.toml"
-    cfg_file.write_text(
-        f'[mavlink]\nconnection = "udpin:{LOOPBACK}:{port}"\n'
-        f'[mission]\nauto_start = true\npath = "{path_file.name}"\n[zenoh]\nenabled = false\n',
-        encoding="utf-8",
-    )
-    sitl = start_sitl(tmp_path, speedup=2, udp_ports=[port])
-    log_path = tmp_path / "service.log"
-    proc: subprocess.Popen[bytes] | None = None
-    pilot: Pilot | None = None
-    try:
-        pilot = Pilot(sitl.tcp_url)
-        with open(log_path, "wb") as log:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "fplir_companion", "run", "--config", str(cfg_file)],
-                stdout=log,
-                stderr=subprocess.STDOUT,
-            )
+    with service_process(tmp_path, path_file, speedup=2) as (proc, pilot, log_path):
         # Climbing to the path's 4 m in its own take-off: not yet following the path.
         climbing = pilot.wait("LOCAL_POSITION_NED", lambda m: -m.z > 1.0 and m.vz < -0.2, 30.0)
         assert -climbing.z < 3.5
@@ -740,10 +724,3 @@ def test_sigterm_during_its_own_take_off_hands_over_to_loiter(tmp_path: FsPath) 
         modes = pilot.heartbeat_modes(1.5)  # 2 heartbeats a wall second at speed-up 2
         assert len(modes) >= 2 and set(modes) == {LOITER}
         assert "Traceback" not in log_path.read_text()
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait(10.0)
-        if pilot is not None:
-            pilot.close()
-        sitl.stop()
