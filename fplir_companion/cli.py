@@ -221,9 +221,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 @contextlib.contextmanager
 def _telemetry(cfg: Any) -> Iterator[Any]:
-    from fplir_companion.telemetry.publisher import NullTelemetry, ZenohTelemetry
+    from fplir_companion.telemetry.publisher import open_telemetry
 
-    tel = ZenohTelemetry.open(cfg.zenoh, cfg.vehicle_id) if cfg.zenoh.enabled else NullTelemetry()
+    tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
     try:
         yield tel
     finally:
