@@ -43,9 +43,11 @@ def _methods(text: str) -> list[str]:
 
 
 def _load(path_arg: str | None) -> Path:
-    from fplir_companion.pathfile import default_path_file, load_path
+    """A path file of any supported format (TOML, QGC .plan, QGC WPL), default paper-abc."""
+    from fplir_companion.pathfile import default_path_file
+    from fplir_companion.pathimport import load_any_path
 
-    return load_path(path_arg if path_arg is not None else default_path_file())
+    return load_any_path(path_arg if path_arg is not None else default_path_file())
 
 
 def _fmt(x: Any, nd: int = 3) -> str:
