@@ -158,7 +158,7 @@ def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> Path:
 
 
 def _clearance(cfg: Any, path: Path) -> Any:
-    """Pre-flight clearance check of the path, and the in-flight clearance function (or None).
+    """Pre-flight clearance check of the path; the conductors to watch in flight (maybe none).
 
     Raises
     ------
@@ -166,10 +166,10 @@ def _clearance(cfg: Any, path: Path) -> Any:
         If the path passes closer to a conductor than ``safety.min_clearance_m``.
     """
     if cfg.mission.conductors is None:
-        return None
+        return ()
     from fplir_companion.conductorfile import load_conductors
     from fplir_companion.errors import ConfigError
-    from fplir_companion.guidance.conductors import clearance_m, path_clearance
+    from fplir_companion.guidance.conductors import path_clearance
 
     wires = load_conductors(cfg.mission.conductors)
     limit = cfg.safety.min_clearance_m
@@ -182,7 +182,7 @@ def _clearance(cfg: Any, path: Path) -> Any:
             f"path {path.name} passes {d:.2f} m from it at NED ({at}); "
             f"safety.min_clearance_m is {limit:g} m",
         )
-    return lambda pos: clearance_m(wires, pos)[0]
+    return tuple(wires)
 
 
 def _install_stop(stop: asyncio.Event) -> None:
@@ -198,7 +198,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = _load_config(args.config)
     path = _service_path(args, cfg, default=False)
     params = service_params(cfg, None, path.speed_m_s)
-    clearance = _clearance(cfg, path)
+    conductors = _clearance(cfg, path)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
 
     async def main() -> int:
@@ -213,7 +213,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 telemetry=tel,
                 notifier=SystemdNotifier.from_env(),
                 connection=args.connection,
-                clearance_m=clearance,
+                conductors=conductors,
                 options=ServiceOptions(record=False),
             )
         return 0

@@ -13,7 +13,7 @@ keys are rejected (a misspelt safety limit must not silently fall back to its de
     [guidance]   method, speed_m_s, and any GuidanceParams field as an override
     [rates]      setpoint_rate_hz, telemetry_rate_hz
     [safety]     telemetry_timeout_s, max_following_error_m, min_clearance_m,
-                 max_speed_m_s, max_accel_m_s2
+                 max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m
     [mission]    auto_start, takeoff_altitude_m, on_done, path
     [zenoh]      enabled, mode, listen, connect, multicast_scouting, [zenoh.tls]
 
@@ -169,6 +169,12 @@ class SafetyConfig:
         Bound on the commanded speed (m/s).
     max_accel_m_s2:
         Bound on the commanded acceleration feed-forward (m/s²).
+    max_join_distance_m:
+        Farthest hand-over from the path that the service joins (m); farther, it refuses
+        and holds.
+    join_divergence_m:
+        While joining, the error may exceed its minimum since the hand-over by this much
+        before the service brakes and holds (m).
     """
 
     telemetry_timeout_s: float = 0.5
@@ -176,6 +182,8 @@ class SafetyConfig:
     min_clearance_m: float = 1.5
     max_speed_m_s: float = 1.0
     max_accel_m_s2: float = 1.0
+    max_join_distance_m: float = 30.0
+    join_divergence_m: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -425,6 +433,18 @@ def _safety(r: _Reader, t: Mapping[str, Any]) -> SafetyConfig:
             0.01,
             20.0,
             low_open=True,
+        ),
+        max_join_distance_m=r.number(
+            "safety.max_join_distance_m",
+            t.get("max_join_distance_m", d.max_join_distance_m),
+            0.0,
+            1000.0,
+        ),
+        join_divergence_m=r.number(
+            "safety.join_divergence_m",
+            t.get("join_divergence_m", d.join_divergence_m),
+            0.05,
+            50.0,
         ),
     )
 

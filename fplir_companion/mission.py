@@ -2,13 +2,15 @@
 
 ::
 
-    WAIT_LINK ──heartbeat──▶ WAIT_HANDOVER ──armed, airborne, GUIDED/OFFBOARD──▶ FOLLOW
-                                 ▲   ▲                                           │  │  │
-                                 │   └───────── mode taken away (no setpoint) ◀──┘  │  │
-                                 │                                                  │  │
-                                 └── mode taken away ◀── HOLD ◀── following error ──┘  │
-                                                                                       ▼
-                                                                  DONE ◀── last waypoint
+    WAIT_LINK ──heartbeat──▶ WAIT_HANDOVER ──armed, airborne, GUIDED/OFFBOARD──▶ JOIN ──on the path──▶ FOLLOW
+                                 ▲   ▲                                            │  │                    │  │  │
+                                 │   └──────── mode taken away (no setpoint) ◀────┴──┼────────────────────┘  │  │
+                                 │                                                   │                       │  │
+                                 └── mode taken away ◀── HOLD ◀── too far, through a conductor, diverging ◀──┘  │
+                                                           ▲                                                     │
+                                                           └──────────── following error, clearance ◀────────────┤
+                                                                                                                 ▼
+                                                                                            DONE ◀── last waypoint
 
 ``MissionLogic`` is fed decoded autopilot messages and the current time, and answers with the
 setpoint to send (or none) and the events to publish. It opens no socket and reads no clock,
@@ -17,7 +19,16 @@ so every rule of DESIGN.md's safety behaviour is a unit test:
 - **Hand-over**: it flies only while the vehicle is armed, airborne (landed_state IN_AIR, or,
   where EXTENDED_SYS_STATE is not sent, within 10 % of the take-off height with a steady climb
   rate) and in the control mode (GUIDED, or OFFBOARD on PX4). It never sends a setpoint during
-  a take-off or a landing. Taking over mid-path, guidance starts on the nearest segment.
+  a take-off or a landing.
+- **Join**: a pilot never hands over exactly on the path. At hand-over the service flies a
+  straight join leg from where the vehicle is to the nearest point of the path (the path speed,
+  the same guidance and corner rules as the path itself: the leg and the path's next segment are
+  one small path), then follows the path from that segment on. It refuses (event, brake, hold)
+  a hand-over farther than ``max_join_distance_m`` from the path or a join leg passing closer
+  than ``min_clearance_m`` to a conductor. While joining, the following-error failsafe is
+  "the error grew more than ``join_divergence_m`` above its minimum since the hand-over"
+  (diverging); the ``max_following_error_m`` check is armed once the error first drops below
+  it, and stays armed. A hand-over within ``JOIN_TOLERANCE_M`` of the path follows at once.
 - **Mode taken away** (pilot, ground station): no further setpoint from that message on, an
   event, and back to WAIT_HANDOVER; it never switches the mode back itself.
 - **Stale telemetry**: no LOCAL_POSITION_NED for ``telemetry_timeout_s`` (the service's clock):
@@ -41,7 +52,9 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from fplir_companion.config import SafetyConfig
+from fplir_companion.guidance.conductors import Conductor, clearance_m, path_clearance
 from fplir_companion.guidance.law import (
+    Guidance,
     GuidanceOutput,
     GuidanceState,
     initial_state,
@@ -50,7 +63,7 @@ from fplir_companion.guidance.law import (
 )
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import Path, closest_point
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.codec import ExtendedSysState, Heartbeat, LocalPosition
@@ -61,13 +74,16 @@ _MAX_DT_S = 0.5
 #: Airborne without EXTENDED_SYS_STATE: this fraction of the take-off height, and this climb rate.
 _AIRBORNE_HEIGHT_FRACTION = 0.9
 _STEADY_CLIMB_M_S = 0.15
+#: A hand-over this close to the path (m) follows it at once, without a join leg.
+JOIN_TOLERANCE_M = 0.05
 
 
 class Phase(StrEnum):
-    """Mission phases (DESIGN.md, issue: WAIT_LINK → WAIT_HANDOVER → FOLLOW → DONE, HOLD)."""
+    """Mission phases: WAIT_LINK → WAIT_HANDOVER → JOIN → FOLLOW → DONE, and HOLD."""
 
     WAIT_LINK = "WAIT_LINK"
     WAIT_HANDOVER = "WAIT_HANDOVER"
+    JOIN = "JOIN"
     FOLLOW = "FOLLOW"
     HOLD = "HOLD"
     DONE = "DONE"
@@ -118,8 +134,9 @@ class MissionLogic:
         Whether a HEARTBEAT's custom_mode is the control mode (GUIDED / OFFBOARD).
     takeoff_altitude_m:
         Take-off height (m, up) for the airborne test without EXTENDED_SYS_STATE.
-    clearance_m:
-        Optional ``pos -> distance to the nearest conductor (m)``.
+    conductors:
+        Conductors to keep ``safety.min_clearance_m`` from: the join leg is checked against
+        them at hand-over, and every position in flight.
     record:
         Keep every guidance step in ``samples`` (for a run summary); off in a service that
         runs for days, whose memory must not grow with time.
@@ -130,7 +147,7 @@ class MissionLogic:
     safety: SafetyConfig
     in_control: Callable[[int], bool]
     takeoff_altitude_m: float = 2.0
-    clearance_m: Callable[[Vec3], float] | None = None
+    conductors: tuple[Conductor, ...] = ()
     record: bool = True
     phase: Phase = Phase.WAIT_LINK
     events: list[Event] = field(default_factory=list)
@@ -154,6 +171,14 @@ class MissionLogic:
         self._stale = False
         self._hold_yaw_rad = 0.0
         self._last_out: GuidanceOutput | None = None
+        # Join: the leg's own guidance, the path segment it joins, the error's minimum since
+        # the hand-over, and whether the max_following_error_m check is armed.
+        self._join: Guidance | None = None
+        self._join_segment = 0
+        self._join_t0_s = 0.0
+        self._join_dist_m = 0.0
+        self._min_error_m = math.inf
+        self._error_check_armed = False
 
     # --- inputs --------------------------------------------------------------------------------
 
@@ -167,11 +192,7 @@ class MissionLogic:
             self._mode = hb.mode
         if self.phase == Phase.WAIT_LINK:
             self._set_phase(now_s, Phase.WAIT_HANDOVER, "autopilot heartbeat")
-        elif (
-            self.phase in (Phase.FOLLOW, Phase.HOLD)
-            and was_ok
-            and not (self._mode_ok and self._armed)
-        ):
+        elif self.phase in _FLYING and was_ok and not (self._mode_ok and self._armed):
             why = "disarmed" if not hb.armed else f"mode {hb.mode}"
             self._event(now_s, "handover_lost", f"{why}: streaming stopped, not switching back")
             self._set_phase(now_s, Phase.WAIT_HANDOVER, why)
@@ -196,7 +217,7 @@ class MissionLogic:
             self._take_over(now_s, lp)
         if self.phase == Phase.HOLD:
             return self._brake() if self._flying_allowed() else None
-        if self.phase != Phase.FOLLOW:
+        if self.phase not in (Phase.JOIN, Phase.FOLLOW):
             return None
         if not self._flying_allowed():
             return None
@@ -204,7 +225,7 @@ class MissionLogic:
 
     def on_tick(self, now_s: float) -> Setpoint | None:
         """Called when no position arrived for a setpoint period: repeats, staleness, holds."""
-        if self.phase not in (Phase.FOLLOW, Phase.HOLD) or not self._flying_allowed():
+        if self.phase not in _FLYING or not self._flying_allowed():
             return None
         age = math.inf if self._last_pos_rx_s is None else now_s - self._last_pos_rx_s
         if age > self.safety.telemetry_timeout_s:
@@ -233,7 +254,7 @@ class MissionLogic:
     @property
     def streaming(self) -> bool:
         """Whether the service is the one flying (setpoints are expected from it)."""
-        return self.phase in (Phase.FOLLOW, Phase.HOLD) and self._flying_allowed()
+        return self.phase in _FLYING and self._flying_allowed()
 
     @property
     def in_control_mode(self) -> bool:
@@ -271,13 +292,95 @@ class MissionLogic:
         return steady and height_m >= _AIRBORNE_HEIGHT_FRACTION * self.takeoff_altitude_m
 
     def _take_over(self, now_s: float, lp: LocalPosition) -> None:
-        self._gstate = initial_state(self._guidance, lp.pos_ned_m)
+        """Handed over: refuse, join the path, or follow it at once (see module doc)."""
+        pos = lp.pos_ned_m
+        target = closest_point(self.path, pos)
         self._vel_ref = lp.vel_ned_m_s
         self._last_step_ms = None
-        self._hold_yaw_rad = self.path.segments[self._gstate.segment].yaw_rad
-        self._set_phase(
-            now_s, Phase.FOLLOW, f"handed over; starting on segment {self._gstate.segment + 1}"
+        self._last_out = None
+        self._min_error_m = target.distance_m
+        self._error_check_armed = target.distance_m <= self.safety.max_following_error_m
+        seg = target.segment
+        self._hold_yaw_rad = self.path.segments[seg].yaw_rad
+        d_m = target.distance_m
+        limit_m = self.safety.max_join_distance_m
+        if d_m > limit_m:
+            self._refuse(
+                now_s,
+                f"{d_m:.2f} m from the path, beyond safety.max_join_distance_m = {limit_m:g} m",
+            )
+            return
+        if d_m <= JOIN_TOLERANCE_M:
+            self._join = None
+            self._gstate = GuidanceState(seg)
+            self._set_phase(now_s, Phase.FOLLOW, f"handed over on the path, segment {seg + 1}")
+            return
+        # The join leg, then the path's own segment from the join point on: one small path,
+        # so the corner at the join point gets the same switcher, fillet and speed profile.
+        q, seg = self._join_point(target.segment, target.along_m, d_m)
+        path_wps = self.path.waypoints_ned_m
+        wps: tuple[Vec3, ...]
+        if not _same(q, path_wps[seg + 1]):
+            wps = (pos, q, path_wps[seg + 1])
+        elif seg + 2 < len(path_wps):
+            wps, seg = (pos, q, path_wps[seg + 2]), seg + 1
+        else:  # the join point is the path's end: flying the leg completes the path
+            wps = (pos, q)
+        leg = Path(f"{self.path.name} join", wps[:2])
+        if self.conductors:
+            clr, name, where = path_clearance(leg, self.conductors)
+            if clr < self.safety.min_clearance_m:
+                at = ", ".join(f"{x:.2f}" for x in where)
+                self._refuse(
+                    now_s,
+                    f"the join leg passes {clr:.2f} m from conductor {name} at NED ({at}); "
+                    f"safety.min_clearance_m is {self.safety.min_clearance_m:g} m",
+                )
+                return
+        self._join = make_guidance(Path(f"{self.path.name} join", wps), self.params)
+        self._join_segment = seg
+        self._join_t0_s = lp.time_boot_ms / 1000.0
+        self._join_dist_m = d_m
+        self._gstate = GuidanceState(0)
+        at = ", ".join(f"{x:.2f}" for x in q)
+        self._event(
+            now_s,
+            "join_started",
+            f"{d_m:.2f} m from the path: joining segment {seg + 1} at NED ({at}) "
+            f"at {self.params.speed_m_s:g} m/s",
         )
+        self._set_phase(now_s, Phase.JOIN, f"handed over {d_m:.2f} m from the path")
+
+    def _join_point(self, seg: int, along_m: float, d_m: float) -> tuple[Vec3, int]:
+        """Where the join leg meets the path, and on which segment.
+
+        At the path's start when the robot is before it (the whole path is flown); elsewhere
+        ``d_m`` ahead of the nearest point on its segment (a 45° merge, not a right-angle
+        corner), at most to the segment's end, so no waypoint is skipped.
+        """
+        s = self.path.segments[seg]
+        if seg == 0 and along_m <= 1e-9:
+            return s.start_ned_m, 0
+        t = min(along_m + d_m, s.length_m)
+        p, u = s.start_ned_m, s.u
+        return (p[0] + t * u[0], p[1] + t * u[1], p[2] + t * u[2]), seg
+
+    def _refuse(self, now_s: float, why: str) -> None:
+        self.failsafes.append("join_refused")
+        self._event(now_s, "join_refused", f"{why}: braking and holding")
+        self._set_phase(now_s, Phase.HOLD, "join refused")
+
+    def _joined(self, now_s: float, t_s: float, err_m: float) -> None:
+        """The join leg is flown: follow the path from the joined segment on."""
+        self._join = None
+        self._gstate = GuidanceState(self._join_segment)
+        self._event(
+            now_s,
+            "joined",
+            f"on segment {self._join_segment + 1} after {t_s - self._join_t0_s:.1f} s "
+            f"(hand-over {self._join_dist_m:.2f} m from the path, now {err_m:.2f} m)",
+        )
+        self._set_phase(now_s, Phase.FOLLOW, "joined the path")
 
     def _follow(self, now_s: float, lp: LocalPosition) -> Setpoint:
         if self._last_step_ms is None:
@@ -295,9 +398,20 @@ class MissionLogic:
         p = lp.pos_ned_m
         # Latency compensation: guidance acts on where the vehicle will be when it answers.
         p_lead = (p[0] + lead * v[0], p[1] + lead * v[1], p[2] + lead * v[2]) if lead else p
-        self._gstate, out = step(self._guidance, self._gstate, p_lead, self._vel_ref, dt_s)
-        self._last_out = out
+        joining = self._join is not None
+        g = self._join if self._join is not None else self._guidance
+        self._gstate, out = step(g, self._gstate, p_lead, self._vel_ref, dt_s)
         err = following_error(self.path, lp.pos_ned_m).error_m
+        if joining:
+            # The join leg's own indices mean nothing to a ground station: report the segment
+            # being joined, and no waypoint of the path reached.
+            # Yaw already that of the path: the robot arrives aligned, with one turn at most.
+            joined = out.switched_at == 1 or out.done
+            yaw = self.path.segments[self._join_segment].yaw_rad
+            out = out._replace(segment=self._join_segment, switched_at=-1, done=False, yaw_rad=yaw)
+            if joined:
+                self._joined(now_s, t_s, err)
+        self._last_out = out
         if self.record:
             self.samples.append(Sample(t_s, lp.pos_ned_m, err, out))
         if out.switched_at >= 0:
@@ -310,12 +424,22 @@ class MissionLogic:
             self.completed = True
             self._set_phase(now_s, Phase.DONE, "last waypoint reached")
             return self._brake()
-        if err > self.safety.max_following_error_m:
+        self._min_error_m = min(self._min_error_m, err)
+        if err <= self.safety.max_following_error_m:
+            self._error_check_armed = True
+        if self._error_check_armed and err > self.safety.max_following_error_m:
             return self._fault(now_s, "following_error", f"{err:.2f} m from the path")
-        if self.clearance_m is not None:
-            clr = self.clearance_m(lp.pos_ned_m)
+        if not self._error_check_armed and err > self._min_error_m + self.safety.join_divergence_m:
+            return self._fault(
+                now_s,
+                "join_diverging",
+                f"{err:.2f} m from the path, {err - self._min_error_m:.2f} m above the "
+                f"{self._min_error_m:.2f} m reached since the hand-over",
+            )
+        if self.conductors:
+            clr, name = clearance_m(self.conductors, lp.pos_ned_m)
             if clr < self.safety.min_clearance_m:
-                return self._fault(now_s, "clearance", f"{clr:.2f} m from a conductor")
+                return self._fault(now_s, "clearance", f"{clr:.2f} m from conductor {name}")
         sp = self._limited(out)
         if sp is None:
             return self._fault(now_s, "non_finite", "guidance output not finite")
@@ -355,6 +479,13 @@ class MissionLogic:
 
     def _event(self, now_s: float, name: str, detail: str) -> None:
         self.events.append(Event(now_s, name, detail))
+
+
+_FLYING = (Phase.JOIN, Phase.FOLLOW, Phase.HOLD)
+
+
+def _same(a: Vec3, b: Vec3) -> bool:
+    return abs(a[0] - b[0]) + abs(a[1] - b[1]) + abs(a[2] - b[2]) <= 1e-9
 
 
 def _clip_norm(v: Vec3, limit: float) -> Vec3:

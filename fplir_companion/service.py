@@ -30,17 +30,17 @@ import hashlib
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from fplir_companion.config import CompanionConfig
 from fplir_companion.errors import LinkError, MissionError
 from fplir_companion.experiments import summary_of
+from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.metrics import run_metrics
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
 from fplir_companion.guidance.path import Path
-from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.codec import (
     Attitude,
@@ -153,7 +153,7 @@ async def run_service(
     notifier: Notifier | None = None,
     options: ServiceOptions | None = None,
     connection: str | None = None,
-    clearance_m: Callable[[Vec3], float] | None = None,
+    conductors: Sequence[Conductor] = (),
 ) -> ServiceReport:
     """Run the service until ``stop`` is set (or, with ``exit_when_done``, the path is done).
 
@@ -180,7 +180,7 @@ async def run_service(
         command_retries=m.command_retries,
         heartbeat_rate_hz=m.heartbeat_rate_hz,
     ) as link:
-        svc = _Service(cfg, path, params, link, stop, tel, ntf, opts, clearance_m)
+        svc = _Service(cfg, path, params, link, stop, tel, ntf, opts, tuple(conductors))
         return await svc.run()
 
 
@@ -195,7 +195,7 @@ class _Service:
         tel: TelemetrySink,
         ntf: Notifier,
         opts: ServiceOptions,
-        clearance_m: Callable[[Vec3], float] | None,
+        conductors: tuple[Conductor, ...],
     ) -> None:
         self.cfg = cfg
         self.path = path
@@ -205,7 +205,7 @@ class _Service:
         self.tel = tel
         self.ntf = ntf
         self.opts = opts
-        self.clearance_m = clearance_m
+        self.conductors = conductors
         self.done = asyncio.Event()
         self.logic: MissionLogic | None = None
         self.sent = 0
@@ -233,7 +233,7 @@ class _Service:
             self.cfg.safety,
             fl.in_control,
             takeoff_altitude_m=self._takeoff_height_m(None),
-            clearance_m=self.clearance_m,
+            conductors=self.conductors,
             record=self.opts.record,
         )
         self.logic.on_heartbeat(self._now(), hb)

@@ -192,3 +192,29 @@ def nearest_segment(path: Path, pos_ned_m: Vec3) -> int:
 def distance_to_path_m(path: Path, pos_ned_m: Vec3) -> float:
     """Following error e: distance from a point to the nearest point of the polyline (m)."""
     return min(distance_to_segment_m(seg, pos_ned_m) for seg in path.segments)
+
+
+@dataclass(frozen=True, slots=True)
+class PathPoint:
+    """The point of a path nearest a position: its segment, where on it, and how far (m)."""
+
+    segment: int
+    along_m: float
+    point_ned_m: Vec3
+    distance_m: float
+
+
+def closest_point(path: Path, pos_ned_m: Vec3) -> PathPoint:
+    """The nearest point of the polyline to a position (ties: further along the path).
+
+    O(n); used once per hand-over (the join target), not per step.
+    """
+    best = PathPoint(0, 0.0, path.waypoints_ned_m[0], math.inf)
+    for i, seg in enumerate(path.segments):
+        t = min(max(project(seg, pos_ned_m), 0.0), seg.length_m)
+        s, u = seg.start_ned_m, seg.u
+        q = (s[0] + t * u[0], s[1] + t * u[1], s[2] + t * u[2])
+        d = dist(pos_ned_m, q)
+        if d <= best.distance_m + 1e-9:
+            best = PathPoint(i, t, q, d)
+    return best

@@ -14,13 +14,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fplir_companion.config import SafetyConfig
+from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.params import for_vehicle, method_params
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.codec import ExtendedSysState, Heartbeat, LocalPosition
 from fplir_companion.mavlink.flavour import ARDUPILOT
-from fplir_companion.mission import MissionLogic, Phase, Setpoint
+from fplir_companion.mission import Event, MissionLogic, Phase, Setpoint
 
 HEIGHT_M = 2.0
 #: Three 3 m level segments at 2 m height: north, east, north.
@@ -172,7 +173,7 @@ def test_without_extended_sys_state_waits_for_height_and_steady_climb() -> None:
     # At the height, steady: yes.
     sp = logic.on_position(0.15, position(0.15, (0.0, 0.0, -1.95), (0.0, 0.0, -0.05)))
     assert sp is not None
-    assert phase_of(logic) == Phase.FOLLOW
+    assert phase_of(logic) == Phase.JOIN  # 5 cm below the first waypoint: a short join leg
 
 
 def test_mode_taken_away_stops_at_once_and_never_switches_back() -> None:
@@ -223,15 +224,149 @@ def test_taking_over_mid_path_starts_at_the_nearest_segment() -> None:
     assert sp is not None and not sp.brake
     out = logic.last_output
     assert out is not None and out.segment == 1
-    assert any("starting on segment 2" in e.detail for e in logic.events)
-    # It goes east (along segment 2), not back to the first waypoint.
+    assert phase_of(logic) == Phase.JOIN
+    # 0.1 m ahead of the nearest point: a 45° merge.
+    assert any("joining segment 2 at NED (3.00, 1.60, -2.00)" in e.detail for e in logic.events)
+    # It goes east (along segment 2) while closing on it at 45°, not back to the first waypoint.
     assert sp.vel_ned_m_s[1] > 0.0
-    assert abs(sp.vel_ned_m_s[0]) < sp.vel_ned_m_s[1]
+    assert sp.vel_ned_m_s[0] == pytest.approx(-sp.vel_ned_m_s[1], abs=1e-6)
     # And near the last segment it starts there.
     logic3 = handed_over()
     logic3.on_position(0.1, position(0.1, (4.5, 3.0, -HEIGHT_M)))
     out3 = logic3.last_output
     assert out3 is not None and out3.segment == 2
+
+
+# --- join ----------------------------------------------------------------------------------
+
+
+def fly_until_done(
+    logic: MissionLogic, start: Vec3, max_s: float
+) -> tuple[list[tuple[float, Vec3, Setpoint | None]], list[Event]]:
+    """Fly the perfect vehicle until DONE or HOLD (bounded); the steps and the events."""
+    steps = []
+    events: list[Event] = []
+    for t, pos, sp in fly(logic, start, 0.1, int(max_s / DT_S)):
+        steps.append((t, pos, sp))
+        events += logic.take_events()
+        if phase_of(logic) in (Phase.DONE, Phase.HOLD):
+            break
+    return steps, events
+
+
+@pytest.mark.parametrize("offset_m", [1.0, 5.0, 20.0])
+def test_a_handover_off_the_path_is_joined_then_followed_to_the_end(offset_m: float) -> None:
+    # The pilot hands over beside the first segment, offset_m to the west and 1 m high.
+    logic = handed_over(SafetyConfig(max_following_error_m=1.0))
+    start: Vec3 = (1.0, -offset_m, -HEIGHT_M - 1.0)
+    steps, events = fly_until_done(logic, start, 400.0)
+    assert logic.completed and phase_of(logic) == Phase.DONE
+    assert logic.failsafes == []
+    names = [e.event for e in events]
+    assert names.index("join_started") < names.index("joined") < names.index("waypoint")
+    d0 = math.hypot(offset_m, 1.0)
+    assert events[names.index("join_started")].detail.startswith(f"{d0:.2f} m from the path")
+    # Never faster than the path speed, while joining or after.
+    sent = [sp for _, _, sp in steps if sp is not None]
+    assert max(speed(sp.vel_ned_m_s) for sp in sent) <= SPEED_M_S + 1e-9
+    # The error never grows while joining: it falls from d0 towards the path.
+    errs = [x.error_m for x in logic.samples]
+    assert errs[0] == pytest.approx(d0, abs=0.05)
+    assert max(errs) <= d0 + 1e-6
+    assert min(errs) < 0.05
+
+
+def test_a_handover_before_the_start_joins_at_the_first_waypoint() -> None:
+    # As a ground station's take-off leaves it: 5 m south of the first waypoint, 1 m above.
+    logic = handed_over()
+    sp = logic.on_position(0.1, position(0.1, (-5.0, 0.0, -HEIGHT_M - 1.0)))
+    assert sp is not None and not sp.brake
+    assert phase_of(logic) == Phase.JOIN
+    start = next(e for e in logic.events if e.event == "join_started")
+    assert "5.10 m from the path: joining segment 1 at NED (0.00, 0.00, -2.00)" in start.detail
+    # Straight at the first waypoint: north and down, at the path speed.
+    v = sp.vel_ned_m_s
+    assert speed(v) <= SPEED_M_S + 1e-9
+    assert v[0] > 0.0 and v[2] > 0.0
+    assert v[2] / v[0] == pytest.approx(1.0 / 5.0, abs=0.02)
+
+
+def test_a_handover_beyond_max_join_distance_is_refused() -> None:
+    logic = handed_over(SafetyConfig(max_join_distance_m=10.0))
+    sp = logic.on_position(0.1, position(0.1, (1.0, -10.5, -HEIGHT_M)))
+    assert sp is not None and sp.brake and sp.vel_ned_m_s == (0.0, 0.0, 0.0)
+    assert phase_of(logic) == Phase.HOLD
+    assert logic.failsafes == ["join_refused"]
+    refused = [e.detail for e in logic.events if e.event == "join_refused"]
+    assert refused == [
+        "10.50 m from the path, beyond safety.max_join_distance_m = 10 m: braking and holding"
+    ]
+    # Holding: brakes until the pilot takes it back, never flies.
+    for i in range(5):
+        sp = logic.on_position(0.2 + i * DT_S, position(0.2 + i * DT_S, (1.0, -10.5, -HEIGHT_M)))
+        assert sp is not None and sp.brake
+
+
+def test_a_join_leg_through_a_conductor_is_refused() -> None:
+    logic = handed_over(SafetyConfig(min_clearance_m=1.5))
+    # A wire along the north axis 2 m west of the path, at the path's height.
+    logic.conductors = (Conductor("A1", ((-10.0, -2.0, -HEIGHT_M), (10.0, -2.0, -HEIGHT_M))),)
+    # Handed over 4 m west of the path: the leg east crosses the wire.
+    sp = logic.on_position(0.1, position(0.1, (1.0, -4.0, -HEIGHT_M)))
+    assert sp is not None and sp.brake
+    assert phase_of(logic) == Phase.HOLD and logic.failsafes == ["join_refused"]
+    (refused,) = [e.detail for e in logic.events if e.event == "join_refused"]
+    assert refused.startswith("the join leg passes 0.00 m from conductor A1")
+    assert "safety.min_clearance_m is 1.5 m" in refused
+    # The same hand-over on the other side of the path, away from the wire, is joined.
+    ok = handed_over(SafetyConfig(min_clearance_m=1.5))
+    ok.conductors = logic.conductors
+    sp = ok.on_position(0.1, position(0.1, (1.0, 4.0, -HEIGHT_M)))
+    assert sp is not None and not sp.brake and phase_of(ok) == Phase.JOIN
+
+
+def test_a_diverging_join_brakes_and_holds() -> None:
+    logic = handed_over(SafetyConfig(max_following_error_m=1.0, join_divergence_m=1.0))
+    # 3 m off: above max_following_error_m, so only divergence is watched.
+    t = 0.1
+    sp = logic.on_position(t, position(t, (1.0, -3.0, -HEIGHT_M)))
+    assert sp is not None and not sp.brake and phase_of(logic) == Phase.JOIN
+    # It closes to 2.5 m, then drifts away (wind): 3.4 m is 0.9 m above the minimum, 3.6 m 1.1 m.
+    for west_m in (2.8, 2.5, 2.9, 3.4):
+        t += DT_S
+        sp = logic.on_position(t, position(t, (1.0, -west_m, -HEIGHT_M)))
+        assert sp is not None and not sp.brake, west_m
+    t += DT_S
+    sp = logic.on_position(t, position(t, (1.0, -3.6, -HEIGHT_M)))
+    assert sp is not None and sp.brake
+    assert phase_of(logic) == Phase.HOLD and logic.failsafes == ["join_diverging"]
+    (why,) = [e.detail for e in logic.events if e.event == "join_diverging"]
+    assert why.startswith("3.60 m from the path, 1.10 m above the 2.50 m reached")
+
+
+def test_the_following_error_check_arms_once_the_error_drops_below_it() -> None:
+    logic = handed_over(SafetyConfig(max_following_error_m=1.0, join_divergence_m=5.0))
+    t = 0.1
+    # 2 m off: no following_error failsafe although 2 m > 1 m.
+    sp = logic.on_position(t, position(t, (1.0, -2.0, -HEIGHT_M)))
+    assert sp is not None and not sp.brake
+    t += DT_S
+    sp = logic.on_position(t, position(t, (1.0, -0.9, -HEIGHT_M)))  # below 1 m: armed
+    assert sp is not None and not sp.brake
+    t += DT_S
+    sp = logic.on_position(t, position(t, (1.0, -1.2, -HEIGHT_M)))  # above again: hold
+    assert sp is not None and sp.brake
+    assert logic.failsafes == ["following_error"]
+
+
+def test_a_handover_past_the_end_joins_the_last_waypoint_and_completes() -> None:
+    logic = handed_over()
+    end = PATH.waypoints_ned_m[-1]
+    start: Vec3 = (end[0] + 2.0, end[1], end[2])
+    _, events = fly_until_done(logic, start, 60.0)
+    names = [e.event for e in events]
+    assert "join_started" in names and "joined" in names
+    assert logic.completed and logic.failsafes == []
 
 
 # --- stale telemetry -------------------------------------------------------------------------
@@ -326,19 +461,23 @@ def test_following_error_just_below_max_keeps_flying() -> None:
     logic = handed_over(SafetyConfig(max_following_error_m=1.0))
     sp = logic.on_position(0.1, position(0.1, (0.5, 0.9, -HEIGHT_M)))
     assert sp is not None and not sp.brake
-    assert phase_of(logic) == Phase.FOLLOW
+    assert phase_of(logic) == Phase.JOIN
+    assert logic.failsafes == []
 
 
 def test_clearance_below_min_brakes_and_holds() -> None:
     logic = make_logic(SafetyConfig(min_clearance_m=1.5))
-    logic.clearance_m = lambda p: 10.0 if p[0] < 1.0 else 1.0
+    # A wire 1.6 m west of the first segment, from north 1 m on.
+    logic.conductors = (Conductor("west", ((1.0, -1.6, -HEIGHT_M), (3.0, -1.6, -HEIGHT_M))),)
     logic.on_heartbeat(0.0, heartbeat())
     logic.on_extended_sys_state(IN_AIR)
     sp = logic.on_position(0.1, position(0.1, (0.5, 0.0, -HEIGHT_M)))
     assert sp is not None and not sp.brake
-    sp = logic.on_position(0.15, position(0.15, (1.2, 0.0, -HEIGHT_M)))
+    # A gust: 0.2 m west, 1.4 m from the wire.
+    sp = logic.on_position(0.15, position(0.15, (1.2, -0.2, -HEIGHT_M)))
     assert sp is not None and sp.brake
     assert phase_of(logic) == Phase.HOLD and logic.failsafes == ["clearance"]
+    assert any("1.40 m from conductor west" in e.detail for e in logic.events)
 
 
 # --- limits ----------------------------------------------------------------------------------
