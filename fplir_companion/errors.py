@@ -6,6 +6,7 @@
     ├── ConfigError(ValueError)      a user's file or argument is wrong (names file and key)
     │   └── PathFileError            a path file is wrong
     ├── LinkError(ConnectionError)   the MAVLink link cannot be opened or is lost
+    │   └── NoHeartbeat              no autopilot HEARTBEAT within a wait (it may yet boot)
     ├── GuidanceError(ValueError)    guidance was asked something it cannot answer
     └── MissionError(RuntimeError)   the mission could not be flown (failsafe, refusal, timeout)
 
@@ -47,6 +48,10 @@ class PathFileError(ConfigError):
 
 class LinkError(FplirError, ConnectionError):
     """The MAVLink connection could not be opened, or the autopilot stopped answering."""
+
+
+class NoHeartbeat(LinkError):
+    """No autopilot HEARTBEAT arrived within a wait: the autopilot may still be booting."""
 
 
 class GuidanceError(FplirError, ValueError):

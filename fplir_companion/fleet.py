@@ -195,7 +195,10 @@ async def _fly(
         telemetry=tel,
         connection=sitl.service_url,
         options=ServiceOptions(
-            exit_when_done=True, mission_timeout_s=budget_s, progress=vehicle_progress
+            exit_when_done=True,
+            mission_timeout_s=budget_s,
+            progress=vehicle_progress,
+            heartbeat_timeout_s=30.0,
         ),
     )
     return {

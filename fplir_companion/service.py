@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from fplir_companion.config import CompanionConfig
-from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.experiments import summary_of
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.metrics import run_metrics
@@ -60,8 +60,8 @@ log = logging.getLogger("fplir_companion.service")
 MIN_TAKEOFF_HEIGHT_M = 0.5
 #: Period of the systemd watchdog pings (s): well inside any sane WatchdogSec.
 WATCHDOG_PERIOD_S = 0.25
-#: How long the service waits for the autopilot's first HEARTBEAT (s).
-HEARTBEAT_WAIT_S = 10.0
+#: While waiting for the autopilot's first HEARTBEAT, a log line this often (s).
+HEARTBEAT_LOG_PERIOD_S = 10.0
 
 
 class TelemetrySink(Protocol):
@@ -113,6 +113,10 @@ class ServiceOptions:
     record:
         Keep every step and event for the report (demo, compare, tests); ``run``, which serves
         for days, keeps none, so its memory does not grow with flight time.
+    heartbeat_timeout_s:
+        Give up (``NoHeartbeat``) when no autopilot HEARTBEAT arrives for this long after the
+        start (a SITL that failed to boot); None, for ``run``, waits as long as it takes: a
+        flight controller may boot long after the onboard computer.
     """
 
     exit_when_done: bool = False
@@ -120,6 +124,7 @@ class ServiceOptions:
     progress: Callable[[str], None] | None = None
     land_when_done: bool | None = None
     record: bool = True
+    heartbeat_timeout_s: float | None = None
 
 
 @dataclass
@@ -160,7 +165,8 @@ async def run_service(
     Raises
     ------
     LinkError
-        The connection cannot be opened, or no autopilot HEARTBEAT arrives.
+        The connection cannot be opened, or (``heartbeat_timeout_s``) no autopilot HEARTBEAT
+        arrives.
     MissionError
         A command of ``auto_start`` was refused, or ``mission_timeout_s`` ran out.
     """
@@ -224,7 +230,9 @@ class _Service:
         ).hexdigest()[:16]
 
     async def run(self) -> ServiceReport:
-        hb = await self.link.wait_heartbeat(timeout_s=HEARTBEAT_WAIT_S)
+        hb = await self._wait_autopilot()
+        if hb is None:  # stopped before the autopilot answered: nothing was flown
+            return ServiceReport(False, [], {}, 0)
         fl = self.link.flavour
         assert fl is not None  # wait_heartbeat learnt it or raised
         self.logic = MissionLogic(
@@ -411,6 +419,37 @@ class _Service:
                 await asyncio.wait_for(self.stop.wait(), timeout=period_s)
 
     # --- helpers -------------------------------------------------------------------------------
+
+    async def _wait_autopilot(self) -> Heartbeat | None:
+        """The autopilot's first HEARTBEAT, however long it takes (or None when stopped).
+
+        Logs every ``HEARTBEAT_LOG_PERIOD_S`` and feeds the systemd watchdog meanwhile, so a
+        flight controller that boots after the onboard computer finds the service waiting,
+        not restarted into systemd's start limit. READY=1 comes only after this.
+        """
+        t0 = time.monotonic()
+        next_log = t0 + HEARTBEAT_LOG_PERIOD_S
+        limit = self.opts.heartbeat_timeout_s
+        self.ntf.status(f"waiting for the autopilot heartbeat on {self.link.url}")
+        log.info("waiting for the autopilot heartbeat on %s", self.link.url)
+        while not self.stop.is_set():
+            self.ntf.watchdog()
+            try:
+                return await self.link.wait_heartbeat(timeout_s=WATCHDOG_PERIOD_S)
+            except NoHeartbeat:
+                waited_s = time.monotonic() - t0
+                if limit is not None and waited_s >= limit:
+                    raise NoHeartbeat(
+                        f"no HEARTBEAT from the autopilot on {self.link.url} within {limit:g} s"
+                    ) from None
+                if time.monotonic() >= next_log:
+                    next_log += HEARTBEAT_LOG_PERIOD_S
+                    log.info(
+                        "waiting for the autopilot heartbeat on %s, %.0f s",
+                        self.link.url,
+                        waited_s,
+                    )
+        return None
 
     async def _request_streams(self) -> None:
         rate = self.cfg.mavlink.stream_rate_hz

@@ -61,7 +61,10 @@ async def fly_in_sitl(
             telemetry=telemetry,
             connection=sitl.service_url,
             options=ServiceOptions(
-                exit_when_done=True, mission_timeout_s=budget_s, progress=progress
+                exit_when_done=True,
+                mission_timeout_s=budget_s,
+                progress=progress,
+                heartbeat_timeout_s=30.0,
             ),
         )
         return await asyncio.wait_for(flight, budget_s + 60.0)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import math
 import select
 import socket
@@ -36,7 +37,7 @@ from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
@@ -267,16 +268,17 @@ class MavlinkLink:
 
         Raises
         ------
+        NoHeartbeat
+            If no autopilot HEARTBEAT arrives in time.
         LinkError
-            If no autopilot HEARTBEAT arrives in time, or the autopilot is neither ArduPilot nor
-            PX4 while the flavour is ``auto``.
+            If the autopilot is neither ArduPilot nor PX4 while the flavour is ``auto``.
         """
         try:
             hb = await self.wait_for(
                 Heartbeat, lambda h: h.autopilot != c.MAV_AUTOPILOT_INVALID, timeout_s
             )
         except TimeoutError:
-            raise LinkError(
+            raise NoHeartbeat(
                 f"no HEARTBEAT from sysid {self.target_sysid} compid {self.target_compid} "
                 f"on {self.url} within {timeout_s:g} s"
             ) from None
@@ -638,8 +640,38 @@ def _close_leaked_sockets(exc: BaseException) -> None:
         tb = tb.tb_next
 
 
+def _check_udpin_free(url: str) -> None:
+    """Refuse a ``udpin:`` port that another socket holds.
+
+    pymavlink binds ``udpin`` with SO_REUSEADDR, with which Linux lets two processes share a
+    UDP port and splits the autopilot's datagrams between them: a second service (or a ground
+    station) on the port would silently take half the telemetry. A bind without it fails
+    if anyone holds the port.
+    """
+    if not url.startswith("udpin:"):
+        return
+    host, _, port = url[len("udpin:") :].rpartition(":")
+    try:
+        addr = (host or "0.0.0.0", int(port))
+    except ValueError:
+        return  # pymavlink's own error names the URL
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind(addr)
+        except (OverflowError, socket.gaierror):
+            return  # a bad port or host: pymavlink's own error names it
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise LinkError(
+                    f"cannot open MAVLink connection {url!r}: UDP port {addr[1]} is already "
+                    "bound by another process"
+                ) from None
+            # Anything else (a bad address): pymavlink's own error names it.
+
+
 def _open(url: str, sysid: int, compid: int) -> Any:
     """Open a pymavlink transport, translating every failure into one-line LinkError."""
+    _check_udpin_free(url)
     try:
         f = mavutil.mavlink_connection(
             url,
@@ -664,6 +696,10 @@ def _open(url: str, sysid: int, compid: int) -> Any:
     if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
         with contextlib.suppress(OSError):
             port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RX_SOCKET_BUFFER_BYTES)
+        if url.startswith("udpin:"):
+            # Bound: from now on no other socket may share the port (see _check_udpin_free).
+            with contextlib.suppress(OSError):
+                port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
     return f
 
 
