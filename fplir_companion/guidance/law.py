@@ -383,59 +383,6 @@ def step(
     # The same segment: the state is unchanged (and immutable), no new object needed.
     return (state if state.segment == i else GuidanceState(i)), out
 
-    # --- projection P' and errors in the path frame ---
-    # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a robot
-    # past the end comes back to P_i instead of following the line's extension.
-    tp = t if t > 0.0 else 0.0
-    tp = tp if tp < length else length
-    qx, qy, qz = sx + tp * ux, sy + tp * uy, sz + tp * uz
-    dx, dy, dz = qx - px, qy - py, qz - pz
-    d_e = dx * lx + dy * ly + dz * lz
-    h_e = dx * wx + dy * wy + dz * wz
-    d_sq = dx * dx + dy * dy + dz * dz
-
-    # --- LOS point (Eq. 2) with fallback, clamped at P_i or continued on the next segment ---
-    along = math.sqrt(d2 - d_sq) if d_sq < d2 else 0.0
-    t_los = tp + along
-    if t_los <= length:
-        lpx, lpy, lpz = sx + t_los * ux, sy + t_los * uy, sz + t_los * uz
-    elif p.los_next_segment and i + 1 < len(segs):
-        nxt = segs[i + 1]
-        nsx, nsy, nsz = nxt.start_ned_m
-        nux, nuy, nuz = nxt.u
-        # Sphere |P_i + s·u_next - P| = Δ, forward root s >= 0 (P_i is inside the sphere here).
-        ox, oy, oz = nsx - px, nsy - py, nsz - pz
-        bq = ox * nux + oy * nuy + oz * nuz
-        cq = ox * ox + oy * oy + oz * oz - d2
-        disc = bq * bq - cq
-        s = -bq + math.sqrt(disc) if disc > 0.0 else 0.0
-        s = min(max(s, 0.0), nxt.length_m)
-        lpx, lpy, lpz = nsx + s * nux, nsy + s * nuy, nsz + s * nuz
-    else:
-        lpx, lpy, lpz = ex, ey, ez
-    out = _law(
-        g,
-        i,
-        switched_at,
-        pos_ned_m,
-        vel_ned_m_s,
-        speed_now,
-        dt_s,
-        t,
-        radius,
-        d_wp,
-        (ux, uy, uz),
-        (lx, ly, lz),
-        (wx, wy, wz),
-        (qx, qy, qz),
-        (lpx, lpy, lpz),
-        d_e,
-        h_e,
-        (0.0, 0.0, 0.0),
-        0.0,
-    )
-    return (state if state.segment == i else GuidanceState(i)), out
-
 
 def _near_line(
     seg: Segment, rx: float, ry: float, rz: float, t: float, radius: float, p: GuidanceParams
