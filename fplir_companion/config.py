@@ -56,7 +56,7 @@ GuidanceOverride = float | bool | str
 
 @dataclass(frozen=True, slots=True)
 class MavlinkConfig:
-    """How the service talks to its autopilot (DESIGN.md, MAVLink contract).
+    """How the service talks to its autopilot (docs/architecture.md, MAVLink).
 
     Attributes
     ----------
@@ -155,7 +155,7 @@ class RatesConfig:
 
 @dataclass(frozen=True, slots=True)
 class SafetyConfig:
-    """Failsafe thresholds and setpoint limits (DESIGN.md, Safety behaviour).
+    """Failsafe thresholds and setpoint limits (docs/architecture.md, the mission state machine).
 
     Attributes
     ----------
@@ -216,7 +216,7 @@ class MissionConfig:
 
 @dataclass(frozen=True, slots=True)
 class ZenohConfig:
-    """The zenoh session (DESIGN.md keys).
+    """The zenoh session (docs/architecture.md, Zenoh).
 
     Attributes
     ----------

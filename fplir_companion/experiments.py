@@ -112,12 +112,12 @@ def _r(x: float | None, nd: int = 4) -> float | None:
 
 
 def summary(run: Run) -> dict[str, Any]:
-    """The run summary JSON object of DESIGN.md."""
+    """The run summary JSON object (docs/architecture.md)."""
     return summary_of(run.path, run.params, run.model, run.metrics)
 
 
 def summary_of(path: Path, params: GuidanceParams, model: str, m: RunMetrics) -> dict[str, Any]:
-    """The run summary JSON object of DESIGN.md from metrics (any model, the SITL included)."""
+    """The run summary JSON object (docs/architecture.md) from metrics (any model, the SITL included)."""
     return {
         "path": path.name,
         "method": params.method,

@@ -48,7 +48,7 @@ from fplir_companion.telemetry.publisher import ZenohTelemetry
 
 #: Sideways spacing of the vehicles' lanes (m, east).
 LANE_EAST_M = 5.0
-#: Setpoint rate every vehicle must keep while in control (Hz of vehicle time, DESIGN.md).
+#: Setpoint rate every vehicle must keep while in control (Hz of vehicle time: ArduPilot's GUIDED needs 10).
 MIN_SETPOINT_RATE_HZ = 10.0
 
 Progress = Callable[[str], None]
@@ -255,7 +255,7 @@ async def run_fleet(
     -------
     list of dict
         Per vehicle, in order: ``vehicle_id``, ``sysid``, ``east_offset_m``, the run summary
-        fields of DESIGN.md, ``failsafes``, ``setpoints_sent``, ``setpoint_rate_hz`` and
+        fields, ``failsafes``, ``setpoints_sent``, ``setpoint_rate_hz`` and
         ``max_step_gap_s`` (vehicle time), ``wall_s``, ``telemetry`` (publisher counters).
 
     Raises

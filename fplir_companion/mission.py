@@ -14,7 +14,7 @@
 
 ``MissionLogic`` is fed decoded autopilot messages and the current time, and answers with the
 setpoint to send (or none) and the events to publish. It opens no socket and reads no clock,
-so every rule of DESIGN.md's safety behaviour is a unit test:
+so every safety rule is a unit test:
 
 - **Hand-over**: it flies only while the vehicle is armed, airborne (landed_state IN_AIR, or,
   where EXTENDED_SYS_STATE is not sent, within 10 % of the take-off height with a steady climb

@@ -1,4 +1,4 @@
-"""Path files: the TOML schema of DESIGN.md, validated at load.
+"""Path files: the TOML schema of docs/architecture.md, validated at load.
 
 ::
 

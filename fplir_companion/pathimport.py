@@ -3,7 +3,7 @@
 ``load_any_path`` reads any path source the service accepts and returns the same validated
 ``Path`` as the TOML loader (``fplir_companion.pathfile``):
 
-- ``*.toml``: the DESIGN.md path schema (``pathfile.load_path``);
+- ``*.toml``: the path schema of docs/architecture.md (``pathfile.load_path``);
 - a QGroundControl plan (JSON, ``"fileType": "Plan"``), as QGroundControl saves it;
 - a ``QGC WPL 110`` text mission, as Mission Planner and QGroundControl export it.
 

@@ -129,7 +129,7 @@ class ServiceOptions:
 
 @dataclass
 class ServiceReport:
-    """What a run did: completion, failsafes, and the run summary of DESIGN.md."""
+    """What a run did: completion, failsafes, and the run summary (docs/architecture.md)."""
 
     completed: bool
     failsafes: list[str]

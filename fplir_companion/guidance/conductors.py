@@ -2,7 +2,7 @@
 
 A conductor (a phase wire, an earth wire) is a polyline in local NED metres: enough points to
 follow its sag between towers. Clearance is the Euclidean distance to the nearest point of any
-conductor, the quantity the ``min_clearance_m`` safety rule (DESIGN.md) is about.
+conductor, the quantity the ``min_clearance_m`` safety rule is about.
 
 - ``clearance_m``: from one position; O(total conductor segments) with plain floats, cheap
   enough for every telemetry sample.

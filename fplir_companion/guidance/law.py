@@ -3,7 +3,7 @@
 ``step`` is a pure function of the guidance (path, parameters, gains), its small state (the
 current segment) and the vehicle's position and velocity; ``dt_s`` is an argument. It returns
 the new state and a ``GuidanceOutput``: a velocity setpoint (NED), the acceleration
-feed-forward, a yaw, and the diagnostics DESIGN.md lists. O(1) in the number of waypoints.
+feed-forward, a yaw, and the diagnostics that telemetry publishes. O(1) in the number of waypoints.
 
 The law works in the path frame of the current segment (u along, l lateral, w normal; see
 ``path``), so a vertical climb has no singularity. In each plane:

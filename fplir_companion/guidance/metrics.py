@@ -1,4 +1,4 @@
-"""Path-following metrics: one definition, used by every command and test (DESIGN.md).
+"""Path-following metrics: one definition, used by every command and test.
 
 - Following error e(t): distance from the vehicle to the nearest point of the path polyline (3-D),
   with its horizontal and vertical parts (taken at that nearest point).

@@ -1,7 +1,7 @@
 """Guidance parameters and the named methods (``traditional``, ``adaptive-heading``, ``paper``,
 ``improved``).
 
-A method is a frozen ``GuidanceParams``; the four named ones differ only where DESIGN.md says
+A method is a frozen ``GuidanceParams``; the four named ones differ only where docs/architecture.md says
 they do, so a comparison between them measures the paper's two ideas and our refinements one
 at a time.
 """

@@ -1,7 +1,7 @@
 """Telemetry publisher: the service's state, guidance and events as JSON over Eclipse Zenoh.
 
 The control loop calls ``publish_*`` at up to the setpoint rate; a publication must never slow
-it down, and zenoh being down must never stop it (DESIGN.md, Zenoh telemetry). So each call
+it down, and zenoh being down must never stop it (docs/architecture.md, Zenoh). So each call
 only encodes the payload (JSON, UTF-8, with ``vehicle_id`` added) and appends it to a bounded
 queue; when the queue is full the *oldest* message is dropped and counted, because the newest
 state is the one a ground station wants. A dedicated worker thread owns every zenoh call (they

@@ -6,7 +6,7 @@ process and session is closed in ``finally``.
 
 a. An outside zenoh client (client mode, multicast scouting off) connected to the service's
    ``listen`` endpoint receives state (≥ 10 Hz of vehicle time), guidance and events with the
-   DESIGN.md fields, sees the liveliness token and gets an answer from the status queryable.
+   documented fields, sees the liveliness token and gets an answer from the status queryable.
 b. With zenoh pointed at a dead endpoint the same flight completes with no failsafe and corner
    errors within 0.02 m of the flight with zenoh disabled.
 c. ``fplir-companion run`` under a fake systemd (a unix datagram socket as NOTIFY_SOCKET):
@@ -67,7 +67,7 @@ FLEET_PATH: tuple[tuple[float, float, float], ...] = (
 )
 SPEEDUP = 5.0
 FLEET_SPEEDUP = 4.0
-#: Fields of each payload (DESIGN.md, telemetry.ground).
+#: Fields of each payload (telemetry.ground).
 STATE_FIELDS = {"t_s", "vehicle_id", "pos_ned_m", "vel_ned_m_s", "attitude_rad", "mode", "armed"}
 GUIDANCE_FIELDS = {
     "t_s",

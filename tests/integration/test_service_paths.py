@@ -1,7 +1,7 @@
 """Every shipped path flown by the service against the real SITL, over loopback MAVLink.
 
 The service runs in-process (``fly_in_sitl``: auto_start, one ``fplir-sitl`` child on a free
-UDP port). Figures are the DESIGN.md metrics of the flight in simulated time.
+UDP port). Figures are the metrics of guidance.metrics of the flight in simulated time.
 """
 
 from __future__ import annotations

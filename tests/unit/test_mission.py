@@ -1,7 +1,7 @@
 """MissionLogic, the service's pure state machine: hand-over, failsafes and limits.
 
 No sockets and no clock: messages are the codec dataclasses and the time is an argument, so
-every rule of DESIGN.md's safety behaviour is checked here with exact times.
+every safety rule is checked here with exact times.
 """
 
 from __future__ import annotations

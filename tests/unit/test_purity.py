@@ -1,4 +1,4 @@
-"""The pure core imports no I/O and never reads the clock (STYLE.md, habit 2)."""
+"""The pure core imports no I/O and never reads the clock (docs/architecture.md, house rule 2)."""
 
 from __future__ import annotations
 
