@@ -38,6 +38,8 @@ def test_shipped_file_loads_with_safe_defaults() -> None:
     assert cfg.mavlink.connection == "udpin:127.0.0.1:14540"
     assert cfg.rates.setpoint_rate_hz >= 10.0
     assert cfg.safety.telemetry_timeout_s == pytest.approx(0.5)
+    assert cfg.safety.max_join_distance_m == pytest.approx(30.0)
+    assert cfg.safety.join_divergence_m == pytest.approx(1.0)
     assert cfg.guidance.method == "improved"
     assert cfg.guidance.params.method == "improved"
     assert cfg.guidance.params.lookahead_m == pytest.approx(0.5)
@@ -163,6 +165,9 @@ BAD: list[tuple[str, str]] = [
     ("[safety]\nmax_speed_m_s = 0", "safety.max_speed_m_s"),
     ("[safety]\nmax_following_error_m = -1", "safety.max_following_error_m"),
     ("[safety]\nmin_clearance_m = -0.1", "safety.min_clearance_m"),
+    ("[safety]\nmax_join_distance_m = -1", "safety.max_join_distance_m"),
+    ("[safety]\nmax_join_distance_m = nan", "safety.max_join_distance_m"),
+    ("[safety]\njoin_divergence_m = 0", "safety.join_divergence_m"),
     ("[guidance]\nspeed_m_s = 0", "guidance.speed_m_s"),
     ("[guidance]\nspeed_m_s = 2.0", "guidance.speed_m_s"),  # above safety.max_speed_m_s
     ("[mission]\ntakeoff_altitude_m = 0", "mission.takeoff_altitude_m"),
