@@ -27,8 +27,10 @@ so every safety rule is a unit test:
   a hand-over farther than ``max_join_distance_m`` from the path or a join leg passing closer
   than ``min_clearance_m`` to a conductor. While joining, the following-error failsafe is
   "the error grew more than ``join_divergence_m`` above its minimum since the hand-over"
-  (diverging); the ``max_following_error_m`` check is armed once the error first drops below
-  it, and stays armed. A hand-over within ``JOIN_TOLERANCE_M`` of the path follows at once.
+  (diverging); once joined, the ``max_following_error_m`` check is armed as soon as the error is
+  below it, and stays armed. (Arming it during the join would make a hand-over just inside the
+  limit a hold on the first overshoot of the take-off.) A hand-over within ``JOIN_TOLERANCE_M``
+  of the path follows at once, the check armed.
 - **Mode taken away** (pilot, ground station): no further setpoint from that message on, an
   event, and back to WAIT_HANDOVER; it never switches the mode back itself.
 - **Stale telemetry**: no LOCAL_POSITION_NED for ``telemetry_timeout_s`` (the service's clock):
@@ -295,11 +297,15 @@ class MissionLogic:
         """Handed over: refuse, join the path, or follow it at once (see module doc)."""
         pos = lp.pos_ned_m
         target = closest_point(self.path, pos)
-        self._vel_ref = lp.vel_ned_m_s
+        # No reference direction: the first setpoint points where guidance wants to go. A
+        # multicopter has no heading of motion to turn; starting from its measured velocity
+        # (the end of a take-off climb, say) would keep it moving away from the path while the
+        # law turns that direction round at its turn-rate limit.
+        self._vel_ref = (0.0, 0.0, 0.0)
         self._last_step_ms = None
         self._last_out = None
         self._min_error_m = target.distance_m
-        self._error_check_armed = target.distance_m <= self.safety.max_following_error_m
+        self._error_check_armed = False
         seg = target.segment
         self._hold_yaw_rad = self.path.segments[seg].yaw_rad
         d_m = target.distance_m
@@ -312,6 +318,7 @@ class MissionLogic:
             return
         if d_m <= JOIN_TOLERANCE_M:
             self._join = None
+            self._error_check_armed = True
             self._gstate = GuidanceState(seg)
             self._set_phase(now_s, Phase.FOLLOW, f"handed over on the path, segment {seg + 1}")
             return
@@ -425,7 +432,7 @@ class MissionLogic:
             self._set_phase(now_s, Phase.DONE, "last waypoint reached")
             return self._brake()
         self._min_error_m = min(self._min_error_m, err)
-        if err <= self.safety.max_following_error_m:
+        if err <= self.safety.max_following_error_m and self._join is None:
             self._error_check_armed = True
         if self._error_check_armed and err > self.safety.max_following_error_m:
             return self._fault(now_s, "following_error", f"{err:.2f} m from the path")

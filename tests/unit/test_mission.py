@@ -344,17 +344,29 @@ def test_a_diverging_join_brakes_and_holds() -> None:
     assert why.startswith("3.60 m from the path, 1.10 m above the 2.50 m reached")
 
 
-def test_the_following_error_check_arms_once_the_error_drops_below_it() -> None:
-    logic = handed_over(SafetyConfig(max_following_error_m=1.0, join_divergence_m=5.0))
+def test_while_joining_only_divergence_is_watched_then_the_error_limit() -> None:
+    logic = handed_over(SafetyConfig(max_following_error_m=1.0, join_divergence_m=1.0))
     t = 0.1
-    # 2 m off: no following_error failsafe although 2 m > 1 m.
-    sp = logic.on_position(t, position(t, (1.0, -2.0, -HEIGHT_M)))
-    assert sp is not None and not sp.brake
-    t += DT_S
-    sp = logic.on_position(t, position(t, (1.0, -0.9, -HEIGHT_M)))  # below 1 m: armed
-    assert sp is not None and not sp.brake
-    t += DT_S
-    sp = logic.on_position(t, position(t, (1.0, -1.2, -HEIGHT_M)))  # above again: hold
+    # Handed over 0.97 m off, just inside the limit; the take-off's overshoot carries it to
+    # 1.2 m: a join, not a hold (0.23 m above the minimum, within the divergence bound).
+    for west_m in (0.97, 1.1, 1.2, 1.0):
+        sp = logic.on_position(t, position(t, (1.0, -west_m, -HEIGHT_M)))
+        assert sp is not None and not sp.brake, west_m
+        t += DT_S
+    assert phase_of(logic) == Phase.JOIN and logic.failsafes == []
+    # Joined (the perfect vehicle flies the leg), the limit is armed: a gust to 1.2 m holds.
+    pos: Vec3 = (1.0, -1.0, -HEIGHT_M)
+    vel: Vec3 = (0.0, 0.0, 0.0)
+    for _ in range(int(20 / DT_S)):
+        sp = logic.on_position(t, position(t, pos, vel))
+        assert sp is not None and not sp.brake
+        vel = sp.vel_ned_m_s
+        pos = (pos[0] + vel[0] * DT_S, pos[1] + vel[1] * DT_S, pos[2] + vel[2] * DT_S)
+        t += DT_S
+        if phase_of(logic) == Phase.FOLLOW:
+            break
+    assert phase_of(logic) == Phase.FOLLOW
+    sp = logic.on_position(t, position(t, (pos[0], pos[1] - 1.2, pos[2])))
     assert sp is not None and sp.brake
     assert logic.failsafes == ["following_error"]
 
