@@ -22,18 +22,24 @@ What changes from the paper, and why:
   has the same error system as the horizontal one, so it gets the same two-gain design.
 - The adaptive heading of Eq. 6 acts near the path like LOS with lookahead 1/m (its angle is
   atan(m d)), so with Eq. 6 the design uses Δ_eff = 1/m.
+
+The placement itself is done in closed form (Ackermann's formula for this 2×2 system, below):
+the same gains as ``control.place`` (``tests/unit/test_gains.py`` checks them against it for
+many speeds, lookaheads and poles), without loading python-control and scipy (about a second)
+every time the service starts on the robot.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-import control
-import numpy as np
-from numpy.typing import NDArray
+from typing import TYPE_CHECKING
 
 from fplir_companion.errors import GuidanceError
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +70,8 @@ def error_system(
     lookahead_m:
         Lookahead Δ (m), > 0 (1/m for the adaptive heading of Eq. 6).
     """
+    import numpy as np  # only for analysis and tests: the service's gains need no numpy
+
     v, d = speed_m_s, lookahead_m
     a = np.array([[-v / d, v], [-v / (d * d), v / d]])
     b = np.array([[0.0], [1.0]])
@@ -93,12 +101,23 @@ def desired_poles(damping: float, settling_time_s: float) -> tuple[complex, comp
 
 
 def place_gains(speed_m_s: float, lookahead_m: float, poles: tuple[complex, complex]) -> PlaneGains:
-    """Place the closed-loop poles of one plane with ``control.place`` (Eqs. 17-19).
+    """Place the closed-loop poles of one plane (Eqs. 17-19), in closed form.
+
+    With K = [k1, k2], A - BK = [[-V/Δ, V], [-V/Δ² - k1, V/Δ - k2]], whose characteristic
+    polynomial is s² + k2 s + V (k1 + k2/Δ). Matching s² - (p1 + p2) s + p1 p2 gives
+
+        k2 = -(p1 + p2),    k1 = p1 p2 / V - k2 / Δ.
 
     Returns
     -------
     PlaneGains
         k1 (on d_e) and k2 (on ψ_e) such that eig(A - B K) = poles.
+
+    Raises
+    ------
+    GuidanceError
+        If the speed or lookahead is not positive, or the poles are not a conjugate pair or two
+        real poles (no real gains place them).
 
     References
     ----------
@@ -108,6 +127,11 @@ def place_gains(speed_m_s: float, lookahead_m: float, poles: tuple[complex, comp
         raise GuidanceError(
             f"gain design needs speed > 0 and lookahead > 0, got {speed_m_s}, {lookahead_m}"
         )
-    a, b = error_system(speed_m_s, lookahead_m)
-    k = control.place(a, b, list(poles))
-    return PlaneGains(k_d_rad_s_m=float(k[0, 0]), k_angle_1_s=float(k[0, 1]))
+    p1, p2 = poles
+    total, product = p1 + p2, p1 * p2
+    scale = max(abs(total), abs(product), 1.0)
+    if abs(total.imag) > 1e-9 * scale or abs(product.imag) > 1e-9 * scale:
+        raise GuidanceError(f"poles must be a conjugate pair or real, got {p1}, {p2}")
+    k2 = -total.real
+    k1 = product.real / speed_m_s - k2 / lookahead_m
+    return PlaneGains(k_d_rad_s_m=k1, k_angle_1_s=k2)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import control
 import numpy as np
 import pytest
 
@@ -79,6 +80,27 @@ def test_default_poles_hand_computed() -> None:
     # det(sI - A + BK) = s² + k2 s + (V/Δ) k2 + V k1 - ... ; check the spin limit instead:
     g = place_gains(V, DELTA, (p1, p2))
     assert g.k_angle_1_s * math.pi / g.k_d_rad_s_m == pytest.approx(0.98, abs=0.01)
+
+
+@pytest.mark.parametrize("speed_m_s", [0.05, 0.2, 0.5, 1.0, 3.0])
+@pytest.mark.parametrize("lookahead_m", [0.2, 0.5, 2.0])
+@pytest.mark.parametrize(
+    ("damping", "settling_s"), [(0.8, 3.0), (0.8, 1.5), (0.5, 2.0), (1.5, 4.0)]
+)
+def test_closed_form_equals_control_place(
+    speed_m_s: float, lookahead_m: float, damping: float, settling_s: float
+) -> None:
+    poles = desired_poles(damping, settling_s)
+    a, b = error_system(speed_m_s, lookahead_m)
+    k = control.place(a, b, list(poles))
+    g = place_gains(speed_m_s, lookahead_m, poles)
+    assert g.k_d_rad_s_m == pytest.approx(float(k[0, 0]), rel=1e-7, abs=1e-9)
+    assert g.k_angle_1_s == pytest.approx(float(k[0, 1]), rel=1e-7, abs=1e-9)
+
+
+def test_poles_that_no_real_gain_places_are_refused() -> None:
+    with pytest.raises(GuidanceError, match="conjugate pair or real"):
+        place_gains(V, DELTA, (complex(-1.0, 1.0), complex(-2.0, 0.0)))
 
 
 def test_bad_design_inputs() -> None:
