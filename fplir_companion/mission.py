@@ -68,7 +68,7 @@ from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Path, closest_point
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
-from fplir_companion.mavlink.codec import ExtendedSysState, Heartbeat, LocalPosition
+from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
 
 #: dt below which a position is a duplicate, above which guidance restarts its turn (s).
 _MIN_DT_S = 1e-3

@@ -42,14 +42,14 @@ from fplir_companion.guidance.metrics import run_metrics
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
 from fplir_companion.guidance.path import Path
 from fplir_companion.mavlink import constants as c
-from fplir_companion.mavlink.codec import (
+from fplir_companion.mavlink.connection import MavlinkLink, open_link
+from fplir_companion.mavlink.messages import (
     Attitude,
     ExtendedSysState,
     Heartbeat,
     LocalPosition,
     StatusText,
 )
-from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mission import Event, MissionLogic, Phase, Sample, Setpoint
 from fplir_companion.telemetry.notify import SystemdNotifier
 from fplir_companion.telemetry.publisher import NullTelemetry

@@ -41,8 +41,8 @@ from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
-from fplir_companion.mavlink.codec import CommandAck, Heartbeat, Message
 from fplir_companion.mavlink.flavour import FLAVOURS, Flavour, flavour_of_autopilot
+from fplir_companion.mavlink.messages import CommandAck, Heartbeat, Message
 
 M = TypeVar("M", bound=Message)
 

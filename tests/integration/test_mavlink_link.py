@@ -22,9 +22,9 @@ import pytest
 from fplir_companion.errors import LinkError, MissionError
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.mavlink.codec import Heartbeat, LocalPosition, Message
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.flavour import ARDUPILOT, PX4
+from fplir_companion.mavlink.messages import Heartbeat, LocalPosition, Message
 from fplir_companion.sitl_process import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.timeout(20)

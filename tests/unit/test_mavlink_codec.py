@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.mavlink.codec import (
+from fplir_companion.mavlink.flavour import ARDUPILOT, PX4, flavour_of_autopilot
+from fplir_companion.mavlink.messages import (
     Attitude,
     CommandAck,
     ExtendedSysState,
@@ -23,7 +24,6 @@ from fplir_companion.mavlink.codec import (
     LocalPosition,
     StatusText,
 )
-from fplir_companion.mavlink.flavour import ARDUPILOT, PX4, flavour_of_autopilot
 
 
 def wire(msg: Any, sysid: int = 1, compid: int = 1) -> Any:

@@ -19,8 +19,8 @@ from fplir_companion.guidance.params import for_vehicle, method_params
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
-from fplir_companion.mavlink.codec import ExtendedSysState, Heartbeat, LocalPosition
 from fplir_companion.mavlink.flavour import ARDUPILOT
+from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
 from fplir_companion.mission import Event, MissionLogic, Phase, Setpoint
 
 HEIGHT_M = 2.0
