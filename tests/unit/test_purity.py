@@ -1,41 +1,78 @@
-"""The pure core imports no I/O and never reads the clock (docs/architecture.md, house rule 2)."""
+"""The layers of docs/architecture.md hold, and the check that enforces them can fail.
+
+``lint-imports`` (import-linter, contracts in pyproject.toml) follows imports transitively: a
+pure module that imports a helper that imports pymavlink breaks the contract as surely as a
+direct ``import socket``. Here it runs on the project as it is (every contract kept) and on a
+copy with a deliberate violation (broken, the offending chain named).
+"""
 
 from __future__ import annotations
 
-import ast
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PURE = [
-    *sorted((ROOT / "fplir_companion" / "guidance").glob("*.py")),
-    ROOT / "fplir_companion" / "experiments.py",
-    ROOT / "fplir_companion" / "mission.py",
-    ROOT / "sitl" / "kinematic.py",
-    ROOT / "sitl" / "dynamics.py",
-    ROOT / "sitl" / "autopilot.py",
-    ROOT / "sitl" / "sim.py",
-]
-FORBIDDEN_MODULES = {"asyncio", "socket", "pymavlink", "zenoh", "time", "datetime", "threading"}
+LINT = Path(sys.executable).with_name("lint-imports")
 
 
-@pytest.mark.parametrize("file", [p for p in PURE if p.exists()], ids=lambda p: p.name)
-def test_pure_module(file: Path) -> None:
-    tree = ast.parse(file.read_text())
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            names = [node.module or ""]
-        else:
-            continue
-        for n in names:
-            assert n.split(".")[0] not in FORBIDDEN_MODULES, f"{file.name} imports {n}"
+def lint(cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(LINT), "--config", str(ROOT / "pyproject.toml"), "--no-cache"],
+        cwd=cwd,
+        env={"PYTHONPATH": str(cwd), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
-def test_the_check_can_fail(tmp_path: Path) -> None:
-    bad = tmp_path / "bad.py"
-    bad.write_text("import time\n")
-    with pytest.raises(AssertionError, match="imports time"):
-        test_pure_module(bad)
+def copy_of_the_project(tmp_path: Path) -> Path:
+    for pkg in ("fplir_companion", "sitl"):
+        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    return tmp_path
+
+
+def test_every_contract_is_kept() -> None:
+    out = lint(ROOT)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert " broken" not in out.stdout.replace("0 broken", "")
+
+
+@pytest.mark.parametrize(
+    ("module", "code", "chain"),
+    [
+        # A clock read in guidance.
+        (
+            "fplir_companion/guidance/_probe.py",
+            "import time\n",
+            "fplir_companion.guidance._probe -> time",
+        ),
+        # pymavlink reached through the MAVLink codec, two imports away.
+        (
+            "fplir_companion/guidance/_probe.py",
+            "from fplir_companion.mavlink import codec\n",
+            "fplir_companion.mavlink._dialect -> pymavlink",
+        ),
+        # The SITL physics opening a socket.
+        ("sitl/_probe.py", "import socket\n", None),
+    ],
+    ids=["clock-in-guidance", "pymavlink-via-codec", "socket-in-sitl-helper"],
+)
+def test_a_deliberate_violation_breaks_a_contract(
+    tmp_path: Path, module: str, code: str, chain: str | None
+) -> None:
+    root = copy_of_the_project(tmp_path)
+    (root / module).write_text(code, encoding="utf-8")
+    if module.startswith("sitl/"):
+        # Reached from the pure dynamics module.
+        dyn = root / "sitl" / "dynamics.py"
+        dyn.write_text(dyn.read_text(encoding="utf-8") + "\nfrom sitl import _probe  # noqa\n")
+    out = lint(root)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "BROKEN" in out.stdout
+    if chain is not None:
+        assert chain in out.stdout
