@@ -498,7 +498,8 @@ class _Service:
         self.sent += 1
 
     def _publish_state(self, lp: LocalPosition) -> None:
-        """Publish ``lp`` as ``state`` when due: ``telemetry_rate_hz`` of *vehicle* time.
+        """Publish ``lp`` as ``state`` (and refresh the status) when due: ``telemetry_rate_hz``
+        of *vehicle* time.
 
         Clocked by the positions themselves (not a wall-clock timer), so that the rate holds
         per simulated second in a sped-up SITL as it does per second on the robot; due times
@@ -525,6 +526,9 @@ class _Service:
                 "phase": str(logic.phase),
             }
         )
+        # The status queryable follows the same clock: refreshed only on the telemetry task's
+        # wall-clock period, it lagged a sped-up SITL by seconds of vehicle time.
+        self.tel.set_status(self._status())
 
     def _publish_guidance(self, lp: LocalPosition) -> None:
         out = self._logic().last_output
