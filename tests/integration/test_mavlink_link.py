@@ -27,7 +27,7 @@ from fplir_companion.mavlink.flavour import ARDUPILOT, PX4
 from fplir_companion.mavlink.messages import Heartbeat, LocalPosition, Message
 from fplir_companion.sitl_process import free_tcp_port, free_udp_port
 
-pytestmark = pytest.mark.timeout(20)
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(20)]
 
 LOOPBACK = "127.0.0.1"
 
