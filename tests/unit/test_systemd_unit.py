@@ -1,4 +1,10 @@
-"""config/fplir-companion.service has what deploying on the robot relies on (issue 5)."""
+"""config/fplir-companion.service: valid for systemd, hardened, and what the service relies on.
+
+systemd itself judges the unit (``systemd-analyze verify`` and ``security --offline``); the
+settings checked by hand below are only those the service's own code depends on: the notify
+protocol with a watchdog (READY=1, WATCHDOG=1 from the control loop), SIGTERM as the stop (the
+service brakes and hands over), and the command it runs.
+"""
 
 from __future__ import annotations
 
@@ -9,107 +15,98 @@ from pathlib import Path
 import pytest
 
 UNIT = Path(__file__).resolve().parents[2] / "config" / "fplir-companion.service"
+ANALYZE = shutil.which("systemd-analyze")
+needs_systemd = pytest.mark.skipif(
+    ANALYZE is None, reason="systemd-analyze not installed (Debian package systemd)"
+)
+#: systemd's exposure score, in tenths: 2.0 is the top of its "OK" band.
+MAX_EXPOSURE_TENTHS = 20
 
 
-def parse_unit(text: str) -> dict[str, dict[str, list[str]]]:
-    """``{section: {key: [values...]}}``; keys may repeat (DeviceAllow=)."""
-    sections: dict[str, dict[str, list[str]]] = {}
-    current: dict[str, list[str]] | None = None
-    for n, raw in enumerate(text.splitlines(), start=1):
+def settings(text: str) -> dict[str, str]:
+    """``Section.Key -> value`` (the last one when a key repeats)."""
+    out: dict[str, str] = {}
+    section = ""
+    for raw in text.splitlines():
         line = raw.strip()
         if not line or line.startswith(("#", ";")):
             continue
         if line.startswith("[") and line.endswith("]"):
-            current = sections.setdefault(line[1:-1], {})
+            section = line[1:-1]
             continue
-        assert current is not None, f"line {n}: key outside a section"
-        key, sep, value = line.partition("=")
-        assert sep, f"line {n}: not key=value: {line!r}"
-        current.setdefault(key.strip(), []).append(value.strip())
-    return sections
+        key, _, value = line.partition("=")
+        out[f"{section}.{key.strip()}"] = value.strip()
+    return out
 
 
-@pytest.fixture(scope="module")
-def unit() -> dict[str, dict[str, list[str]]]:
-    return parse_unit(UNIT.read_text(encoding="utf-8"))
-
-
-def _one(unit: dict[str, dict[str, list[str]]], section: str, key: str) -> str:
-    values = unit[section].get(key)
-    assert values, f"[{section}] {key}= missing"
-    return values[-1]
-
-
-@pytest.mark.parametrize(
-    ("section", "key", "value"),
-    [
-        ("Service", "Type", "notify"),
-        ("Service", "WatchdogSec", "2"),
-        ("Service", "Restart", "on-failure"),
-        ("Service", "User", "fplir"),
-        ("Service", "StateDirectory", "fplir-companion"),
-        ("Service", "SupplementaryGroups", "dialout"),
-        ("Service", "NoNewPrivileges", "yes"),
-        ("Service", "ProtectSystem", "strict"),
-        ("Service", "ProtectHome", "yes"),
-        ("Service", "PrivateTmp", "yes"),
-        ("Service", "ProtectKernelTunables", "yes"),
-        ("Service", "ProtectControlGroups", "yes"),
-        ("Service", "RestrictRealtime", "yes"),
-        ("Service", "LockPersonality", "yes"),
-        ("Service", "MemoryDenyWriteExecute", "yes"),
-        ("Service", "SystemCallArchitectures", "native"),
-        ("Service", "DevicePolicy", "closed"),
-        ("Install", "WantedBy", "multi-user.target"),
-    ],
-)
-def test_required_setting(
-    unit: dict[str, dict[str, list[str]]], section: str, key: str, value: str
-) -> None:
-    assert _one(unit, section, key) == value
-
-
-def test_start_limits(unit: dict[str, dict[str, list[str]]]) -> None:
-    assert int(_one(unit, "Unit", "StartLimitBurst")) >= 1
-    assert int(_one(unit, "Unit", "StartLimitIntervalSec")) > 0
-
-
-def test_exec_start(unit: dict[str, dict[str, list[str]]]) -> None:
-    assert _one(unit, "Service", "ExecStart") == (
-        "/opt/fplir-companion/.venv/bin/fplir-companion run "
-        "--config /etc/fplir-companion/companion.toml"
-    )
-
-
-def test_network_and_serial_access(unit: dict[str, dict[str, list[str]]]) -> None:
-    families = set(_one(unit, "Service", "RestrictAddressFamilies").split())
-    assert families == {"AF_UNIX", "AF_INET", "AF_INET6", "AF_NETLINK"}
-    allowed = unit["Service"]["DeviceAllow"]
-    assert "/dev/ttyACM0 rw" in allowed
-    assert "char-ttyACM rw" in allowed
-    # PrivateDevices= would hide the serial port from the service.
-    assert "PrivateDevices" not in unit["Service"]
-
-
-def test_the_parser_can_fail() -> None:
-    with pytest.raises(AssertionError, match="outside a section"):
-        parse_unit("Type=notify\n")
-
-
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
-def test_systemd_analyze_verify(tmp_path: Path) -> None:
-    # verify insists the ExecStart binary exists; the installed path is not here.
-    text = UNIT.read_text(encoding="utf-8").replace(
+def runnable_copy(tmp_path: Path, text: str | None = None) -> Path:
+    """The unit with an ExecStart that exists here (verify insists on the binary)."""
+    body = (text if text is not None else UNIT.read_text(encoding="utf-8")).replace(
         "ExecStart=/opt/fplir-companion/.venv/bin/fplir-companion", "ExecStart=/bin/true"
     )
     copy = tmp_path / "fplir-companion.service"
-    copy.write_text(text, encoding="utf-8")
-    res = subprocess.run(
-        ["systemd-analyze", "verify", str(copy)],
-        capture_output=True,
-        text=True,
-        timeout=30,
-        check=False,
-    )
+    copy.write_text(body, encoding="utf-8")
+    return copy
+
+
+def analyze(*args: str) -> subprocess.CompletedProcess[str]:
+    assert ANALYZE is not None
+    return subprocess.run([ANALYZE, *args], capture_output=True, text=True, timeout=60, check=False)
+
+
+@needs_systemd
+def test_systemd_verifies_the_unit(tmp_path: Path) -> None:
+    res = analyze("verify", str(runnable_copy(tmp_path)))
     assert res.returncode == 0, res.stderr
     assert "fplir-companion.service" not in res.stderr, res.stderr
+
+
+@needs_systemd
+def test_verify_can_fail(tmp_path: Path) -> None:
+    res = analyze(
+        "verify",
+        str(
+            runnable_copy(
+                tmp_path,
+                "[Service]\nType=notyfy\nExecStart=/opt/fplir-companion/.venv/bin/fplir-companion run\n",
+            )
+        ),
+    )
+    assert "notyfy" in res.stderr
+
+
+@needs_systemd
+def test_the_unit_is_hardened_by_systemds_own_measure(tmp_path: Path) -> None:
+    res = analyze(
+        "security",
+        "--offline=true",
+        f"--threshold={MAX_EXPOSURE_TENTHS}",
+        str(runnable_copy(tmp_path)),
+    )
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr
+    # And the measure can fail: a bare unit is far above the threshold.
+    bare = analyze(
+        "security",
+        "--offline=true",
+        f"--threshold={MAX_EXPOSURE_TENTHS}",
+        str(runnable_copy(tmp_path, "[Service]\nExecStart=/bin/true\n")),
+    )
+    assert bare.returncode != 0
+
+
+def test_what_the_service_relies_on() -> None:
+    s = settings(UNIT.read_text(encoding="utf-8"))
+    # The notify protocol with a watchdog that the control loop feeds every 0.25 s.
+    assert s["Service.Type"] == "notify"
+    assert float(s["Service.WatchdogSec"]) >= 1.0
+    # SIGTERM is the stop: the service brakes, hands over and exits 0 within TimeoutStopSec.
+    assert s.get("Service.KillSignal", "SIGTERM") == "SIGTERM"
+    assert float(s["Service.TimeoutStopSec"]) >= 5.0
+    assert s["Service.Restart"] == "on-failure"
+    assert s["Service.ExecStart"] == (
+        "/opt/fplir-companion/.venv/bin/fplir-companion run "
+        "--config /etc/fplir-companion/companion.toml"
+    )
+    # The serial port of the flight controller stays reachable (PrivateDevices= would hide it).
+    assert "Service.PrivateDevices" not in s
+    assert s["Service.SupplementaryGroups"] == "dialout"
