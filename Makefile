@@ -37,6 +37,7 @@ bench: $(STAMP)
 	$(VENV)/bin/fplir-companion bench
 	$(PY) bench/bench_sitl.py
 	$(PY) bench/bench_latency.py
+	$(PY) bench/bench_service.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -204,7 +204,12 @@ class MavlinkLink:
         period_s = 1.0 / self.heartbeat_rate_hz
         while True:
             self.send_message(codec.heartbeat_message())
-            await asyncio.sleep(period_s)
+            # udpin can answer only once the autopilot has been heard: until then, try again
+            # soon, so the first HEARTBEAT follows the autopilot's by a moment, not a period.
+            awaiting = self._peer is None and isinstance(self._file, mavutil.mavudp)
+            await asyncio.sleep(
+                min(period_s, 0.05) if awaiting and self._file.udp_server else period_s
+            )
 
     # --- state ---------------------------------------------------------------------------------
 
