@@ -54,7 +54,7 @@ from typing import Any
 
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.sitl_process import _pdeathsig_hook, free_udp_port
+from fplir_companion.sitl_process import _pdeathsig_hook, free_udp_port, stop_process
 
 ARDUCOPTER_BIN_ENV = "ARDUCOPTER_BIN"
 ARDUPILOT_DEFAULTS_ENV = "ARDUPILOT_DEFAULTS"
@@ -503,20 +503,6 @@ def _delete_netns(name: str) -> None:
         _ip("netns", "del", name)
 
 
-def _stop_process(p: subprocess.Popen[bytes], timeout_s: float) -> int | None:
-    """SIGTERM, a bounded wait, SIGKILL as a last resort; the exit code."""
-    if p.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout_s)
-    return p.returncode
-
-
 def _close_quietly(bridge: UdpBridge) -> None:
     """Close ``bridge`` while another error is on its way out (that one matters more)."""
     with contextlib.suppress(LinkError):
@@ -640,7 +626,7 @@ class ArduCopterProcess:
         self._stopped = True
         _live.discard(self)
         try:
-            return _stop_process(self.process, timeout_s)
+            return stop_process(self.process, timeout_s)
         finally:
             try:
                 self.bridge.close()
@@ -796,7 +782,7 @@ def start_arducopter(
                 preexec_fn=_pdeathsig_hook(),
             )
         # Registered last, so it runs first: the process ends before its namespace goes.
-        cleanup.callback(_stop_process, proc, 5.0)
+        cleanup.callback(stop_process, proc, 5.0)
         deadline = time.monotonic() + ready_timeout_s
         why = f"no HEARTBEAT within {ready_timeout_s:g} s"
         while True:
@@ -818,7 +804,7 @@ def start_arducopter(
                 break
             if time.monotonic() >= deadline:
                 break
-        _stop_process(proc, 5.0)
+        stop_process(proc, 5.0)
         last = _last_line(log_path)
         raise LinkError(f"ArduCopter SITL did not start ({why}): {last or 'no output'}")
     raise AssertionError("unreachable")  # pragma: no cover - the with block returns or raises

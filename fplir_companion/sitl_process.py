@@ -48,6 +48,20 @@ def _pdeathsig_hook() -> Callable[[], None] | None:
     return hook
 
 
+def stop_process(p: subprocess.Popen[Any], timeout_s: float) -> int | None:
+    """End a child: SIGTERM, a bounded wait, SIGKILL as a last resort; its exit code."""
+    if p.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout_s)
+    return p.returncode
+
+
 def free_udp_port(host: str = "127.0.0.1") -> int:
     """A UDP port on ``host`` that was free a moment ago (bind port 0, read it, close)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -107,21 +121,13 @@ class SitlProcess:
         return f"tcp:127.0.0.1:{self.tcp_port}"
 
     def stop(self, timeout_s: float = 5.0) -> int | None:
-        """End the SITL: SIGTERM, a bounded wait, SIGKILL as a last resort; the exit code."""
-        p = self.process
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout_s)
-        if p.stdout is not None:
-            p.stdout.close()
+        """End the SITL (``stop_process``) and close its output; the exit code."""
+        rc = stop_process(self.process, timeout_s)
+        if self.process.stdout is not None:
+            self.process.stdout.close()
         if self.stderr_file is not None:
             self.stderr_file.close()
-        return p.returncode
+        return rc
 
 
 def start_sitl(
