@@ -39,14 +39,20 @@ def _percentile(xs: list[float], q: float) -> float:
     return ys[min(len(ys) - 1, int(q * len(ys)))]
 
 
-def main(duration_s: float = 20.0) -> None:
-    port = _free_udp_port()
+def fake_autopilot() -> tuple[socket.socket, mav.MAVLink, mav.MAVLink]:
+    """A non-blocking loopback socket with a MAVLink 2 encoder (sysid 1, compid 1) and parser."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
     enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     dec = mav.MAVLink(None)
     dec.robust_parsing = True
+    return sock, enc, dec
+
+
+def main(duration_s: float = 20.0) -> None:
+    port = _free_udp_port()
+    sock, enc, dec = fake_autopilot()
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "companion.toml"
         cfg.write_text(

@@ -24,6 +24,7 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from bench_latency import _send, fake_autopilot
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,12 +55,7 @@ def _cpu_s(pid: int) -> float:
 
 def main(duration_s: float = 60.0) -> None:
     port = _free_port(socket.SOCK_DGRAM)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    sock.setblocking(False)
-    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-    dec = mav.MAVLink(None)
-    dec.robust_parsing = True
+    sock, enc, dec = fake_autopilot()
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "companion.toml"
         cfg.write_text(
@@ -94,10 +90,6 @@ def main(duration_s: float = 60.0) -> None:
         f"service CPU at {RATE_HZ:g} Hz: {cpu_pct:.2f} % of one core "
         f"({sent} setpoints; goal ≤ {GOAL_CPU_PCT:g} %: {ok})"
     )
-
-
-def _send(sock: socket.socket, port: int, msg: object, enc: mav.MAVLink) -> None:
-    sock.sendto(msg.pack(enc), ("127.0.0.1", port))  # type: ignore[attr-defined]
 
 
 def _drive(
