@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path as FsPath
 from typing import Any
 
+from fplir_companion.errors import ConfigError
 from fplir_companion.experiments import Run
 
 
@@ -32,12 +33,30 @@ def label_overview(
         a.legend(fontsize="small")
 
 
-def plot_runs(runs: Sequence[Run], out_dir: FsPath) -> list[FsPath]:
-    """Write the comparison figures of ``runs`` (same path) as PNG files into ``out_dir``."""
-    import matplotlib
+def pyplot() -> Any:
+    """matplotlib's pyplot on the file-only Agg backend.
 
+    Raises
+    ------
+    ConfigError
+        Naming ``--out`` when matplotlib is not installed: plotting is the optional ``plot``
+        extra, which the service on the robot does without.
+    """
+    try:
+        import matplotlib
+    except ModuleNotFoundError:
+        raise ConfigError(
+            "--out", "", "figures need matplotlib: pip install 'fplir-companion[plot]'"
+        ) from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_runs(runs: Sequence[Run], out_dir: FsPath) -> list[FsPath]:
+    """Write the comparison figures of ``runs`` (same path) as PNG files into ``out_dir``."""
+    plt = pyplot()
 
     out_dir.mkdir(parents=True, exist_ok=True)
     path = runs[0].path

@@ -561,12 +561,9 @@ def plot_recording(path: Path, out_dir: Path) -> list[Path]:
     guidance saw it (its projections P').
     """
     tracks = load_recording(path)
-    import matplotlib
+    from fplir_companion.plots import label_overview, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from fplir_companion.plots import label_overview
+    plt = pyplot()
 
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
