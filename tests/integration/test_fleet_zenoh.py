@@ -48,6 +48,7 @@ from fplir_companion.service import ServiceOptions, ServiceReport, run_service, 
 from fplir_companion.sitl_process import free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import NullTelemetry, Telemetry, ZenohTelemetry
 from tests.integration import sitl_helpers
+from tests.integration.waits import wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -161,23 +162,6 @@ async def fly(
                 with contextlib.suppress(BaseException):
                     await task
         sitl.stop()
-
-
-async def wait_until(
-    cond: Callable[[], Any], timeout_s: float, what: str, task: asyncio.Task[Any] | None = None
-) -> Any:
-    """Poll ``cond`` until truthy (returned) or ``timeout_s`` passes (the test fails)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if task is not None and task.done():
-            task.result()
-            pytest.fail(f"the service ended while waiting for {what}")
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 class Inbox:

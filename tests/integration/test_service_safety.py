@@ -44,6 +44,7 @@ from fplir_companion.service import ServiceOptions, ServiceReport, run_service, 
 from tests.integration import sitl_helpers
 from tests.integration.relay import LOOPBACK, Record, UdpRelay
 from tests.integration.sitl_helpers import SitlHandle, free_udp_port, start_sitl
+from tests.integration.waits import wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -83,23 +84,6 @@ def service_config(port: int, *, auto_start: bool) -> CompanionConfig:
         },
         source="test",
     )
-
-
-async def wait_until(
-    cond: Callable[[], Any], timeout_s: float, what: str, task: asyncio.Task[Any] | None = None
-) -> Any:
-    """Poll ``cond`` until it is truthy (returned) or ``timeout_s`` passes (test fails)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if task is not None and task.done():
-            task.result()  # a failed service raises here, with its own error
-            pytest.fail(f"the service ended while waiting for {what}")
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 @contextlib.asynccontextmanager

@@ -27,6 +27,7 @@ from fplir_companion.mavlink.connection import open_link
 from fplir_companion.service import ServiceOptions, run_service, service_params
 from tests.integration.relay import LOOPBACK
 from tests.integration.sitl_helpers import free_udp_port, start_sitl, write_path
+from tests.integration.waits import wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -53,14 +54,6 @@ class RecordingNotifier:
 
     def count(self, kind: str) -> int:
         return sum(1 for k, _ in self.calls if k == kind)
-
-
-async def wait_until(cond: object, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():  # type: ignore[operator]
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 async def test_the_service_waits_for_a_late_autopilot_and_is_ready_only_then(

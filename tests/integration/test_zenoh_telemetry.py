@@ -12,7 +12,7 @@ import queue
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from fplir_companion.config import ZenohConfig
 from fplir_companion.errors import ConfigError
 from fplir_companion.telemetry import ground
 from fplir_companion.telemetry.publisher import QueueOptions, ZenohTelemetry
+from tests.integration.waits import wait_until_blocking
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(30)]
 
@@ -42,15 +43,6 @@ def client_session(endpoint: str) -> Any:
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(conf)
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float = 5.0, poll_s: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() >= deadline:
-            return False
-        threading.Event().wait(poll_s)
-    return True
 
 
 def peer_config(port: int) -> ZenohConfig:
@@ -145,7 +137,7 @@ def test_outside_client_sees_everything(telemetry: ZenohTelemetry, endpoint: str
                 inbox.count(f"fplir/{VEHICLE}/{k}") > 0 for k in ("state", "guidance", "events")
             )
 
-        assert wait_until(one_of_each, poll_s=0.05)
+        wait_until_blocking(one_of_each, 5.0, "one sample of each kind", poll_s=0.05)
         burst = 200
         for i in range(1, burst + 1):
             telemetry.publish_state({"t_s": 0.05 * i, **STATE})
@@ -155,7 +147,7 @@ def test_outside_client_sees_everything(telemetry: ZenohTelemetry, endpoint: str
             # t_s = 0 marks the samples of the warm-up loop above; some may still be in flight.
             return [m["t_s"] for m in inbox.get(key_state) if m["t_s"] > 0.0]
 
-        assert wait_until(lambda: len(burst_times()) >= burst)
+        wait_until_blocking(lambda: len(burst_times()) >= burst, 5.0, "the whole burst")
         assert burst_times() == pytest.approx([0.05 * i for i in range(1, burst + 1)])
 
         state = inbox.get(key_state)[-1]
@@ -220,13 +212,13 @@ def test_router_appearing_later_gets_the_telemetry() -> None:
     router: Any = zenoh.open(router_conf)
     try:
         sub = router.declare_subscriber("fplir/late/state", inbox.on_sample)
-        assert wait_until(lambda: tel.stats()["connected"] == 1)
+        wait_until_blocking(lambda: tel.stats()["connected"] == 1, 5.0, "the session")
 
         def publish_and_check() -> bool:
             tel.publish_state({"t_s": 1.0, **STATE})
             return inbox.count("fplir/late/state") > 0
 
-        assert wait_until(publish_and_check, poll_s=0.05)
+        wait_until_blocking(publish_and_check, 5.0, "a sample through", poll_s=0.05)
         del sub
     finally:
         tel.close()
