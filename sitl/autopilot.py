@@ -1,10 +1,11 @@
 """ArduCopter-like flight controller for the simulated FPLIR (pure: no I/O, no clock).
 
 A cascade in the shape of ArduCopter's: a kinematic target (position, velocity, acceleration)
-shaped with speed and acceleration limits, a position P and velocity PI loop producing an
-acceleration demand, conversion to a lean angle and collective thrust (tilt-limited), an attitude
-P loop on the quaternion error producing body-rate demands, a rate PI loop producing torques, and
-a hexa-X mixer producing rotor speeds. Modes use ArduCopter's custom_mode numbers, and GUIDED
+shaped with speed, acceleration and jerk limits (``shape_vel_accel``), a position P
+(``sqrt_controller``) and velocity PID loop producing an acceleration demand, conversion to a
+lean angle and collective thrust (tilt-limited), an attitude target shaped toward that lean
+(ATC_INPUT_TC) whose rate and angular acceleration are fed forward, an attitude P loop on the
+quaternion error, a rate PI loop producing torques, and a hexa-X mixer producing rotor speeds. Modes use ArduCopter's custom_mode numbers, and GUIDED
 follows ArduCopter's rules for SET_POSITION_TARGET_LOCAL_NED (see ``decode_position_target``).
 
 Time is an argument everywhere (``now_s``, ``dt_s``), so every rule, including the GUID_TIMEOUT
@@ -83,8 +84,13 @@ LAND_DETECT_S = 0.5  # resting this long on the ground counts as landed
 class AutopilotParams:
     """Tunables, in SI units (the MAVLink parameter table converts at the edge).
 
-    Defaults are ArduCopter's (WPNAV_SPEED, WPNAV_SPEED_UP/DN, WPNAV_ACCEL, ANGLE_MAX, LAND_SPEED,
-    RTL_ALT, DISARM_DELAY, GUID_TIMEOUT); gains are tuned for the 38 kg FPLIR of Table 1.
+    Defaults are ArduCopter's (WPNAV_SPEED, WPNAV_SPEED_UP/DN, WPNAV_ACCEL, PSC_JERK_XY,
+    ANGLE_MAX, LAND_SPEED, RTL_ALT, DISARM_DELAY, GUID_TIMEOUT; the horizontal position and
+    velocity gains PSC_POSXY_P and PSC_VELXY_P/I/D/IMAX/FLTE/FLTD; ATC_INPUT_TC), as the
+    ArduCopter SITL build of the comparison in docs/sitl.md reports them. The vertical,
+    attitude and rate gains are tuned for the 38 kg FPLIR of Table 1: ``ff_ang_accel`` feeds
+    the attitude target's angular acceleration forward (as ATC_RAT_*_D_FF would) for its slow
+    rate loop, and ``accel_rp_max_rad_s2`` stands for ATC_ACCEL_R/P_MAX.
     """
 
     guid_timeout_s: float = 3.0
@@ -94,7 +100,6 @@ class AutopilotParams:
     accel_xy_m_s2: float = 2.5
     accel_z_m_s2: float = 2.5
     jerk_m_s3: float = 5.0
-    kp_shape_1_s: float = 2.0
     angle_max_rad: float = math.radians(30.0)
     land_speed_m_s: float = 0.5
     land_alt_low_m: float = 10.0
@@ -104,9 +109,16 @@ class AutopilotParams:
     kp_pos_1_s: float = 1.0
     kp_vel_xy_1_s: float = 2.0
     ki_vel_xy_1_s2: float = 1.0
+    kd_vel_xy: float = 0.25
+    imax_vel_xy_m_s2: float = 10.0
+    filt_vel_xy_hz: float = 5.0
+    filt_d_vel_xy_hz: float = 5.0
     kp_vel_z_1_s: float = 4.0
     ki_vel_z_1_s2: float = 2.0
+    input_tc_s: float = 0.15
+    accel_rp_max_rad_s2: float = math.radians(360.0)
     kp_att_1_s: float = 4.5
+    ff_ang_accel: float = 1.0
     kp_att_yaw_1_s: float = 2.0
     kp_rate_1_s: float = 12.0
     ki_rate_1_s2: float = 2.0
@@ -248,18 +260,68 @@ def decode_position_target(
     return GuidedTarget(kind, p, v, a, yaw, yaw_rate)
 
 
-def sqrt_controller(error_m: float, k_1_s: float, accel_m_s2: float) -> float:
+def sqrt_controller(error_m: float, k_1_s: float, accel_m_s2: float, dt_s: float = 0.0) -> float:
     """Velocity toward a target: linear near it, constant deceleration far from it.
 
     ArduCopter's ``sqrt_controller``: the requested speed never exceeds what the acceleration
     limit can stop within the remaining distance, so targets are approached without overshoot.
+    With ``dt_s`` > 0 the correction is also limited to what closes the error in one step.
     """
     linear_m = accel_m_s2 / (k_1_s * k_1_s)
     if error_m > linear_m:
-        return math.sqrt(2.0 * accel_m_s2 * (error_m - 0.5 * linear_m))
-    if error_m < -linear_m:
-        return -math.sqrt(2.0 * accel_m_s2 * (-error_m - 0.5 * linear_m))
-    return k_1_s * error_m
+        out = math.sqrt(2.0 * accel_m_s2 * (error_m - 0.5 * linear_m))
+    elif error_m < -linear_m:
+        out = -math.sqrt(2.0 * accel_m_s2 * (-error_m - 0.5 * linear_m))
+    else:
+        out = k_1_s * error_m
+    if dt_s > 0.0 and abs(out) * dt_s > abs(error_m):
+        out = error_m / dt_s
+    return out
+
+
+def sqrt_controller_2d(
+    error_n: float, error_e: float, k_1_s: float, accel_m_s2: float, dt_s: float = 0.0
+) -> tuple[float, float]:
+    """``sqrt_controller`` on the length of a horizontal error, along its direction."""
+    e = math.hypot(error_n, error_e)
+    if e < 1e-12:
+        return (0.0, 0.0)
+    c = sqrt_controller(e, k_1_s, accel_m_s2, dt_s) / e
+    return (error_n * c, error_e * c)
+
+
+def inv_sqrt_controller(output: float, k_1_s: float, accel_m_s2: float) -> float:
+    """The error at which ``sqrt_controller`` asks for ``output`` (ArduCopter's leash length)."""
+    linear = accel_m_s2 / k_1_s
+    if abs(output) < linear:
+        return output / k_1_s
+    dist = 0.5 * accel_m_s2 / (k_1_s * k_1_s) + output * output / (2.0 * accel_m_s2)
+    return dist if output > 0.0 else -dist
+
+
+def _limit_length(x: float, y: float, length: float) -> tuple[float, float]:
+    n = math.hypot(x, y)
+    if n > length > 0.0:
+        return (x * length / n, y * length / n)
+    return (x, y)
+
+
+def _without_limited(dx: float, dy: float, lim: tuple[float, float]) -> tuple[float, float]:
+    """``(dx, dy)`` less its component along ``lim`` when it points into the limit."""
+    ln = math.hypot(lim[0], lim[1])
+    if ln < 1e-12:
+        return (dx, dy)
+    ux, uy = lim[0] / ln, lim[1] / ln
+    along = dx * ux + dy * uy
+    if along <= 0.0:
+        return (dx, dy)
+    return (dx - along * ux, dy - along * uy)
+
+
+def _lowpass_alpha(dt_s: float, cutoff_hz: float) -> float:
+    if cutoff_hz <= 0.0:
+        return 1.0
+    return dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
 
 
 class Autopilot:
@@ -388,11 +450,15 @@ class Autopilot:
             return False
         st = self._state
         if target.kind == "stop":
-            self._hold_at_stopping_point(st)
+            # ArduCopter's ModeGuided::init(true): velocity control toward zero from the current
+            # position and velocity (a shaped, jerk-limited brake), holding where it stops.
+            self._start_velaccel(st, Submode.VEL)
+            self._vel_ff = ZERO3
+            self._acc_ff = ZERO3
+            self._yaw_mode = "auto"  # pva_control_start: the default yaw behaviour
+            self._yaw_rate_cmd = 0.0
             return True
         self._last_target_s = now_s
-        self._vel_ff = target.vel_ned_m_s
-        self._acc_ff = target.acc_ned_m_s2
         if target.kind == "pos":
             self._submode = Submode.HOLD
             self._dest = target.pos_ned_m
@@ -400,9 +466,12 @@ class Autopilot:
             self._submode = Submode.POSVEL
             self._dest = target.pos_ned_m
         elif target.kind == "vel":
-            self._submode = Submode.VEL
-        else:
-            self._submode = Submode.ACCEL
+            if self._submode != Submode.VEL:
+                self._start_velaccel(st, Submode.VEL)
+        elif self._submode != Submode.ACCEL:
+            self._start_velaccel(st, Submode.ACCEL)
+        self._vel_ff = target.vel_ned_m_s
+        self._acc_ff = target.acc_ned_m_s2
         self._yaw_rate_cmd = 0.0
         if target.yaw_rad is not None:
             self._yaw_mode, self._yaw_target = "angle", target.yaw_rad
@@ -457,7 +526,15 @@ class Autopilot:
         self._acc_ff = ZERO3
         self._last_target_s = -math.inf
         self._vel_i = [0.0, 0.0, 0.0]
+        self._vel_err_xy = (0.0, 0.0)
+        self._vel_derr_xy = (0.0, 0.0)
+        self._vel_pid_reset = True
+        self._limit_xy = (0.0, 0.0)
+        self._acc_cmd: Vec3 = ZERO3
         self._rate_i = [0.0, 0.0, 0.0]
+        roll, pitch, _ = euler_from_quat(st.quat_wxyz)
+        self._att_target = (roll, pitch)
+        self._att_rate_target = (0.0, 0.0)
         self._yaw_des = euler_from_quat(st.quat_wxyz)[2]
         self._yaw_mode = "hold"
         self._yaw_target = self._yaw_des
@@ -472,6 +549,23 @@ class Autopilot:
             p[1] + v[1] * abs(v[1]) / (2.0 * axy),
             p[2] + v[2] * abs(v[2]) / (2.0 * az),
         )
+
+    def _start_velaccel(self, st: RigidBodyState, submode: Submode) -> None:
+        """ArduCopter's init_NE_controller/init_U_controller on entering velocity control.
+
+        The kinematic target restarts from the current position and velocity with zero desired
+        acceleration; the velocity integrator takes the acceleration being flown, so the lean
+        angle does not jump.
+        """
+        self._submode = submode
+        p, v = st.pos_ned_m, st.vel_ned_m_s
+        self._pt = p
+        self._vt = v
+        self._at = (0.0, 0.0, self._at[2])
+        an, ae = self._acc_cmd[0], self._acc_cmd[1]
+        self._vel_i[0], self._vel_i[1] = _limit_length(an, ae, self.params.imax_vel_xy_m_s2)
+        self._vel_pid_reset = True
+        self._limit_xy = (0.0, 0.0)
 
     def _hold_at_stopping_point(self, st: RigidBodyState) -> None:
         self._submode = Submode.HOLD
@@ -560,26 +654,44 @@ class Autopilot:
         self, st: RigidBodyState, now_s: float, dt_s: float
     ) -> tuple[Vec3, float]:
         prm = self.params
-        pt, vt = self._pt, self._vt
         sub = self._submode
         timed_out = now_s - self._last_target_s > prm.guid_timeout_s
         mode = self.mode
+        # GUIDED velocity and acceleration control are ArduCopter's VelAccel and Accel submodes.
+        velaccel = mode == Mode.GUIDED and (sub == Submode.VEL or sub == Submode.ACCEL)
+        if velaccel and timed_out:
+            # GUID_TIMEOUT: ArduCopter zeroes the velocity and acceleration targets and keeps
+            # flying them (a shaped brake to a hover, position held where it stops).
+            self._vel_ff = ZERO3
+            self._acc_ff = ZERO3
 
-        # Desired velocity of the kinematic target.
+        # 1. Advance the kinematic target by its desired acceleration (ArduCopter's
+        #    update_pos_vel_accel), not further into the lean-angle limit hit last step.
+        pt, vt, at = self._pt, self._vt, self._at
+        lim = self._limit_xy
+        dpn, dpe = _without_limited(
+            vt[0] * dt_s + 0.5 * at[0] * dt_s * dt_s, vt[1] * dt_s + 0.5 * at[1] * dt_s * dt_s, lim
+        )
+        dvn, dve = _without_limited(at[0] * dt_s, at[1] * dt_s, lim)
+        pt = (pt[0] + dpn, pt[1] + dpe, pt[2] + vt[2] * dt_s + 0.5 * at[2] * dt_s * dt_s)
+        vt = (vt[0] + dvn, vt[1] + dve, vt[2] + at[2] * dt_s)
+
+        # 2. The velocity (and acceleration) the target is shaped toward.
+        acc_in = ZERO3
         if mode == Mode.LAND or (mode == Mode.RTL and self._rtl_phase == 2):
             height = self.home_ned_m[2] - st.pos_ned_m[2]
             descent = prm.land_speed_m_s if height < prm.land_alt_low_m else prm.speed_down_m_s
             vd = self._toward(self._dest, pt)
             v_des = (vd[0], vd[1], descent)
-        elif mode == Mode.GUIDED and sub == Submode.VEL:
-            v_des = ZERO3 if timed_out else self._vel_ff
-        elif mode == Mode.GUIDED and sub == Submode.ACCEL:
-            v_des = ZERO3 if timed_out else vt
+        elif velaccel:
+            v_des = self._vel_ff
+            acc_in = self._acc_ff
         elif mode == Mode.GUIDED and sub == Submode.POSVEL:
             ff = ZERO3 if timed_out else self._vel_ff
             d = self._dest
             self._dest = (d[0] + ff[0] * dt_s, d[1] + ff[1] * dt_s, d[2] + ff[2] * dt_s)
             v_des = self._toward(self._dest, pt, ff)
+            acc_in = ZERO3 if timed_out else self._acc_ff
         else:
             v_des = self._toward(self._dest, pt)
             if mode == Mode.RTL:
@@ -594,79 +706,97 @@ class Autopilot:
             v_des = (v_des[0] * k, v_des[1] * k, v_des[2])
         vz = min(max(v_des[2], -prm.speed_up_m_s), prm.speed_down_m_s)
 
-        # Shape the kinematic target with acceleration and jerk limits (ArduCopter's
-        # shape_vel_accel): the acceleration demand ramps, so the lean angle it needs can follow
-        # without the vehicle overshooting the velocity it was asked for.
-        at = self._at
-        jerk_step = prm.jerk_m_s3 * dt_s
-        kj = prm.kp_shape_1_s
-        dvn, dve = v_des[0] - vt[0], v_des[1] - vt[1]
-        dh = math.hypot(dvn, dve)
-        if mode == Mode.GUIDED and sub == Submode.ACCEL and not timed_out:
-            # Acceleration target: followed directly, only the speed limits stop it.
-            an_des, ae_des, ad_des = self._acc_ff
+        # 3. Shape the target's acceleration (ArduCopter's shape_vel_accel_xy/shape_vel_accel):
+        #    a sqrt_controller on the velocity error with KPa = jerk / accel, limited to the
+        #    acceleration limit, plus the acceleration feed-forward (not limited again, as
+        #    GUIDED calls it with limit_output false), reached at the jerk limit.
+        jerk, axy, az = prm.jerk_m_s3, prm.accel_xy_m_s2, prm.accel_z_m_s2
+        if sub == Submode.ACCEL and velaccel and not timed_out:
+            # Acceleration target (input_accel): followed at the jerk limit; only the speed
+            # limits stop it.
+            an_des, ae_des, ad_des = acc_in
             if math.hypot(vt[0], vt[1]) >= prm.speed_xy_m_s:
                 an_des = ae_des = 0.0
             if not -prm.speed_up_m_s < vt[2] < prm.speed_down_m_s:
                 ad_des = 0.0
-            ah = math.hypot(an_des, ae_des)
-            if ah > prm.accel_xy_m_s2:
-                an_des, ae_des = an_des * prm.accel_xy_m_s2 / ah, ae_des * prm.accel_xy_m_s2 / ah
-        elif dh > 1e-9:
-            ah_des = min(sqrt_controller(dh, kj, prm.jerk_m_s3), prm.accel_xy_m_s2)
-            an_des, ae_des = ah_des * dvn / dh, ah_des * dve / dh
-            ad_des = sqrt_controller(vz - vt[2], kj, prm.jerk_m_s3)
+            an_des, ae_des = _limit_length(an_des, ae_des, axy)
+            ad_des = min(max(ad_des, -az), az)
         else:
-            an_des = ae_des = 0.0
-            ad_des = sqrt_controller(vz - vt[2], kj, prm.jerk_m_s3)
-        if mode == Mode.GUIDED and sub in (Submode.VEL, Submode.POSVEL) and not timed_out:
-            # The acceleration sent with a velocity target is feed-forward of the shaped target
-            # (ArduCopter's set_velaccel -> shape_vel_accel): a velocity that turns at a known
-            # rate is followed without the shaping's lag.
-            an_des += self._acc_ff[0]
-            ae_des += self._acc_ff[1]
-            ad_des += self._acc_ff[2]
-            ah = math.hypot(an_des, ae_des)
-            if ah > prm.accel_xy_m_s2:
-                an_des, ae_des = an_des * prm.accel_xy_m_s2 / ah, ae_des * prm.accel_xy_m_s2 / ah
-        ad_des = min(max(ad_des, -prm.accel_z_m_s2), prm.accel_z_m_s2)
-        atn = at[0] + min(max(an_des - at[0], -jerk_step), jerk_step)
-        ate = at[1] + min(max(ae_des - at[1], -jerk_step), jerk_step)
-        atd = at[2] + min(max(ad_des - at[2], -jerk_step), jerk_step)
-        at = (atn, ate, atd)
-        vt = (vt[0] + atn * dt_s, vt[1] + ate * dt_s, vt[2] + atd * dt_s)
-        pt = (pt[0] + vt[0] * dt_s, pt[1] + vt[1] * dt_s, pt[2] + vt[2] * dt_s)
-        # Leash: a target far ahead of a vehicle that cannot follow would wind up. While a live
-        # velocity or acceleration target is followed the leash is zero (pure velocity control):
-        # tracking the integrated position too would make every lag come back as overshoot.
+            cn, ce = sqrt_controller_2d(v_des[0] - vt[0], v_des[1] - vt[1], jerk / axy, jerk, dt_s)
+            cn, ce = _limit_length(cn, ce, axy)
+            cd = sqrt_controller(vz - vt[2], jerk / az, jerk, dt_s)
+            cd = min(max(cd, -az), az)
+            an_des, ae_des, ad_des = cn + acc_in[0], ce + acc_in[1], cd + acc_in[2]
+        jerk_step = jerk * dt_s
+        djn, dje = _limit_length(an_des - at[0], ae_des - at[1], jerk_step)
+        djd = min(max(ad_des - at[2], -jerk_step), jerk_step)
+        at = (at[0] + djn, at[1] + dje, at[2] + djd)
+        if velaccel and sub == Submode.VEL:
+            # The commanded velocity itself moves on with the commanded acceleration between
+            # setpoints (update_vel_accel on GUIDED's velocity target).
+            vf, af = self._vel_ff, self._acc_ff
+            self._vel_ff = (vf[0] + af[0] * dt_s, vf[1] + af[1] * dt_s, vf[2] + af[2] * dt_s)
+
+        # 4. Position error, limited to the leash. In GUIDED velocity control the position is
+        #    stabilised as on ArduCopter (GUID_OPTIONS = 0): the leash is where the position
+        #    correction reaches WPNAV_SPEED (inv_sqrt_controller); other modes keep 3 m / 1.5 m.
         p = st.pos_ned_m
         en, ee, ed = pt[0] - p[0], pt[1] - p[1], pt[2] - p[2]
-        leash_xy, leash_z = 3.0, 1.5
-        if (sub == Submode.VEL or sub == Submode.ACCEL) and not timed_out and mode == Mode.GUIDED:
-            leash_xy = leash_z = 0.0
-        eh = math.hypot(en, ee)
-        if eh > leash_xy:
-            k = leash_xy / eh
-            en, ee = en * k, ee * k
-        ed = min(max(ed, -leash_z), leash_z)
+        kp = prm.kp_pos_1_s
+        if velaccel:
+            leash_xy = inv_sqrt_controller(prm.speed_xy_m_s, kp, axy)
+            leash_up = inv_sqrt_controller(prm.speed_up_m_s, kp, az)
+            leash_down = inv_sqrt_controller(prm.speed_down_m_s, kp, az)
+        else:
+            leash_xy, leash_up, leash_down = 3.0, 1.5, 1.5
+        en, ee = _limit_length(en, ee, leash_xy)
+        ed = min(max(ed, -leash_up), leash_down)
         pt = (p[0] + en, p[1] + ee, p[2] + ed)
         self._pt, self._vt, self._at = pt, vt, at
 
-        # Position P + velocity PI with acceleration feed-forward.
+        # 5. Position P (sqrt_controller) + velocity PID (ArduCopter's PSC_VELXY: P, I, D on a
+        #    low-passed error) + the target acceleration.
         v = st.vel_ned_m_s
-        kp = prm.kp_pos_1_s
-        evn = vt[0] + kp * en - v[0]
-        eve = vt[1] + kp * ee - v[1]
-        evd = vt[2] + kp * ed - v[2]
+        pcn, pce = sqrt_controller_2d(en, ee, kp, axy, dt_s)
+        pcd = sqrt_controller(ed, kp, az, dt_s)
+        ern, ere = vt[0] + pcn - v[0], vt[1] + pce - v[1]
+        if self._vel_pid_reset:
+            self._vel_pid_reset = False
+            fn, fe = ern, ere
+            self._vel_derr_xy = (0.0, 0.0)
+        else:
+            a_e = _lowpass_alpha(dt_s, prm.filt_vel_xy_hz)
+            a_d = _lowpass_alpha(dt_s, prm.filt_d_vel_xy_hz)
+            pn, pe = self._vel_err_xy
+            fn, fe = pn + a_e * (ern - pn), pe + a_e * (ere - pe)
+            dn, de = self._vel_derr_xy
+            self._vel_derr_xy = (
+                dn + a_d * ((fn - pn) / dt_s - dn),
+                de + a_d * ((fe - pe) / dt_s - de),
+            )
+        self._vel_err_xy = (fn, fe)
         vi = self._vel_i
-        vi[0] = min(max(vi[0] + prm.ki_vel_xy_1_s2 * evn * dt_s, -2.0), 2.0)
-        vi[1] = min(max(vi[1] + prm.ki_vel_xy_1_s2 * eve * dt_s, -2.0), 2.0)
-        vi[2] = min(max(vi[2] + prm.ki_vel_z_1_s2 * evd * dt_s, -4.0), 4.0)
-        acc = (
-            at[0] + prm.kp_vel_xy_1_s * evn + vi[0],
-            at[1] + prm.kp_vel_xy_1_s * eve + vi[1],
-            at[2] + prm.kp_vel_z_1_s * evd + vi[2],
+        din, die = _without_limited(
+            prm.ki_vel_xy_1_s2 * fn * dt_s, prm.ki_vel_xy_1_s2 * fe * dt_s, self._limit_xy
         )
+        vi[0], vi[1] = _limit_length(vi[0] + din, vi[1] + die, prm.imax_vel_xy_m_s2)
+        evd = vt[2] + pcd - v[2]
+        vi[2] = min(max(vi[2] + prm.ki_vel_z_1_s2 * evd * dt_s, -4.0), 4.0)
+        kd = prm.kd_vel_xy
+        dn, de = self._vel_derr_xy
+        acc_n = at[0] + prm.kp_vel_xy_1_s * fn + vi[0] + kd * dn
+        acc_e = at[1] + prm.kp_vel_xy_1_s * fe + vi[1] + kd * de
+        acc_d = at[2] + prm.kp_vel_z_1_s * evd + vi[2]
+        # Lean-angle limit: remembered so that neither the target nor the integrator winds
+        # up into it (ArduCopter's limit vector).
+        max_h = max(GRAVITY_M_S2 - acc_d, 0.2 * GRAVITY_M_S2) * math.tan(prm.angle_max_rad)
+        if math.hypot(acc_n, acc_e) > max_h:
+            self._limit_xy = (acc_n, acc_e)
+            acc_n, acc_e = _limit_length(acc_n, acc_e, max_h)
+        else:
+            self._limit_xy = (0.0, 0.0)
+        acc = (acc_n, acc_e, acc_d)
+        self._acc_cmd = acc
 
         yaw_rate_ff = self._yaw_step(vt, dt_s, timed_out and sub != Submode.HOLD)
         return acc, yaw_rate_ff
@@ -701,8 +831,9 @@ class Autopilot:
             self._yaw_des = wrap_pi(self._yaw_des + rate * dt_s)
             return rate
         if self._yaw_mode == "auto":
-            # ArduCopter's default: face the direction of travel once moving.
-            if math.hypot(vt[0], vt[1]) > 1.0:
+            # ArduCopter's default (WP_YAW_BEHAVIOR 2): face the direction of the shaped
+            # velocity while it is above 5 % of WPNAV_SPEED, else keep the heading.
+            if math.hypot(vt[0], vt[1]) > 0.05 * prm.speed_xy_m_s:
                 self._yaw_target = math.atan2(vt[1], vt[0])
         elif self._yaw_mode == "hold":
             return 0.0
@@ -729,7 +860,30 @@ class Autopilot:
             a_fwd, a_right = a_fwd * max_h / ah, a_right * max_h / ah
         pitch_d = math.atan2(-a_fwd, up)
         roll_d = math.atan2(a_right, math.sqrt(a_fwd * a_fwd + up * up))
-        qd = quat_from_euler(roll_d, pitch_d, yaw)
+        # Attitude input shaping with rate feed-forward (ArduCopter's input_thrust_vector_heading
+        # with ATC_RATE_FF_ENAB): the attitude target approaches the demanded lean with time
+        # constant ATC_INPUT_TC at a limited angular acceleration, and its angular velocity is
+        # fed forward to the rate loop, so the body follows the target instead of lagging the
+        # attitude P loop.
+        amax = prm.accel_rp_max_rad_s2
+        k_tc = 1.0 / prm.input_tc_s
+        (roll_t, pitch_t), (wr, wp) = self._att_target, self._att_rate_target
+        want_r = sqrt_controller(roll_d - roll_t, k_tc, amax, dt_s)
+        want_p = sqrt_controller(pitch_d - pitch_t, k_tc, amax, dt_s)
+        dwr = min(max(want_r - wr, -amax * dt_s), amax * dt_s)
+        dwp = min(max(want_p - wp, -amax * dt_s), amax * dt_s)
+        wr += dwr
+        wp += dwp
+        roll_t += wr * dt_s
+        pitch_t += wp * dt_s
+        self._att_target, self._att_rate_target = (roll_t, pitch_t), (wr, wp)
+        qd = quat_from_euler(roll_t, pitch_t, yaw)
+        # Euler rates of the target -> body rates (feed-forward).
+        sr, cr = math.sin(roll_t), math.cos(roll_t)
+        sp, cp = math.sin(pitch_t), math.cos(pitch_t)
+        p_ff = wr - yaw_rate_ff * sp
+        q_ff = wp * cr + yaw_rate_ff * cp * sr
+        r_ff = -wp * sr + yaw_rate_ff * cp * cr
 
         # Attitude error in the body frame: q_err = conj(q) ⊗ q_d.
         w, x, y, z = st.quat_wxyz
@@ -741,10 +895,10 @@ class Autopilot:
         if ew < 0.0:
             ex, ey, ez = -ex, -ey, -ez
         rmax = prm.rate_max_rad_s
-        p_c = min(max(2.0 * prm.kp_att_1_s * ex, -rmax), rmax)
-        q_c = min(max(2.0 * prm.kp_att_1_s * ey, -rmax), rmax)
+        p_c = min(max(2.0 * prm.kp_att_1_s * ex + p_ff, -rmax), rmax)
+        q_c = min(max(2.0 * prm.kp_att_1_s * ey + q_ff, -rmax), rmax)
         ymax = prm.yaw_rate_max_rad_s
-        r_c = min(max(2.0 * prm.kp_att_yaw_1_s * ez + yaw_rate_ff, -ymax), ymax)
+        r_c = min(max(2.0 * prm.kp_att_yaw_1_s * ez + r_ff, -ymax), ymax)
 
         # Rate PI -> torques.
         p, q, r = st.rate_frd_rad_s
@@ -754,8 +908,9 @@ class Autopilot:
         ri[0] = min(max(ri[0] + ki * (p_c - p), -0.5), 0.5)
         ri[1] = min(max(ri[1] + ki * (q_c - q), -0.5), 0.5)
         ri[2] = min(max(ri[2] + ki * (r_c - r), -0.5), 0.5)
-        tau_x = ix * (prm.kp_rate_1_s * (p_c - p) + ri[0])
-        tau_y = iy * (prm.kp_rate_1_s * (q_c - q) + ri[1])
+        kff = prm.ff_ang_accel / dt_s
+        tau_x = ix * (prm.kp_rate_1_s * (p_c - p) + ri[0] + kff * dwr)
+        tau_y = iy * (prm.kp_rate_1_s * (q_c - q) + ri[1] + kff * dwp)
         tau_z = iz * (prm.kp_rate_yaw_1_s * (r_c - r) + ri[2])
 
         # Collective: the vertical demand divided by the actual tilt (ArduCopter's angle boost).

@@ -261,9 +261,12 @@ def test_guided_submodes_frames_timeout_and_land(gcs: Any) -> None:
     sim_wait(gcs, 4.0, lambda: set_target(gcs, 1, VEL_MASK))
     m = sim_wait(gcs, 1.0, lambda: set_target(gcs, 1, ACC_MASK, acc=(0.0, 0.8, 0.0)))
     assert m.vy > 0.5
-    # NaN velocity means stop.
+    # NaN velocity means stop (ArduCopter's ModeGuided::init(true)). Stopped while
+    # accelerating, the acceleration being flown goes into the velocity integrator and is
+    # unwound from there, so the vehicle overshoots the stop and comes back (~0.3 m), as
+    # ArduCopter's own SITL does: still at rest only after about 6 s.
     set_target(gcs, 1, VEL_MASK, vel=(math.nan, 0.0, 0.0))
-    m = sim_wait(gcs, 4.0)
+    m = sim_wait(gcs, 7.0)
     assert math.hypot(m.vx, m.vy) < 0.05
     pt = wait_msg(gcs, "POSITION_TARGET_LOCAL_NED")
     assert pt.coordinate_frame == M.MAV_FRAME_LOCAL_NED

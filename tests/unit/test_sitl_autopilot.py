@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -295,3 +296,107 @@ def test_same_inputs_give_identical_trajectories() -> None:
     _vel(a, (1.0, 0.5, -0.2), 3.0)
     _vel(b, (1.0, 0.5, -0.2), 3.0)
     assert a.state == b.state
+
+
+# ---------------------------------------------------------------- ArduCopter's GUIDED velocity control
+
+
+def _stream(
+    sim: Simulation,
+    vel: tuple[float, float, float],
+    duration_s: float,
+    acc: tuple[float, float, float] | None = None,
+) -> list[tuple[float, float, float]]:
+    """Stream a velocity (+ acceleration) target at 20 Hz; (t, shaped target vn, vehicle vn)."""
+    out = []
+    t0 = sim.time_s
+    for i in range(round(duration_s * 400)):
+        if i % 20 == 0:
+            t = GuidedTarget("vel", vel_ned_m_s=vel, acc_ned_m_s2=acc or Z3, yaw_rad=0.0)
+            assert sim.autopilot.set_position_target(t, sim.time_s)
+        sim.step()
+        out.append(
+            (
+                sim.time_s - t0,
+                sim.autopilot.position_target().vel_ned_m_s[0],
+                sim.state.vel_ned_m_s[0],
+            )
+        )
+    return out
+
+
+def test_velocity_target_is_shaped_with_jerk_and_accel_limits() -> None:
+    # shape_vel_accel: the target acceleration ramps at PSC_JERK_XY (5 m/s³) and stays within
+    # WPNAV_ACCEL, so the target velocity starts as 0.5 * j * t² (5 % of 0.5 m/s at 0.1 s).
+    sim = _airborne()
+    ap = sim.autopilot
+    _stream(sim, Z3, 1.0)
+    accs = []
+    rows = []
+    for i in range(400 * 3):
+        if i % 20 == 0:
+            target = GuidedTarget("vel", vel_ned_m_s=(2.0, 0.0, 0.0), yaw_rad=0.0)
+            assert ap.set_position_target(target, sim.time_s)
+        sim.step()
+        accs.append(ap.position_target().acc_ned_m_s2[0])
+        rows.append(ap.position_target().vel_ned_m_s[0])
+    assert rows[39] == pytest.approx(0.5 * 5.0 * 0.1**2, rel=0.05)
+    assert max(accs) <= ap.params.accel_xy_m_s2 + 1e-9
+    jerks = [abs(b - a) * 400 for a, b in itertools.pairwise(accs)]
+    assert max(jerks) <= ap.params.jerk_m_s3 + 1e-6
+
+
+def test_velocity_control_also_holds_the_integrated_position() -> None:
+    # GUID_OPTIONS = 0: ArduCopter stabilises the position of the shaped target too, so a wind
+    # gust that pushes the hovering vehicle away is undone, not just stopped.
+    sim = _airborne()
+    _stream(sim, Z3, 2.0)
+    n0 = sim.state.pos_ned_m[0]
+    sim.wind = Wind((3.0, 0.0, 0.0))
+    _stream(sim, Z3, 3.0)
+    pushed = sim.state.pos_ned_m[0] - n0
+    _stream(sim, Z3, 12.0)
+    assert pushed > 0.05
+    assert sim.state.pos_ned_m[0] - n0 == pytest.approx(0.0, abs=0.02)
+
+
+def test_acceleration_feed_forward_removes_the_ramp_lag() -> None:
+    # set_velaccel: the acceleration field is added to the shaped acceleration, so a velocity
+    # ramp sent with its acceleration is followed without the shaping's lag (~ 1 / KPa = 0.5 s).
+    lags = {}
+    for with_ff in (False, True):
+        sim = _airborne()
+        _stream(sim, Z3, 2.0)
+        errs = []
+        for k in range(20):  # 0.5 m/s² for 1 s, at 20 Hz
+            vel = 0.5 * k * 0.05
+            rows = _stream(sim, (vel, 0.0, 0.0), 0.05, (0.5, 0.0, 0.0) if with_ff else None)
+            if k >= 10:
+                errs.append((vel + 0.025 - rows[-1][2]) / 0.5)
+        lags[with_ff] = sum(errs) / len(errs)
+    assert lags[False] > 0.35
+    assert lags[True] < 0.1
+
+
+def test_nan_setpoint_brakes_along_the_shaped_profile_and_holds() -> None:
+    # ModeGuided::init(true): velocity control toward zero from the current velocity, so the
+    # brake is jerk-limited and within WPNAV_ACCEL, without reversing, and the stop is held.
+    sim = _airborne()
+    _stream(sim, (1.0, 0.0, 0.0), 6.0)
+    n0 = sim.state.pos_ned_m[0]
+    st = sim.state
+    stop = decode_position_target(
+        FRAME_LOCAL_NED, VEL_ONLY, Z3, (math.nan, 0.0, 0.0), Z3, 0.0, 0.0, st
+    )
+    assert sim.autopilot.set_position_target(stop, sim.time_s)
+    vn = []
+    for _ in range(400 * 4):
+        sim.step()
+        vn.append(sim.state.vel_ned_m_s[0])
+    decel = max((a - b) * 400 for a, b in itertools.pairwise(vn))
+    assert decel < sim.autopilot.params.accel_xy_m_s2
+    assert min(vn) > -0.05
+    n_stop = sim.state.pos_ned_m[0]
+    assert 0.4 < n_stop - n0 < 1.0
+    sim.run_for(5.0)
+    assert sim.state.pos_ned_m[0] == pytest.approx(n_stop, abs=0.03)
