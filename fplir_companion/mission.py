@@ -21,7 +21,7 @@ so every safety rule is a unit test:
   rate) and in the control mode (GUIDED, or OFFBOARD on PX4). It never sends a setpoint during
   a take-off or a landing.
 - **Join**: a pilot never hands over exactly on the path. At hand-over the service flies a
-  straight join leg from where the vehicle is to the nearest point of the path (the path speed,
+  straight join leg from where the vehicle is onto the path (``_join_point``; the path speed,
   the same guidance and corner rules as the path itself: the leg and the path's next segment are
   one small path), then follows the path from that segment on. It refuses (event, brake, hold)
   a hand-over farther than ``max_join_distance_m`` from the path or a join leg passing closer
@@ -361,14 +361,16 @@ class MissionLogic:
     def _join_point(self, seg: int, along_m: float, d_m: float) -> tuple[Vec3, int]:
         """Where the join leg meets the path, and on which segment.
 
-        At the path's start when the robot is before it (the whole path is flown); elsewhere
         ``d_m`` ahead of the nearest point on its segment (a 45° merge, not a right-angle
-        corner), at most to the segment's end, so no waypoint is skipped.
+        corner), at most to the segment's end, so no waypoint is skipped. On the first segment
+        the merge is no longer than the distance already gone along it: before the path's
+        start the join goes to the start itself, and just past it the join point moves away
+        from the start continuously (a hand-over a few millimetres either side of the start
+        must not decide whether the first metres of the path are flown).
         """
         s = self.path.segments[seg]
-        if seg == 0 and along_m <= 1e-9:
-            return s.start_ned_m, 0
-        t = min(along_m + d_m, s.length_m)
+        ahead_m = min(d_m, along_m) if seg == 0 else d_m
+        t = min(along_m + ahead_m, s.length_m)
         p, u = s.start_ned_m, s.u
         return (p[0] + t * u[0], p[1] + t * u[1], p[2] + t * u[2]), seg
 

@@ -291,6 +291,22 @@ def test_a_handover_before_the_start_joins_at_the_first_waypoint() -> None:
     assert v[2] / v[0] == pytest.approx(1.0 / 5.0, abs=0.02)
 
 
+@pytest.mark.parametrize(
+    ("north_m", "joins_at_north_m", "segment"),
+    [(-0.01, 0.0, 1), (0.0, 0.0, 1), (0.01, 0.02, 1), (1.0, 2.0, 1), (2.5, 3.0, 2)],
+)
+def test_near_the_start_the_join_point_moves_continuously(
+    north_m: float, joins_at_north_m: float, segment: int
+) -> None:
+    # 2 m west of the first segment (north along x from 0 to 3 m): a hand-over millimetres
+    # before or after the start joins within centimetres of it; farther on, a 45° merge
+    # (at most to the segment's end, where the next segment is joined).
+    logic = handed_over()
+    logic.on_position(0.1, position(0.1, (north_m, -2.0, -HEIGHT_M)))
+    start = next(e for e in logic.events if e.event == "join_started")
+    assert f"joining segment {segment} at NED ({joins_at_north_m:.2f}, 0.00, -2.00)" in start.detail
+
+
 def test_a_handover_beyond_max_join_distance_is_refused() -> None:
     logic = handed_over(SafetyConfig(max_join_distance_m=10.0))
     sp = logic.on_position(0.1, position(0.1, (1.0, -10.5, -HEIGHT_M)))
