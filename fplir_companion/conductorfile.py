@@ -13,17 +13,43 @@ tables from 1 (``conductor[2]``), arrays from 0 (``conductor[2].points_ned_m[1][
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
+from typing import Annotated, Any
+
+from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.guidance.conductors import Conductor
-from fplir_companion.guidance.vec import Vec3
-from fplir_companion.tomlfile import number, read_toml
+from fplir_companion.schema import Frame, NedPoint, Says, convert
+from fplir_companion.tomlfile import read_toml
 
-_TOP_KEYS = ("conductor", "frame")
-_CONDUCTOR_KEYS = ("name", "points_ned_m")
-FRAMES = ("local_ned",)
+
+@dataclass(frozen=True, slots=True)
+class _Conductor:
+    """One ``[[conductor]]`` table."""
+
+    name: Annotated[str, Meta(pattern=r"\S"), Says("must be a non-empty string")]
+    points_ned_m: Annotated[
+        tuple[NedPoint, ...],
+        Meta(min_length=2),
+        Says("must be a list of at least 2 points [north, east, down]"),
+    ]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _ConductorFile:
+    """The schema of a conductor file (its keys in alphabetical order, as the errors list them)."""
+
+    conductor: Annotated[
+        tuple[_Conductor, ...],
+        Meta(min_length=1),
+        Says(
+            "must be a non-empty array of tables ([[conductor]])",
+            missing="missing: give at least 1 [[conductor]] table",
+        ),
+    ]
+    frame: Frame = "local_ned"
 
 
 def parse_conductors(data: dict[str, Any], src: str) -> tuple[Conductor, ...]:
@@ -41,50 +67,18 @@ def parse_conductors(data: dict[str, Any], src: str) -> tuple[Conductor, ...]:
     ConfigError
         Any schema violation; the message names ``src`` and the key.
     """
-    for key in data:
-        if key not in _TOP_KEYS:
-            raise ConfigError(src, key, f"unknown key (allowed: {', '.join(_TOP_KEYS)})")
-    frame = data.get("frame", "local_ned")
-    if frame not in FRAMES:
-        raise ConfigError(src, "frame", f"must be one of {', '.join(FRAMES)}, got {frame!r}")
-    raw = data.get("conductor")
-    if raw is None:
-        raise ConfigError(src, "conductor", "missing: give at least 1 [[conductor]] table")
-    if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw) or not raw:
-        raise ConfigError(src, "conductor", "must be a non-empty array of tables ([[conductor]])")
     out: list[Conductor] = []
     seen: dict[str, int] = {}
-    for i, c in enumerate(raw, start=1):
+    for i, c in enumerate(convert(data, _ConductorFile, src).conductor, start=1):
         where = f"conductor[{i}]"
-        for key in c:
-            if key not in _CONDUCTOR_KEYS:
-                raise ConfigError(
-                    src, f"{where}.{key}", f"unknown key (allowed: {', '.join(_CONDUCTOR_KEYS)})"
-                )
-        for key in _CONDUCTOR_KEYS:
-            if key not in c:
-                raise ConfigError(src, f"{where}.{key}", "missing")
-        name = c["name"]
-        if not isinstance(name, str) or not name.strip():
-            raise ConfigError(src, f"{where}.name", "must be a non-empty string")
-        if name in seen:
+        if c.name in seen:
             # Clearances are reported by name: two wires with one name would be ambiguous.
-            raise ConfigError(src, f"{where}.name", f"{name!r} is already conductor[{seen[name]}]")
-        seen[name] = i
-        pts_raw = c["points_ned_m"]
-        key = f"{where}.points_ned_m"
-        if not isinstance(pts_raw, list) or len(pts_raw) < 2:
-            raise ConfigError(src, key, "must be a list of at least 2 points [north, east, down]")
-        pts: list[Vec3] = []
-        for j, p in enumerate(pts_raw):
-            if not isinstance(p, list) or len(p) != 3:
-                raise ConfigError(
-                    src, f"{key}[{j}]", "must be a list of 3 numbers [north, east, down]"
-                )
-            n, e, d = (number(src, f"{key}[{j}][{k}]", x) for k, x in enumerate(p))
-            pts.append((n, e, d))
+            raise ConfigError(
+                src, f"{where}.name", f"{c.name!r} is already conductor[{seen[c.name]}]"
+            )
+        seen[c.name] = i
         try:
-            out.append(Conductor(name=name, points_ned_m=tuple(pts)))
+            out.append(Conductor(name=c.name, points_ned_m=c.points_ned_m))
         except GuidanceError as exc:  # pragma: no cover - the checks above come first
             raise ConfigError(src, where, str(exc)) from exc
     return tuple(out)

@@ -2,7 +2,8 @@
 
 One typed schema, validated completely at load so that a mistake is found before anything is
 sent to a vehicle. Every error is a ``ConfigError(source_file, "section.key", reason)``; unknown
-keys are rejected (a misspelt safety limit must not silently fall back to its default).
+keys are rejected (a misspelt safety limit must not silently fall back to its default). The
+schema is the dataclasses below: each field's bounds are on its type, read by ``schema.convert``.
 
 ::
 
@@ -14,7 +15,7 @@ keys are rejected (a misspelt safety limit must not silently fall back to its de
     [rates]      setpoint_rate_hz, telemetry_rate_hz
     [safety]     telemetry_timeout_s, max_following_error_m, min_clearance_m,
                  max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m
-    [mission]    auto_start, takeoff_altitude_m, on_done, path
+    [mission]    auto_start, takeoff_altitude_m, on_done, path, conductors
     [zenoh]      enabled, mode, listen, connect, multicast_scouting, [zenoh.tls]
 
 Degrees, centimetres and "altitude up" never appear here except where a name says so
@@ -23,35 +24,57 @@ Degrees, centimetres and "altitude up" never appear here except where a name say
 
 from __future__ import annotations
 
-import math
 import re
-import types
-import typing
-from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
+
+from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.guidance.params import METHODS, GuidanceParams, method_params
+from fplir_companion.schema import Check, Says, convert, keys, one_of, wrong_kind
 from fplir_companion.tomlfile import read_toml
 
 Flavour = Literal["auto", "ardupilot", "px4"]
 OnDone = Literal["hold", "land"]
 ZenohMode = Literal["peer", "client"]
-
-FLAVOURS: tuple[str, ...] = ("auto", "ardupilot", "px4")
-ON_DONE: tuple[str, ...] = ("hold", "land")
-ZENOH_MODES: tuple[str, ...] = ("peer", "client")
+GuidanceOverride = float | bool | str
 
 #: Connection schemes of pymavlink URLs this service accepts (serial devices are paths).
 _URL_SCHEMES: tuple[str, ...] = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
 _VEHICLE_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-#: Guidance parameters that are not overrides: they have their own keys.
-_GUIDANCE_OWN_KEYS: tuple[str, ...] = ("method", "speed_m_s")
 
-GuidanceOverride = float | bool | str
+
+def _vehicle_id(name: str) -> str | None:
+    return None if _VEHICLE_ID_RE.match(name) else "use 1-64 letters, digits, '_' or '-'"
+
+
+def _url(url: str) -> str | None:
+    """Refuse URLs pymavlink would misread (it treats unknown text as a serial device)."""
+    if url.startswith("/") or url.upper().startswith("COM"):
+        device, _, baud = url.partition(",")
+        if not device or (baud and not (baud.isdigit() and int(baud) > 0)):
+            return f"{url!r}: use a serial device like /dev/ttyACM0,921600"
+        return None
+    scheme, _, rest = url.partition(":")
+    host, _, port = rest.rpartition(":")
+    if scheme not in _URL_SCHEMES or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        return (
+            f"{url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
+            "or a serial device like /dev/ttyACM0,921600"
+        )
+    return None
+
+
+_MavId = Annotated[int, Meta(ge=1, le=255)]
+_Endpoint = Annotated[
+    str, Meta(pattern=r"^[a-z]+/\S+$"), Says("{value!r}: use an endpoint like tcp/127.0.0.1:7447")
+]
+_Endpoints = Annotated[tuple[_Endpoint, ...], Says("must be a list of endpoints, got {kind}")]
+_TlsValue = Annotated[str | int | bool, Says("must be a string, integer or boolean")]
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,17 +104,17 @@ class MavlinkConfig:
         No autopilot HEARTBEAT for this long means the link is lost (s).
     """
 
-    connection: str = "udpin:127.0.0.1:14540"
-    sysid: int = 1
-    compid: int = 191
-    target_sysid: int = 1
-    target_compid: int = 1
+    connection: Annotated[str, Check(_url)] = "udpin:127.0.0.1:14540"
+    sysid: _MavId = 1
+    compid: _MavId = 191
+    target_sysid: _MavId = 1
+    target_compid: _MavId = 1
     flavour: Flavour = "auto"
-    heartbeat_rate_hz: float = 1.0
-    stream_rate_hz: float = 20.0
-    command_timeout_s: float = 1.0
-    command_retries: int = 3
-    heartbeat_timeout_s: float = 3.0
+    heartbeat_rate_hz: Annotated[float, Meta(ge=0.2, le=10.0)] = 1.0
+    stream_rate_hz: Annotated[float, Meta(ge=10.0, le=200.0)] = 20.0
+    command_timeout_s: Annotated[float, Meta(ge=0.05, le=30.0)] = 1.0
+    command_retries: Annotated[int, Meta(ge=0, le=10)] = 3
+    heartbeat_timeout_s: Annotated[float, Meta(ge=0.5, le=60.0)] = 3.0
 
 
 def _default_params() -> GuidanceParams:
@@ -109,15 +132,19 @@ class GuidanceConfig:
     speed_m_s:
         Cruise speed (m/s) used when the path file gives none.
     overrides:
-        ``GuidanceParams`` fields set in the file, applied on top of the method's preset.
+        ``GuidanceParams`` fields set in the file (as keys of ``[guidance]``), applied on top
+        of the method's preset.
     params:
         The validated parameters of ``method`` at ``speed_m_s`` with ``overrides``.
     """
 
-    method: str = "improved"
-    speed_m_s: float = 0.2
-    overrides: Mapping[str, GuidanceOverride] = field(default_factory=lambda: MappingProxyType({}))
-    params: GuidanceParams = field(default_factory=_default_params)
+    method: Annotated[str, one_of(METHODS)] = "improved"
+    speed_m_s: Annotated[float, Meta(gt=0.0, le=10.0)] = 0.2
+    overrides: Mapping[str, GuidanceOverride] = field(
+        default_factory=lambda: MappingProxyType({}),
+        metadata=keys(*(f.name for f in fields(GuidanceParams))),
+    )
+    params: GuidanceParams = field(default_factory=_default_params, metadata=keys())
 
     def params_for(
         self, method: str | None = None, speed_m_s: float | None = None
@@ -149,8 +176,8 @@ class RatesConfig:
         Rate of the zenoh ``state`` and ``guidance`` publications (Hz).
     """
 
-    setpoint_rate_hz: float = 20.0
-    telemetry_rate_hz: float = 10.0
+    setpoint_rate_hz: Annotated[float, Meta(ge=10.0, le=200.0)] = 20.0
+    telemetry_rate_hz: Annotated[float, Meta(ge=1.0, le=100.0)] = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -177,13 +204,13 @@ class SafetyConfig:
         before the service brakes and holds (m).
     """
 
-    telemetry_timeout_s: float = 0.5
-    max_following_error_m: float = 1.0
-    min_clearance_m: float = 1.5
-    max_speed_m_s: float = 1.0
-    max_accel_m_s2: float = 1.0
-    max_join_distance_m: float = 30.0
-    join_divergence_m: float = 1.0
+    telemetry_timeout_s: Annotated[float, Meta(ge=0.05, le=5.0)] = 0.5
+    max_following_error_m: Annotated[float, Meta(ge=0.05, le=50.0)] = 1.0
+    min_clearance_m: Annotated[float, Meta(ge=0.0, le=100.0)] = 1.5
+    max_speed_m_s: Annotated[float, Meta(gt=0.01, le=10.0)] = 1.0
+    max_accel_m_s2: Annotated[float, Meta(gt=0.01, le=20.0)] = 1.0
+    max_join_distance_m: Annotated[float, Meta(ge=0.0, le=1000.0)] = 30.0
+    join_divergence_m: Annotated[float, Meta(ge=0.05, le=50.0)] = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,7 +235,7 @@ class MissionConfig:
     """
 
     auto_start: bool = False
-    takeoff_altitude_m: float = 2.0
+    takeoff_altitude_m: Annotated[float, Meta(ge=0.5, le=120.0)] = 2.0
     on_done: OnDone = "hold"
     path: Path | None = None
     conductors: Path | None = None
@@ -234,10 +261,13 @@ class ZenohConfig:
 
     enabled: bool = True
     mode: ZenohMode = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
+    listen: _Endpoints = ("tcp/127.0.0.1:7447",)
+    connect: _Endpoints = ()
     multicast_scouting: bool = False
-    tls: Mapping[str, str | int | bool] = field(default_factory=lambda: MappingProxyType({}))
+    tls: Mapping[str, _TlsValue] = field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tls", MappingProxyType(dict(self.tls)))  # read-only
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,18 +282,14 @@ class CompanionConfig:
         The file this came from (``"<defaults>"`` for the built-in defaults).
     """
 
-    vehicle_id: str = "fplir1"
+    vehicle_id: Annotated[str, Check(_vehicle_id)] = "fplir1"
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     rates: RatesConfig = field(default_factory=RatesConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
-    source: str = "<defaults>"
-
-
-# --------------------------------------------------------------------------------------------
-# loading
+    source: str = field(default="<defaults>", metadata=keys())
 
 
 def load_config(path: str | Path) -> CompanionConfig:
@@ -281,9 +307,7 @@ def load_config(path: str | Path) -> CompanionConfig:
         a wrong type, a non-finite or out-of-range value.
     """
     file = Path(path)
-    src = str(file)
-    data = read_toml(file)
-    return parse_config(data, source=src, base_dir=file.parent)
+    return parse_config(read_toml(file), source=str(file), base_dir=file.parent)
 
 
 def parse_config(
@@ -300,334 +324,51 @@ def parse_config(
     base_dir:
         Folder that ``mission.path`` is relative to (default: the current folder).
     """
-    r = _Reader(source)
-    sections = ("mavlink", "guidance", "rates", "safety", "mission", "zenoh")
-    r.check_keys("", data, ("vehicle_id", *sections))
-    tables = {name: r.table(name, data.get(name, {})) for name in sections}
-
-    vehicle_id = r.string("vehicle_id", data.get("vehicle_id", "fplir1"))
-    if not _VEHICLE_ID_RE.match(vehicle_id):
-        raise ConfigError(source, "vehicle_id", "use 1-64 letters, digits, '_' or '-'")
-
-    mavlink = _mavlink(r, tables["mavlink"])
-    rates = _rates(r, tables["rates"])
-    safety = _safety(r, tables["safety"])
-    guidance = _guidance(r, tables["guidance"], safety)
-    mission = _mission(r, tables["mission"], base_dir or Path("."))
-    zenoh = _zenoh(r, tables["zenoh"])
-    return CompanionConfig(
-        vehicle_id=vehicle_id,
-        mavlink=mavlink,
-        guidance=guidance,
-        rates=rates,
-        safety=safety,
-        mission=mission,
-        zenoh=zenoh,
-        source=source,
-    )
-
-
-def _field_names(cls: type) -> tuple[str, ...]:
-    return tuple(f.name for f in fields(cls))
-
-
-def _mavlink(r: _Reader, t: Mapping[str, Any]) -> MavlinkConfig:
-    d = MavlinkConfig()
-    r.check_keys("mavlink", t, _field_names(MavlinkConfig))
-    connection = r.string("mavlink.connection", t.get("connection", d.connection))
-    _check_url(r, "mavlink.connection", connection)
-    return MavlinkConfig(
-        connection=connection,
-        sysid=r.integer("mavlink.sysid", t.get("sysid", d.sysid), 1, 255),
-        compid=r.integer("mavlink.compid", t.get("compid", d.compid), 1, 255),
-        target_sysid=r.integer(
-            "mavlink.target_sysid", t.get("target_sysid", d.target_sysid), 1, 255
-        ),
-        target_compid=r.integer(
-            "mavlink.target_compid", t.get("target_compid", d.target_compid), 1, 255
-        ),
-        flavour=r.choice("mavlink.flavour", t.get("flavour", d.flavour), FLAVOURS),  # type: ignore[arg-type]
-        heartbeat_rate_hz=r.number(
-            "mavlink.heartbeat_rate_hz", t.get("heartbeat_rate_hz", d.heartbeat_rate_hz), 0.2, 10.0
-        ),
-        stream_rate_hz=r.number(
-            "mavlink.stream_rate_hz", t.get("stream_rate_hz", d.stream_rate_hz), 10.0, 200.0
-        ),
-        command_timeout_s=r.number(
-            "mavlink.command_timeout_s", t.get("command_timeout_s", d.command_timeout_s), 0.05, 30.0
-        ),
-        command_retries=r.integer(
-            "mavlink.command_retries", t.get("command_retries", d.command_retries), 0, 10
-        ),
-        heartbeat_timeout_s=r.number(
-            "mavlink.heartbeat_timeout_s",
-            t.get("heartbeat_timeout_s", d.heartbeat_timeout_s),
-            0.5,
-            60.0,
-        ),
-    )
-
-
-def _check_url(r: _Reader, key: str, url: str) -> None:
-    """Reject URLs pymavlink would misread (it treats unknown text as a serial device)."""
-    if url.startswith("/") or url.upper().startswith("COM"):
-        device, _, baud = url.partition(",")
-        if not device or (baud and not (baud.isdigit() and int(baud) > 0)):
-            raise ConfigError(
-                r.source, key, f"{url!r}: use a serial device like /dev/ttyACM0,921600"
-            )
-        return
-    scheme, _, rest = url.partition(":")
-    host, _, port = rest.rpartition(":")
-    if scheme not in _URL_SCHEMES or not host or not port.isdigit() or not 0 < int(port) < 65536:
+    cfg = convert(data, CompanionConfig, source, dec_hook=_file_in(base_dir or Path(".")))
+    g, max_speed = cfg.guidance, cfg.safety.max_speed_m_s
+    if g.speed_m_s > max_speed:
         raise ConfigError(
-            r.source,
-            key,
-            f"{url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
-            "or a serial device like /dev/ttyACM0,921600",
-        )
-
-
-def _rates(r: _Reader, t: Mapping[str, Any]) -> RatesConfig:
-    d = RatesConfig()
-    r.check_keys("rates", t, _field_names(RatesConfig))
-    return RatesConfig(
-        setpoint_rate_hz=r.number(
-            "rates.setpoint_rate_hz", t.get("setpoint_rate_hz", d.setpoint_rate_hz), 10.0, 200.0
-        ),
-        telemetry_rate_hz=r.number(
-            "rates.telemetry_rate_hz", t.get("telemetry_rate_hz", d.telemetry_rate_hz), 1.0, 100.0
-        ),
-    )
-
-
-def _safety(r: _Reader, t: Mapping[str, Any]) -> SafetyConfig:
-    d = SafetyConfig()
-    r.check_keys("safety", t, _field_names(SafetyConfig))
-    return SafetyConfig(
-        telemetry_timeout_s=r.number(
-            "safety.telemetry_timeout_s",
-            t.get("telemetry_timeout_s", d.telemetry_timeout_s),
-            0.05,
-            5.0,
-        ),
-        max_following_error_m=r.number(
-            "safety.max_following_error_m",
-            t.get("max_following_error_m", d.max_following_error_m),
-            0.05,
-            50.0,
-        ),
-        min_clearance_m=r.number(
-            "safety.min_clearance_m", t.get("min_clearance_m", d.min_clearance_m), 0.0, 100.0
-        ),
-        max_speed_m_s=r.number(
-            "safety.max_speed_m_s",
-            t.get("max_speed_m_s", d.max_speed_m_s),
-            0.01,
-            10.0,
-            low_open=True,
-        ),
-        max_accel_m_s2=r.number(
-            "safety.max_accel_m_s2",
-            t.get("max_accel_m_s2", d.max_accel_m_s2),
-            0.01,
-            20.0,
-            low_open=True,
-        ),
-        max_join_distance_m=r.number(
-            "safety.max_join_distance_m",
-            t.get("max_join_distance_m", d.max_join_distance_m),
-            0.0,
-            1000.0,
-        ),
-        join_divergence_m=r.number(
-            "safety.join_divergence_m",
-            t.get("join_divergence_m", d.join_divergence_m),
-            0.05,
-            50.0,
-        ),
-    )
-
-
-def _guidance_types() -> dict[str, Any]:
-    hints = typing.get_type_hints(GuidanceParams)
-    return {k: v for k, v in hints.items() if k not in _GUIDANCE_OWN_KEYS}
-
-
-def _guidance(r: _Reader, t: Mapping[str, Any], safety: SafetyConfig) -> GuidanceConfig:
-    d = GuidanceConfig()
-    types = _guidance_types()
-    r.check_keys("guidance", t, (*_GUIDANCE_OWN_KEYS, *types))
-    method = r.choice("guidance.method", t.get("method", d.method), METHODS)
-    speed_m_s = r.number(
-        "guidance.speed_m_s", t.get("speed_m_s", d.speed_m_s), 0.0, 10.0, low_open=True
-    )
-    if speed_m_s > safety.max_speed_m_s:
-        raise ConfigError(
-            r.source,
+            source,
             "guidance.speed_m_s",
-            f"{speed_m_s} is above safety.max_speed_m_s = {safety.max_speed_m_s}",
+            f"{g.speed_m_s} is above safety.max_speed_m_s = {max_speed}",
         )
-    overrides: dict[str, GuidanceOverride] = {}
-    for name, hint in types.items():
-        if name in t:
-            overrides[name] = _override(r, f"guidance.{name}", t[name], hint)
+    own, given = {f.name for f in fields(GuidanceConfig)}, data.get("guidance", {})
+    names = (f.name for f in fields(GuidanceParams))  # in order: method_params checks in order
+    table = {k: given[k] for k in names if k in given and k not in own}
+    typed = convert(table, GuidanceParams, source, key="guidance")
+    overrides: dict[str, GuidanceOverride] = {k: getattr(typed, k) for k in table}
+    params = _guidance_params(g.method, g.speed_m_s, overrides, source)
+    guidance = replace(g, overrides=MappingProxyType(overrides), params=params)
+    return replace(cfg, guidance=guidance, source=source)
+
+
+def _guidance_params(
+    method: str, speed_m_s: float, overrides: Mapping[str, GuidanceOverride], source: str
+) -> GuidanceParams:
+    """``method_params``, a GuidanceError naming the override that is out of range."""
     try:
-        params = method_params(method, speed_m_s, **overrides)
+        return method_params(method, speed_m_s, **overrides)
     except GuidanceError as exc:
-        raise ConfigError(r.source, _guidance_key(str(exc), overrides), str(exc)) from exc
-    return GuidanceConfig(
-        method=method,
-        speed_m_s=speed_m_s,
-        overrides=MappingProxyType(overrides),
-        params=params,
-    )
+        for name, value in overrides.items():  # the preset is valid: one override is not
+            try:
+                method_params(method, speed_m_s, **{name: value})
+            except GuidanceError as one:
+                raise ConfigError(source, f"guidance.{name}", str(one)) from exc
+        raise ConfigError(source, f"guidance.{next(iter(overrides))}", str(exc)) from exc
 
 
-def _override(r: _Reader, key: str, value: Any, hint: Any) -> GuidanceOverride:
-    """One GuidanceParams override, checked against the field's annotation."""
-    origin = typing.get_origin(hint)
-    if hint is bool:
-        return r.boolean(key, value)
-    if hint is float:
-        return r.number(key, value)
-    if hint is int:
-        return r.integer(key, value, -(2**31), 2**31 - 1)
-    if origin is Literal:
-        return r.choice(key, value, tuple(str(a) for a in typing.get_args(hint)))
-    if origin in (typing.Union, types.UnionType):
-        # TOML has no null: an optional field is either absent (its default) or a value.
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        if len(args) == 1:
-            return _override(r, key, value, args[0])
-    raise ConfigError(r.source, key, f"cannot be set from a config file ({hint!r})")
+def _file_in(base_dir: Path) -> Callable[[type, Any], Path]:
+    """The msgspec hook reading a ``Path`` field: a file that exists, relative to ``base_dir``."""
 
-
-def _guidance_key(message: str, overrides: Mapping[str, object]) -> str:
-    """The config key a GuidanceError is about (its message names the parameter)."""
-    match = re.search(r"guidance parameter (\w+)", message)
-    if match:
-        return f"guidance.{match.group(1)}"
-    return "guidance.method" if not overrides else f"guidance.{next(iter(overrides))}"
-
-
-def _mission(r: _Reader, t: Mapping[str, Any], base_dir: Path) -> MissionConfig:
-    d = MissionConfig()
-    r.check_keys("mission", t, _field_names(MissionConfig))
-    files: dict[str, Path | None] = {"path": None, "conductors": None}
-    for key in files:
-        if key in t:
-            raw = r.string(f"mission.{key}", t[key])
-            if not raw:
-                raise ConfigError(r.source, f"mission.{key}", "must not be empty")
-            file = base_dir / raw
-            if not file.is_file():
-                raise ConfigError(r.source, f"mission.{key}", f"no such file: {file}")
-            files[key] = file
-    return MissionConfig(
-        auto_start=r.boolean("mission.auto_start", t.get("auto_start", d.auto_start)),
-        takeoff_altitude_m=r.number(
-            "mission.takeoff_altitude_m",
-            t.get("takeoff_altitude_m", d.takeoff_altitude_m),
-            0.5,
-            120.0,
-        ),
-        on_done=r.choice("mission.on_done", t.get("on_done", d.on_done), ON_DONE),  # type: ignore[arg-type]
-        path=files["path"],
-        conductors=files["conductors"],
-    )
-
-
-def _zenoh(r: _Reader, t: Mapping[str, Any]) -> ZenohConfig:
-    d = ZenohConfig()
-    r.check_keys("zenoh", t, _field_names(ZenohConfig))
-    tls_table = r.table("zenoh.tls", t.get("tls", {}))
-    tls: dict[str, str | int | bool] = {}
-    for k, v in tls_table.items():
-        if isinstance(v, bool | int | str):
-            tls[k] = v
-        else:
-            raise ConfigError(r.source, f"zenoh.tls.{k}", "must be a string, integer or boolean")
-    return ZenohConfig(
-        enabled=r.boolean("zenoh.enabled", t.get("enabled", d.enabled)),
-        mode=r.choice("zenoh.mode", t.get("mode", d.mode), ZENOH_MODES),  # type: ignore[arg-type]
-        listen=r.endpoints("zenoh.listen", t.get("listen", list(d.listen))),
-        connect=r.endpoints("zenoh.connect", t.get("connect", list(d.connect))),
-        multicast_scouting=r.boolean(
-            "zenoh.multicast_scouting", t.get("multicast_scouting", d.multicast_scouting)
-        ),
-        tls=MappingProxyType(tls),
-    )
-
-
-class _Reader:
-    """Typed accessors that raise ConfigError naming ``source`` and the key."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, key: str, reason: str) -> ConfigError:
-        return ConfigError(self.source, key, reason)
-
-    def check_keys(self, section: str, table: Mapping[str, Any], allowed: tuple[str, ...]) -> None:
-        for k in table:
-            if k not in allowed:
-                key = f"{section}.{k}" if section else k
-                raise self.fail(key, f"unknown key (allowed: {', '.join(allowed)})")
-
-    def table(self, key: str, value: Any) -> Mapping[str, Any]:
-        if not isinstance(value, dict):
-            raise self.fail(key, f"must be a table [{key}], got {type(value).__name__}")
-        return value
-
-    def string(self, key: str, value: Any) -> str:
+    def file(tp: type, value: Any) -> Path:
+        if tp is not Path:
+            raise TypeError(f"no reader for {tp!r}")
         if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, got {type(value).__name__} {value!r}")
-        return value
+            raise ValueError(wrong_kind("a string", value))
+        if not value:
+            raise ValueError("must not be empty")
+        if not (base_dir / value).is_file():
+            raise ValueError(f"no such file: {base_dir / value}")
+        return base_dir / value
 
-    def boolean(self, key: str, value: Any) -> bool:
-        if not isinstance(value, bool):
-            raise self.fail(key, f"must be true or false, got {type(value).__name__} {value!r}")
-        return value
-
-    def choice(self, key: str, value: Any, allowed: tuple[str, ...]) -> str:
-        s = self.string(key, value)
-        if s not in allowed:
-            raise self.fail(key, f"{s!r} is not one of {', '.join(allowed)}")
-        return s
-
-    def number(
-        self,
-        key: str,
-        value: Any,
-        low: float = -math.inf,
-        high: float = math.inf,
-        *,
-        low_open: bool = False,
-    ) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"must be a number, got {type(value).__name__} {value!r}")
-        x = float(value)
-        if not math.isfinite(x):
-            raise self.fail(key, f"must be finite, got {value!r}")
-        if x < low or x > high or (low_open and x == low):
-            lo = "(" if low_open else "["
-            raise self.fail(key, f"{value!r} is out of range {lo}{low}, {high}]")
-        return x
-
-    def integer(self, key: str, value: Any, low: int, high: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"must be an integer, got {type(value).__name__} {value!r}")
-        if not low <= value <= high:
-            raise self.fail(key, f"{value} is out of range [{low}, {high}]")
-        return value
-
-    def endpoints(self, key: str, value: Any) -> tuple[str, ...]:
-        if not isinstance(value, list):
-            raise self.fail(key, f"must be a list of endpoints, got {type(value).__name__}")
-        out: list[str] = []
-        for i, item in enumerate(value):
-            if not isinstance(item, str) or not re.match(r"^[a-z]+/\S+$", item):
-                raise self.fail(f"{key}[{i}]", f"{item!r}: use an endpoint like tcp/127.0.0.1:7447")
-            out.append(item)
-        return tuple(out)
+    return file

@@ -18,17 +18,43 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
+from typing import Annotated, Any
+
+from msgspec import Meta
 
 from fplir_companion.errors import GuidanceError, PathFileError
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.tomlfile import number, read_toml
+from fplir_companion.schema import Frame, NedPoint, Says, convert
+from fplir_companion.tomlfile import read_toml
 
-_TOP_KEYS = {"name", "frame", "speed_m_s", "start_ned_m", "waypoint"}
-_WP_KEYS = ("north_m", "east_m", "down_m")
-FRAMES = ("local_ned",)
+
+@dataclass(frozen=True, slots=True)
+class _Waypoint:
+    """One ``[[waypoint]]`` table (local NED, m)."""
+
+    north_m: float
+    east_m: float
+    down_m: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _PathFile:
+    """The schema of a path file (its keys in alphabetical order, as the errors list them)."""
+
+    frame: Frame = "local_ned"
+    name: Annotated[str, Meta(min_length=1), Says("must be a non-empty string")] | None = None
+    speed_m_s: Annotated[float, Meta(gt=0)] | None = None
+    start_ned_m: NedPoint | None = None
+    waypoint: Annotated[
+        tuple[_Waypoint, ...],
+        Says(
+            "must be an array of tables ([[waypoint]])",
+            missing="missing: give at least 2 [[waypoint]] tables",
+        ),
+    ]
 
 
 def parse_path(data: dict[str, Any], src: str) -> Path:
@@ -41,51 +67,13 @@ def parse_path(data: dict[str, Any], src: str) -> Path:
     src:
         Where it came from (a file name), used in error messages.
     """
-    for key in data:
-        if key not in _TOP_KEYS:
-            raise PathFileError(src, key, f"unknown key (allowed: {', '.join(sorted(_TOP_KEYS))})")
-    name = data.get("name", FsPath(src).stem)
-    if not isinstance(name, str) or not name:
-        raise PathFileError(src, "name", "must be a non-empty string")
-    frame = data.get("frame", "local_ned")
-    if frame not in FRAMES:
-        raise PathFileError(src, "frame", f"must be one of {', '.join(FRAMES)}, got {frame!r}")
-    speed: float | None = None
-    if "speed_m_s" in data:
-        speed = number(src, "speed_m_s", data["speed_m_s"], PathFileError)
-        if speed <= 0.0:
-            raise PathFileError(src, "speed_m_s", f"must be > 0, got {speed}")
-    start: Vec3 | None = None
-    if "start_ned_m" in data:
-        raw = data["start_ned_m"]
-        if not isinstance(raw, list) or len(raw) != 3:
-            raise PathFileError(
-                src, "start_ned_m", "must be a list of 3 numbers [north, east, down]"
-            )
-        n, e, d = (number(src, f"start_ned_m[{k}]", x, PathFileError) for k, x in enumerate(raw))
-        start = (n, e, d)
-    wps_raw = data.get("waypoint")
-    if wps_raw is None:
-        raise PathFileError(src, "waypoint", "missing: give at least 2 [[waypoint]] tables")
-    if not isinstance(wps_raw, list) or not all(isinstance(w, dict) for w in wps_raw):
-        raise PathFileError(src, "waypoint", "must be an array of tables ([[waypoint]])")
-    if len(wps_raw) < 2:
-        raise PathFileError(src, "waypoint", f"needs at least 2 waypoints, got {len(wps_raw)}")
-    wps: list[Vec3] = []
-    for i, w in enumerate(wps_raw, start=1):
-        for key in w:
-            if key not in _WP_KEYS:
-                raise PathFileError(
-                    src, f"waypoint[{i}].{key}", f"unknown key (allowed: {', '.join(_WP_KEYS)})"
-                )
-        coords = []
-        for key in _WP_KEYS:
-            if key not in w:
-                raise PathFileError(src, f"waypoint[{i}].{key}", "missing")
-            coords.append(number(src, f"waypoint[{i}].{key}", w[key], PathFileError))
-        wps.append((coords[0], coords[1], coords[2]))
+    f = convert(data, _PathFile, src, error=PathFileError)
+    wps = [(w.north_m, w.east_m, w.down_m) for w in f.waypoint]
     keys = [f"waypoint[{i}]" for i in range(1, len(wps) + 1)]
-    return build_path(src, name, wps, keys, "waypoint", speed_m_s=speed, start_ned_m=start)
+    name = FsPath(src).stem if f.name is None else f.name
+    return build_path(
+        src, name, wps, keys, "waypoint", speed_m_s=f.speed_m_s, start_ned_m=f.start_ned_m
+    )
 
 
 def build_path(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -30,13 +29,3 @@ def read_toml(file: str | Path, error: type[ConfigError] = ConfigError) -> dict[
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(src, "", f"bad TOML: {exc}") from exc
-
-
-def number(src: str, key: str, value: Any, error: type[ConfigError] = ConfigError) -> float:
-    """A finite number from a TOML value (not a bool), else ``error`` naming ``src`` and ``key``."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise error(src, key, f"must be a number, got {type(value).__name__} {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise error(src, key, f"must be finite, got {value!r}")
-    return x
