@@ -8,16 +8,20 @@
         pos = await link.wait_for(LocalPosition, timeout_s=0.5)
         link.send_setpoint((0.2, 0.0, 0.0), yaw_rad=0.0)
 
-Receiving runs on a dedicated thread: it waits on the socket with ``select``, parses with
-pymavlink's MAVLink 2 parser, keeps only messages from the target sysid/compid, decodes them into
-the codec dataclasses (dropping non-finite ones) and hands each batch to the event loop with one
-``call_soon_threadsafe``. So a busy event loop never makes the kernel drop datagrams, and a burst
-of messages never blocks guidance: the loop sees latest-value slots, waiters and per-subscriber
-bounded queues (oldest dropped first, so a slow consumer still sees the newest state).
+The link owns its transport (``transport.open_transport``: UDP, TCP or serial) and uses
+pymavlink only as the codec: the ``ardupilotmega`` dialect's parser, encoder and message classes.
 
-Sending happens on the event loop thread (one ``sendto``, non-blocking). pymavlink's socket
-objects are shared by the two threads, so their ``recv`` and ``write`` are serialised by a lock;
-the parser and the encoder are separate ``MAVLink`` objects, so neither touches the other's state.
+Receiving runs on a dedicated thread: it sleeps in ``poll`` on the transport and a wake-up pipe
+(no timeout, so an idle link costs nothing), parses with pymavlink's MAVLink 2 parser, keeps only
+messages from the target sysid/compid, decodes them into the codec dataclasses (dropping
+non-finite ones) and hands each batch to the event loop with one ``call_soon_threadsafe``. So a
+busy event loop never makes the kernel drop datagrams, and a burst of messages never blocks
+guidance: the loop sees latest-value slots, waiters and per-subscriber bounded queues (oldest
+dropped first, so a slow consumer still sees the newest state).
+
+Sending happens on the event loop thread (one non-blocking send of the encoded frame). Only the
+receive thread reads the transport and only the event loop writes it; the parser and the encoder
+are separate ``MAVLink`` objects, so neither touches the other's state.
 
 Errors: an unopenable URL raises ``LinkError`` (one line); no HEARTBEAT in time raises
 ``LinkError``; a refused command, or one never acknowledged, raises ``MissionError``.
@@ -27,10 +31,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import math
+import os
 import select
-import socket
 import threading
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -40,18 +43,19 @@ from typing import Any, TypeVar
 from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
-from fplir_companion.mavlink._dialect import mavlink2, mavutil
+from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mavlink.flavour import FLAVOURS, Flavour, flavour_of_autopilot
 from fplir_companion.mavlink.messages import CommandAck, Heartbeat, Message
+from fplir_companion.mavlink.transport import Transport, open_transport
 
 M = TypeVar("M", bound=Message)
 
-#: How often the receive thread looks at its stop flag when nothing arrives (s).
-_RX_POLL_S = 0.05
 #: Reads per wake-up before handing a batch over (bounds the batch latency under a flood).
 _RX_MAX_READS = 64
-#: Kernel receive buffer asked for, so a 2000 msg/s stream survives a stalled thread.
-_RX_SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
+#: The first HEARTBEAT's retry period while a udpin/tcpin link has nobody to answer yet (s).
+_AWAITING_PEER_PERIOD_S = 0.05
+#: How long ``close`` waits for the receive thread to finish (s).
+_JOIN_TIMEOUT_S = 2.0
 
 
 @dataclass(slots=True)
@@ -93,16 +97,6 @@ class _Waiter:
         self.future = future
 
 
-class _LockedWriter:
-    """The ``file`` pymavlink's encoder writes to: the link's transport, under its lock."""
-
-    def __init__(self, link: MavlinkLink) -> None:
-        self._link = link
-
-    def write(self, buf: bytes) -> None:
-        self._link._write(buf)
-
-
 class MavlinkLink:
     """A MAVLink 2 link to one autopilot, used from one asyncio event loop.
 
@@ -112,8 +106,8 @@ class MavlinkLink:
     Parameters
     ----------
     url:
-        pymavlink URL (``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``,
-        ``tcpin:HOST:PORT``, ``/dev/ttyACM0,921600``).
+        Connection URL (``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``udpbcast:HOST:PORT``,
+        ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, ``/dev/ttyACM0,921600``): see ``transport``.
     sysid, compid:
         The service's identity (compid 191 = MAV_COMP_ID_ONBOARD_COMPUTER).
     target_sysid, target_compid:
@@ -156,14 +150,12 @@ class MavlinkLink:
         self.heartbeat_rate_hz = heartbeat_rate_hz
         self.stats = LinkStats()
         self._flavour: Flavour | None = FLAVOURS[flavour] if flavour != "auto" else None  # type: ignore[index]
-        self._file = _open(url, sysid, compid)
-        self._io_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._wake_r = self._wake_w = -1  # the pipe that wakes the receive thread to stop
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._parser = mavlink2.MAVLink(None)
-        self._parser.robust_parsing = True
-        self._encoder = mavlink2.MAVLink(_LockedWriter(self), srcSystem=sysid, srcComponent=compid)
+        self._parser = _new_parser()
+        self._encoder = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._latest: dict[type[Any], tuple[Any, float]] = {}
         self._waiters: list[_Waiter] = []
         self._listeners: list[Callable[[Message], None]] = []
@@ -171,10 +163,8 @@ class MavlinkLink:
         self._command_lock: asyncio.Lock | None = None
         self._t0_s = time.monotonic()
         self._rx_error: BaseException | None = None
-        # udpin: the sender of the datagram being parsed, and the autopilot's address.
-        self._rx_addr: Any = None
-        self._peer: Any = None
         self._closed = False
+        self._transport: Transport = open_transport(url)  # last: nothing to undo if it fails
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -182,21 +172,35 @@ class MavlinkLink:
         """Start the receive thread, delivering to the running event loop."""
         if self._thread is not None:
             raise RuntimeError("link already started")
+        self._check_alive()
         self._loop = asyncio.get_running_loop()
         self._command_lock = asyncio.Lock()
+        self._wake_r, self._wake_w = os.pipe()
         self._thread = threading.Thread(target=self._rx_main, name="mavlink-rx", daemon=True)
         self._thread.start()
 
     def close(self) -> None:
-        """Stop the receive thread, fail pending waits with LinkError, close the transport."""
+        """Release everything the link holds; idempotent, and safe after a failed ``start``.
+
+        Stops the receive thread (woken through its pipe, then joined), closes the transport
+        and the pipe, and fails pending waits with LinkError.
+        """
         if self._closed:
             return
         self._closed = True
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        with self._io_lock, contextlib.suppress(OSError):
-            self._file.close()
+        if self._wake_w >= 0:
+            with contextlib.suppress(OSError):
+                os.write(self._wake_w, b"x")
+        if self._thread is not None and self._thread.is_alive():
+            self._thread.join(timeout=_JOIN_TIMEOUT_S)
+        with contextlib.suppress(OSError):
+            self._transport.close()
+        for fd in (self._wake_r, self._wake_w):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._wake_r = self._wake_w = -1
         self._fail_waiters(LinkError(f"MAVLink link {self.url} closed"))
 
     async def run_heartbeat(self) -> None:
@@ -204,12 +208,10 @@ class MavlinkLink:
         period_s = 1.0 / self.heartbeat_rate_hz
         while True:
             self.send_message(codec.heartbeat_message())
-            # udpin can answer only once the autopilot has been heard: until then, try again
-            # soon, so the first HEARTBEAT follows the autopilot's by a moment, not a period.
-            awaiting = self._peer is None and isinstance(self._file, mavutil.mavudp)
-            await asyncio.sleep(
-                min(period_s, 0.05) if awaiting and self._file.udp_server else period_s
-            )
+            # udpin (tcpin) can answer only once the autopilot has been heard (has connected):
+            # until then, try again soon, so the first HEARTBEAT follows by a moment, not a period.
+            awaiting = self._transport.awaiting_peer
+            await asyncio.sleep(min(period_s, _AWAITING_PEER_PERIOD_S) if awaiting else period_s)
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -300,9 +302,21 @@ class MavlinkLink:
     # --- sending -------------------------------------------------------------------------------
 
     def send_message(self, msg: Any) -> None:
-        """Encode and send one pymavlink message as this service (MAVLink 2)."""
+        """Encode and send one pymavlink message as this service (MAVLink 2).
+
+        Raises
+        ------
+        LinkError
+            If the link is closed or failed, or the transport refuses the frame.
+        """
         self._check_alive()
-        self._encoder.send(msg)
+        enc = self._encoder
+        buf = msg.pack(enc)
+        enc.seq = (enc.seq + 1) & 0xFF
+        try:
+            self._transport.send(buf)
+        except OSError as exc:
+            raise LinkError(f"cannot send on {self.url}: {exc}") from exc
 
     def time_boot_ms(self) -> int:
         """Milliseconds since this link was opened (the service's own clock in messages)."""
@@ -483,50 +497,38 @@ class MavlinkLink:
         if self._closed:
             raise LinkError(f"MAVLink link {self.url} is closed")
 
-    def _write(self, buf: bytes) -> None:
-        with self._io_lock:
-            try:
-                if isinstance(self._file, mavutil.mavtcp):
-                    # Send directly: pymavlink's mavtcp prints and swallows a broken pipe.
-                    self._file.port.sendall(buf)
-                elif isinstance(self._file, mavutil.mavudp) and self._file.udp_server:
-                    # udpin: only to the autopilot, once it has been heard from; pymavlink would
-                    # send to every recent sender, a stranger on this port included.
-                    if self._peer is not None:
-                        self._file.port.sendto(buf, self._peer)
-                else:
-                    self._file.write(buf)
-            except OSError as exc:
-                raise LinkError(f"cannot send on {self.url}: {exc}") from exc
-
     def _rx_main(self) -> None:
         """Receive thread: read, parse, filter, decode; hand batches to the event loop."""
         loop = self._loop
         assert loop is not None
+        t = self._transport
         # A MAVLink frame never spans UDP datagrams: forgetting a partial frame at the end of
         # each one stops a garbage datagram with a false header from swallowing the next one.
-        datagrams = isinstance(self._file, mavutil.mavudp)
+        datagrams = t.datagrams
+        poller = select.poll()
+        poller.register(self._wake_r, select.POLLIN)
+        fd = -1
         try:
             while not self._stop.is_set():
-                fd = self._file.fd
-                try:
-                    readable, _, _ = select.select([fd], [], [], _RX_POLL_S)
-                except (OSError, ValueError):
-                    if self._stop.is_set():
-                        return
-                    raise
-                if not readable:
-                    continue
+                new_fd = t.fileno()  # tcpin: the listener until a peer connects, then the peer
+                if new_fd != fd:
+                    if fd >= 0:
+                        poller.unregister(fd)
+                    poller.register(new_fd, select.POLLIN)
+                    fd = new_fd
+                poller.poll()
+                if self._stop.is_set():
+                    return
                 batch: list[Message] = []
                 counts = [0, 0, 0, 0]  # received, foreign, rejected, bad_data
                 for _ in range(_RX_MAX_READS):
-                    with self._io_lock:
-                        data = self._recv()
+                    data = t.recv()
                     if not data:
                         break
-                    self._parse(data, batch, counts)
-                    if datagrams:
-                        self._reset_parser()
+                    if self._parse(data, batch, counts):
+                        t.heard_autopilot()
+                    if datagrams and self._parser.buf_len():
+                        self._parser = _new_parser()
                 if batch or any(counts):
                     loop.call_soon_threadsafe(self._deliver, batch, counts)
         except BaseException as exc:  # the loop must hear of any failure, then the thread ends
@@ -534,70 +536,28 @@ class MavlinkLink:
                 with contextlib.suppress(RuntimeError):
                     loop.call_soon_threadsafe(self._rx_failed, exc)
 
-    def _recv(self) -> bytes:
-        f = self._file
-        if isinstance(f, mavutil.mavtcp):
-            # Read the socket directly: pymavlink's mavtcp prints and retries on EOF.
-            try:
-                data = f.port.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                return b""
-            if not data:
-                raise LinkError(f"{self.url}: connection closed by the autopilot")
-            return bytes(data)
-        if isinstance(f, mavutil.mavtcpin) and f.port is not None:
-            # pymavlink's mavtcpin never notices a client leaving; go back to listening.
-            try:
-                data = f.port.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                return b""
-            except OSError:
-                data = b""
-            if not data:
-                f.port.close()
-                f.port = None
-                f.fd = f.listen.fileno()
-            return bytes(data)
-        if isinstance(f, mavutil.mavudp) and f.udp_server:
-            # Read the socket directly to know each datagram's sender: replies go to the
-            # autopilot only (see _peer), never to whoever else sends to this port.
-            try:
-                data, addr = f.port.recvfrom(65536)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return b""
-            self._rx_addr = addr
-            return bytes(data)
-        out = f.recv(65536) if isinstance(f, mavutil.mavtcpin | mavutil.mavserial) else f.recv()
-        return bytes(out) if out else b""
-
-    def _reset_parser(self) -> None:
-        p = self._parser
-        if len(p.buf) > p.buf_index:
-            p.buf = bytearray()
-            p.buf_index = 0
-            p.expected_length = mavlink2.HEADER_LEN_V1 + 2
-            p.have_prefix_error = False
-
-    def _parse(self, data: bytes, batch: list[Message], counts: list[int]) -> None:
+    def _parse(self, data: bytes, batch: list[Message], counts: list[int]) -> bool:
+        """Parse one read into ``batch``; whether any frame came from the target."""
         msgs = self._parser.parse_buffer(data)
         if not msgs:
-            return
+            return False
+        from_target = False
+        sysid, compid = self.target_sysid, self.target_compid
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 counts[3] += 1
                 continue
             counts[0] += 1
-            if m.get_srcSystem() != self.target_sysid or m.get_srcComponent() != self.target_compid:
+            if m.get_srcSystem() != sysid or m.get_srcComponent() != compid:
                 counts[1] += 1
                 continue
-            if self._rx_addr is not None:
-                # udpin: the autopilot is where its own messages come from.
-                self._peer = self._rx_addr
+            from_target = True
             decoded = codec.decode(m)
             if decoded is None:
                 counts[2] += 1
             else:
                 batch.append(decoded)
+        return from_target
 
     def _deliver(self, batch: list[Message], counts: list[int]) -> None:
         """Event loop side: update slots, wake waiters, feed subscriber queues."""
@@ -633,79 +593,11 @@ class MavlinkLink:
                 w.future.set_exception(err)
 
 
-def _close_leaked_sockets(exc: BaseException) -> None:
-    """Close sockets pymavlink created before failing (its constructors do not clean up)."""
-    tb = exc.__traceback__
-    while tb is not None:
-        for value in tb.tb_frame.f_locals.values():
-            port = getattr(value, "port", None)
-            for candidate in (value, port):
-                if isinstance(candidate, socket.socket):
-                    candidate.close()
-        tb = tb.tb_next
-
-
-def _check_udpin_free(url: str) -> None:
-    """Refuse a ``udpin:`` port that another socket holds.
-
-    pymavlink binds ``udpin`` with SO_REUSEADDR, with which Linux lets two processes share a
-    UDP port and splits the autopilot's datagrams between them: a second service (or a ground
-    station) on the port would silently take half the telemetry. A bind without it fails
-    if anyone holds the port.
-    """
-    if not url.startswith("udpin:"):
-        return
-    host, _, port = url[len("udpin:") :].rpartition(":")
-    try:
-        addr = (host or "0.0.0.0", int(port))
-    except ValueError:
-        return  # pymavlink's own error names the URL
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        try:
-            probe.bind(addr)
-        except (OverflowError, socket.gaierror):
-            return  # a bad port or host: pymavlink's own error names it
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                raise LinkError(
-                    f"cannot open MAVLink connection {url!r}: UDP port {addr[1]} is already "
-                    "bound by another process"
-                ) from None
-            # Anything else (a bad address): pymavlink's own error names it.
-
-
-def _open(url: str, sysid: int, compid: int) -> Any:
-    """Open a pymavlink transport, translating every failure into one-line LinkError."""
-    _check_udpin_free(url)
-    try:
-        f = mavutil.mavlink_connection(
-            url,
-            source_system=sysid,
-            source_component=compid,
-            retries=0,  # one TCP connect attempt; the caller decides about retrying
-            autoreconnect=False,
-        )
-    except ModuleNotFoundError as exc:
-        raise LinkError(
-            f"cannot open MAVLink connection {url!r}: {exc.name} is not installed"
-        ) from exc
-    except Exception as exc:
-        _close_leaked_sockets(exc)
-        reason = str(exc) or type(exc).__name__
-        raise LinkError(f"cannot open MAVLink connection {url!r}: {reason}") from exc
-    if not isinstance(f, mavutil.mavudp | mavutil.mavtcp | mavutil.mavtcpin | mavutil.mavserial):
-        with contextlib.suppress(Exception):
-            f.close()
-        raise LinkError(f"cannot open MAVLink connection {url!r}: not a udp, tcp or serial URL")
-    port = getattr(f, "port", None)
-    if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
-        with contextlib.suppress(OSError):
-            port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RX_SOCKET_BUFFER_BYTES)
-        if url.startswith("udpin:"):
-            # Bound: from now on no other socket may share the port (see _check_udpin_free).
-            with contextlib.suppress(OSError):
-                port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
-    return f
+def _new_parser() -> Any:
+    """A MAVLink 2 parser (it reads MAVLink 1 too) that reports bad data instead of raising."""
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
 
 
 @contextlib.asynccontextmanager
@@ -720,7 +612,7 @@ async def open_link(url: str, **kwargs: Any) -> AsyncIterator[MavlinkLink]:
     Parameters
     ----------
     url:
-        pymavlink URL.
+        Connection URL (see ``MavlinkLink``).
     **kwargs:
         Keyword arguments of ``MavlinkLink``.
 

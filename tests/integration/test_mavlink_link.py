@@ -12,8 +12,11 @@ import contextlib
 import math
 import os
 import socket
+import subprocess
+import sys
 import threading
 import time
+import tty
 from collections.abc import AsyncIterator, Callable, Iterator
 from typing import Any
 
@@ -530,6 +533,144 @@ async def test_unopenable_url_is_one_line_link_error(url: str) -> None:
     msg = str(info.value)
     assert msg.startswith(f"cannot open MAVLink connection {url!r}: ")
     assert "\n" not in msg
+
+
+def open_fds() -> set[str]:
+    return set(os.listdir("/proc/self/fd"))
+
+
+def rx_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "mavlink-rx"]
+
+
+async def test_a_failed_open_leaves_nothing_open() -> None:
+    before = open_fds()
+    url = f"tcp:{LOOPBACK}:{free_tcp_port()}"  # fails at connect, after making its socket
+    with pytest.raises(LinkError, match=rf"cannot open MAVLink connection '{url}': .*refused"):
+        MavlinkLink(url)
+    with pytest.raises(LinkError, match="cannot open MAVLink connection"):
+        async with open_link(url):
+            pass
+    assert open_fds() == before
+    assert rx_threads() == []
+
+
+async def test_close_releases_everything_at_once_and_is_idempotent(fake: FakeAutopilot) -> None:
+    before = open_fds()
+    fake.heartbeat_rate_hz = 50.0
+    async with linked(fake) as link:
+        await link.wait_heartbeat(timeout_s=3.0)
+        assert len(rx_threads()) == 1
+        pending = asyncio.create_task(link.wait_for(LocalPosition, timeout_s=5.0))
+        await asyncio.sleep(0.01)
+        t0 = time.monotonic()
+        link.close()
+        closing_s = time.monotonic() - t0
+        with pytest.raises(LinkError, match="closed"):
+            await pending
+    link.close()  # again, and open_link's exit closed it once more: harmless
+    assert closing_s < 0.5  # the receive thread sleeps without a timeout: woken, not polled
+    assert rx_threads() == []
+    assert open_fds() == before
+    with pytest.raises(LinkError, match="is closed"):
+        link.send_message(mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+
+
+async def test_an_idle_link_never_wakes_its_receive_thread() -> None:
+    # The thread sleeps in poll without a timeout (it used to wake 20 times a second to look
+    # at its stop flag): with nothing arriving, the kernel schedules it not once.
+    async with open_link(f"udpin:{LOOPBACK}:{free_udp_port()}"):
+        await asyncio.sleep(0.1)
+        (rx,) = rx_threads()
+        schedstat = f"/proc/self/task/{rx.native_id}/schedstat"
+        with open(schedstat, encoding="ascii") as f:
+            slices0 = int(f.read().split()[2])
+        await asyncio.sleep(0.5)
+        with open(schedstat, encoding="ascii") as f:
+            slices1 = int(f.read().split()[2])
+    assert slices1 - slices0 == 0
+
+
+async def test_a_link_never_started_closes_cleanly() -> None:
+    before = open_fds()
+    link = MavlinkLink(f"udpin:{LOOPBACK}:{free_udp_port()}")
+    assert open_fds() != before
+    link.close()
+    link.close()
+    assert open_fds() == before
+    with pytest.raises(LinkError, match="is closed"):
+        link.start()
+
+
+async def test_a_truncated_frame_does_not_swallow_the_next_datagram(fake: FakeAutopilot) -> None:
+    async with linked(fake) as link:
+        good = bytes(local_position(1).pack(mavlink2.MAVLink(None, 1, 1)))
+        for i in range(2, 7):
+            # Each datagram: a frame cut short, then, in the next datagram, a whole one.
+            fake.send_raw(good[:20])
+            fake.send(local_position(i, north_m=float(i)))
+        pos = await wait_latest(link, lambda p: p.time_boot_ms == 6)
+        assert pos.pos_ned_m[0] == pytest.approx(6.0)
+        assert link.stats.accepted == 5
+        assert link.stats.bad_data == 0  # the partial frames were forgotten, not misparsed
+
+
+async def test_tcpin_link_serves_an_autopilot_that_connects_and_reconnects() -> None:
+    port = free_tcp_port()
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx = mavlink2.MAVLink(None)
+    hb = mavlink2.MAVLink_heartbeat_message(13, 3, 1, c.COPTER_MODE_GUIDED, 4, 3)
+    async with open_link(f"tcpin:{LOOPBACK}:{port}", heartbeat_rate_hz=20.0) as link:
+        for _ in range(2):
+            autopilot = await asyncio.to_thread(
+                socket.create_connection, (LOOPBACK, port), timeout=3.0
+            )
+            with autopilot:
+                autopilot.sendall(bytes(hb.pack(tx)))
+                got = await link.wait_heartbeat(timeout_s=3.0)
+                assert got.mode == "GUIDED"
+                data = await asyncio.to_thread(autopilot.recv, 4096)
+                ours = [m for m in rx.parse_buffer(data) or [] if m.get_type() == "HEARTBEAT"]
+                assert ours and ours[0].type == c.MAV_TYPE_ONBOARD_CONTROLLER
+
+
+async def test_serial_link_over_a_pseudo_terminal() -> None:
+    master, slave = os.openpty()
+    tty.setraw(master)
+    path = os.ttyname(slave)
+    os.close(slave)
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx = mavlink2.MAVLink(None)
+    try:
+        async with open_link(f"{path},921600", heartbeat_rate_hz=20.0) as link:
+            os.write(master, bytes(mavlink2.MAVLink_heartbeat_message(13, 12, 1, 0, 4, 3).pack(tx)))
+            await link.wait_heartbeat(timeout_s=3.0)
+            assert link.flavour is PX4
+            link.send_setpoint((0.3, 0.0, 0.0), yaw_rad=0.0)
+            got: list[Any] = []
+            deadline = time.monotonic() + 3.0
+            while not any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in got):
+                assert time.monotonic() < deadline, "no setpoint reached the device"
+                with contextlib.suppress(BlockingIOError):
+                    os.set_blocking(master, False)
+                    got += rx.parse_buffer(os.read(master, 4096)) or []
+                await asyncio.sleep(0.01)
+        sp = next(m for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+        assert sp.vx == pytest.approx(0.3)
+    finally:
+        os.close(master)
+
+
+def test_the_service_path_loads_no_mavutil() -> None:
+    # mavutil (pymavlink's connections) imports numpy: ~0.25 s and ~15 MB of start-up.
+    code = (
+        "import sys, fplir_companion.service, fplir_companion.cli\n"
+        "print(sorted(m for m in ('pymavlink.mavutil', 'serial') if m in sys.modules))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert out.stdout.strip() == "[]"
 
 
 # --- failures while in use -------------------------------------------------------------------
