@@ -60,6 +60,8 @@ log = logging.getLogger("fplir_companion.service")
 MIN_TAKEOFF_HEIGHT_M = 0.5
 #: Period of the systemd watchdog pings (s): well inside any sane WatchdogSec.
 WATCHDOG_PERIOD_S = 0.25
+#: Period of the telemetry task: heartbeat watch, status while no position comes (s).
+TELEMETRY_TASK_PERIOD_S = 0.5
 #: While waiting for the autopilot's first HEARTBEAT, a log line this often (s).
 HEARTBEAT_LOG_PERIOD_S = 10.0
 
@@ -307,8 +309,10 @@ class _Service:
                 if newest is not None:
                     self.last_position = newest
                     sp = logic.on_position(now, newest)
-                    self._publish_state(newest)
-                    if sp is not None and not sp.brake:
+                    # Guidance diagnostics ride with the state, at telemetry_rate_hz of vehicle
+                    # time: every step would double the telemetry's cost for a ground station
+                    # that redraws at a few hertz.
+                    if self._publish_state(newest) and sp is not None and not sp.brake:
                         self._publish_guidance(newest)
                     t_sim = newest.time_boot_ms / 1000.0
                     if self.opts.progress is not None and t_sim >= next_progress:
@@ -400,7 +404,10 @@ class _Service:
         await asyncio.sleep(lead_s * 1.2)
 
     async def _telemetry(self) -> None:
-        period_s = 1.0 / self.cfg.rates.telemetry_rate_hz
+        # The state and status go out with the positions (``_publish_state``); this task only
+        # watches the heartbeat, keeps the status fresh while no position comes, and updates
+        # systemd's STATUS: twice a second is plenty, and every wake-up costs on the robot.
+        period_s = TELEMETRY_TASK_PERIOD_S
         logic = self._logic()
         hb_lost = False
         while not self.stop.is_set():
@@ -497,9 +504,9 @@ class _Service:
             return
         self.sent += 1
 
-    def _publish_state(self, lp: LocalPosition) -> None:
+    def _publish_state(self, lp: LocalPosition) -> bool:
         """Publish ``lp`` as ``state`` (and refresh the status) when due: ``telemetry_rate_hz``
-        of *vehicle* time.
+        of *vehicle* time. Returns whether it did.
 
         Clocked by the positions themselves (not a wall-clock timer), so that the rate holds
         per simulated second in a sped-up SITL as it does per second on the robot; due times
@@ -511,7 +518,7 @@ class _Service:
         if due is None or abs(t_s - due) > 2.0 * period_s:  # first, a gap, or a reboot
             due = t_s
         if t_s + 0.001 < due:  # 1 ms: time_boot_ms is truncated to whole milliseconds
-            return
+            return False
         self._state_due_s = due + period_s
         att = self.last_attitude
         logic = self._logic()
@@ -529,6 +536,7 @@ class _Service:
         # The status queryable follows the same clock: refreshed only on the telemetry task's
         # wall-clock period, it lagged a sped-up SITL by seconds of vehicle time.
         self.tel.set_status(self._status())
+        return True
 
     def _publish_guidance(self, lp: LocalPosition) -> None:
         out = self._logic().last_output

@@ -297,7 +297,9 @@ class QueuedTelemetry:
                 self._queue.popleft()
                 self._dropped += 1
             self._queue.append((channel, data))
-            self._cv.notify()
+            # The worker waits only on an empty queue: wake it for the first item alone.
+            if len(self._queue) == 1:
+                self._cv.notify()
 
     def _status_reply(self) -> bytes:
         """The status queryable's answer, built on demand in a zenoh thread."""
@@ -372,15 +374,25 @@ class QueuedTelemetry:
                     not self._queue or time.monotonic() >= self._flush_deadline_s
                 ):
                     return
-                channel, data = self._queue.popleft()
-            try:
-                sink.put(channel, data)
-            except Exception:
-                with self._cv:
-                    self._errors += 1
-            else:
-                with self._cv:
-                    self._published += 1
+                # Everything queued in one go: one wake-up per burst (a state and its guidance
+                # come together), not one per message.
+                batch = list(self._queue)
+                self._queue.clear()
+            ok = errors = 0
+            for i, (channel, data) in enumerate(batch):
+                if self._stopping and time.monotonic() >= self._flush_deadline_s:
+                    with self._cv:
+                        self._dropped += len(batch) - i
+                    break
+                try:
+                    sink.put(channel, data)
+                except Exception:
+                    errors += 1
+                else:
+                    ok += 1
+            with self._cv:
+                self._published += ok
+                self._errors += errors
 
 
 class NullTelemetry:

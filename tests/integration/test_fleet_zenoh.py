@@ -281,7 +281,10 @@ async def test_outside_client_sees_state_guidance_events_alive_status(
     guidance = inbox.get(f"fplir/{vid}/guidance")
     assert all(g.keys() >= GUIDANCE_FIELDS and g["vehicle_id"] == vid for g in guidance)
     assert {g["segment"] for g in guidance} == {0, 1}
-    assert len(guidance) >= 0.9 * len(report.samples)
+    # With the state, at 10 Hz of vehicle time, while guidance flies (not braking).
+    t_guidance = [g["t_s"] for g in guidance]
+    assert set(t_guidance) <= set(t_state)
+    assert len(guidance) >= 0.9 * len([t for t in t_state if t >= t_guidance[0]]) - 2
 
     events = inbox.get(f"fplir/{vid}/events")
     assert all(e.keys() >= EVENT_FIELDS and e["vehicle_id"] == vid for e in events)
