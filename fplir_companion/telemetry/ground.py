@@ -623,14 +623,3 @@ def add_plot_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="folder for PNGs (default: the file's)")
     p.set_defaults(func=cmd_plot)
     return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m fplir_companion.telemetry.ground watch|plot ...``: the CLI's own commands."""
-    from fplir_companion.cli import main as cli_main
-
-    return cli_main(argv)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -488,7 +488,7 @@ async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: FsPath) -> No
         proc = await asyncio.create_subprocess_exec(
             sys.executable,
             "-m",
-            "fplir_companion.telemetry.ground",
+            "fplir_companion",
             "watch",
             "--connect",
             endpoint,

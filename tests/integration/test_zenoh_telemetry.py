@@ -19,9 +19,9 @@ from typing import Any
 import pytest
 import zenoh
 
+from fplir_companion.cli import main as cli_main
 from fplir_companion.config import ZenohConfig
 from fplir_companion.errors import ConfigError
-from fplir_companion.telemetry import ground
 from fplir_companion.telemetry.publisher import QueueOptions, ZenohTelemetry
 from tests.integration.waits import wait_until_blocking
 
@@ -252,7 +252,7 @@ def test_watch_once_json(
     record = tmp_path / "flight.jsonl"
     try:
         argv = ["watch", "--connect", endpoint, "--once", "--json", "--timeout", "10"]
-        rc = ground.main([*argv, "--record", str(record)])
+        rc = cli_main([*argv, "--record", str(record)])
     finally:
         stop.set()
         flyer.join(5.0)
@@ -266,12 +266,12 @@ def test_watch_once_json(
     lines = [json.loads(x) for x in record.read_text(encoding="utf-8").splitlines()]
     keys = {x["key"] for x in lines}
     assert f"fplir/{VEHICLE}/state" in keys and f"fplir/{VEHICLE}/alive" in keys
-    assert ground.main(["plot", str(record), "--out", str(tmp_path / "figs")]) == 0
+    assert cli_main(["plot", str(record), "--out", str(tmp_path / "figs")]) == 0
     assert (tmp_path / "figs" / f"flight-{VEHICLE}.png").stat().st_size > 0
 
 
 def test_watch_dead_endpoint_is_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     dead = f"tcp/127.0.0.1:{free_port()}"
-    assert ground.main(["watch", "--connect", dead, "--once"]) == 2
+    assert cli_main(["watch", "--connect", dead, "--once"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot connect" in err[0] and dead in err[0]
