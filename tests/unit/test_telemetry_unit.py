@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fplir_companion.cli import main as cli_main
 from fplir_companion.config import ZenohConfig
 from fplir_companion.errors import ConfigError
 from fplir_companion.telemetry import ground
@@ -419,7 +420,7 @@ def test_plot_writes_pngs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     rec = tmp_path / "flight.jsonl"
     _write_recording(rec)
     out = tmp_path / "figs"
-    assert ground.main(["plot", str(rec), "--out", str(out)]) == 0
+    assert cli_main(["plot", str(rec), "--out", str(out)]) == 0
     png = out / "flight-a.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "wrote 1 figure" in capsys.readouterr().out
@@ -444,7 +445,7 @@ def test_bad_recordings(tmp_path: Path, content: str, match: str) -> None:
 def test_bad_recording_is_one_line_and_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert ground.main(["plot", str(tmp_path / "missing.jsonl")]) == 2
+    assert cli_main(["plot", str(tmp_path / "missing.jsonl")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "missing.jsonl" in err[0] and "cannot read" in err[0]
