@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_sitl.py
 	$(PY) bench/bench_latency.py
 	$(PY) bench/bench_service.py
+	$(PY) bench/bench_ardupilot.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

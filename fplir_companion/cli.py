@@ -17,12 +17,15 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path as FsPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fplir_companion.argtypes import positive
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import Path
+
+if TYPE_CHECKING:
+    from fplir_companion.simflight import ArduPilotSitl
 
 EXIT_USAGE = 2
 
@@ -32,11 +35,16 @@ _factor = positive()
 _metres = positive("m")
 
 
+#: ArduCopter's own AUTO mode as a method of ``compare --model ardupilot``.
+AUTO_METHOD = "auto"
+
+
 def _methods(text: str) -> list[str]:
     names = [m.strip() for m in text.split(",") if m.strip()]
+    known = (*METHODS, AUTO_METHOD)
     for m in names:
-        if m not in METHODS:
-            raise argparse.ArgumentTypeError(f"unknown method {m!r} (use {', '.join(METHODS)})")
+        if m not in known:
+            raise argparse.ArgumentTypeError(f"unknown method {m!r} (use {', '.join(known)})")
     if not names:
         raise argparse.ArgumentTypeError("no method given")
     return names
@@ -88,16 +96,45 @@ def _compare(path: Path, speed: float | None, methods: Sequence[str]) -> list[An
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    from fplir_companion.errors import ConfigError
     from fplir_companion.experiments import summary
 
+    methods = args.methods
+    if methods is None:
+        methods = [*METHODS, AUTO_METHOD] if args.model == "ardupilot" else list(METHODS)
+    if AUTO_METHOD in methods and args.model != "ardupilot":
+        raise ConfigError(
+            "--methods", AUTO_METHOD, "is ArduCopter's own AUTO mode: use it with --model ardupilot"
+        )
+    sitl = _ardupilot_sitl(args.speedup) if args.model == "ardupilot" else None
     path = _load(args.path)
-    if args.model == "sitl":
-        runs = _compare_sitl(path, args.speed, args.methods, args.speedup)
+    if sitl is not None:
+        from fplir_companion.simflight import ardupilot_path
+
+        flown = ardupilot_path(path)
+        shift = [
+            b - a for a, b in zip(path.waypoints_ned_m[0], flown.waypoints_ned_m[0], strict=True)
+        ]
+        print(
+            f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model ardupilot "
+            f"(flown shifted by NED ({', '.join(f'{x:.2f}' for x in shift)}) m: "
+            "take-off at home below its start)",
+            flush=True,
+        )
+        runs = _compare_ardupilot(flown, args.speed, methods, sitl)
     else:
-        runs = _compare(path, args.speed, args.methods)
+        if args.model == "sitl":
+            runs = _compare_sitl(path, args.speed, methods, args.speedup)
+        else:
+            runs = _compare(path, args.speed, methods)
+        print(f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}")
     summaries = [summary(r) for r in runs]
-    print(f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}")
     print(format_table(summaries))
+    if sitl is not None:
+        from fplir_companion.simflight import path_time_s
+
+        times = ", ".join(f"{r.params.method} {_fmt(path_time_s(r), 1)} s" for r in runs)
+        print(f"\npath time (first waypoint passed to last reached): {times}")
     if args.out is not None:
         from fplir_companion.plots import plot_runs
 
@@ -131,6 +168,51 @@ def _compare_sitl(
         params = service_params(cfg, m, v)
         runs.append(report_to_run(asyncio.run(fly(params)), path, params))
     return runs
+
+
+def _ardupilot_sitl(speedup: float) -> ArduPilotSitl:
+    """The ArduCopter SITL named by ARDUCOPTER_BIN (ConfigError naming it when unset or bad)."""
+    from fplir_companion.arducopter_process import ARDUCOPTER_BIN_ENV, arducopter_from_env
+    from fplir_companion.errors import ConfigError
+    from fplir_companion.simflight import ArduPilotSitl
+
+    found = arducopter_from_env()
+    if found is None:
+        raise ConfigError(
+            ARDUCOPTER_BIN_ENV,
+            "",
+            "not set: point it at an ArduCopter SITL binary to use --model ardupilot",
+        )
+    binary, defaults = found
+    return ArduPilotSitl(binary, tuple(defaults), speedup=speedup)
+
+
+def _compare_ardupilot(
+    path: Path, speed: float | None, methods: Sequence[str], sitl: ArduPilotSitl
+) -> list[Any]:
+    """Each method flown on a fresh ArduCopter SITL: the service (GUIDED) or AUTO."""
+    from dataclasses import replace
+
+    from fplir_companion.config import CompanionConfig
+    from fplir_companion.guidance.params import for_vehicle
+    from fplir_companion.simflight import fly_auto_in_ardupilot, fly_in_ardupilot, report_to_run
+
+    cfg = CompanionConfig()
+    cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    v = speed if speed is not None else path.speed_m_s
+    keep = frozenset(cfg.guidance.overrides)
+
+    async def fly(method: str) -> Any:
+        stop = asyncio.Event()
+        _install_stop(stop)
+        if method == AUTO_METHOD:
+            v_auto = cfg.guidance.params_for(None, v).speed_m_s
+            return await fly_auto_in_ardupilot(path, v_auto, sitl, stop=stop)
+        params = for_vehicle(cfg.guidance.params_for(method, v), keep, autopilot="ardupilot")
+        report = await fly_in_ardupilot(cfg, path, params, sitl, stop=stop)
+        return report_to_run(report, path, params, "ardupilot")
+
+    return [asyncio.run(fly(m)) for m in methods]
 
 
 def _load_config(arg: str | None) -> Any:
@@ -316,9 +398,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="fly several methods on one path and compare")
     p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
     p.add_argument("--speed", type=_speed, help="cruise speed, m/s (default: the path's)")
-    p.add_argument("--methods", type=_methods, default=list(METHODS), help="comma-separated")
-    p.add_argument("--model", choices=("kinematic", "sitl"), default="kinematic")
-    p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (--model sitl)")
+    p.add_argument(
+        "--methods",
+        type=_methods,
+        help="comma-separated (default: all four; with --model ardupilot also auto, "
+        "ArduCopter's own AUTO mode)",
+    )
+    p.add_argument("--model", choices=("kinematic", "sitl", "ardupilot"), default="kinematic")
+    p.add_argument(
+        "--speedup", type=_factor, default=10.0, help="SITL speed-up (--model sitl, ardupilot)"
+    )
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
     p.set_defaults(func=cmd_compare)

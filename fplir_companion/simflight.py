@@ -1,24 +1,47 @@
-"""Fly the service against the built-in SITL on loopback: ``demo``, ``compare --model sitl``.
+"""Fly the service against a SITL on loopback: ``demo``, ``compare --model sitl|ardupilot``.
 
-One flight = one ``fplir-sitl`` child (the robot on the ground below the path's start), one
-``run_service`` with ``auto_start`` on, ended when the path is complete (or a bound on wall
-time runs out), the child stopped on every exit path.
+Built-in SITL (``fly_in_sitl``): one flight = one ``fplir-sitl`` child (the robot on the ground
+below the path's start), one ``run_service`` with ``auto_start`` on, ended when the path is
+complete (or a bound on wall time runs out), the child stopped on every exit path.
+
+ArduCopter SITL (``fly_in_ardupilot``, ``fly_auto_in_ardupilot``): one flight = one fresh
+ArduCopter (``arducopter_process``) and a ground station on its second link. The same start for
+every method: the ground station waits until ArduCopter is ready to arm, switches to GUIDED,
+arms and takes off at home to the first waypoint's height, as a pilot would, and waits until
+IN_AIR and a short hover. Then either the service (``auto_start`` off) takes over in GUIDED and
+flies the path, or the ground station uploads the path as a mission (WPNAV_SPEED from the path
+speed) and switches to AUTO; ArduCopter's own LOCAL_POSITION_NED is measured with the same
+metrics, and a waypoint counts as switched when MISSION_CURRENT moves past it. Paths are flown
+as ``ardupilot_path`` makes them: home (the take-off point) below the path's start, and a path
+that starts on the ground lifted clear of it. The ground station is blocking pymavlink: its
+calls run in a worker thread (``asyncio.to_thread``), never on the event loop.
 """
 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
-from dataclasses import replace
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path as FsPath
+from typing import TYPE_CHECKING, Any
 
 from fplir_companion.config import CompanionConfig
-from fplir_companion.errors import MissionError
+from fplir_companion.errors import LinkError, MissionError
 from fplir_companion.experiments import Run
-from fplir_companion.guidance.metrics import run_metrics
+from fplir_companion.guidance.metrics import following_error, run_metrics
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.vec import Vec3
+from fplir_companion.mavlink import constants as mav
 from fplir_companion.service import ServiceOptions, ServiceReport, TelemetrySink, run_service
 from fplir_companion.sitl_process import start_sitl
+
+if TYPE_CHECKING:
+    from fplir_companion.arducopter_process import ArduCopterProcess
+    from fplir_companion.mavlink.groundstation import GroundStation
 
 
 def flight_budget_s(path: Path, params: GuidanceParams, speedup: float) -> float:
@@ -76,8 +99,10 @@ async def fly_in_sitl(
         sitl.stop()
 
 
-def report_to_run(report: ServiceReport, path: Path, params: GuidanceParams) -> Run:
-    """A SITL flight as an ``experiments.Run`` (for the compare table and figures)."""
+def report_to_run(
+    report: ServiceReport, path: Path, params: GuidanceParams, model: str = "sitl"
+) -> Run:
+    """A service flight as an ``experiments.Run`` (for the compare table and figures)."""
     s = report.samples
     times = tuple(x.t_s for x in s)
     errors = tuple(x.error_m for x in s)
@@ -94,12 +119,380 @@ def report_to_run(report: ServiceReport, path: Path, params: GuidanceParams) -> 
     return Run(
         path,
         params,
-        "sitl",
+        model,
         times,
         tuple(x.pos_ned_m for x in s),
         errors,
         tuple(x.output for x in s),
         switches,
         radii,
+        metrics,
+    )
+
+
+# --- ArduCopter SITL ------------------------------------------------------------------------
+
+#: A path whose first waypoint is lower than this (m up) starts on the ground (as paper-abc).
+GROUND_START_M = 0.5
+#: How far such a path is lifted for ArduCopter (m): its take-off and land detector work near
+#: the ground, and AUTO would land at a waypoint at ground level.
+ARDUPILOT_LIFT_M = 3.0
+#: Hover after the take-off (or the move to a hand-over point) before the flight starts
+#: (s of vehicle time): every method starts from the same settled hover.
+HOVER_SETTLE_S = 2.0
+#: A move to a hand-over point has arrived within this distance (m) and below this speed (m/s).
+_ARRIVED_M = 0.15
+_ARRIVED_SPEED_M_S = 0.1
+#: GCS streams: LOCAL_POSITION_NED, MISSION_CURRENT (20 Hz, so a switch is timed to 50 ms),
+#: EXTENDED_SYS_STATE.
+_GCS_STREAMS_HZ: dict[int, float] = {
+    mav.MSG_ID_LOCAL_POSITION_NED: 20.0,
+    42: 20.0,
+    mav.MSG_ID_EXTENDED_SYS_STATE: 5.0,
+}
+_MISSION_STATE_COMPLETE = 5
+#: AUTO's speed parameters set to the path speed (cm/s): horizontal, climb and descent.
+AUTO_SPEED_PARAMS = ("WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN")
+
+
+def ardupilot_path(path: Path) -> Path:
+    """``path`` as it is flown on ArduCopter, whose home (the take-off point) is the origin.
+
+    Shifted horizontally so that its start (``start_ned_m``, else the first waypoint) is above
+    home, as ``fplir-sitl`` puts the robot on the ground below the start; and, when its first
+    waypoint is on the ground (lower than ``GROUND_START_M``), lifted by ``ARDUPILOT_LIFT_M``.
+    Only a translation: lengths, corner angles and climbs are the path's own, so every metric
+    means what it means on the other models. The name is kept; the start becomes home.
+    """
+    start = path.start_ned_m or path.waypoints_ned_m[0]
+    lift = ARDUPILOT_LIFT_M if -path.waypoints_ned_m[0][2] < GROUND_START_M else 0.0
+    dn, de = -start[0], -start[1]
+    wps = tuple((n + dn, e + de, d - lift) for n, e, d in path.waypoints_ned_m)
+    return Path(path.name, wps, path.speed_m_s, (0.0, 0.0, 0.0))
+
+
+def auto_switch_times(
+    mission_current: Sequence[tuple[float, int]], n_waypoints: int, complete_s: float | None
+) -> dict[int, float]:
+    """When an AUTO flight passed each waypoint of the path, from its MISSION_CURRENT samples.
+
+    Parameters
+    ----------
+    mission_current:
+        ``(vehicle time s, MISSION_CURRENT.seq)`` in the order received. Mission item k
+        (1..n; item 0 is home) is path waypoint k - 1, so waypoint i is passed when seq first
+        moves past i + 1 (several at once when seq jumps).
+    n_waypoints:
+        Waypoints in the path (n).
+    complete_s:
+        When the mission completed (the last waypoint reached), or None.
+
+    Returns
+    -------
+    dict
+        Waypoint index (0-based) -> switch time (s), as ``run_metrics`` takes it.
+    """
+    out: dict[int, float] = {}
+    for t, seq in mission_current:
+        for i in range(min(seq - 1, n_waypoints - 1)):
+            out.setdefault(i, t)
+    if complete_s is not None:
+        for i in range(n_waypoints - 1):
+            out.setdefault(i, complete_s)
+        out[n_waypoints - 1] = complete_s
+    return out
+
+
+def first_on_path_s(run: Run) -> float | None:
+    """When the run first flew the path itself (s): its waypoint-0 switch, else the first step
+    whose guidance projection lies on the path (the end of a join leg); None without samples."""
+    t0 = run.switch_times_s.get(0)
+    if t0 is not None:
+        return t0
+    for t, out in zip(run.times_s, run.outputs, strict=False):
+        if following_error(run.path, out.proj_ned_m).error_m < 1e-6:
+            return t
+    return run.times_s[0] if run.times_s else None
+
+
+def path_time_s(run: Run) -> float | None:
+    """Path time (s): from the first waypoint passed to the last reached; None if not reached."""
+    t_end = run.switch_times_s.get(len(run.path.waypoints_ned_m) - 1)
+    t0 = first_on_path_s(run)
+    if t_end is None or t0 is None:
+        return None
+    return t_end - t0
+
+
+@dataclass(frozen=True, slots=True)
+class ArduPilotSitl:
+    """Which ArduCopter SITL to start, and how (``arducopter_process.start_arducopter``)."""
+
+    binary: FsPath
+    defaults: tuple[FsPath, ...]
+    speedup: float = 10.0
+    extra_params: Mapping[str, float] | None = None
+
+    def wall_s(self, vehicle_s: float) -> float:
+        """A wall-time bound for ``vehicle_s`` of simulated time, with a margin (s)."""
+        return vehicle_s / self.speedup + 15.0
+
+
+def _start(sitl: ArduPilotSitl) -> ArduCopterProcess:
+    from fplir_companion.arducopter_process import start_arducopter
+
+    return start_arducopter(
+        binary=sitl.binary,
+        defaults=list(sitl.defaults),
+        speedup=sitl.speedup,
+        extra_params=sitl.extra_params,
+    )
+
+
+def _position(gs: GroundStation, timeout_s: float) -> Any:
+    m = gs.recv("LOCAL_POSITION_NED", timeout_s)
+    if m is None:
+        raise LinkError(f"ground station: no LOCAL_POSITION_NED within {timeout_s:g} s")
+    return m
+
+
+def _hover(gs: GroundStation, sitl: ArduPilotSitl, vehicle_s: float) -> Any:
+    """Let ``vehicle_s`` of vehicle time pass (hovering); the last position."""
+    m = _position(gs, sitl.wall_s(1.0))
+    t_end = m.time_boot_ms / 1000.0 + vehicle_s
+    deadline = time.monotonic() + sitl.wall_s(vehicle_s)
+    while m.time_boot_ms / 1000.0 < t_end:
+        if time.monotonic() > deadline:
+            raise MissionError(f"hover of {vehicle_s:g} s did not end in time")
+        m = _position(gs, sitl.wall_s(1.0))
+    return m
+
+
+def _move_to(gs: GroundStation, sitl: ArduPilotSitl, target: Vec3) -> None:
+    """Fly to ``target`` with a GUIDED position target and wait until there (bounded)."""
+    lp = _position(gs, sitl.wall_s(1.0))
+    dist_m = math.dist((lp.x, lp.y, lp.z), target)
+    mask = (
+        mav.TYPEMASK_VELOCITY_IGNORE
+        | mav.TYPEMASK_ACCEL_IGNORE
+        | mav.TYPEMASK_YAW_IGNORE
+        | mav.TYPEMASK_YAW_RATE_IGNORE
+    )
+    # Position targets do not time out: one is enough, repeated in case it is lost.
+    deadline = time.monotonic() + sitl.wall_s(30.0 + 2.0 * dist_m)
+    next_send = 0.0
+    while True:
+        if time.monotonic() >= next_send:
+            gs.conn.mav.set_position_target_local_ned_send(
+                0, gs.target_sysid, gs.target_compid, mav.MAV_FRAME_LOCAL_NED, mask,
+                *target, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            )  # fmt: skip
+            next_send = time.monotonic() + 1.0
+        lp = _position(gs, sitl.wall_s(1.0))
+        speed = math.sqrt(lp.vx**2 + lp.vy**2 + lp.vz**2)
+        if math.dist((lp.x, lp.y, lp.z), target) <= _ARRIVED_M and speed <= _ARRIVED_SPEED_M_S:
+            return
+        if time.monotonic() > deadline:
+            raise MissionError(f"ground station: the move to NED {target} did not arrive")
+
+
+def _take_off(
+    gs: GroundStation, sitl: ArduPilotSitl, height_m: float, handover: Vec3 | None
+) -> None:
+    """What a pilot does before a hand-over: GUIDED, arm, take off at home, hover (blocking)."""
+    gs.wait_ready_to_arm(sitl.wall_s(120.0))
+    gs.request_streams(_GCS_STREAMS_HZ)
+    gs.set_mode(mav.COPTER_MODE_GUIDED)
+    gs.arm()
+    gs.takeoff(height_m)
+    gs.wait(
+        "EXTENDED_SYS_STATE",
+        lambda m: m.landed_state == mav.MAV_LANDED_STATE_IN_AIR,
+        sitl.wall_s(30.0 + 2.0 * height_m),
+    )
+    if handover is not None:
+        _move_to(gs, sitl, handover)
+    _hover(gs, sitl, HOVER_SETTLE_S)
+
+
+def _takeoff_height_m(path: Path) -> float:
+    return max(GROUND_START_M, -path.waypoints_ned_m[0][2])
+
+
+async def fly_in_ardupilot(
+    cfg: CompanionConfig,
+    path: Path,
+    params: GuidanceParams,
+    sitl: ArduPilotSitl,
+    *,
+    stop: asyncio.Event | None = None,
+    telemetry: TelemetrySink | None = None,
+    progress: Callable[[str], None] | None = None,
+    handover_ned_m: Vec3 | None = None,
+) -> ServiceReport:
+    """Fly ``path`` (as given: see ``ardupilot_path``) with the service on ArduCopter SITL.
+
+    A fresh ArduCopter; the ground station takes off at home to the first waypoint's height
+    (then, with ``handover_ned_m``, flies there) and hovers; the service, ``auto_start`` off,
+    then takes over in GUIDED as from a pilot, joins the path and flies it. ArduCopter is
+    stopped on every exit path.
+
+    Raises
+    ------
+    LinkError
+        ArduCopter did not start, or a link failed.
+    MissionError
+        A command was refused, or the flight ran past its wall-time bound.
+    """
+    from fplir_companion.mavlink.groundstation import GroundStation
+
+    cfg = replace(cfg, mission=replace(cfg.mission, auto_start=False))
+    budget_s = flight_budget_s(path, params, sitl.speedup)
+    ac = await asyncio.to_thread(_start, sitl)
+    try:
+        gs = await asyncio.to_thread(GroundStation, ac.gcs_url)
+        try:
+            await asyncio.to_thread(_take_off, gs, sitl, _takeoff_height_m(path), handover_ned_m)
+            flight = run_service(
+                cfg,
+                path,
+                params,
+                stop=stop if stop is not None else asyncio.Event(),
+                telemetry=telemetry,
+                connection=ac.service_url,
+                options=ServiceOptions(
+                    exit_when_done=True,
+                    mission_timeout_s=budget_s,
+                    progress=progress,
+                    heartbeat_timeout_s=30.0,
+                ),
+            )
+            try:
+                return await asyncio.wait_for(flight, budget_s + 60.0)
+            except TimeoutError:
+                raise MissionError(
+                    f"flight of {path.name} did not end within {budget_s + 60.0:.0f} s"
+                ) from None
+        finally:
+            gs.close()
+    finally:
+        await asyncio.to_thread(ac.stop)
+
+
+@dataclass
+class _AutoRecord:
+    """What the ground station saw of an AUTO flight (vehicle time)."""
+
+    times_s: list[float]
+    pos_ned_m: list[Vec3]
+    mission_current: list[tuple[float, int]]
+    complete_s: float | None = None
+    mode_lost: str = ""
+
+
+def _fly_auto(
+    gs: GroundStation, sitl: ArduPilotSitl, path: Path, speed_m_s: float, stop: threading.Event
+) -> _AutoRecord:
+    """Take off, upload ``path`` as a mission, fly it in AUTO and record it (blocking)."""
+    _take_off(gs, sitl, _takeoff_height_m(path), None)
+    # After the take-off, which climbs at WPNAV_SPEED_UP: the path speed on every axis, so a
+    # vertical segment is not climbed at 2.5 m/s (WPNAV_SPEED alone is horizontal).
+    for name in AUTO_SPEED_PARAMS:
+        gs.set_param(name, speed_m_s * 100.0)
+    gs.upload_mission(path.waypoints_ned_m)
+    gs.set_mode(mav.COPTER_MODE_AUTO)
+    n = len(path.waypoints_ned_m)
+    rec = _AutoRecord([], [], [])
+    deadline = time.monotonic() + 3.0 * (path.length_m / speed_m_s) / sitl.speedup + 60.0
+    t_last: float | None = None
+    wanted = ("LOCAL_POSITION_NED", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "HEARTBEAT")
+    while rec.complete_s is None and not stop.is_set():
+        if time.monotonic() > deadline:
+            break
+        m = gs.recv(wanted, sitl.wall_s(1.0))
+        if m is None:
+            raise LinkError("ground station: the autopilot went silent during AUTO")
+        kind = m.get_type()
+        if kind == "LOCAL_POSITION_NED":
+            t_last = m.time_boot_ms / 1000.0
+            rec.times_s.append(t_last)
+            rec.pos_ned_m.append((float(m.x), float(m.y), float(m.z)))
+        elif t_last is None:
+            continue  # nothing flown yet: MISSION_CURRENT from before AUTO
+        elif kind == "MISSION_CURRENT":
+            rec.mission_current.append((t_last, int(m.seq)))
+            if int(m.seq) == n and int(m.mission_state) == _MISSION_STATE_COMPLETE:
+                rec.complete_s = t_last
+        elif kind == "MISSION_ITEM_REACHED":
+            if int(m.seq) == n:
+                rec.complete_s = t_last
+        elif m.custom_mode != mav.COPTER_MODE_AUTO:
+            rec.mode_lost = f"mode {m.custom_mode}"
+            break
+    return rec
+
+
+async def fly_auto_in_ardupilot(
+    path: Path,
+    speed_m_s: float,
+    sitl: ArduPilotSitl,
+    *,
+    stop: asyncio.Event | None = None,
+) -> Run:
+    """Fly ``path`` in ArduCopter's own AUTO (a mission) on its SITL, measured like the service.
+
+    The same start as ``fly_in_ardupilot``; WPNAV_SPEED is ``speed_m_s``; the run's samples are
+    ArduCopter's LOCAL_POSITION_NED from the switch to AUTO to the mission's end, its waypoint
+    switches from MISSION_CURRENT (``auto_switch_times``). ArduCopter is stopped on every exit
+    path.
+
+    Raises
+    ------
+    LinkError
+        ArduCopter did not start, or a link failed.
+    MissionError
+        A command was refused, or a wait ran past its bound.
+    """
+    from fplir_companion.mavlink.groundstation import GroundStation
+
+    halt = threading.Event()
+
+    async def relay() -> None:
+        if stop is not None:
+            await stop.wait()
+            halt.set()
+
+    relay_task = asyncio.create_task(relay())
+    ac = await asyncio.to_thread(_start, sitl)
+    try:
+        gs = await asyncio.to_thread(GroundStation, ac.gcs_url)
+        try:
+            rec = await asyncio.to_thread(_fly_auto, gs, sitl, path, speed_m_s, halt)
+        finally:
+            gs.close()
+    finally:
+        relay_task.cancel()
+        await asyncio.to_thread(ac.stop)
+    params = GuidanceParams(method="auto", speed_m_s=speed_m_s)
+    n = len(path.waypoints_ned_m)
+    switches = auto_switch_times(rec.mission_current, n, rec.complete_s)
+    errors = tuple(following_error(path, p).error_m for p in rec.pos_ned_m)
+    completed = rec.complete_s is not None
+    # Samples up to the mission's end, like the service's (which stop at its last waypoint).
+    k_end = len(rec.times_s)
+    if rec.complete_s is not None:
+        k_end = sum(1 for t in rec.times_s if t <= rec.complete_s)
+    times = tuple(rec.times_s[:k_end])
+    metrics = run_metrics(path, times, errors[:k_end], switches, {}, completed)
+    return Run(
+        path,
+        params,
+        "ardupilot",
+        times,
+        tuple(rec.pos_ned_m[:k_end]),
+        errors[:k_end],
+        (),
+        switches,
+        {},
         metrics,
     )

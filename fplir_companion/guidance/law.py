@@ -143,12 +143,24 @@ def corner_speed_m_s(p: GuidanceParams, corner_angle_rad: float) -> float:
     """Speed through a corner: cruise, or with ``corner_speed`` slowed for sharp corners.
 
     Linear in θ from ``corner_speed_min_ratio`` × cruise at a hairpin (θ = 0) to cruise when
-    straight (θ = π).
+    straight (θ = π). With ``corner_deviation_m`` = e, never slower than the fastest speed whose
+    fillet stays within e of both segments: the arc of radius r deviates r (1 - sin(θ/2)), and
+    its radius is max(V²/a_lat, t_arc V / β) (``fillet``), so that speed is
+    min(sqrt(a_lat R), R β / t_arc) with R = e / (1 - sin(θ/2)); at most cruise. At a low
+    cruise speed a corner the vehicle can round within e is then not slowed at all.
     """
     if not p.corner_speed:
         return p.speed_m_s
     k = p.corner_speed_min_ratio
-    return p.speed_m_s * (k + (1.0 - k) * corner_angle_rad / math.pi)
+    v = p.speed_m_s * (k + (1.0 - k) * corner_angle_rad / math.pi)
+    e = p.corner_deviation_m
+    turn = math.pi - corner_angle_rad
+    cut = 1.0 - math.sin(0.5 * corner_angle_rad)
+    if e is None or turn <= 1e-4 or cut <= 1e-9:
+        return v
+    r_max = e / cut
+    v_e = min(math.sqrt(p.fillet_lateral_accel_m_s2 * r_max), r_max * turn / p.fillet_min_arc_s)
+    return min(p.speed_m_s, max(v, v_e))
 
 
 def initial_state(g: Guidance, pos_ned_m: Vec3 | None = None) -> GuidanceState:

@@ -58,6 +58,11 @@ class GuidanceParams:
         comparison).
     corner_speed_min_ratio:
         Speed at a hairpin as a fraction of cruise; gentle corners are slowed less.
+    corner_deviation_m:
+        With ``corner_speed`` and ``fillet``: a corner is never flown slower than the speed
+        whose arc stays within this distance of the two segments (m), so that a corner the
+        vehicle can round that closely (at a low cruise speed, or a wide one) is not slowed
+        for nothing; None: the linear profile of ``corner_speed_min_ratio`` alone.
     max_accel_m_s2:
         Along-track acceleration used by the corner speed profile (m/s²).
     fillet:
@@ -97,6 +102,7 @@ class GuidanceParams:
     los_next_segment: bool = False
     corner_speed: bool = False
     corner_speed_min_ratio: float = 0.6
+    corner_deviation_m: float | None = None
     max_accel_m_s2: float = 0.5
     fillet: bool = False
     fillet_lateral_accel_m_s2: float = 2.0
@@ -133,6 +139,9 @@ class GuidanceParams:
                 raise GuidanceError(
                     f"guidance parameter {name} = {getattr(self, name)!r} is out of range"
                 )
+        e = self.corner_deviation_m
+        if e is not None and not 0.0 < e <= 5.0:
+            raise GuidanceError(f"guidance parameter corner_deviation_m = {e!r} is out of range")
         if self.end_radius_m is not None and not 0.0 < self.end_radius_m <= 50.0:
             raise GuidanceError(
                 f"guidance parameter end_radius_m = {self.end_radius_m!r} is out of range"
@@ -185,6 +194,11 @@ def method_params(name: str, speed_m_s: float = 0.2, **overrides: object) -> Gui
     return p
 
 
+Autopilot = Literal["builtin", "ardupilot"]
+
+#: The autopilots ``improved`` has a vehicle profile for (``for_vehicle``).
+AUTOPILOTS: tuple[str, ...] = ("builtin", "ardupilot")
+
 #: ``improved`` on a real vehicle (the service): values measured against the SITL's autopilot.
 VEHICLE_PROFILE: dict[str, float | bool] = {
     "corner_speed": True,
@@ -195,13 +209,35 @@ VEHICLE_PROFILE: dict[str, float | bool] = {
     "lead_time_s": 0.1,
 }
 
+#: ``improved`` behind ArduCopter's GUIDED (measured on ArduCopter SITL; see ``for_vehicle``).
+ARDUPILOT_PROFILE: dict[str, float | bool] = {
+    "corner_speed": True,
+    "corner_speed_min_ratio": 0.05,
+    "max_accel_m_s2": 0.5,
+    "fillet_min_arc_s": 0.5,
+    "fillet_lateral_accel_m_s2": 1.0,
+    "corner_deviation_m": 0.015,
+    "settling_time_s": 1.5,
+    "lead_time_s": 0.2,
+}
 
-def for_vehicle(p: GuidanceParams, keep: frozenset[str] = frozenset()) -> GuidanceParams:
+#: The vehicle profile of each autopilot.
+VEHICLE_PROFILES: dict[str, dict[str, float | bool]] = {
+    "builtin": VEHICLE_PROFILE,
+    "ardupilot": ARDUPILOT_PROFILE,
+}
+
+
+def for_vehicle(
+    p: GuidanceParams, keep: frozenset[str] = frozenset(), autopilot: Autopilot = "builtin"
+) -> GuidanceParams:
     """``improved`` as the service flies it on a real vehicle (other methods unchanged).
 
     The kinematic model follows its commands at once; a multicopter behind its autopilot
     answers a velocity setpoint after a few tenths of a second, so the refinements that are off
-    in the paper comparison are on here:
+    in the paper comparison are on here. ``autopilot`` picks the profile measured against it:
+
+    ``builtin`` (``fplir-sitl``'s ArduCopter-like autopilot):
 
     - a corner speed profile (down to 30 % of cruise at a hairpin, 0.25 m/s² in and out);
     - arcs that last at least 1 s, several of the autopilot's time constants, so the vehicle
@@ -209,16 +245,60 @@ def for_vehicle(p: GuidanceParams, keep: frozenset[str] = frozenset()) -> Guidan
     - guidance evaluated 0.1 s ahead on the measured velocity (latency compensation);
     - settling 1.5 s: the lag compensation leaves margin for a faster loop.
 
+    ``ardupilot`` (the real ArduCopter 4.7.0-dev behind its GUIDED mode, measured on its SITL
+    with ``compare --model ardupilot`` and ``bench/bench_ardupilot.py``). ArduCopter answers a
+    0.5 m/s velocity step (SET_POSITION_TARGET_LOCAL_NED at 20 Hz, hovering at 3 m) with 5 %
+    after 0.24 s, 50 % after 0.56 s, 90 % after 1.24 s (10-90 % rise 0.96 s) and no overshoot
+    (timed from the first position after the first setpoint, at ``--speedup 10``; from the
+    triggering message at ×2: dead time 0.19 s, rise 0.84 s, ``docs/sitl.md``). Its GUIDED
+    shapes every setpoint (2.5 m/s², jerk 5 m/s³, a 0.5 s velocity time constant), feeds the
+    acceleration forward, and tracks the *integrated* position of the setpoints, so the lag of
+    a turn comes back as an overshoot after it. Tuned against ArduCopter's own AUTO on the same
+    paths (one flight each at ``--speedup 10``, spread ±0.5 cm; the choice checked at 1×):
+
+    - ``lead_time_s`` 0.2 s, about ArduCopter's delay: paper-abc at 0.5 m/s measured
+      4.1 / 3.6 / 2.1 cm at its corners with 0.15 s, 1.9 / 2.0 / 1.8 cm with 0.2 s and
+      2.1 / 3.2 / 3.4 cm with 0.25 s (AUTO: 5.1 / 5.9 / 6.0 cm);
+    - slow, short, tight arcs, since the fillet's own cut r (1 - sin(θ/2)) is most of a
+      corner's error: ``corner_speed_min_ratio`` 0.05 (corner a of paper-abc at 0.41 × cruise,
+      a 28° hairpin at 0.2 ×), ``fillet_min_arc_s`` 0.5 s (0.8 s: 2.7 / 3.5 / 2.8 cm; 0.3 s,
+      at 1 m/s²: 3.3 / 3.3 / 4.0 cm) and ``fillet_lateral_accel_m_s2`` 1 m/s² (the limit on
+      every setpoint's acceleration is 1 m/s²); the builtin profile (1 s arcs, 0.1 s lead) gave
+      4.6 / 4.0 / 2.9 cm;
+    - ``max_accel_m_s2`` 0.5 m/s² into and out of corners (0.35: 2.0 / 2.2 / 2.9 cm and 0.4 s
+      slower; 0.7: 2.2 / 2.1 / 2.7 cm and no faster);
+    - ``corner_deviation_m`` 1.5 cm: at 0.2 m/s corners are flown as fast as a 1.5 cm cut
+      allows instead of at the linear profile's speed (paper-abc 133.8 s instead of 134.5 s,
+      AUTO 134.5 s; zigzag-sharp 122.8 s instead of 126.3 s, AUTO 126.0 s; corners still at
+      most 1.8 cm); at 0.5 m/s the linear profile is the faster one and stays;
+    - settling 1.5 s (1.0 s: 1.5 / 2.3 / 5.6 cm; 2.0 s: 2.4 / 1.9 / 4.8 cm).
+
+    Tried and not kept: the full speed-profile acceleration as along-track feed-forward (exact
+    braking into hairpins: zigzag-sharp at 0.5 m/s 1.2-1.8 cm instead of 2.4-3.6 cm, but
+    paper-abc's 81° corner 4-8 cm, from the overshoot ArduCopter's position tracking adds), and
+    ``GUID_OPTIONS`` = 16 (GUIDED without that position tracking: 3.4 / 3.1 / 2.2 cm). The
+    measured tables are in ``docs/sitl.md`` and the README.
+
     Parameters
     ----------
     p:
         Parameters of a named method.
     keep:
         Field names the user set explicitly (config overrides), left as they are.
+    autopilot:
+        Whose profile: ``builtin`` or ``ardupilot``.
+
+    Raises
+    ------
+    GuidanceError
+        An unknown autopilot.
     """
+    if autopilot not in VEHICLE_PROFILES:
+        raise GuidanceError(f"unknown autopilot {autopilot!r}: use {', '.join(AUTOPILOTS)}")
     if p.method != "improved":
         return p
-    changes = {k: v for k, v in VEHICLE_PROFILE.items() if k not in keep}
+    profile = VEHICLE_PROFILES[autopilot]
+    changes = {k: v for k, v in profile.items() if k not in keep}
     out = replace(p, **changes)  # type: ignore[arg-type]
     out.validate()
     return out

@@ -1,0 +1,133 @@
+"""``fplir-companion compare --model ardupilot``: the service and ArduCopter's own AUTO on the
+real ArduCopter SITL, one short path, one summary each.
+
+Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (a variable that is set but
+wrong fails with its one-line error). Each method flies on a fresh ArduCopter at
+``--speedup 10``; every wait inside ``compare`` is bounded, and so is the test.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from fplir_companion.arducopter_process import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.cli import main
+from fplir_companion.errors import ConfigError
+
+try:
+    FOUND = arducopter_from_env()
+    FOUND_ERROR: ConfigError | None = None
+except ConfigError as exc:  # set but wrong: the test fails with this line
+    FOUND, FOUND_ERROR = None, exc
+if FOUND is None and FOUND_ERROR is None:
+    pytest.skip(
+        f"{ARDUCOPTER_BIN_ENV} is not set (point it at an ArduCopter SITL binary)",
+        allow_module_level=True,
+    )
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
+
+#: Two corners (90° level, then a climbing turn), 3 m up, 0.5 m/s: about 25 s of flight each.
+SHORT = """name = "short-l"
+frame = "local_ned"
+speed_m_s = 0.5
+[[waypoint]]
+north_m = 0.0
+east_m = 0.0
+down_m = -3.0
+[[waypoint]]
+north_m = 4.0
+east_m = 0.0
+down_m = -3.0
+[[waypoint]]
+north_m = 4.0
+east_m = 3.0
+down_m = -3.5
+[[waypoint]]
+north_m = 7.0
+east_m = 3.0
+down_m = -3.5
+"""
+
+SUMMARY_KEYS = {
+    "path",
+    "method",
+    "speed_m_s",
+    "model",
+    "completed",
+    "duration_s",
+    "rms_error_m",
+    "max_error_m",
+    "corners",
+}
+CORNER_KEYS = {
+    "index",
+    "angle_deg",
+    "acceptance_radius_m",
+    "switch_time_s",
+    "max_error_m",
+    "convergence_time_5pct_s",
+    "convergence_time_5cm_s",
+}
+#: Measured on this path (repeated runs at --speedup 10): improved 1.7-3.0 cm, AUTO 4.9-5.5 cm
+#: per corner; the bounds leave room for run-to-run spread, not for a regression to AUTO's level.
+IMPROVED_CORNER_MAX_M = 0.04
+AUTO_CORNER_MAX_M = 0.08
+
+
+def test_improved_and_auto_fly_the_same_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    if FOUND_ERROR is not None:
+        pytest.fail(str(FOUND_ERROR), pytrace=False)
+    path_file = tmp_path / "short-l.toml"
+    path_file.write_text(SHORT, encoding="utf-8")
+    rc = main(
+        [
+            "compare",
+            "--model",
+            "ardupilot",
+            "--methods",
+            "improved,auto",
+            "--path",
+            str(path_file),
+            "--speedup",
+            "10",
+            "--json",
+        ]
+    )
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    lines = out.strip().splitlines()
+    assert lines[0].startswith("path short-l: 4 waypoints, model ardupilot")
+    assert any(ln.startswith("path time (first waypoint passed to last reached): ") for ln in lines)
+    runs = json.loads(lines[-1])["runs"]
+    assert [r["method"] for r in runs] == ["improved", "auto"]
+    for r in runs:
+        assert set(r) == SUMMARY_KEYS
+        assert r["model"] == "ardupilot"
+        assert r["path"] == "short-l"
+        assert r["speed_m_s"] == 0.5
+        assert r["completed"] is True
+        # 10 m at 0.5 m/s: about 20 s of vehicle time, never much longer.
+        assert 18.0 < r["duration_s"] < 35.0
+        assert [c["index"] for c in r["corners"]] == [1, 2]
+        assert [c["angle_deg"] for c in r["corners"]] == [90.0, pytest.approx(90.0, abs=6.0)]
+        for c in r["corners"]:
+            assert set(c) == CORNER_KEYS
+            assert c["switch_time_s"] is not None
+            assert c["max_error_m"] is not None
+    imp, auto = runs
+    assert all(c["max_error_m"] <= IMPROVED_CORNER_MAX_M for c in imp["corners"]), imp
+    assert all(c["max_error_m"] <= AUTO_CORNER_MAX_M for c in auto["corners"]), auto
+    # Every corner of improved tighter than every corner of AUTO (3.0 cm against 4.9 cm at worst).
+    assert max(c["max_error_m"] for c in imp["corners"]) < min(
+        c["max_error_m"] for c in auto["corners"]
+    )
+    # Switch times increase along the path in both.
+    for r in runs:
+        times = [c["switch_time_s"] for c in r["corners"]]
+        assert times == sorted(times)
