@@ -34,7 +34,7 @@ from typing import Annotated, Any, Literal
 from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
-from fplir_companion.guidance.params import METHODS, GuidanceParams, method_params
+from fplir_companion.guidance.params import AUTOPILOTS, METHODS, GuidanceParams, method_params
 from fplir_companion.schema import Check, Says, convert, keys, one_of, wrong_kind
 from fplir_companion.tomlfile import read_toml
 
@@ -131,6 +131,10 @@ class GuidanceConfig:
         One of ``traditional``, ``adaptive-heading``, ``paper``, ``improved``.
     speed_m_s:
         Cruise speed (m/s) used when the path file gives none.
+    profile:
+        The autopilot whose measured response sets ``improved``'s vehicle profile
+        (``guidance.params.for_vehicle``): ``ardupilot`` for ArduCopter's GUIDED, ``builtin``
+        for the built-in SITL.
     overrides:
         ``GuidanceParams`` fields set in the file (as keys of ``[guidance]``), applied on top
         of the method's preset.
@@ -140,6 +144,7 @@ class GuidanceConfig:
 
     method: Annotated[str, one_of(METHODS)] = "improved"
     speed_m_s: Annotated[float, Meta(gt=0.0, le=10.0)] = 0.2
+    profile: Annotated[str, one_of(AUTOPILOTS)] = "builtin"
     overrides: Mapping[str, GuidanceOverride] = field(
         default_factory=lambda: MappingProxyType({}),
         metadata=keys(*(f.name for f in fields(GuidanceParams))),

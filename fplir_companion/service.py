@@ -144,10 +144,15 @@ class ServiceReport:
 def service_params(
     cfg: CompanionConfig, method: str | None, speed_m_s: float | None
 ) -> GuidanceParams:
-    """Guidance parameters the service flies with: the config's, ``improved`` with its vehicle
-    profile (``guidance.params.for_vehicle``) except where the config sets a value itself."""
+    """Guidance parameters the service flies with: the config's, ``improved`` with the vehicle
+    profile of ``guidance.profile`` (``guidance.params.for_vehicle``) except where the config
+    sets a value itself."""
     params = cfg.guidance.params_for(method, speed_m_s)
-    return for_vehicle(params, keep=frozenset(cfg.guidance.overrides))
+    return for_vehicle(
+        params,
+        keep=frozenset(cfg.guidance.overrides),
+        autopilot=cfg.guidance.profile,  # type: ignore[arg-type]  # checked by the schema
+    )
 
 
 async def run_service(

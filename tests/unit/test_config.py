@@ -39,6 +39,7 @@ def test_shipped_file_loads_with_safe_defaults() -> None:
     assert cfg.rates.setpoint_rate_hz >= 10.0
     assert cfg.safety.telemetry_timeout_s == pytest.approx(0.5)
     assert cfg.safety.max_join_distance_m == pytest.approx(30.0)
+    assert cfg.guidance.profile == "ardupilot"  # the shipped file is for a real ArduCopter
     assert cfg.safety.join_divergence_m == pytest.approx(1.0)
     assert cfg.guidance.method == "improved"
     assert cfg.guidance.params.method == "improved"
@@ -174,6 +175,7 @@ BAD: list[tuple[str, str]] = [
     # choices
     ("[mavlink]\nflavour = 'inav'", "mavlink.flavour"),
     ("[guidance]\nmethod = 'pure-pursuit'", "guidance.method"),
+    ("[guidance]\nprofile = 'px4'", "guidance.profile"),
     ("[guidance]\nswitcher = 'sometimes'", "guidance.switcher"),
     ("[mission]\non_done = 'rtl'", "mission.on_done"),
     ("[zenoh]\nmode = 'router'", "zenoh.mode"),
@@ -226,3 +228,16 @@ def test_parse_config_uses_base_dir(tmp_path: Path) -> None:
     write(tmp_path, "")
     cfg = parse_config({"mission": {"path": "paths/p.toml"}}, "mem", base_dir=tmp_path)
     assert cfg.mission.path == tmp_path / "paths" / "p.toml"
+
+
+def test_the_profile_picks_improveds_vehicle_profile(tmp_path: Path) -> None:
+    from fplir_companion.guidance.params import ARDUPILOT_PROFILE, VEHICLE_PROFILE
+    from fplir_companion.service import service_params
+
+    for name, profile in (("ardupilot", ARDUPILOT_PROFILE), ("builtin", VEHICLE_PROFILE)):
+        cfg = load_config(write(tmp_path, f"[guidance]\nprofile = '{name}'\n"))
+        params = service_params(cfg, None, None)
+        assert params.lead_time_s == pytest.approx(float(profile["lead_time_s"]))
+    # A value set in the file wins over the profile's.
+    cfg = load_config(write(tmp_path, "[guidance]\nprofile = 'ardupilot'\nlead_time_s = 0.05\n"))
+    assert service_params(cfg, None, None).lead_time_s == pytest.approx(0.05)
