@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fplir_companion.guidance.law import GuidanceOutput, initial_state, make_guidance, step
-from fplir_companion.guidance.metrics import RunMetrics, following_error, run_metrics
+from fplir_companion.guidance.metrics import RunMetrics, following_error, run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
@@ -107,36 +107,6 @@ def simulate_kinematic(
     )
 
 
-def _r(x: float | None, nd: int = 4) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(x, nd)
-
-
 def summary(run: Run) -> dict[str, Any]:
     """The run summary JSON object (docs/architecture.md)."""
     return summary_of(run.path, run.params, run.model, run.metrics)
-
-
-def summary_of(path: Path, params: GuidanceParams, model: str, m: RunMetrics) -> dict[str, Any]:
-    """The run summary JSON object (docs/architecture.md) from metrics (any model, the SITL included)."""
-    return {
-        "path": path.name,
-        "method": params.method,
-        "speed_m_s": params.speed_m_s,
-        "model": model,
-        "completed": m.completed,
-        "duration_s": _r(m.duration_s, 2),
-        "rms_error_m": _r(m.rms_error_m),
-        "max_error_m": _r(m.max_error_m),
-        "corners": [
-            {
-                "index": c.index,
-                "angle_deg": _r(c.angle_deg, 1),
-                "acceptance_radius_m": _r(c.acceptance_radius_m),
-                "switch_time_s": _r(c.switch_time_s, 2),
-                "max_error_m": _r(c.max_error_m),
-                "convergence_time_5pct_s": _r(c.convergence_time_5pct_s, 2),
-                "convergence_time_5cm_s": _r(c.convergence_time_5cm_s, 2),
-            }
-            for c in m.corners
-        ],
-    }

@@ -199,6 +199,7 @@ async def _fly(
             mission_timeout_s=budget_s,
             progress=vehicle_progress,
             heartbeat_timeout_s=30.0,
+            model="sitl",
         ),
     )
     return {

@@ -36,9 +36,8 @@ from typing import Any, Protocol
 
 from fplir_companion.config import CompanionConfig
 from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
-from fplir_companion.experiments import summary_of
 from fplir_companion.guidance.conductors import Conductor
-from fplir_companion.guidance.metrics import run_metrics
+from fplir_companion.guidance.metrics import run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
 from fplir_companion.guidance.path import Path
 from fplir_companion.mavlink import constants as c
@@ -119,6 +118,9 @@ class ServiceOptions:
         Give up (``NoHeartbeat``) when no autopilot HEARTBEAT arrives for this long after the
         start (a SITL that failed to boot); None, for ``run``, waits as long as it takes: a
         flight controller may boot long after the onboard computer.
+    model:
+        What is flown, for the run summary's ``model``: ``vehicle`` on the robot, or the
+        simulator the caller started (``sitl``, ``ardupilot``).
     """
 
     exit_when_done: bool = False
@@ -127,6 +129,7 @@ class ServiceOptions:
     land_when_done: bool | None = None
     record: bool = True
     heartbeat_timeout_s: float | None = None
+    model: str = "vehicle"
 
 
 @dataclass
@@ -650,7 +653,7 @@ class _Service:
             logic.radii_m,
             logic.completed,
         )
-        summary = summary_of(self.path, self.params, "sitl", metrics)
+        summary = summary_of(self.path, self.params, self.opts.model, metrics)
         events = [{"t_s": e.t_s, "event": e.event, "detail": e.detail} for e in self._event_log]
         return ServiceReport(
             logic.completed, list(logic.failsafes), summary, self.sent, events, list(s)

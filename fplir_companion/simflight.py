@@ -88,6 +88,7 @@ async def fly_in_sitl(
                 mission_timeout_s=budget_s,
                 progress=progress,
                 heartbeat_timeout_s=30.0,
+                model="sitl",
             ),
         )
         return await asyncio.wait_for(flight, budget_s + 60.0)
@@ -365,6 +366,7 @@ async def fly_in_ardupilot(
                     mission_timeout_s=budget_s,
                     progress=progress,
                     heartbeat_timeout_s=30.0,
+                    model="ardupilot",
                 ),
             )
             try:

@@ -14,7 +14,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
+from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Path
 from fplir_companion.guidance.vec import Vec3
 
@@ -147,3 +149,33 @@ def run_metrics(
         ccm = convergence_time_s(ts, es, BAND_5CM_M) if es else None
         corners.append(CornerMetrics(wp, angle, radii_m.get(wp, math.nan), t0, wpeak, c5, ccm))
     return RunMetrics(completed, duration, rms, peak, tuple(corners))
+
+
+def _rounded(x: float | None, nd: int = 4) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(x, nd)
+
+
+def summary_of(path: Path, params: GuidanceParams, model: str, m: RunMetrics) -> dict[str, Any]:
+    """The run summary JSON object from metrics (any model: kinematic, a SITL, a vehicle)."""
+    return {
+        "path": path.name,
+        "method": params.method,
+        "speed_m_s": params.speed_m_s,
+        "model": model,
+        "completed": m.completed,
+        "duration_s": _rounded(m.duration_s, 2),
+        "rms_error_m": _rounded(m.rms_error_m),
+        "max_error_m": _rounded(m.max_error_m),
+        "corners": [
+            {
+                "index": c.index,
+                "angle_deg": _rounded(c.angle_deg, 1),
+                "acceptance_radius_m": _rounded(c.acceptance_radius_m),
+                "switch_time_s": _rounded(c.switch_time_s, 2),
+                "max_error_m": _rounded(c.max_error_m),
+                "convergence_time_5pct_s": _rounded(c.convergence_time_5pct_s, 2),
+                "convergence_time_5cm_s": _rounded(c.convergence_time_5cm_s, 2),
+            }
+            for c in m.corners
+        ],
+    }
