@@ -74,30 +74,50 @@ async def fly_in_sitl(
     sitl = start_sitl(speedup=speedup, start_ned_m=start, extra_args=sitl_args)
     budget_s = flight_budget_s(path, params, speedup)
     try:
-        # The mission bound runs from take-off; this one bounds the whole flight, start-up and
-        # shutdown included, so a flight can never hang its caller.
-        flight = run_service(
-            cfg,
-            path,
-            params,
-            stop=stop if stop is not None else asyncio.Event(),
-            telemetry=telemetry,
-            connection=sitl.service_url,
-            options=ServiceOptions(
-                exit_when_done=True,
-                mission_timeout_s=budget_s,
-                progress=progress,
-                heartbeat_timeout_s=30.0,
-                model="sitl",
-            ),
+        return await _bounded_flight(
+            cfg, path, params, sitl.service_url, "sitl", budget_s, stop, telemetry, progress
         )
+    finally:
+        sitl.stop()
+
+
+async def _bounded_flight(
+    cfg: CompanionConfig,
+    path: Path,
+    params: GuidanceParams,
+    url: str,
+    model: str,
+    budget_s: float,
+    stop: asyncio.Event | None,
+    telemetry: TelemetrySink | None,
+    progress: Callable[[str], None] | None,
+) -> ServiceReport:
+    """One ``run_service`` flight against a started simulator, ended when the path is done.
+
+    The mission bound (``budget_s``) runs from the take-off; a second bound, a minute longer,
+    covers the whole flight with start-up and shutdown, so a flight never hangs its caller.
+    """
+    flight = run_service(
+        cfg,
+        path,
+        params,
+        stop=stop if stop is not None else asyncio.Event(),
+        telemetry=telemetry,
+        connection=url,
+        options=ServiceOptions(
+            exit_when_done=True,
+            mission_timeout_s=budget_s,
+            progress=progress,
+            heartbeat_timeout_s=30.0,
+            model=model,
+        ),
+    )
+    try:
         return await asyncio.wait_for(flight, budget_s + 60.0)
     except TimeoutError:
         raise MissionError(
             f"flight of {path.name} did not end within {budget_s + 60.0:.0f} s"
         ) from None
-    finally:
-        sitl.stop()
 
 
 def report_to_run(
@@ -354,27 +374,9 @@ async def fly_in_ardupilot(
         gs = await asyncio.to_thread(GroundStation, ac.gcs_url)
         try:
             await asyncio.to_thread(_take_off, gs, sitl, _takeoff_height_m(path), handover_ned_m)
-            flight = run_service(
-                cfg,
-                path,
-                params,
-                stop=stop if stop is not None else asyncio.Event(),
-                telemetry=telemetry,
-                connection=ac.service_url,
-                options=ServiceOptions(
-                    exit_when_done=True,
-                    mission_timeout_s=budget_s,
-                    progress=progress,
-                    heartbeat_timeout_s=30.0,
-                    model="ardupilot",
-                ),
+            return await _bounded_flight(
+                cfg, path, params, ac.service_url, "ardupilot", budget_s, stop, telemetry, progress
             )
-            try:
-                return await asyncio.wait_for(flight, budget_s + 60.0)
-            except TimeoutError:
-                raise MissionError(
-                    f"flight of {path.name} did not end within {budget_s + 60.0:.0f} s"
-                ) from None
         finally:
             gs.close()
     finally:

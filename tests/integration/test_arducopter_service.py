@@ -50,13 +50,13 @@ from fplir_companion.arducopter_process import (
 from fplir_companion.config import CompanionConfig, parse_config
 from fplir_companion.errors import ConfigError
 from fplir_companion.guidance.metrics import following_error
-from fplir_companion.guidance.path import Path
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.groundstation import GroundStation
 from fplir_companion.pathfile import load_path
-from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
+from fplir_companion.service import ServiceOptions, ServiceReport
 from tests.integration.relay import LOOPBACK, Record, UdpRelay
 from tests.integration.sitl_helpers import free_udp_port, write_path
+from tests.integration.test_service_safety import service_task
 from tests.integration.waits import wait_until, wait_until_blocking
 
 FOUND: tuple[FsPath, list[FsPath]] | None = None
@@ -285,27 +285,6 @@ def service_config(url: str) -> CompanionConfig:
         },
         source="test",
     )
-
-
-@contextlib.asynccontextmanager
-async def service_task(
-    cfg: CompanionConfig, path: Path, options: ServiceOptions | None = None
-) -> AsyncIterator[tuple[asyncio.Task[ServiceReport], asyncio.Event]]:
-    """``run_service`` as a task; stopped (bounded) and awaited on exit."""
-    stop = asyncio.Event()
-    params = service_params(cfg, None, path.speed_m_s)
-    task = asyncio.create_task(run_service(cfg, path, params, stop=stop, options=options))
-    try:
-        yield task, stop
-    finally:
-        stop.set()
-        try:
-            await asyncio.wait_for(asyncio.shield(task), timeout=10.0)
-        except TimeoutError:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-            raise
 
 
 def wait_for(
