@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-Vec3 = tuple[float, float, float]
+from sitl.dynamics import Vec3
 
 
 class KinematicState(NamedTuple):

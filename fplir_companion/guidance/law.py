@@ -44,9 +44,8 @@ from fplir_companion.guidance.gains import PlaneGains, desired_poles, place_gain
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Path, Segment, nearest_segment
 from fplir_companion.guidance.switching import adaptive_radius_m
-from fplir_companion.guidance.vec import Vec3
+from fplir_companion.guidance.vec import Vec3, wrap_pi
 
-_TWO_PI = 2.0 * math.pi
 _HALF_PI = 0.5 * math.pi - 1e-9
 #: Below this speed (m/s) the velocity has no usable direction; the law then aligns at once.
 _MIN_DIRECTION_SPEED_M_S = 1e-3
@@ -194,10 +193,6 @@ def _with_cross_track(ref_rad: float, term_rad: float, dist_m: float) -> float:
     if x * dist_m < 0.0:
         x = 0.0
     return math.atan(x)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % _TWO_PI - math.pi
 
 
 def _hold(
@@ -581,7 +576,7 @@ def _law(
         (lpx, lpy, lpz),
         d_e,
         h_e,
-        _wrap(psi_ref - psi),
+        wrap_pi(psi_ref - psi),
         gam_ref - gam,
         radius,
         d_wp,

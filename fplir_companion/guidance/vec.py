@@ -54,3 +54,8 @@ def unit(a: Vec3) -> Vec3:
 def is_finite(a: Vec3) -> bool:
     """True when every component is a finite number."""
     return math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2])
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """``angle_rad`` wrapped to [-π, π)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi

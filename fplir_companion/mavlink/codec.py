@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from fplir_companion.guidance.vec import Vec3
+from fplir_companion.guidance.vec import Vec3, wrap_pi
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mavlink.flavour import flavour_of_autopilot
@@ -144,7 +144,7 @@ TYPEMASK_VELOCITY_ACCEL_YAW: int = c.TYPEMASK_POSITION_IGNORE | c.TYPEMASK_YAW_R
 
 
 @dataclass(frozen=True, slots=True)
-class Setpoint:
+class PositionTarget:
     """The fields of one SET_POSITION_TARGET_LOCAL_NED, already validated.
 
     Attributes
@@ -179,17 +179,12 @@ def _vec3(name: str, v: Sequence[float]) -> Vec3:
     return (x, y, z)
 
 
-def wrap_pi(angle_rad: float) -> float:
-    """``angle_rad`` wrapped to [-π, π)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def setpoint(
     vel_ned_m_s: Sequence[float],
     yaw_rad: float,
     accel_ned_m_s2: Sequence[float] | None = None,
     time_boot_ms: int = 0,
-) -> Setpoint:
+) -> PositionTarget:
     """A velocity (+ acceleration feed-forward) + yaw setpoint in local NED.
 
     Parameters
@@ -217,10 +212,10 @@ def setpoint(
     else:
         accel = _vec3("accel_ned_m_s2", accel_ned_m_s2)
         mask = TYPEMASK_VELOCITY_ACCEL_YAW
-    return Setpoint(int(time_boot_ms) & 0xFFFFFFFF, mask, vel, accel, wrap_pi(float(yaw_rad)))
+    return PositionTarget(int(time_boot_ms) & 0xFFFFFFFF, mask, vel, accel, wrap_pi(float(yaw_rad)))
 
 
-def setpoint_message(sp: Setpoint, target_sysid: int, target_compid: int) -> Any:
+def setpoint_message(sp: PositionTarget, target_sysid: int, target_compid: int) -> Any:
     """The pymavlink SET_POSITION_TARGET_LOCAL_NED message of a setpoint."""
     vx, vy, vz = sp.vel_ned_m_s
     ax, ay, az = sp.accel_ned_m_s2
@@ -244,9 +239,9 @@ def setpoint_message(sp: Setpoint, target_sysid: int, target_compid: int) -> Any
     )
 
 
-def decode_setpoint(msg: Any) -> Setpoint:
-    """The Setpoint of a received SET_POSITION_TARGET_LOCAL_NED (for tests and tools)."""
-    return Setpoint(
+def decode_setpoint(msg: Any) -> PositionTarget:
+    """The PositionTarget of a received SET_POSITION_TARGET_LOCAL_NED (for tests and tools)."""
+    return PositionTarget(
         time_boot_ms=msg.time_boot_ms,
         type_mask=msg.type_mask,
         vel_ned_m_s=(msg.vx, msg.vy, msg.vz),

@@ -327,7 +327,7 @@ class MavlinkLink:
         vel_ned_m_s: Sequence[float],
         yaw_rad: float,
         accel_ned_m_s2: Sequence[float] | None = None,
-    ) -> codec.Setpoint:
+    ) -> codec.PositionTarget:
         """Send one SET_POSITION_TARGET_LOCAL_NED (velocity [+ accel] + yaw, LOCAL_NED).
 
         Raises
