@@ -38,7 +38,7 @@ from fplir_companion.errors import FplirError
 from fplir_companion.experiments import Run
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.params import Autopilot, GuidanceParams, for_vehicle, method_params
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.pathfile import config_dir
 from fplir_companion.pathimport import load_any_path
@@ -81,7 +81,7 @@ def _s(x: float | None) -> str:
 
 
 def compare_one(
-    path: Path,
+    path: WaypointPath,
     speed_m_s: float,
     sitl: ArduPilotSitl,
     overrides: dict[str, Any],
@@ -116,7 +116,7 @@ def compare_one(
     return ok, "\n".join(lines)
 
 
-def handover_point(path: Path, offset_m: float) -> Vec3:
+def handover_point(path: WaypointPath, offset_m: float) -> Vec3:
     """A point ``offset_m`` from the path beside its start (left or right of the first segment,
     whichever is that far from the whole path), at the start's height."""
     seg = path.segments[0]
@@ -128,7 +128,7 @@ def handover_point(path: Path, offset_m: float) -> Vec3:
     raise ValueError(f"no point {offset_m:g} m beside the start of {path.name}")
 
 
-def join_one(path: Path, offset_m: float, speed_m_s: float, sitl: ArduPilotSitl) -> str:
+def join_one(path: WaypointPath, offset_m: float, speed_m_s: float, sitl: ArduPilotSitl) -> str:
     """Hand over ``offset_m`` off the path; one printed line."""
     q = handover_point(path, offset_m)
     params = _params(speed_m_s, {}, "ardupilot")

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 from fplir_companion.argtypes import positive
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 
 if TYPE_CHECKING:
     from fplir_companion.simflight import ArduPilotSitl
@@ -50,7 +50,7 @@ def _methods(text: str) -> list[str]:
     return names
 
 
-def _load(path_arg: str | None) -> Path:
+def _load(path_arg: str | None) -> WaypointPath:
     """A path file of any supported format (TOML, QGC .plan, QGC WPL), default paper-abc."""
     from fplir_companion.pathfile import default_path_file
     from fplir_companion.pathimport import load_any_path
@@ -88,7 +88,7 @@ def format_table(summaries: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _compare(path: Path, speed: float | None, methods: Sequence[str]) -> list[Any]:
+def _compare(path: WaypointPath, speed: float | None, methods: Sequence[str]) -> list[Any]:
     from fplir_companion.experiments import simulate_kinematic
 
     v = speed if speed is not None else (path.speed_m_s or 0.2)
@@ -146,7 +146,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _compare_sitl(
-    path: Path, speed: float | None, methods: Sequence[str], speedup: float
+    path: WaypointPath, speed: float | None, methods: Sequence[str], speedup: float
 ) -> list[Any]:
     from dataclasses import replace
 
@@ -188,7 +188,7 @@ def _ardupilot_sitl(speedup: float) -> ArduPilotSitl:
 
 
 def _compare_ardupilot(
-    path: Path, speed: float | None, methods: Sequence[str], sitl: ArduPilotSitl
+    path: WaypointPath, speed: float | None, methods: Sequence[str], sitl: ArduPilotSitl
 ) -> list[Any]:
     """Each method flown on a fresh ArduCopter SITL: the service (GUIDED) or AUTO."""
     from dataclasses import replace
@@ -221,7 +221,7 @@ def _load_config(arg: str | None) -> Any:
     return load_config(arg) if arg is not None else CompanionConfig()
 
 
-def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> Path:
+def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> WaypointPath:
     """The path to fly: ``--path``, else ``[mission] path``, else (``default``) paper-abc.
 
     ``run`` has no default: a real robot flies only a path someone chose.
@@ -239,7 +239,7 @@ def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> Path:
     return _load(None)
 
 
-def _clearance(cfg: Any, path: Path) -> Any:
+def _clearance(cfg: Any, path: WaypointPath) -> Any:
     """Pre-flight clearance check of the path; the conductors to watch in flight (maybe none).
 
     Raises

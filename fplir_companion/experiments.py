@@ -14,7 +14,7 @@ from typing import Any
 from fplir_companion.guidance.law import GuidanceOutput, initial_state, make_guidance, step
 from fplir_companion.guidance.metrics import RunMetrics, following_error, run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from sitl import kinematic
 
@@ -25,7 +25,7 @@ CONTROL_PERIOD_S = 0.1
 class Run:
     """One closed-loop run: samples, switch events and metrics."""
 
-    path: Path
+    path: WaypointPath
     params: GuidanceParams
     model: str
     times_s: tuple[float, ...]
@@ -38,7 +38,7 @@ class Run:
 
 
 def simulate_kinematic(
-    path: Path,
+    path: WaypointPath,
     params: GuidanceParams,
     start_ned_m: Vec3 | None = None,
     max_duration_s: float | None = None,

@@ -40,7 +40,7 @@ from typing import Any
 from fplir_companion.config import CompanionConfig, MavlinkConfig, ZenohConfig
 from fplir_companion.errors import ConfigError
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.service import ServiceOptions, ServiceReport, run_service
 from fplir_companion.sitl_process import SitlProcess, free_tcp_port, free_udp_port, start_sitl
@@ -99,7 +99,7 @@ class FleetVehicle:
 
     index: int
     cfg: CompanionConfig
-    path: Path
+    path: WaypointPath
     start_ned_m: Vec3
     east_offset_m: float
 
@@ -110,7 +110,7 @@ def _shift(p: Vec3, east_m: float) -> Vec3:
 
 def plan_fleet(
     cfg: CompanionConfig,
-    path: Path,
+    path: WaypointPath,
     vehicles: int,
     router_endpoint: str,
     *,
@@ -149,7 +149,7 @@ def plan_fleet(
             zenoh=zen,
             mission=replace(cfg.mission, auto_start=True, path=None),
         )
-        vpath = Path(
+        vpath = WaypointPath(
             path.name,
             tuple(_shift(p, east_m) for p in path.waypoints_ned_m),
             path.speed_m_s,
@@ -217,7 +217,7 @@ async def _fly(
 
 async def run_fleet(
     cfg: CompanionConfig,
-    path: Path,
+    path: WaypointPath,
     params: GuidanceParams,
     *,
     vehicles: int,
@@ -400,7 +400,7 @@ def fleet_ok(rows: Sequence[dict[str, Any]]) -> bool:
 
 
 def cmd_fleet_demo(
-    args: argparse.Namespace, cfg: CompanionConfig, path: Path, params: GuidanceParams
+    args: argparse.Namespace, cfg: CompanionConfig, path: WaypointPath, params: GuidanceParams
 ) -> int:
     """``demo --vehicles N``: fly the fleet, print a table per vehicle and the setpoint rates.
 

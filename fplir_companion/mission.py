@@ -65,7 +65,7 @@ from fplir_companion.guidance.law import (
 )
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path, closest_point
+from fplir_companion.guidance.path import WaypointPath, closest_point
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
@@ -144,7 +144,7 @@ class MissionLogic:
         runs for days, whose memory must not grow with time.
     """
 
-    path: Path
+    path: WaypointPath
     params: GuidanceParams
     safety: SafetyConfig
     in_control: Callable[[int], bool]
@@ -333,7 +333,7 @@ class MissionLogic:
             wps, seg = (pos, q, path_wps[seg + 2]), seg + 1
         else:  # the join point is the path's end: flying the leg completes the path
             wps = (pos, q)
-        leg = Path(f"{self.path.name} join", wps[:2])
+        leg = WaypointPath(f"{self.path.name} join", wps[:2])
         if self.conductors:
             clr, name, where = path_clearance(leg, self.conductors)
             if clr < self.safety.min_clearance_m:
@@ -344,7 +344,7 @@ class MissionLogic:
                     f"safety.min_clearance_m is {self.safety.min_clearance_m:g} m",
                 )
                 return
-        self._join = make_guidance(Path(f"{self.path.name} join", wps), self.params)
+        self._join = make_guidance(WaypointPath(f"{self.path.name} join", wps), self.params)
         self._join_segment = seg
         self._join_t0_s = lp.time_boot_ms / 1000.0
         self._join_dist_m = d_m

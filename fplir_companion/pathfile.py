@@ -25,7 +25,7 @@ from typing import Annotated, Any
 from msgspec import Meta
 
 from fplir_companion.errors import GuidanceError, PathFileError
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.schema import Frame, NedPoint, Says, convert
 from fplir_companion.tomlfile import read_toml
@@ -57,7 +57,7 @@ class _PathFile:
     ]
 
 
-def parse_path(data: dict[str, Any], src: str) -> Path:
+def parse_path(data: dict[str, Any], src: str) -> WaypointPath:
     """Validate a parsed TOML document and build the path.
 
     Parameters
@@ -85,7 +85,7 @@ def build_path(
     *,
     speed_m_s: float | None = None,
     start_ned_m: Vec3 | None = None,
-) -> Path:
+) -> WaypointPath:
     """Check the rules every path source shares and build the path.
 
     One home for the rules (at least 2 waypoints, all finite, no zero-length segment), so a
@@ -124,7 +124,7 @@ def build_path(
         if math.dist(waypoints_ned_m[i], waypoints_ned_m[i + 1]) <= 1e-9:
             raise PathFileError(src, keys[i + 1], f"repeats {keys[i]} (zero-length segment)")
     try:
-        return Path(
+        return WaypointPath(
             name=name,
             waypoints_ned_m=tuple(waypoints_ned_m),
             speed_m_s=speed_m_s,
@@ -134,7 +134,7 @@ def build_path(
         raise PathFileError(src, list_key, str(exc)) from exc
 
 
-def load_path(file: str | FsPath) -> Path:
+def load_path(file: str | FsPath) -> WaypointPath:
     """Read and validate a TOML path file.
 
     Raises

@@ -1,7 +1,7 @@
 """Import paths from mission planners: QGroundControl ``.plan`` and MAVLink ``QGC WPL 110``.
 
 ``load_any_path`` reads any path source the service accepts and returns the same validated
-``Path`` as the TOML loader (``fplir_companion.pathfile``):
+``WaypointPath`` as the TOML loader (``fplir_companion.pathfile``):
 
 - ``*.toml``: the path schema of docs/architecture.md (``pathfile.load_path``);
 - a QGroundControl plan (JSON, ``"fileType": "Plan"``), as QGroundControl saves it;
@@ -68,7 +68,7 @@ from pathlib import Path as FsPath
 from typing import Any
 
 from fplir_companion.errors import PathFileError
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.pathfile import build_path, load_path
 
@@ -141,7 +141,7 @@ _WPL_COLUMNS = "INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE
 
 def load_any_path(
     file: str | FsPath, *, home_lat_lon_alt: tuple[float, float, float] | None = None
-) -> Path:
+) -> WaypointPath:
     """Read a path from a TOML path file, a QGroundControl plan or a QGC WPL 110 mission.
 
     Parameters
@@ -155,7 +155,7 @@ def load_any_path(
 
     Returns
     -------
-    Path
+    WaypointPath
         Waypoints in local NED metres about the home (see the module docstring).
 
     Raises
@@ -249,7 +249,7 @@ def _check_lat_lon(src: str, lat_key: str, lon_key: str, lat_deg: float, lon_deg
 
 def _items_to_path(
     src: str, items: list[_Item], home: tuple[float, float, float], list_key: str
-) -> Path:
+) -> WaypointPath:
     speed: float | None = None
     wps: list[Vec3] = []
     keys: list[str] = []
@@ -332,7 +332,7 @@ def _json_float(src: str, key: str, value: Any) -> float:
 
 def parse_plan(
     text: str, src: str, *, home_lat_lon_alt: tuple[float, float, float] | None = None
-) -> Path:
+) -> WaypointPath:
     """Build a path from the text of a QGroundControl ``.plan`` file.
 
     Parameters
@@ -427,7 +427,7 @@ def _plan_item(src: str, i: int, raw: Any) -> _Item:
 
 def parse_wpl(
     text: str, src: str, *, home_lat_lon_alt: tuple[float, float, float] | None = None
-) -> Path:
+) -> WaypointPath:
     """Build a path from the text of a ``QGC WPL 110`` mission.
 
     One item per line after the header, tab-separated (runs of spaces are accepted too)::

@@ -39,7 +39,7 @@ from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.metrics import run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.messages import (
@@ -160,7 +160,7 @@ def service_params(
 
 async def run_service(
     cfg: CompanionConfig,
-    path: Path,
+    path: WaypointPath,
     params: GuidanceParams,
     *,
     stop: asyncio.Event,
@@ -204,7 +204,7 @@ class _Service:
     def __init__(
         self,
         cfg: CompanionConfig,
-        path: Path,
+        path: WaypointPath,
         params: GuidanceParams,
         link: MavlinkLink,
         stop: asyncio.Event,

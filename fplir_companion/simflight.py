@@ -33,7 +33,7 @@ from fplir_companion.errors import LinkError, MissionError
 from fplir_companion.experiments import Run
 from fplir_companion.guidance.metrics import following_error, run_metrics
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as mav
 from fplir_companion.service import ServiceOptions, ServiceReport, TelemetrySink, run_service
@@ -44,14 +44,14 @@ if TYPE_CHECKING:
     from fplir_companion.mavlink.groundstation import GroundStation
 
 
-def flight_budget_s(path: Path, params: GuidanceParams, speedup: float) -> float:
+def flight_budget_s(path: WaypointPath, params: GuidanceParams, speedup: float) -> float:
     """Wall-time bound of one flight: three times the cruise time, plus take-off margin (s)."""
     return 3.0 * (path.length_m / params.speed_m_s) / speedup + 60.0
 
 
 async def fly_in_sitl(
     cfg: CompanionConfig,
-    path: Path,
+    path: WaypointPath,
     params: GuidanceParams,
     *,
     speedup: float = 10.0,
@@ -83,7 +83,7 @@ async def fly_in_sitl(
 
 async def _bounded_flight(
     cfg: CompanionConfig,
-    path: Path,
+    path: WaypointPath,
     params: GuidanceParams,
     url: str,
     model: str,
@@ -121,7 +121,7 @@ async def _bounded_flight(
 
 
 def report_to_run(
-    report: ServiceReport, path: Path, params: GuidanceParams, model: str = "sitl"
+    report: ServiceReport, path: WaypointPath, params: GuidanceParams, model: str = "sitl"
 ) -> Run:
     """A service flight as an ``experiments.Run`` (for the compare table and figures)."""
     s = report.samples
@@ -176,7 +176,7 @@ _MISSION_STATE_COMPLETE = 5
 AUTO_SPEED_PARAMS = ("WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN")
 
 
-def ardupilot_path(path: Path) -> Path:
+def ardupilot_path(path: WaypointPath) -> WaypointPath:
     """``path`` as it is flown on ArduCopter, whose home (the take-off point) is the origin.
 
     Shifted horizontally so that its start (``start_ned_m``, else the first waypoint) is above
@@ -189,7 +189,7 @@ def ardupilot_path(path: Path) -> Path:
     lift = ARDUPILOT_LIFT_M if -path.waypoints_ned_m[0][2] < GROUND_START_M else 0.0
     dn, de = -start[0], -start[1]
     wps = tuple((n + dn, e + de, d - lift) for n, e, d in path.waypoints_ned_m)
-    return Path(path.name, wps, path.speed_m_s, (0.0, 0.0, 0.0))
+    return WaypointPath(path.name, wps, path.speed_m_s, (0.0, 0.0, 0.0))
 
 
 def auto_switch_times(
@@ -336,13 +336,13 @@ def _take_off(
     _hover(gs, sitl, HOVER_SETTLE_S)
 
 
-def _takeoff_height_m(path: Path) -> float:
+def _takeoff_height_m(path: WaypointPath) -> float:
     return max(GROUND_START_M, -path.waypoints_ned_m[0][2])
 
 
 async def fly_in_ardupilot(
     cfg: CompanionConfig,
-    path: Path,
+    path: WaypointPath,
     params: GuidanceParams,
     sitl: ArduPilotSitl,
     *,
@@ -395,7 +395,11 @@ class _AutoRecord:
 
 
 def _fly_auto(
-    gs: GroundStation, sitl: ArduPilotSitl, path: Path, speed_m_s: float, stop: threading.Event
+    gs: GroundStation,
+    sitl: ArduPilotSitl,
+    path: WaypointPath,
+    speed_m_s: float,
+    stop: threading.Event,
 ) -> _AutoRecord:
     """Take off, upload ``path`` as a mission, fly it in AUTO and record it (blocking)."""
     _take_off(gs, sitl, _takeoff_height_m(path), None)
@@ -437,7 +441,7 @@ def _fly_auto(
 
 
 async def fly_auto_in_ardupilot(
-    path: Path,
+    path: WaypointPath,
     speed_m_s: float,
     sitl: ArduPilotSitl,
     *,

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from fplir_companion.errors import GuidanceError
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3, add_scaled, dist, dot, is_finite, sub
 
 #: Below this, 1 - cos² of the angle between two segments counts as parallel (no unique
@@ -155,7 +155,7 @@ def clearance_m(conductors: Sequence[Conductor], pos_ned_m: Vec3) -> tuple[float
     return math.sqrt(best_sq), best_name
 
 
-def path_clearance(path: Path, conductors: Sequence[Conductor]) -> tuple[float, str, Vec3]:
+def path_clearance(path: WaypointPath, conductors: Sequence[Conductor]) -> tuple[float, str, Vec3]:
     """Exact minimum distance between the path polyline and the conductors.
 
     Parameters

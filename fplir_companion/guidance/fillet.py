@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3, add_scaled, cross, dot, norm, sub, unit
 
 #: Corners closer to straight than this (rad from π) get no fillet: nothing to round.
@@ -73,7 +73,7 @@ def fillet_radius_m(speed_m_s: float, lateral_accel_m_s2: float, min_radius_m: f
 
 
 def make_fillets(
-    path: Path,
+    path: WaypointPath,
     corner_speeds_m_s: tuple[float, ...],
     lateral_accel_m_s2: float,
     min_radius_m: float,

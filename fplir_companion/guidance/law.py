@@ -42,7 +42,7 @@ from fplir_companion.errors import GuidanceError
 from fplir_companion.guidance.fillet import Fillet, arc_angle_rad, make_fillets, rotate
 from fplir_companion.guidance.gains import PlaneGains, desired_poles, place_gains
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path, Segment, nearest_segment
+from fplir_companion.guidance.path import Segment, WaypointPath, nearest_segment
 from fplir_companion.guidance.switching import adaptive_radius_m
 from fplir_companion.guidance.vec import Vec3, wrap_pi
 
@@ -105,14 +105,14 @@ class GuidanceOutput(NamedTuple):
 class Guidance:
     """A path with its parameters and designed gains; build it with ``make_guidance``."""
 
-    path: Path
+    path: WaypointPath
     params: GuidanceParams
     horizontal: PlaneGains
     vertical: PlaneGains
     fillets: tuple[Fillet | None, ...]
 
 
-def make_guidance(path: Path, params: GuidanceParams) -> Guidance:
+def make_guidance(path: WaypointPath, params: GuidanceParams) -> Guidance:
     """Validate the parameters and design the gains (pole placement) for a path.
 
     The lookahead of the design is Δ for the LOS heading and 1/m for Eq. 6 (``gains``).

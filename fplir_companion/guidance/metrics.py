@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 
 BAND_5CM_M = 0.05
@@ -32,7 +32,7 @@ class ErrorSample:
     vertical_m: float
 
 
-def following_error(path: Path, pos_ned_m: Vec3) -> ErrorSample:
+def following_error(path: WaypointPath, pos_ned_m: Vec3) -> ErrorSample:
     """e(t) and its horizontal/vertical parts, to the nearest point of the polyline."""
     best = math.inf
     best_vec: Vec3 = (0.0, 0.0, 0.0)
@@ -100,7 +100,7 @@ def convergence_time_s(
 
 
 def run_metrics(
-    path: Path,
+    path: WaypointPath,
     times_s: Sequence[float],
     errors_m: Sequence[float],
     switch_times_s: dict[int, float],
@@ -155,7 +155,9 @@ def _rounded(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not math.isfinite(x) else round(x, nd)
 
 
-def summary_of(path: Path, params: GuidanceParams, model: str, m: RunMetrics) -> dict[str, Any]:
+def summary_of(
+    path: WaypointPath, params: GuidanceParams, model: str, m: RunMetrics
+) -> dict[str, Any]:
     """The run summary JSON object from metrics (any model: kinematic, a SITL, a vehicle)."""
     return {
         "path": path.name,

@@ -53,7 +53,7 @@ class Segment:
 
 
 @dataclass(frozen=True, slots=True)
-class Path:
+class WaypointPath:
     """A validated waypoint path with per-segment geometry.
 
     Attributes
@@ -175,7 +175,7 @@ def distance_to_segment_m(seg: Segment, pos_ned_m: Vec3) -> float:
     return dist(pos_ned_m, (s[0] + t * u[0], s[1] + t * u[1], s[2] + t * u[2]))
 
 
-def nearest_segment(path: Path, pos_ned_m: Vec3) -> int:
+def nearest_segment(path: WaypointPath, pos_ned_m: Vec3) -> int:
     """Index of the segment nearest a point (ties: the later segment, i.e. further along).
 
     Used when guidance takes over mid-path; O(n), called once per hand-over, not per step.
@@ -189,7 +189,7 @@ def nearest_segment(path: Path, pos_ned_m: Vec3) -> int:
     return best_i
 
 
-def distance_to_path_m(path: Path, pos_ned_m: Vec3) -> float:
+def distance_to_path_m(path: WaypointPath, pos_ned_m: Vec3) -> float:
     """Following error e: distance from a point to the nearest point of the polyline (m)."""
     return min(distance_to_segment_m(seg, pos_ned_m) for seg in path.segments)
 
@@ -204,7 +204,7 @@ class PathPoint:
     distance_m: float
 
 
-def closest_point(path: Path, pos_ned_m: Vec3) -> PathPoint:
+def closest_point(path: WaypointPath, pos_ned_m: Vec3) -> PathPoint:
     """The nearest point of the polyline to a position (ties: further along the path).
 
     O(n); used once per hand-over (the join target), not per step.

@@ -42,7 +42,7 @@ import zenoh
 
 from fplir_companion.config import CompanionConfig, ZenohConfig, parse_config
 from fplir_companion.fleet import MIN_SETPOINT_RATE_HZ, run_fleet
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.pathfile import load_path
 from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
 from fplir_companion.sitl_process import free_tcp_port, free_udp_port, start_sitl
@@ -128,7 +128,10 @@ def client_session(endpoint: str) -> Any:
 
 
 async def fly(
-    cfg: CompanionConfig, path: Path, tel: Telemetry, on_task: Callable[..., Any] | None = None
+    cfg: CompanionConfig,
+    path: WaypointPath,
+    tel: Telemetry,
+    on_task: Callable[..., Any] | None = None,
 ) -> ServiceReport:
     """Fly ``path`` once in a fresh SITL; ``on_task(task)`` runs while it flies."""
     sitl = start_sitl(

@@ -19,7 +19,7 @@ import pytest
 from fplir_companion.config import parse_config
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.metrics import following_error
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
 from tests.integration.relay import UdpRelay
 from tests.integration.test_service_safety import (
@@ -37,9 +37,9 @@ TAKEOFF_M = 3.0
 SPEED_M_S = 0.5
 
 
-def lifted_l(east_m: float, down_m: float) -> Path:
+def lifted_l(east_m: float, down_m: float) -> WaypointPath:
     """An L: 4 m north, then 2 m east, starting at (0, east_m, down_m)."""
-    return Path(
+    return WaypointPath(
         "join-test",
         ((0.0, east_m, down_m), (4.0, east_m, down_m), (4.0, east_m + 2.0, down_m)),
         speed_m_s=SPEED_M_S,
@@ -48,7 +48,10 @@ def lifted_l(east_m: float, down_m: float) -> Path:
 
 @contextlib.asynccontextmanager
 async def handed_over(
-    tmp_path: FsPath, path: Path, safety: dict[str, float], conductors: Sequence[Conductor] = ()
+    tmp_path: FsPath,
+    path: WaypointPath,
+    safety: dict[str, float],
+    conductors: Sequence[Conductor] = (),
 ) -> AsyncIterator[tuple[asyncio.Task[ServiceReport], Pilot, UdpRelay]]:
     """The service (no auto_start) and a SITL; the pilot takes off to 3 m in GUIDED."""
     with sitl_via_relay(tmp_path, speedup=5) as (relay, sitl, port):
@@ -94,7 +97,7 @@ async def handed_over(
     ids=["1m-above", "5m-beside"],
 )
 async def test_a_handover_off_the_path_is_joined_and_flown(
-    tmp_path: FsPath, path: Path, offset_m: float
+    tmp_path: FsPath, path: WaypointPath, offset_m: float
 ) -> None:
     async with handed_over(tmp_path, path, {}) as (task, _pilot, relay):
         report = await asyncio.wait_for(asyncio.shield(task), 90.0)

@@ -36,7 +36,7 @@ from typing import Any
 import pytest
 
 from fplir_companion.config import CompanionConfig, parse_config
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
 from fplir_companion.pathfile import load_path
@@ -88,7 +88,7 @@ def service_config(port: int, *, auto_start: bool) -> CompanionConfig:
 
 @contextlib.asynccontextmanager
 async def service_task(
-    cfg: CompanionConfig, path: Path, options: ServiceOptions | None = None
+    cfg: CompanionConfig, path: WaypointPath, options: ServiceOptions | None = None
 ) -> AsyncIterator[tuple[asyncio.Task[ServiceReport], asyncio.Event]]:
     """``run_service`` as a task; stopped (bounded) and awaited on exit."""
     stop = asyncio.Event()

@@ -22,7 +22,7 @@ import pytest
 from fplir_companion import service as service_mod
 from fplir_companion.config import parse_config
 from fplir_companion.errors import LinkError
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink.connection import open_link
 from fplir_companion.service import ServiceOptions, run_service, service_params
 from tests.integration.relay import LOOPBACK
@@ -31,7 +31,7 @@ from tests.integration.waits import wait_until
 
 pytestmark = pytest.mark.integration
 
-PATH = Path("start-order", ((0.0, 0.0, -2.0), (3.0, 0.0, -2.0)), speed_m_s=0.5)
+PATH = WaypointPath("start-order", ((0.0, 0.0, -2.0), (3.0, 0.0, -2.0)), speed_m_s=0.5)
 
 
 class RecordingNotifier:

@@ -19,7 +19,7 @@ from fplir_companion.guidance.params import (
     for_vehicle,
     method_params,
 )
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.pathfile import config_dir
 from fplir_companion.pathimport import load_any_path
 from fplir_companion.simflight import (
@@ -32,10 +32,10 @@ from fplir_companion.simflight import (
 
 pytestmark = pytest.mark.timeout(30)
 
-L_PATH = Path("l", ((0.0, 0.0, -2.0), (4.0, 0.0, -2.0), (4.0, 4.0, -2.0)), 0.5)
+L_PATH = WaypointPath("l", ((0.0, 0.0, -2.0), (4.0, 0.0, -2.0), (4.0, 4.0, -2.0)), 0.5)
 
 
-def _shipped(name: str) -> Path:
+def _shipped(name: str) -> WaypointPath:
     return load_any_path(config_dir() / "paths" / f"{name}.toml")
 
 
@@ -59,7 +59,7 @@ def test_an_airborne_start_keeps_its_height() -> None:
     gentle = _shipped("gentle-turns")  # first waypoint (0, 0, -2): already above home
     flown = ardupilot_path(gentle)
     assert flown.waypoints_ned_m == gentle.waypoints_ned_m
-    shifted = ardupilot_path(Path("s", ((3.0, -1.0, -2.0), (6.0, -1.0, -2.0))))
+    shifted = ardupilot_path(WaypointPath("s", ((3.0, -1.0, -2.0), (6.0, -1.0, -2.0))))
     assert shifted.waypoints_ned_m == ((0.0, 0.0, -2.0), (3.0, 0.0, -2.0))
 
 
@@ -214,7 +214,7 @@ def test_unknown_method_is_still_a_usage_error(capsys: pytest.CaptureFixture[str
 # --- corner speed from the allowed deviation (the ardupilot profile's corner_deviation_m) ---
 
 
-def _deviation_m(p: GuidanceParams, path: Path) -> list[float]:
+def _deviation_m(p: GuidanceParams, path: WaypointPath) -> list[float]:
     """How far each corner's fillet strays from the two segments (m): r (1 - sin(θ/2))."""
     g = make_guidance(path, p)
     return [

@@ -22,7 +22,7 @@ from fplir_companion.guidance.conductors import (
     path_clearance,
     segment_distance,
 )
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.pathfile import config_dir, load_path
 
@@ -172,7 +172,7 @@ def test_segment_distance_against_brute_force(seg: tuple[Vec3, Vec3, Vec3, Vec3]
 def test_path_clearance_against_brute_force(wps: list[Vec3], wires: list[list[Vec3]]) -> None:
     if any(math.dist(a, b) <= 1e-3 for a, b in itertools.pairwise(wps)):
         return  # a path needs distinct consecutive waypoints
-    path = Path("p", tuple(wps))
+    path = WaypointPath("p", tuple(wps))
     conds = [Conductor(f"c{i}", tuple(w)) for i, w in enumerate(wires)]
     d, name, where = path_clearance(path, conds)
     p = np.concatenate([_samples(a, b) for a, b in itertools.pairwise(wps)])
@@ -193,7 +193,7 @@ def test_path_clearance_against_brute_force(wps: list[Vec3], wires: list[list[Ve
 def test_path_clearance_hand_case() -> None:
     # An L path at 2 m up over a wire along east at north 5, 1 m up: the first leg (north
     # 0..10, east 0) passes straight over it, 1 m clear, at (5, 0, -2).
-    path = Path("l", ((0.0, 0.0, -2.0), (10.0, 0.0, -2.0), (10.0, 10.0, -2.0)))
+    path = WaypointPath("l", ((0.0, 0.0, -2.0), (10.0, 0.0, -2.0), (10.0, 10.0, -2.0)))
     wire = Conductor("w", ((5.0, -20.0, -1.0), (5.0, 20.0, -1.0)))
     d, name, where = path_clearance(path, [wire])
     assert d == pytest.approx(1.0)

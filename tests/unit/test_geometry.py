@@ -13,25 +13,25 @@ from fplir_companion.errors import GuidanceError
 from fplir_companion.guidance.fillet import make_fillets
 from fplir_companion.guidance.law import initial_state, make_guidance, step
 from fplir_companion.guidance.params import method_params
-from fplir_companion.guidance.path import Path, distance_to_path_m, nearest_segment, project
+from fplir_companion.guidance.path import WaypointPath, distance_to_path_m, nearest_segment, project
 from fplir_companion.guidance.switching import adaptive_radius_m, sig
 
-NORTH = Path("north", ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (10.0, 10.0, 0.0)))
+NORTH = WaypointPath("north", ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (10.0, 10.0, 0.0)))
 
 
 def test_corner_angles_hand_computed() -> None:
     # A right angle in the horizontal plane, then straight on.
-    p = Path("p", ((0, 0, 0), (10, 0, 0), (10, 10, 0), (10, 20, 0)))
+    p = WaypointPath("p", ((0, 0, 0), (10, 0, 0), (10, 10, 0), (10, 20, 0)))
     assert p.corner_angles_rad[1] == pytest.approx(math.pi / 2)
     assert p.corner_angles_rad[2] == pytest.approx(math.pi)
     # A 3-D corner: up 1 m then north 1 m is also a right angle; a 45-degree V.
-    q = Path("q", ((0, 0, 0), (0, 0, -1), (1, 0, -1), (0, 0, -2)))
+    q = WaypointPath("q", ((0, 0, 0), (0, 0, -1), (1, 0, -1), (0, 0, -2)))
     assert q.corner_angles_rad[1] == pytest.approx(math.pi / 2)
     assert q.corner_angles_rad[2] == pytest.approx(math.pi / 4)
 
 
 def test_path_frame_of_level_and_vertical_segments() -> None:
-    p = Path("c", ((0, 0, 0), (0, 0, -4), (8, 0, -4)))
+    p = WaypointPath("c", ((0, 0, 0), (0, 0, -4), (8, 0, -4)))
     climb, level = p.segments
     assert climb.u == pytest.approx((0, 0, -1))
     assert level.l == pytest.approx((0, 1, 0))  # right of north is east
@@ -50,11 +50,11 @@ def test_projection_and_distances() -> None:
 
 def test_bad_paths_are_refused() -> None:
     with pytest.raises(GuidanceError, match="at least 2 waypoints"):
-        Path("x", ((0.0, 0.0, 0.0),))
+        WaypointPath("x", ((0.0, 0.0, 0.0),))
     with pytest.raises(GuidanceError, match="zero-length"):
-        Path("x", ((0, 0, 0), (1, 0, 0), (1, 0, 0)))
+        WaypointPath("x", ((0, 0, 0), (1, 0, 0), (1, 0, 0)))
     with pytest.raises(GuidanceError, match="not finite"):
-        Path("x", ((0, 0, 0), (math.nan, 0, 0)))
+        WaypointPath("x", ((0, 0, 0), (math.nan, 0, 0)))
 
 
 def test_los_point_eq2_hand_computed() -> None:
@@ -87,7 +87,7 @@ def test_sigmoid_and_eq5_hand_computed() -> None:
 
 
 def test_fillet_tangent_and_radius() -> None:
-    p = Path("r", ((0, 0, 0), (10, 0, 0), (10, 10, 0)))
+    p = WaypointPath("r", ((0, 0, 0), (10, 0, 0), (10, 10, 0)))
     f = make_fillets(p, (0.5, 0.5, 0.5), lateral_accel_m_s2=1.0, min_radius_m=0.02)[1]
     assert f is not None
     # r = V²/a = 0.25 m; right angle: T = r / tan(45°) = r; centre 0.25 m inside the corner.
@@ -125,7 +125,7 @@ coord = st.floats(min_value=-30.0, max_value=30.0, allow_nan=False)
 def test_los_point_on_segment_line_at_lookahead(
     n: float, e: float, d: float, vn: float, ve: float, vd: float
 ) -> None:
-    path = Path("s", ((-50.0, -20.0, 0.0), (50.0, 20.0, -10.0), (60.0, 60.0, -10.0)))
+    path = WaypointPath("s", ((-50.0, -20.0, 0.0), (50.0, 20.0, -10.0), (60.0, 60.0, -10.0)))
     g = make_guidance(path, method_params("traditional", 0.3))
     pos = (n, e, d)
     st0 = initial_state(g)

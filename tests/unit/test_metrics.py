@@ -7,9 +7,9 @@ import math
 import pytest
 
 from fplir_companion.guidance.metrics import convergence_time_s, following_error, run_metrics
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 
-L = Path("L", ((0, 0, 0), (10, 0, 0), (10, 10, 0)))
+L = WaypointPath("L", ((0, 0, 0), (10, 0, 0), (10, 10, 0)))
 
 
 def test_following_error_parts() -> None:

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from fplir_companion.config import SafetyConfig
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.params import for_vehicle, method_params
-from fplir_companion.guidance.path import Path
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.flavour import ARDUPILOT
@@ -25,7 +25,7 @@ from fplir_companion.mission import Event, MissionLogic, Phase, Setpoint
 
 HEIGHT_M = 2.0
 #: Three 3 m level segments at 2 m height: north, east, north.
-PATH = Path(
+PATH = WaypointPath(
     "unit-z",
     ((0.0, 0.0, -HEIGHT_M), (3.0, 0.0, -HEIGHT_M), (3.0, 3.0, -HEIGHT_M), (6.0, 3.0, -HEIGHT_M)),
 )
@@ -54,12 +54,12 @@ def position(t_s: float, pos: Vec3, vel: Vec3 = (0.0, 0.0, 0.0)) -> LocalPositio
     return LocalPosition(round(t_s * 1000.0), pos, vel)
 
 
-def make_logic(safety: SafetyConfig | None = None, path: Path = PATH) -> MissionLogic:
+def make_logic(safety: SafetyConfig | None = None, path: WaypointPath = PATH) -> MissionLogic:
     params = for_vehicle(method_params("improved", SPEED_M_S))
     return MissionLogic(path, params, safety or SafetyConfig(), ARDUPILOT.in_control)
 
 
-def handed_over(safety: SafetyConfig | None = None, path: Path = PATH) -> MissionLogic:
+def handed_over(safety: SafetyConfig | None = None, path: WaypointPath = PATH) -> MissionLogic:
     """A logic that has seen GUIDED, armed and IN_AIR (nothing flown yet)."""
     logic = make_logic(safety, path)
     logic.on_heartbeat(0.0, heartbeat())
