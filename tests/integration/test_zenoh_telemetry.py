@@ -219,6 +219,8 @@ def test_router_appearing_later_gets_the_telemetry() -> None:
             return inbox.count("fplir/late/state") > 0
 
         wait_until_blocking(publish_and_check, 5.0, "a sample through", poll_s=0.05)
+        assert tel.stats()["connected"] == 1
+        assert inbox.count("fplir/late/state") >= 1
         del sub
     finally:
         tel.close()

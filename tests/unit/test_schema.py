@@ -39,7 +39,7 @@ class Doc:
     computed: int = field(default=0, metadata=keys())
 
 
-def fails(data: Any, key: str, reason: str) -> None:
+def assert_fails(data: Any, key: str, reason: str) -> None:
     with pytest.raises(ConfigError) as info:
         convert(data, Doc, "f.toml")
     assert (info.value.key, info.value.reason) == (key, reason)
@@ -84,7 +84,7 @@ CASES: list[tuple[dict[str, Any], str, str]] = [
 
 @pytest.mark.parametrize(("data", "key", "reason"), CASES, ids=[c[1] for c in CASES])
 def test_convert_names_key_and_reason(data: dict[str, Any], key: str, reason: str) -> None:
-    fails(data, key, reason)
+    assert_fails(data, key, reason)
 
 
 def test_convert_keeps_types_and_defaults() -> None:
