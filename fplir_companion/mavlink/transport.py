@@ -84,7 +84,18 @@ class Transport(Protocol):
 # --- UDP ------------------------------------------------------------------------------------
 
 
-class _Udp:
+class _PeerKnown:
+    """Defaults for a transport whose peer is fixed by the URL (udpout, tcp, serial)."""
+
+    def heard_autopilot(self) -> None:
+        """Nothing to learn: the peer is the URL's."""
+
+    @property
+    def awaiting_peer(self) -> bool:
+        return False
+
+
+class _Udp(_PeerKnown):
     """A UDP socket: one ``recv`` is one datagram."""
 
     datagrams = True
@@ -113,13 +124,6 @@ class _Udp:
 
     def close(self) -> None:
         self._sock.close()
-
-    def heard_autopilot(self) -> None:
-        pass
-
-    @property
-    def awaiting_peer(self) -> bool:
-        return False
 
 
 class UdpServer(_Udp):
@@ -159,7 +163,7 @@ class UdpClient(_Udp):
 # --- TCP ------------------------------------------------------------------------------------
 
 
-class TcpClient:
+class TcpClient(_PeerKnown):
     """``tcp``: one connection; the autopilot closing it ends the link."""
 
     datagrams = False
@@ -184,13 +188,6 @@ class TcpClient:
 
     def close(self) -> None:
         self._sock.close()
-
-    def heard_autopilot(self) -> None:
-        pass
-
-    @property
-    def awaiting_peer(self) -> bool:
-        return False
 
 
 class TcpServer:
@@ -262,7 +259,7 @@ class TcpServer:
 # --- serial ---------------------------------------------------------------------------------
 
 
-class Serial:
+class Serial(_PeerKnown):
     """A serial device (pyserial), opened exclusively, non-blocking."""
 
     datagrams = False
@@ -283,13 +280,6 @@ class Serial:
 
     def close(self) -> None:
         self._port.close()
-
-    def heard_autopilot(self) -> None:
-        pass
-
-    @property
-    def awaiting_peer(self) -> bool:
-        return False
 
 
 # --- opening --------------------------------------------------------------------------------
