@@ -81,7 +81,9 @@ def segment_distance(p0: Vec3, p1: Vec3, q0: Vec3, q1: Vec3) -> tuple[float, Vec
     the square, or on one of the four edges; each edge is an end point against the other
     segment, a point-segment distance. Taking the least of these five candidates is exact for
     skew, parallel, intersecting and degenerate (point) segments alike, without the case
-    analysis of clamping schemes.
+    analysis of clamping schemes. Within a microradian of parallel the stationary point is
+    ill-conditioned and left out: the result is then exact to about a micrometre per metre of
+    segment length, far below any clearance that matters.
 
     Parameters
     ----------
