@@ -16,6 +16,7 @@ import pytest
 from fplir_companion.arducopter_process import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from fplir_companion.cli import main
 from fplir_companion.errors import ConfigError
+from tests.contract import CORNER_KEYS, SUMMARY_KEYS
 
 try:
     FOUND = arducopter_from_env()
@@ -52,26 +53,6 @@ east_m = 3.0
 down_m = -3.5
 """
 
-SUMMARY_KEYS = {
-    "path",
-    "method",
-    "speed_m_s",
-    "model",
-    "completed",
-    "duration_s",
-    "rms_error_m",
-    "max_error_m",
-    "corners",
-}
-CORNER_KEYS = {
-    "index",
-    "angle_deg",
-    "acceptance_radius_m",
-    "switch_time_s",
-    "max_error_m",
-    "convergence_time_5pct_s",
-    "convergence_time_5cm_s",
-}
 #: Measured on this path (repeated runs at --speedup 10): improved 1.7-3.0 cm, AUTO 4.9-5.5 cm
 #: per corner; the bounds leave room for run-to-run spread, not for a regression to AUTO's level.
 IMPROVED_CORNER_MAX_M = 0.04

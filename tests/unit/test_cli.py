@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from fplir_companion.cli import main
+from tests.contract import CORNER_KEYS, SUMMARY_KEYS
 
 GOOD = """name = "t"
 frame = "local_ned"
@@ -136,29 +137,10 @@ def test_compare_json_last_line(tmp_path: Path, capsys: pytest.CaptureFixture[st
     last = capsys.readouterr().out.strip().splitlines()[-1]
     runs = json.loads(last)["runs"]
     assert [r["method"] for r in runs] == ["traditional", "improved"]
-    keys = {
-        "path",
-        "method",
-        "speed_m_s",
-        "model",
-        "completed",
-        "duration_s",
-        "rms_error_m",
-        "max_error_m",
-        "corners",
-    }
-    assert all(set(r) == keys for r in runs)
+    assert all(set(r) == SUMMARY_KEYS for r in runs)
     assert runs[0]["speed_m_s"] == 0.3  # the path's speed
     corner = runs[1]["corners"][0]
-    assert set(corner) == {
-        "index",
-        "angle_deg",
-        "acceptance_radius_m",
-        "switch_time_s",
-        "max_error_m",
-        "convergence_time_5pct_s",
-        "convergence_time_5cm_s",
-    }
+    assert set(corner) == CORNER_KEYS
     assert corner["angle_deg"] == 90.0
     assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
         "t-0.3ms-corner1.png",
