@@ -3,7 +3,7 @@ never asserted).
 
 1. For each path at each speed (default 0.2 and 0.5 m/s): ``improved`` flown by the service
    in GUIDED with the ``ardupilot`` vehicle profile, and the same path as a mission in AUTO,
-   each on a fresh ArduCopter from the same take-off (``simflight``: home below the path's
+   each on a fresh ArduCopter from the same take-off (``sim.flights``: home below the path's
    start, a ground start lifted 3 m). Printed: per-corner max errors, path times (first
    waypoint passed to last reached), and whether the goals are met — every corner's max error
    at most 60 % of AUTO's, and the path time at most AUTO's. The default paths are the goal's
@@ -32,17 +32,17 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from fplir_companion.arducopter_process import ARDUCOPTER_BIN_ENV, arducopter_from_env
-from fplir_companion.config import CompanionConfig
 from fplir_companion.errors import FplirError
-from fplir_companion.experiments import Run
+from fplir_companion.files.config import CompanionConfig
+from fplir_companion.files.pathfile import config_dir
+from fplir_companion.files.pathimport import load_any_path
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.params import Autopilot, GuidanceParams, for_vehicle, method_params
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.pathfile import config_dir
-from fplir_companion.pathimport import load_any_path
-from fplir_companion.simflight import (
+from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.experiments import Run
+from fplir_companion.sim.flights import (
     ArduPilotSitl,
     ardupilot_path,
     first_on_path_s,

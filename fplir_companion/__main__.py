@@ -2,6 +2,6 @@
 
 import sys
 
-from fplir_companion.cli import main
+from fplir_companion.cli.main import main
 
 sys.exit(main())

@@ -40,8 +40,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from fplir_companion.config import ZenohConfig
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import ZenohConfig
 
 #: The ``source`` of every ConfigError raised here: the config file section.
 CONFIG_SECTION = "[zenoh]"

@@ -1,6 +1,6 @@
 """Start the real ``fplir-sitl`` process on free loopback ports for the integration tests.
 
-A thin layer over ``fplir_companion.sitl_process`` (the one launcher, shared with ``demo``):
+A thin layer over ``fplir_companion.sim.sitl_process`` (the one launcher, shared with ``demo``):
 tests always get the TCP server too, so a pilot or ground-station client can connect.
 """
 
@@ -9,13 +9,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from fplir_companion.sitl_process import (
+from fplir_companion.sim.sitl_process import (
     SitlProcess,
     free_tcp_port,
     free_udp_port,
     sitl_command,
 )
-from fplir_companion.sitl_process import start_sitl as _start
+from fplir_companion.sim.sitl_process import start_sitl as _start
 
 SitlHandle = SitlProcess
 

@@ -1,4 +1,4 @@
-"""The real ArduCopter SITL, started by ``fplir_companion.arducopter_process``, over loopback.
+"""The real ArduCopter SITL, started by ``fplir_companion.sim.arducopter``, over loopback.
 
 Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (``ARDUPILOT_DEFAULTS`` or the
 ``params/`` folder beside its ``bin/`` gives the defaults). The service side is played by
@@ -20,7 +20,9 @@ from typing import Any
 
 import pytest
 
-from fplir_companion.arducopter_process import (
+from fplir_companion.errors import ConfigError, LinkError
+from fplir_companion.mavlink._dialect import mavlink2, mavutil
+from fplir_companion.sim.arducopter import (
     ARDUCOPTER_BIN_ENV,
     GCS,
     NETNS_PREFIX,
@@ -29,8 +31,6 @@ from fplir_companion.arducopter_process import (
     arducopter_from_env,
     start_arducopter,
 )
-from fplir_companion.errors import ConfigError, LinkError
-from fplir_companion.mavlink._dialect import mavlink2, mavutil
 
 FOUND = arducopter_from_env()
 

@@ -1,4 +1,4 @@
-"""The service against the real ArduCopter SITL firmware (``fplir_companion.arducopter_process``).
+"""The service against the real ArduCopter SITL firmware (``fplir_companion.sim.arducopter``).
 
 Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (``ARDUPILOT_DEFAULTS`` or the
 ``params/`` folder beside its ``bin/`` gives the defaults); a variable that is set but wrong fails
@@ -41,19 +41,19 @@ from typing import TypeVar
 
 import pytest
 
-from fplir_companion.arducopter_process import (
+from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import CompanionConfig, parse_config
+from fplir_companion.files.pathfile import load_path
+from fplir_companion.guidance.metrics import following_error
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink.groundstation import GroundStation
+from fplir_companion.service.runner import ServiceOptions, ServiceReport
+from fplir_companion.sim.arducopter import (
     ARDUCOPTER_BIN_ENV,
     ArduCopterProcess,
     arducopter_from_env,
     start_arducopter,
 )
-from fplir_companion.config import CompanionConfig, parse_config
-from fplir_companion.errors import ConfigError
-from fplir_companion.guidance.metrics import following_error
-from fplir_companion.mavlink import constants as c
-from fplir_companion.mavlink.groundstation import GroundStation
-from fplir_companion.pathfile import load_path
-from fplir_companion.service import ServiceOptions, ServiceReport
 from tests.integration.relay import LOOPBACK, Record, UdpRelay
 from tests.integration.sitl_helpers import free_udp_port, write_path
 from tests.integration.test_service_safety import service_task

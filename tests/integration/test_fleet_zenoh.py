@@ -40,12 +40,17 @@ from typing import Any
 import pytest
 import zenoh
 
-from fplir_companion.config import CompanionConfig, ZenohConfig, parse_config
-from fplir_companion.fleet import MIN_SETPOINT_RATE_HZ, run_fleet
+from fplir_companion.files.config import CompanionConfig, ZenohConfig, parse_config
+from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.pathfile import load_path
-from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
-from fplir_companion.sitl_process import free_tcp_port, free_udp_port, start_sitl
+from fplir_companion.service.runner import (
+    ServiceOptions,
+    ServiceReport,
+    run_service,
+    service_params,
+)
+from fplir_companion.sim.fleet import MIN_SETPOINT_RATE_HZ, run_fleet
+from fplir_companion.sim.sitl_process import free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import NullTelemetry, Telemetry, ZenohTelemetry
 from tests.integration import sitl_helpers
 from tests.integration.waits import wait_until

@@ -28,7 +28,7 @@ from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.flavour import ARDUPILOT, PX4
 from fplir_companion.mavlink.messages import Heartbeat, LocalPosition, Message
-from fplir_companion.sitl_process import free_tcp_port, free_udp_port
+from fplir_companion.sim.sitl_process import free_tcp_port, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(20)]
 
@@ -664,7 +664,7 @@ async def test_serial_link_over_a_pseudo_terminal() -> None:
 def test_the_service_path_loads_no_mavutil() -> None:
     # mavutil (pymavlink's connections) imports numpy: ~0.25 s and ~15 MB of start-up.
     code = (
-        "import sys, fplir_companion.service, fplir_companion.cli\n"
+        "import sys, fplir_companion.service.runner, fplir_companion.cli.main\n"
         "print(sorted(m for m in ('pymavlink.mavutil', 'serial') if m in sys.modules))\n"
     )
     out = subprocess.run(

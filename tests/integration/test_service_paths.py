@@ -13,10 +13,10 @@ from typing import Any
 
 import pytest
 
-from fplir_companion.config import CompanionConfig
-from fplir_companion.pathfile import config_dir, load_path
-from fplir_companion.service import service_params
-from fplir_companion.simflight import fly_in_sitl
+from fplir_companion.files.config import CompanionConfig
+from fplir_companion.files.pathfile import config_dir, load_path
+from fplir_companion.service.runner import service_params
+from fplir_companion.sim.flights import fly_in_sitl
 
 SPEEDUP = 25.0
 PATHS = sorted((config_dir() / "paths").glob("*.toml"))

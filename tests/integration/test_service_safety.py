@@ -35,12 +35,17 @@ from typing import Any
 
 import pytest
 
-from fplir_companion.config import CompanionConfig, parse_config
+from fplir_companion.files.config import CompanionConfig, parse_config
+from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
-from fplir_companion.pathfile import load_path
-from fplir_companion.service import ServiceOptions, ServiceReport, run_service, service_params
+from fplir_companion.service.runner import (
+    ServiceOptions,
+    ServiceReport,
+    run_service,
+    service_params,
+)
 from tests.integration import sitl_helpers
 from tests.integration.relay import LOOPBACK, Record, UdpRelay
 from tests.integration.sitl_helpers import SitlHandle, free_udp_port, start_sitl

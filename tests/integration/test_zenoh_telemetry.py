@@ -19,9 +19,9 @@ from typing import Any
 import pytest
 import zenoh
 
-from fplir_companion.cli import main as cli_main
-from fplir_companion.config import ZenohConfig
+from fplir_companion.cli.main import main as cli_main
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import ZenohConfig
 from fplir_companion.telemetry.publisher import QueueOptions, ZenohTelemetry
 from tests.integration.waits import wait_until_blocking
 

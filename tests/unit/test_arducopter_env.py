@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from fplir_companion.arducopter_process import (
+from fplir_companion.errors import ConfigError
+from fplir_companion.sim.arducopter import (
     ARDUCOPTER_BIN_ENV,
     ARDUPILOT_DEFAULTS_ENV,
     _parm_text,
     arducopter_from_env,
 )
-from fplir_companion.errors import ConfigError
 
 pytestmark = pytest.mark.timeout(10)
 

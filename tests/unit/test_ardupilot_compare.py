@@ -7,9 +7,10 @@ from dataclasses import replace
 
 import pytest
 
-from fplir_companion.cli import main
+from fplir_companion.cli.main import main
 from fplir_companion.errors import GuidanceError
-from fplir_companion.experiments import Run, simulate_kinematic
+from fplir_companion.files.pathfile import config_dir
+from fplir_companion.files.pathimport import load_any_path
 from fplir_companion.guidance.law import corner_speed_m_s, make_guidance
 from fplir_companion.guidance.metrics import run_metrics
 from fplir_companion.guidance.params import (
@@ -20,9 +21,8 @@ from fplir_companion.guidance.params import (
     method_params,
 )
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.pathfile import config_dir
-from fplir_companion.pathimport import load_any_path
-from fplir_companion.simflight import (
+from fplir_companion.sim.experiments import Run, simulate_kinematic
+from fplir_companion.sim.flights import (
     ARDUPILOT_LIFT_M,
     ardupilot_path,
     auto_switch_times,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from fplir_companion.cli import main
+from fplir_companion.cli.main import main
 from tests.contract import CORNER_KEYS, SUMMARY_KEYS
 
 GOOD = """name = "t"
@@ -101,7 +101,7 @@ def test_check_good_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_every_shipped_path_checks(capsys: pytest.CaptureFixture[str]) -> None:
-    from fplir_companion.pathfile import config_dir
+    from fplir_companion.files.pathfile import config_dir
 
     files = sorted((config_dir() / "paths").glob("*.toml"))
     assert len(files) >= 5

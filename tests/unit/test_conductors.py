@@ -13,9 +13,10 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from fplir_companion.checks import check_report
-from fplir_companion.conductorfile import load_conductors
 from fplir_companion.errors import ConfigError, GuidanceError, PathFileError
+from fplir_companion.files.checks import check_report
+from fplir_companion.files.conductorfile import load_conductors
+from fplir_companion.files.pathfile import config_dir, load_path
 from fplir_companion.guidance.conductors import (
     Conductor,
     clearance_m,
@@ -24,7 +25,6 @@ from fplir_companion.guidance.conductors import (
 )
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.pathfile import config_dir, load_path
 
 NORTH_WIRE = Conductor("north", ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0)))
 

@@ -153,8 +153,8 @@ def test_los_point_on_segment_line_at_lookahead(
 def test_switcher_never_goes_backwards_and_setpoints_stay_finite(
     starts: list[tuple[float, float, float]], method: str
 ) -> None:
-    from fplir_companion.experiments import simulate_kinematic
-    from fplir_companion.pathfile import default_path_file, load_path
+    from fplir_companion.files.pathfile import default_path_file, load_path
+    from fplir_companion.sim.experiments import simulate_kinematic
 
     path = load_path(default_path_file())
     run = simulate_kinematic(path, method_params(method, 0.5), start_ned_m=starts[0])

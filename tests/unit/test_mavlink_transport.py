@@ -26,7 +26,7 @@ from fplir_companion.mavlink.transport import (
     UdpServer,
     open_transport,
 )
-from fplir_companion.sitl_process import free_tcp_port, free_udp_port
+from fplir_companion.sim.sitl_process import free_tcp_port, free_udp_port
 
 pytestmark = pytest.mark.timeout(20)
 

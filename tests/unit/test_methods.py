@@ -6,9 +6,9 @@ import glob
 
 import pytest
 
-from fplir_companion.experiments import simulate_kinematic
+from fplir_companion.files.pathfile import config_dir, default_path_file, load_path
 from fplir_companion.guidance.params import METHODS, method_params
-from fplir_companion.pathfile import config_dir, default_path_file, load_path
+from fplir_companion.sim.experiments import simulate_kinematic
 
 
 def _worst_corner(run) -> float:  # type: ignore[no-untyped-def]

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fplir_companion.config import SafetyConfig
+from fplir_companion.files.config import SafetyConfig
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.params import for_vehicle, method_params
 from fplir_companion.guidance.path import WaypointPath
@@ -21,7 +21,7 @@ from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.flavour import ARDUPILOT
 from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
-from fplir_companion.mission import Event, MissionLogic, Phase, Setpoint
+from fplir_companion.mission.logic import Event, MissionLogic, Phase, Setpoint
 
 HEIGHT_M = 2.0
 #: Three 3 m level segments at 2 m height: north, east, north.

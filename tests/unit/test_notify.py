@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from fplir_companion.telemetry.notify import SystemdNotifier
+from fplir_companion.service.notify import SystemdNotifier
 
 pytestmark = pytest.mark.timeout(10)
 

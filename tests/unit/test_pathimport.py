@@ -28,8 +28,8 @@ from typing import Any
 import pytest
 
 from fplir_companion.errors import PathFileError
-from fplir_companion.pathfile import config_dir, load_path
-from fplir_companion.pathimport import global_to_ned_m, load_any_path
+from fplir_companion.files.pathfile import config_dir, load_path
+from fplir_companion.files.pathimport import global_to_ned_m, load_any_path
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 PLAN = DATA / "line-approach.plan"

@@ -59,14 +59,46 @@ def test_every_contract_is_kept() -> None:
         ),
         # The SITL physics opening a socket.
         ("sitl/_probe.py", "import socket\n", None),
+        # A file reader reaching up into the service layer.
+        (
+            "fplir_companion/files/_probe.py",
+            "from fplir_companion.service import runner\n",
+            "fplir_companion.files._probe -> fplir_companion.service.runner",
+        ),
+        # The service on the robot importing a simulation flow.
+        (
+            "fplir_companion/service/_probe.py",
+            "from fplir_companion.sim import flights\n",
+            "fplir_companion.service._probe -> fplir_companion.sim.flights",
+        ),
+        # Two guidance modules importing each other.
+        (
+            "fplir_companion/guidance/_probe.py",
+            "from fplir_companion.guidance import law\n",
+            None,
+        ),
     ],
-    ids=["clock-in-guidance", "pymavlink-via-codec", "socket-in-sitl-helper"],
+    ids=[
+        "clock-in-guidance",
+        "pymavlink-via-codec",
+        "socket-in-sitl-helper",
+        "files-import-the-service",
+        "service-imports-a-simulation",
+        "cycle-inside-guidance",
+    ],
 )
 def test_a_deliberate_violation_breaks_a_contract(
     tmp_path: Path, module: str, code: str, chain: str | None
 ) -> None:
     root = copy_of_the_project(tmp_path)
     (root / module).write_text(code, encoding="utf-8")
+    if module.endswith("guidance/_probe.py") and "law" in code:
+        # The cycle's other half: the law importing the probe back.
+        law = root / "fplir_companion" / "guidance" / "law.py"
+        law.write_text(
+            law.read_text(encoding="utf-8")
+            + "\nfrom fplir_companion.guidance import _probe  # noqa\n"
+        )
     if module.startswith("sitl/"):
         # Reached from the pure dynamics module.
         dyn = root / "sitl" / "dynamics.py"
@@ -76,3 +108,5 @@ def test_a_deliberate_violation_breaks_a_contract(
     assert "BROKEN" in out.stdout
     if chain is not None:
         assert chain in out.stdout
+    if "law" in code:
+        assert "No cycles are allowed in fplir_companion.guidance" in out.stdout

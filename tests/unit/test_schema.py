@@ -13,10 +13,10 @@ from typing import Annotated, Any, Literal
 import pytest
 from msgspec import Meta
 
-from fplir_companion.config import CompanionConfig, ZenohConfig, load_config, parse_config
 from fplir_companion.errors import ConfigError, PathFileError
-from fplir_companion.pathfile import parse_path
-from fplir_companion.schema import Check, NedPoint, Says, convert, keys
+from fplir_companion.files.config import CompanionConfig, ZenohConfig, load_config, parse_config
+from fplir_companion.files.pathfile import parse_path
+from fplir_companion.files.schema import Check, NedPoint, Says, convert, keys
 
 
 @dataclass(frozen=True, slots=True)

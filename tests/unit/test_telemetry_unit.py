@@ -12,9 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fplir_companion.cli import main as cli_main
-from fplir_companion.config import ZenohConfig
+from fplir_companion.cli.format import format_vehicles
+from fplir_companion.cli.main import main as cli_main
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import ZenohConfig
 from fplir_companion.telemetry import ground
 from fplir_companion.telemetry.publisher import (
     NullTelemetry,
@@ -364,10 +365,10 @@ def test_table_rows_from_samples() -> None:
     assert row["link_age_s"] == pytest.approx(0.4)
     assert row["last_event"] == "waypoint: P2"
     assert row["samples"] == {"state": 1, "guidance": 1, "events": 1}
-    text = t.render(now_s=101.0)
+    text = format_vehicles(t.snapshot(now_s=101.0))
     assert "cruise" in text and "GUIDED" in text and "0.120" in text
     t.set_alive("a", False)
-    assert "GONE" in t.render(now_s=101.0)
+    assert "GONE" in format_vehicles(t.snapshot(now_s=101.0))
 
 
 def test_table_waits_for_every_live_vehicle() -> None:

@@ -54,7 +54,7 @@ from typing import Any
 
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.sitl_process import _pdeathsig_hook, free_udp_port, stop_process
+from fplir_companion.sim.sitl_process import _pdeathsig_hook, free_udp_port, stop_process
 
 ARDUCOPTER_BIN_ENV = "ARDUCOPTER_BIN"
 ARDUPILOT_DEFAULTS_ENV = "ARDUPILOT_DEFAULTS"

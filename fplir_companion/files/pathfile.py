@@ -19,16 +19,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Annotated, Any
 
 from msgspec import Meta
 
 from fplir_companion.errors import GuidanceError, PathFileError
+from fplir_companion.files.schema import Frame, NedPoint, Says, convert
+from fplir_companion.files.tomlfile import read_toml
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.schema import Frame, NedPoint, Says, convert
-from fplir_companion.tomlfile import read_toml
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,7 +70,7 @@ def parse_path(data: dict[str, Any], src: str) -> WaypointPath:
     f = convert(data, _PathFile, src, error=PathFileError)
     wps = [(w.north_m, w.east_m, w.down_m) for w in f.waypoint]
     keys = [f"waypoint[{i}]" for i in range(1, len(wps) + 1)]
-    name = FsPath(src).stem if f.name is None else f.name
+    name = Path(src).stem if f.name is None else f.name
     return build_path(
         src, name, wps, keys, "waypoint", speed_m_s=f.speed_m_s, start_ned_m=f.start_ned_m
     )
@@ -134,7 +134,7 @@ def build_path(
         raise PathFileError(src, list_key, str(exc)) from exc
 
 
-def load_path(file: str | FsPath) -> WaypointPath:
+def load_path(file: str | Path) -> WaypointPath:
     """Read and validate a TOML path file.
 
     Raises
@@ -147,12 +147,12 @@ def load_path(file: str | FsPath) -> WaypointPath:
     return parse_path(data, src)
 
 
-def config_dir() -> FsPath:
+def config_dir() -> Path:
     """The project's ``config/`` folder (beside the package in a checkout or editable install)."""
-    here = FsPath(__file__).resolve().parent.parent / "config"
-    return here if here.is_dir() else FsPath.cwd() / "config"
+    here = Path(__file__).resolve().parents[2] / "config"
+    return here if here.is_dir() else Path.cwd() / "config"
 
 
-def default_path_file() -> FsPath:
+def default_path_file() -> Path:
     """The default scenario: ``config/paths/paper-abc.toml``."""
     return config_dir() / "paths" / "paper-abc.toml"

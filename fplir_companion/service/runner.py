@@ -4,7 +4,7 @@
 the streams it needs, and runs its tasks in one ``asyncio.TaskGroup`` so that no task dies
 silently — a crash of any of them ends the service with that error:
 
-- **control**: every decoded message goes through ``MissionLogic`` (pure, ``mission.py``); one
+- **control**: every decoded message goes through ``MissionLogic`` (pure, ``mission.logic``); one
   guidance step per fresh LOCAL_POSITION_NED, its setpoint sent at once. When no position
   arrives for a setpoint period it ticks the logic, which brakes on stale telemetry and keeps a
   hold streaming. It pings the systemd watchdog, so a stalled control loop gets the service
@@ -34,8 +34,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from fplir_companion.config import CompanionConfig
 from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
+from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.metrics import run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
@@ -49,11 +49,11 @@ from fplir_companion.mavlink.messages import (
     LocalPosition,
     StatusText,
 )
-from fplir_companion.mission import Event, MissionLogic, Phase, Sample, Setpoint
-from fplir_companion.telemetry.notify import SystemdNotifier
+from fplir_companion.mission.logic import Event, MissionLogic, Phase, Sample, Setpoint
+from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.telemetry.publisher import NullTelemetry
 
-log = logging.getLogger("fplir_companion.service")
+log = logging.getLogger("fplir_companion.service.runner")
 
 #: Lowest take-off height when the path starts on the ground (m): clear of ground effect.
 MIN_TAKEOFF_HEIGHT_M = 0.5

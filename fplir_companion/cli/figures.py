@@ -4,11 +4,11 @@ and a zoom per corner. Plots show north/east and altitude = -down, labelled."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Any
 
 from fplir_companion.errors import ConfigError
-from fplir_companion.experiments import Run
+from fplir_companion.sim.experiments import Run
 
 
 def label_overview(
@@ -54,7 +54,7 @@ def pyplot() -> Any:
     return plt
 
 
-def plot_runs(runs: Sequence[Run], out_dir: FsPath) -> list[FsPath]:
+def plot_runs(runs: Sequence[Run], out_dir: Path) -> list[Path]:
     """Write the comparison figures of ``runs`` (same path) as PNG files into ``out_dir``."""
     plt = pyplot()
 
@@ -63,7 +63,7 @@ def plot_runs(runs: Sequence[Run], out_dir: FsPath) -> list[FsPath]:
     wn = [w[0] for w in path.waypoints_ned_m]
     we = [w[1] for w in path.waypoints_ned_m]
     wu = [-w[2] for w in path.waypoints_ned_m]
-    files: list[FsPath] = []
+    files: list[Path] = []
     stem = f"{path.name}-{runs[0].params.speed_m_s:g}ms"
 
     fig = plt.figure(figsize=(12, 9))

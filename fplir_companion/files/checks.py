@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import math
 
-from fplir_companion.conductorfile import load_conductors
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.conductorfile import load_conductors
+from fplir_companion.files.pathimport import load_any_path
 from fplir_companion.guidance.conductors import path_clearance
-from fplir_companion.pathimport import load_any_path
 
 
 def check_report(

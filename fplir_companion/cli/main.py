@@ -16,16 +16,17 @@ import signal
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.argtypes import positive
+from fplir_companion.cli.argtypes import positive
+from fplir_companion.cli.format import fmt, format_table
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import WaypointPath
 
 if TYPE_CHECKING:
-    from fplir_companion.simflight import ArduPilotSitl
+    from fplir_companion.sim.flights import ArduPilotSitl
 
 EXIT_USAGE = 2
 
@@ -52,44 +53,14 @@ def _methods(text: str) -> list[str]:
 
 def _load(path_arg: str | None) -> WaypointPath:
     """A path file of any supported format (TOML, QGC .plan, QGC WPL), default paper-abc."""
-    from fplir_companion.pathfile import default_path_file
-    from fplir_companion.pathimport import load_any_path
+    from fplir_companion.files.pathfile import default_path_file
+    from fplir_companion.files.pathimport import load_any_path
 
     return load_any_path(path_arg if path_arg is not None else default_path_file())
 
 
-def _fmt(x: Any, nd: int = 3) -> str:
-    return "-" if x is None else f"{x:.{nd}f}"
-
-
-def format_table(summaries: Sequence[dict[str, Any]]) -> str:
-    """A plain-text table: one line per run, then one per corner."""
-    lines = [
-        f"{'method':<17} {'speed':>6} {'done':>5} {'time s':>7} {'rms m':>7} {'max m':>7}",
-    ]
-    for s in summaries:
-        lines.append(
-            f"{s['method']:<17} {s['speed_m_s']:>6.2f} {('yes' if s['completed'] else 'NO'):>5} "
-            f"{_fmt(s['duration_s'], 1):>7} {_fmt(s['rms_error_m'], 4):>7} {_fmt(s['max_error_m']):>7}"
-        )
-    lines.append("")
-    lines.append(
-        f"{'method':<17} {'corner':>6} {'angle°':>7} {'R m':>6} {'switch s':>8} "
-        f"{'max m':>7} {'conv5% s':>8} {'conv5cm s':>9}"
-    )
-    for s in summaries:
-        for c in s["corners"]:
-            lines.append(
-                f"{s['method']:<17} {c['index']:>6} {_fmt(c['angle_deg'], 1):>7} "
-                f"{_fmt(c['acceptance_radius_m'], 2):>6} {_fmt(c['switch_time_s'], 1):>8} "
-                f"{_fmt(c['max_error_m']):>7} {_fmt(c['convergence_time_5pct_s'], 1):>8} "
-                f"{_fmt(c['convergence_time_5cm_s'], 1):>9}"
-            )
-    return "\n".join(lines)
-
-
 def _compare(path: WaypointPath, speed: float | None, methods: Sequence[str]) -> list[Any]:
-    from fplir_companion.experiments import simulate_kinematic
+    from fplir_companion.sim.experiments import simulate_kinematic
 
     v = speed if speed is not None else (path.speed_m_s or 0.2)
     return [simulate_kinematic(path, method_params(m, v)) for m in methods]
@@ -97,7 +68,7 @@ def _compare(path: WaypointPath, speed: float | None, methods: Sequence[str]) ->
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from fplir_companion.errors import ConfigError
-    from fplir_companion.experiments import summary
+    from fplir_companion.sim.experiments import summary
 
     methods = args.methods
     if methods is None:
@@ -109,7 +80,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     sitl = _ardupilot_sitl(args.speedup) if args.model == "ardupilot" else None
     path = _load(args.path)
     if sitl is not None:
-        from fplir_companion.simflight import ardupilot_path
+        from fplir_companion.sim.flights import ardupilot_path
 
         flown = ardupilot_path(path)
         shift = [
@@ -131,14 +102,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
     summaries = [summary(r) for r in runs]
     print(format_table(summaries))
     if sitl is not None:
-        from fplir_companion.simflight import path_time_s
+        from fplir_companion.sim.flights import path_time_s
 
-        times = ", ".join(f"{r.params.method} {_fmt(path_time_s(r), 1)} s" for r in runs)
+        times = ", ".join(f"{r.params.method} {fmt(path_time_s(r), 1)} s" for r in runs)
         print(f"\npath time (first waypoint passed to last reached): {times}")
     if args.out is not None:
-        from fplir_companion.plots import plot_runs
+        from fplir_companion.cli.figures import plot_runs
 
-        files = plot_runs(runs, FsPath(args.out))
+        files = plot_runs(runs, Path(args.out))
         print(f"wrote {len(files)} figures to {args.out}")
     if args.json:
         print(json.dumps({"runs": summaries}))
@@ -150,9 +121,9 @@ def _compare_sitl(
 ) -> list[Any]:
     from dataclasses import replace
 
-    from fplir_companion.config import CompanionConfig
-    from fplir_companion.service import service_params
-    from fplir_companion.simflight import fly_in_sitl, report_to_run
+    from fplir_companion.files.config import CompanionConfig
+    from fplir_companion.service.runner import service_params
+    from fplir_companion.sim.flights import fly_in_sitl, report_to_run
 
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
@@ -172,9 +143,9 @@ def _compare_sitl(
 
 def _ardupilot_sitl(speedup: float) -> ArduPilotSitl:
     """The ArduCopter SITL named by ARDUCOPTER_BIN (ConfigError naming it when unset or bad)."""
-    from fplir_companion.arducopter_process import ARDUCOPTER_BIN_ENV, arducopter_from_env
     from fplir_companion.errors import ConfigError
-    from fplir_companion.simflight import ArduPilotSitl
+    from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+    from fplir_companion.sim.flights import ArduPilotSitl
 
     found = arducopter_from_env()
     if found is None:
@@ -193,9 +164,9 @@ def _compare_ardupilot(
     """Each method flown on a fresh ArduCopter SITL: the service (GUIDED) or AUTO."""
     from dataclasses import replace
 
-    from fplir_companion.config import CompanionConfig
+    from fplir_companion.files.config import CompanionConfig
     from fplir_companion.guidance.params import for_vehicle
-    from fplir_companion.simflight import fly_auto_in_ardupilot, fly_in_ardupilot, report_to_run
+    from fplir_companion.sim.flights import fly_auto_in_ardupilot, fly_in_ardupilot, report_to_run
 
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
@@ -216,7 +187,7 @@ def _compare_ardupilot(
 
 
 def _load_config(arg: str | None) -> Any:
-    from fplir_companion.config import CompanionConfig, load_config
+    from fplir_companion.files.config import CompanionConfig, load_config
 
     return load_config(arg) if arg is not None else CompanionConfig()
 
@@ -226,7 +197,7 @@ def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> Waypo
 
     ``run`` has no default: a real robot flies only a path someone chose.
     """
-    from fplir_companion.pathimport import load_any_path
+    from fplir_companion.files.pathimport import load_any_path
 
     if args.path is not None:
         return load_any_path(args.path)
@@ -249,8 +220,8 @@ def _clearance(cfg: Any, path: WaypointPath) -> Any:
     """
     if cfg.mission.conductors is None:
         return ()
-    from fplir_companion.conductorfile import load_conductors
     from fplir_companion.errors import ConfigError
+    from fplir_companion.files.conductorfile import load_conductors
     from fplir_companion.guidance.conductors import path_clearance
 
     wires = load_conductors(cfg.mission.conductors)
@@ -274,8 +245,8 @@ def _install_stop(stop: asyncio.Event) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from fplir_companion.service import ServiceOptions, run_service, service_params
-    from fplir_companion.telemetry.notify import SystemdNotifier
+    from fplir_companion.service.notify import SystemdNotifier
+    from fplir_companion.service.runner import ServiceOptions, run_service, service_params
 
     cfg = _load_config(args.config)
     path = _service_path(args, cfg, default=False)
@@ -317,8 +288,8 @@ def _telemetry(cfg: Any) -> Iterator[Any]:
 def cmd_demo(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from fplir_companion.service import service_params
-    from fplir_companion.simflight import fly_in_sitl
+    from fplir_companion.service.runner import service_params
+    from fplir_companion.sim.flights import fly_in_sitl
 
     cfg = _load_config(args.config)
     path = _service_path(args, cfg, default=True)
@@ -328,7 +299,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     speed = args.speed if args.speed is not None else path.speed_m_s
     params = service_params(cfg, args.method, speed)
     if args.vehicles > 1:
-        from fplir_companion.fleet import cmd_fleet_demo
+        from fplir_companion.cli.fleet import cmd_fleet_demo
 
         return cmd_fleet_demo(
             args, replace(cfg, mission=replace(cfg.mission, auto_start=True)), path, params
@@ -360,7 +331,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from fplir_companion.checks import check_report
+    from fplir_companion.files.checks import check_report
 
     min_clearance = args.min_clearance
     if min_clearance is None:
@@ -424,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_speed)
     p.add_argument("--method", choices=METHODS, default="improved")
     p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (default 10)")
-    from fplir_companion.fleet import add_fleet_args
+    from fplir_companion.cli.fleet import add_fleet_args
 
     add_fleet_args(p)
     p.add_argument("--json", action="store_true", help="print the run summary as the last line")
@@ -437,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-clearance", type=_metres, help="clearance limit, m (default: config's)")
     p.set_defaults(func=cmd_check)
 
-    from fplir_companion.telemetry.ground import add_plot_parser, add_watch_parser
+    from fplir_companion.cli.ground import add_plot_parser, add_watch_parser
 
     add_watch_parser(sub)
     add_plot_parser(sub)

@@ -14,15 +14,15 @@ tables from 1 (``conductor[2]``), arrays from 0 (``conductor[2].points_ned_m[1][
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Annotated, Any
 
 from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
+from fplir_companion.files.schema import Frame, NedPoint, Says, convert
+from fplir_companion.files.tomlfile import read_toml
 from fplir_companion.guidance.conductors import Conductor
-from fplir_companion.schema import Frame, NedPoint, Says, convert
-from fplir_companion.tomlfile import read_toml
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,7 +84,7 @@ def parse_conductors(data: dict[str, Any], src: str) -> tuple[Conductor, ...]:
     return tuple(out)
 
 
-def load_conductors(file: str | FsPath) -> tuple[Conductor, ...]:
+def load_conductors(file: str | Path) -> tuple[Conductor, ...]:
     """Read and validate a TOML conductor file.
 
     Raises

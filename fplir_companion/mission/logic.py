@@ -53,7 +53,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from fplir_companion.config import SafetyConfig
+from fplir_companion.files.config import SafetyConfig
 from fplir_companion.guidance.conductors import Conductor, clearance_m, path_clearance
 from fplir_companion.guidance.law import (
     Guidance,

@@ -1,7 +1,7 @@
 """Import paths from mission planners: QGroundControl ``.plan`` and MAVLink ``QGC WPL 110``.
 
 ``load_any_path`` reads any path source the service accepts and returns the same validated
-``WaypointPath`` as the TOML loader (``fplir_companion.pathfile``):
+``WaypointPath`` as the TOML loader (``fplir_companion.files.pathfile``):
 
 - ``*.toml``: the path schema of docs/architecture.md (``pathfile.load_path``);
 - a QGroundControl plan (JSON, ``"fileType": "Plan"``), as QGroundControl saves it;
@@ -64,13 +64,13 @@ import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Any
 
 from fplir_companion.errors import PathFileError
+from fplir_companion.files.pathfile import build_path, load_path
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.pathfile import build_path, load_path
 
 #: WGS-84 semi-major axis (m) and first eccentricity squared.
 WGS84_A_M = 6378137.0
@@ -140,7 +140,7 @@ _WPL_COLUMNS = "INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE
 
 
 def load_any_path(
-    file: str | FsPath, *, home_lat_lon_alt: tuple[float, float, float] | None = None
+    file: str | Path, *, home_lat_lon_alt: tuple[float, float, float] | None = None
 ) -> WaypointPath:
     """Read a path from a TOML path file, a QGroundControl plan or a QGC WPL 110 mission.
 
@@ -164,10 +164,10 @@ def load_any_path(
         Unreadable file, unknown format or any invalid item; names the file and key.
     """
     src = str(file)
-    if FsPath(file).suffix.lower() == ".toml":
+    if Path(file).suffix.lower() == ".toml":
         return load_path(file)
     try:
-        text = FsPath(file).read_bytes().decode("utf-8-sig")
+        text = Path(file).read_bytes().decode("utf-8-sig")
     except OSError as exc:
         raise PathFileError(src, "", f"cannot read: {exc.strerror or exc}") from exc
     except UnicodeDecodeError as exc:
@@ -310,7 +310,7 @@ def _items_to_path(
                 )
         wps.append((north_m, east_m, down_m))
         keys.append(it.where)
-    return build_path(src, FsPath(src).stem, wps, keys, list_key, speed_m_s=speed)
+    return build_path(src, Path(src).stem, wps, keys, list_key, speed_m_s=speed)
 
 
 # ---------------------------------------------------------------- QGroundControl .plan (JSON)

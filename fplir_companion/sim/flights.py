@@ -5,7 +5,7 @@ below the path's start), one ``run_service`` with ``auto_start`` on, ended when 
 complete (or a bound on wall time runs out), the child stopped on every exit path.
 
 ArduCopter SITL (``fly_in_ardupilot``, ``fly_auto_in_ardupilot``): one flight = one fresh
-ArduCopter (``arducopter_process``) and a ground station on its second link. The same start for
+ArduCopter (``sim.arducopter``) and a ground station on its second link. The same start for
 every method: the ground station waits until ArduCopter is ready to arm, switches to GUIDED,
 arms and takes off at home to the first waypoint's height, as a pilot would, and waits until
 IN_AIR and a short hover. Then either the service (``auto_start`` off) takes over in GUIDED and
@@ -25,23 +25,23 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.config import CompanionConfig
 from fplir_companion.errors import LinkError, MissionError
-from fplir_companion.experiments import Run
+from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.metrics import following_error, run_metrics
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as mav
-from fplir_companion.service import ServiceOptions, ServiceReport, TelemetrySink, run_service
-from fplir_companion.sitl_process import start_sitl
+from fplir_companion.service.runner import ServiceOptions, ServiceReport, TelemetrySink, run_service
+from fplir_companion.sim.experiments import Run
+from fplir_companion.sim.sitl_process import start_sitl
 
 if TYPE_CHECKING:
-    from fplir_companion.arducopter_process import ArduCopterProcess
     from fplir_companion.mavlink.groundstation import GroundStation
+    from fplir_companion.sim.arducopter import ArduCopterProcess
 
 
 def flight_budget_s(path: WaypointPath, params: GuidanceParams, speedup: float) -> float:
@@ -247,10 +247,10 @@ def path_time_s(run: Run) -> float | None:
 
 @dataclass(frozen=True, slots=True)
 class ArduPilotSitl:
-    """Which ArduCopter SITL to start, and how (``arducopter_process.start_arducopter``)."""
+    """Which ArduCopter SITL to start, and how (``sim.arducopter.start_arducopter``)."""
 
-    binary: FsPath
-    defaults: tuple[FsPath, ...]
+    binary: Path
+    defaults: tuple[Path, ...]
     speedup: float = 10.0
     extra_params: Mapping[str, float] | None = None
 
@@ -260,7 +260,7 @@ class ArduPilotSitl:
 
 
 def _start(sitl: ArduPilotSitl) -> ArduCopterProcess:
-    from fplir_companion.arducopter_process import start_arducopter
+    from fplir_companion.sim.arducopter import start_arducopter
 
     return start_arducopter(
         binary=sitl.binary,

@@ -26,24 +26,22 @@ guidance steps in simulated seconds.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import itertools
 import json
-import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from fplir_companion.config import CompanionConfig, MavlinkConfig, ZenohConfig
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import CompanionConfig, MavlinkConfig, ZenohConfig
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.service import ServiceOptions, ServiceReport, run_service
-from fplir_companion.sitl_process import SitlProcess, free_tcp_port, free_udp_port, start_sitl
+from fplir_companion.service.runner import ServiceOptions, ServiceReport, run_service
+from fplir_companion.sim.sitl_process import SitlProcess, free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import ZenohTelemetry
 
 #: Sideways spacing of the vehicles' lanes (m, east).
@@ -339,129 +337,6 @@ async def _fly_all(
     return [t.result() for t in tasks]
 
 
-# --------------------------------------------------------------------------------------------
-# demo --vehicles N
-
-
-def add_fleet_args(parser: argparse.ArgumentParser) -> None:
-    """``--vehicles N`` and ``--router ENDPOINT`` for ``demo``."""
-    parser.add_argument(
-        "--vehicles",
-        type=int,
-        default=1,
-        metavar="N",
-        help="fly N SITL vehicles at once through a zenoh router (default 1)",
-    )
-    parser.add_argument(
-        "--router",
-        metavar="ENDPOINT",
-        help="with --vehicles: where the zenoh router listens (default tcp/127.0.0.1:<free>)",
-    )
-
-
-def _fmt(x: Any, nd: int) -> str:
-    return "-" if x is None else f"{x:.{nd}f}"
-
-
-def format_fleet_table(rows: Sequence[dict[str, Any]]) -> str:
-    """One line per vehicle (summary and setpoint figures), then one per corner."""
-    lines = [
-        f"{'vehicle':<8} {'sysid':>5} {'east m':>6} {'done':>4} {'time s':>7} {'rms m':>7} "
-        f"{'max m':>6} {'setpts':>6} {'rate Hz':>7} {'gap s':>6} {'wall s':>6}  failsafes"
-    ]
-    for r in rows:
-        lines.append(
-            f"{r['vehicle_id']:<8} {r['sysid']:>5} {r['east_offset_m']:>6.1f} "
-            f"{('yes' if r['completed'] else 'NO'):>4} {_fmt(r['duration_s'], 1):>7} "
-            f"{_fmt(r['rms_error_m'], 4):>7} {_fmt(r['max_error_m'], 3):>6} "
-            f"{r['setpoints_sent']:>6} {_fmt(r['setpoint_rate_hz'], 1):>7} "
-            f"{_fmt(r['max_step_gap_s'], 3):>6} {_fmt(r['wall_s'], 1):>6}  "
-            f"{', '.join(r['failsafes']) or '-'}"
-        )
-    lines.append("")
-    lines.append(
-        f"{'vehicle':<8} {'corner':>6} {'angle°':>7} {'R m':>6} {'switch s':>8} "
-        f"{'max m':>7} {'conv5% s':>8} {'conv5cm s':>9}"
-    )
-    for r in rows:
-        for c in r["corners"]:
-            lines.append(
-                f"{r['vehicle_id']:<8} {c['index']:>6} {_fmt(c['angle_deg'], 1):>7} "
-                f"{_fmt(c['acceptance_radius_m'], 2):>6} {_fmt(c['switch_time_s'], 1):>8} "
-                f"{_fmt(c['max_error_m'], 3):>7} {_fmt(c['convergence_time_5pct_s'], 1):>8} "
-                f"{_fmt(c['convergence_time_5cm_s'], 1):>9}"
-            )
-    return "\n".join(lines)
-
-
 def fleet_ok(rows: Sequence[dict[str, Any]]) -> bool:
     """Every vehicle completed with no failsafe."""
     return bool(rows) and all(r["completed"] and not r["failsafes"] for r in rows)
-
-
-def cmd_fleet_demo(
-    args: argparse.Namespace, cfg: CompanionConfig, path: WaypointPath, params: GuidanceParams
-) -> int:
-    """``demo --vehicles N``: fly the fleet, print a table per vehicle and the setpoint rates.
-
-    Reads ``args.vehicles``, ``args.speedup``, ``args.json`` and (optionally) ``args.router``.
-    With ``--json`` the last stdout line is ``{"speedup", "router", "wall_s", "vehicles":
-    [row...]}``. Exit 0 only if every vehicle completed with no failsafe.
-    """
-    as_json = bool(getattr(args, "json", False))
-    endpoint = getattr(args, "router", None) or free_tcp_endpoint()
-
-    def progress(line: str) -> None:
-        if not as_json:
-            print(line, flush=True)
-
-    async def main() -> list[dict[str, Any]]:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        try:
-            return await run_fleet(
-                cfg,
-                path,
-                params,
-                vehicles=args.vehicles,
-                speedup=args.speedup,
-                router_endpoint=endpoint,
-                progress=progress,
-                stop=stop,
-            )
-        finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                with contextlib.suppress(ValueError, RuntimeError):
-                    loop.remove_signal_handler(sig)
-
-    print(
-        f"fleet: {args.vehicles} vehicles on {path.name}, zenoh router {endpoint} "
-        f"(fplir-companion watch --connect {endpoint})",
-        flush=True,
-    )
-    t0 = time.monotonic()
-    rows = asyncio.run(main())
-    wall_s = time.monotonic() - t0
-    print(format_fleet_table(rows))
-    rates = [r["setpoint_rate_hz"] for r in rows]
-    print(
-        "setpoint rates (Hz of vehicle time): "
-        + ", ".join(f"{r['vehicle_id']} {_fmt(r['setpoint_rate_hz'], 1)}" for r in rows)
-        + f"; speed-up {args.speedup:g}, wall {wall_s:.1f} s"
-    )
-    if any(x is None or x < MIN_SETPOINT_RATE_HZ for x in rates):
-        print(f"warning: a vehicle kept less than {MIN_SETPOINT_RATE_HZ:g} Hz of setpoints")
-    if as_json:
-        print(
-            json.dumps(
-                {
-                    "speedup": args.speedup,
-                    "router": endpoint,
-                    "wall_s": round(wall_s, 2),
-                    "vehicles": rows,
-                }
-            )
-        )
-    return 0 if fleet_ok(rows) else 1

@@ -34,9 +34,9 @@ from typing import Annotated, Any, Literal
 from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
+from fplir_companion.files.schema import Check, Says, convert, keys, one_of, wrong_kind
+from fplir_companion.files.tomlfile import read_toml
 from fplir_companion.guidance.params import AUTOPILOTS, METHODS, GuidanceParams, method_params
-from fplir_companion.schema import Check, Says, convert, keys, one_of, wrong_kind
-from fplir_companion.tomlfile import read_toml
 
 Flavour = Literal["auto", "ardupilot", "px4"]
 OnDone = Literal["hold", "land"]
