@@ -30,6 +30,7 @@ import errno
 import importlib
 import socket
 import threading
+from collections.abc import Callable
 from typing import Any, Protocol
 
 from fplir_companion.errors import LinkError
@@ -345,42 +346,47 @@ def _remote(host: str, scheme: str) -> str:
     return host
 
 
-def _new_socket(kind: int) -> socket.socket:
-    return socket.socket(socket.AF_INET, kind)
+def _owned(kind: int, setup: Callable[[socket.socket], Transport]) -> Transport:
+    """A new IPv4 socket handed to ``setup``; closed again if ``setup`` fails."""
+    sock = socket.socket(socket.AF_INET, kind)
+    try:
+        return setup(sock)
+    except BaseException:
+        sock.close()
+        raise
+
+
+def _bind(sock: socket.socket, host: str, port: int, taken: str) -> None:
+    """Bind, turning a port in use into a LinkError that says ``taken``."""
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise LinkError(taken) from None
+        raise
 
 
 def _bound_udp(host: str, port: int) -> Transport:
-    sock = _new_socket(socket.SOCK_DGRAM)
-    try:
+    def setup(sock: socket.socket) -> Transport:
         # No SO_REUSEADDR (pymavlink sets it): with it Linux lets two sockets share the port and
         # splits the autopilot's datagrams between them, so a second service or a ground station
         # on the port would silently take half the telemetry. Without it, a taken port fails.
-        try:
-            sock.bind((host, port))
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                raise LinkError(f"UDP port {port} is already bound by another process") from None
-            raise
+        _bind(sock, host, port, f"UDP port {port} is already bound by another process")
         return UdpServer(sock)
-    except BaseException:
-        sock.close()
-        raise
+
+    return _owned(socket.SOCK_DGRAM, setup)
 
 
 def _broadcast(host: str, port: int) -> Transport:
-    sock = _new_socket(socket.SOCK_DGRAM)
-    try:
+    def setup(sock: socket.socket) -> Transport:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
-        addr = socket.gethostbyname(host)
-        return UdpServer(sock, broadcast_to=(addr, port))
-    except BaseException:
-        sock.close()
-        raise
+        return UdpServer(sock, broadcast_to=(socket.gethostbyname(host), port))
+
+    return _owned(socket.SOCK_DGRAM, setup)
 
 
 def _connected(kind: int, host: str, port: int) -> Transport:
-    sock = _new_socket(kind)
-    try:
+    def setup(sock: socket.socket) -> Transport:
         if kind == socket.SOCK_DGRAM:
             sock.connect((host, port))
             return UdpClient(sock)
@@ -389,28 +395,20 @@ def _connected(kind: int, host: str, port: int) -> Transport:
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         return TcpClient(sock)
-    except BaseException:
-        sock.close()
-        raise
+
+    return _owned(kind, setup)
 
 
 def _listening(host: str, port: int) -> Transport:
-    sock = _new_socket(socket.SOCK_STREAM)
-    try:
+    def setup(sock: socket.socket) -> Transport:
         # TCP: SO_REUSEADDR only allows binding over connections in TIME_WAIT (a restart),
         # never two listeners.
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            sock.bind((host, port))
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                raise LinkError(f"TCP port {port} is already in use") from None
-            raise
+        _bind(sock, host, port, f"TCP port {port} is already in use")
         sock.listen(1)
         return TcpServer(sock)
-    except BaseException:
-        sock.close()
-        raise
+
+    return _owned(socket.SOCK_STREAM, setup)
 
 
 def _open_serial(device: str, baud: int) -> Transport:
