@@ -8,6 +8,11 @@ vehicle). Commands act at the next physics step. All MAVLink time fields are sim
 Transports: ``--out udpout:HOST:PORT`` (repeatable; datagrams go to that address and replies
 from it are read) and ``--serve tcpin:HOST:PORT`` (any number of TCP clients). Every link gets
 every stream and every reply.
+
+``--autopilot ardupilot`` flies the same physics under the real ArduCopter SITL instead of the
+built-in autopilot: ArduCopter (``--model JSON``) runs in a private loopback-only network
+namespace, :mod:`sitl.ardupilot_json` answers its servo packets there (lock-stepped, on a
+thread), and its MAVLink is bridged to the ``--out`` addresses.
 """
 
 from __future__ import annotations
@@ -15,18 +20,22 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import select
 import signal
 import socket
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from types import FrameType
 from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from sitl.ardupilot_json import JSON_PORT, JsonPhysics
 from sitl.autopilot import FORCE_MAGIC, Mode, decode_position_target
 from sitl.dynamics import Wind, euler_from_quat
 from sitl.sim import SimConfig, Simulation
@@ -34,6 +43,9 @@ from sitl.sim import SimConfig, Simulation
 EARTH_RADIUS_M = 6378137.0
 DEFAULT_OUTS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
 DEFAULT_SERVE = "tcpin:127.0.0.1:5760"
+AUTOPILOTS = ("builtin", "ardupilot")
+#: ArduCopter parameters of the FPLIR, loaded after the ArduPilot defaults.
+FPLIR_PARM = Path(__file__).resolve().parent / "ardupilot" / "fplir-hexa.parm"
 COMP_ID = 1
 _M = mavlink2
 
@@ -112,13 +124,19 @@ class ServerConfig:
     sim: SimConfig
     home_lat_lon_alt: tuple[float, float, float]
     sysid: int
+    autopilot: str = "builtin"
+    ardupilot_bin: str | None = None
 
 
 def parse_args(argv: list[str] | None) -> ServerConfig:
     """Parse and validate the command line; raises UsageError with a one-line message."""
     p = _Parser(prog="fplir-sitl", description="FPLIR hexarotor SITL speaking ArduCopter MAVLink")
     p.add_argument("--out", action="append", help="udpout:HOST:PORT (repeatable)")
-    p.add_argument("--serve", default=DEFAULT_SERVE, help="tcpin:HOST:PORT, or 'none'")
+    p.add_argument(
+        "--serve",
+        default=None,
+        help=f"tcpin:HOST:PORT, or 'none' (default {DEFAULT_SERVE}; none with ardupilot)",
+    )
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated / wall time")
     p.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), help="N,E,D start (m)")
     p.add_argument("--wind", type=_triple, default=(0.0, 0.0, 0.0), help="N,E,D wind (m/s)")
@@ -132,6 +150,15 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (1-255)")
     p.add_argument("--seed", type=int, default=0, help="gust seed")
     p.add_argument("--rate-hz", type=_positive, default=400.0, help="physics rate (>= 250)")
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOTS,
+        default="builtin",
+        help="builtin: our ArduCopter-like autopilot; ardupilot: the ArduCopter SITL binary",
+    )
+    p.add_argument(
+        "--ardupilot-bin", default=None, help="ArduCopter SITL binary (default $ARDUCOPTER_BIN)"
+    )
     ns = p.parse_args(argv)
     if not 1 <= ns.sysid <= 255:
         raise UsageError(f"--sysid must be 1..255, got {ns.sysid}")
@@ -145,13 +172,49 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     if ns.start[2] > 0.0:
         raise UsageError(f"--start down {ns.start[2]:g} m is below the ground (down must be <= 0)")
     outs = tuple(_host_port(u, ("udpout", "udp")) for u in (ns.out or DEFAULT_OUTS))
-    serve = None if ns.serve == "none" else _host_port(ns.serve, ("tcpin",))
+    if ns.autopilot == "ardupilot":
+        _check_ardupilot_args(ns, outs)
+        serve_text = "none"
+    else:
+        if ns.ardupilot_bin is not None:
+            raise UsageError("--ardupilot-bin needs --autopilot ardupilot")
+        serve_text = DEFAULT_SERVE if ns.serve is None else ns.serve
+    serve = None if serve_text == "none" else _host_port(serve_text, ("tcpin",))
     sim = SimConfig(
         rate_hz=ns.rate_hz,
         start_ned_m=(ns.start[0], ns.start[1], 0.0),
         wind=Wind(ns.wind, ns.gust, ns.seed),
     )
-    return ServerConfig(outs, serve, ns.speedup, sim, ns.home, ns.sysid)
+    return ServerConfig(
+        outs, serve, ns.speedup, sim, ns.home, ns.sysid, ns.autopilot, ns.ardupilot_bin
+    )
+
+
+def _check_ardupilot_args(ns: argparse.Namespace, outs: tuple[tuple[str, int], ...]) -> None:
+    """UsageError for a flag that ``--autopilot ardupilot`` cannot honour."""
+    if ns.serve not in (None, "none"):
+        raise UsageError(
+            "--serve cannot be honoured with --autopilot ardupilot "
+            "(ArduCopter's MAVLink goes to the --out addresses only); use --serve none"
+        )
+    if len(outs) > 2:
+        raise UsageError(
+            f"--autopilot ardupilot bridges at most two --out addresses, got {len(outs)}"
+        )
+    for host, port in outs:
+        if host != "127.0.0.1":
+            raise UsageError(
+                f"--autopilot ardupilot sends only to 127.0.0.1, not {host}:{port} in --out"
+            )
+    if len({port for _, port in outs}) != len(outs):
+        raise UsageError("--autopilot ardupilot needs two different --out ports")
+    if ns.sysid != 1:
+        raise UsageError(f"--sysid {ns.sysid} cannot be honoured with --autopilot ardupilot (1)")
+    if ns.rate_hz > 800.0:
+        raise UsageError(
+            f"--rate-hz {ns.rate_hz:g} cannot be honoured with --autopilot ardupilot "
+            "(at most 800: ArduCopter's loop runs at half of it, at most 400 Hz)"
+        )
 
 
 # ---------------------------------------------------------------------- links
@@ -771,6 +834,207 @@ class SitlServer:
     }
 
 
+# ---------------------------------------------------------------------- ArduCopter
+
+
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM while ArduCopter is starting."""
+
+
+class JsonBackendThread:
+    """The socket side of :class:`~sitl.ardupilot_json.JsonPhysics`, on its own thread.
+
+    ArduCopter's JSON backend sends each servo packet to UDP 9002 and blocks until the reply:
+    this thread answers every datagram at once (``recvfrom``, ``handle_datagram``, ``sendto``
+    to the sender), so the pair runs in lock-step as fast as both can go. Warnings of the
+    frame bookkeeping (lost frames, an ArduCopter restart) go to stderr, one line each.
+    """
+
+    def __init__(self, physics: JsonPhysics) -> None:
+        self.physics = physics
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+
+    def start(self, sock: socket.socket) -> None:
+        """Serve ArduCopter on ``sock`` (bound to its JSON port) until :meth:`close`."""
+        sock.settimeout(0.2)
+        self._sock = sock
+        self._thread = threading.Thread(
+            target=self._run, args=(sock,), name="json-physics", daemon=True
+        )
+        self._thread.start()
+
+    def alive(self) -> bool:
+        """Whether the thread is serving."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread (bounded join) and close the socket; idempotent."""
+        self._stop.set()
+        if self._thread is not None and self._thread.is_alive():
+            self._thread.join(timeout_s)
+        if self._sock is not None:
+            self._sock.close()
+
+    def _run(self, sock: socket.socket) -> None:
+        physics = self.physics
+        try:
+            while not self._stop.is_set():
+                try:
+                    data, addr = sock.recvfrom(512)
+                except OSError:
+                    continue  # timeout, or ICMP from a reply to an ArduCopter that left
+                reply = physics.handle_datagram(data)
+                if reply is not None:
+                    with contextlib.suppress(OSError):
+                        sock.sendto(reply, addr)
+                if physics.warnings:
+                    for line in physics.warnings:
+                        print(f"fplir-sitl: warning: {line}", file=sys.stderr, flush=True)
+                    physics.warnings.clear()
+        except BaseException as exc:  # reported by run_ardupilot
+            self.error = exc
+
+
+def ardupilot_run_params(rate_hz: float) -> dict[str, float]:
+    """SITL-run parameters for ArduCopter: physics at ``rate_hz``, its main loop at half that.
+
+    ArduCopter refuses to arm unless its gyro rate (the JSON frame rate) is at least 1.8 × its
+    loop rate, so ``--rate-hz 400`` (the physics step of the built-in SITL) runs its loop at
+    200 Hz and ``--rate-hz 800`` at its usual 400 Hz. Its logs are off: the working directory
+    is deleted at the end anyway, and writing them costs speed.
+    """
+    return {
+        "SIM_RATE_HZ": rate_hz,
+        "SCHED_LOOP_RATE": float(round(rate_hz / 2.0)),
+        "LOG_BACKEND_TYPE": 0.0,
+    }
+
+
+def run_ardupilot(config: ServerConfig) -> int:
+    """``--autopilot ardupilot``: ArduCopter SITL flying our physics; returns the exit code.
+
+    ArduCopter gets ``--defaults`` = ARDUPILOT_DEFAULTS (or the ``params/`` beside the binary)
+    followed by :data:`FPLIR_PARM`, ``--model JSON:127.0.0.1``, ``--speedup``, ``--home``
+    (heading 0, the robot's start yaw) and SIM_RATE_HZ = ``--rate-hz``; it runs in a private
+    network namespace where the physics backend's socket is bound (UDP 9002). Its SERIAL1 is
+    bridged to the first ``--out`` port on 127.0.0.1, SERIAL0 to the second (a free port when
+    only one is given). Start-up problems are one line on stderr and exit code 2, with
+    nothing left running; SIGINT/SIGTERM stop ArduCopter and delete the namespace (exit 0).
+    """
+    from fplir_companion.errors import ConfigError, LinkError
+    from fplir_companion.sim import arducopter as ac
+
+    def fail(message: str) -> int:
+        print(f"fplir-sitl: error: {message}", file=sys.stderr, flush=True)
+        return 2
+
+    env = dict(os.environ)
+    if config.ardupilot_bin is not None:
+        env[ac.ARDUCOPTER_BIN_ENV] = config.ardupilot_bin
+    try:
+        found = ac.arducopter_from_env(env)
+    except ConfigError as exc:
+        if config.ardupilot_bin is not None and exc.source == ac.ARDUCOPTER_BIN_ENV:
+            return fail(f"--ardupilot-bin: {exc.reason}")
+        return fail(str(exc))
+    if found is None:
+        return fail(f"--autopilot ardupilot needs --ardupilot-bin or {ac.ARDUCOPTER_BIN_ENV}")
+    binary, defaults = found
+    if not FPLIR_PARM.is_file():
+        return fail(f"the FPLIR parameter file {FPLIR_PARM} is missing")
+    if not ac._can_use_netns():
+        return fail("--autopilot ardupilot needs root and ip(8): ArduCopter runs in a netns")
+
+    physics = JsonPhysics(
+        vehicle=config.sim.vehicle,
+        wind=config.sim.wind,
+        start_ned_m=config.sim.start_ned_m,
+        start_yaw_rad=config.sim.start_yaw_rad,
+    )
+    backend = JsonBackendThread(physics)
+    stop = threading.Event()
+    starting = True
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        stop.set()
+        if starting:
+            raise _Interrupted
+
+    def on_netns(netns: str | None) -> None:
+        if netns is None:
+            raise LinkError("ArduCopter is not in a private network namespace")
+        backend.start(ac._socket_in_netns(netns, JSON_PORT))
+
+    ports = [port for _, port in config.outs]
+    lat, lon, alt = config.home_lat_lon_alt
+    heading_deg = math.degrees(config.sim.start_yaw_rad) % 360.0
+    old_int = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    proc = None
+    try:
+        try:
+            proc = ac.start_arducopter(
+                binary=binary,
+                defaults=[*defaults, FPLIR_PARM],
+                speedup=config.speedup,
+                home=(lat, lon, alt, heading_deg),
+                model=f"JSON:{ac.LOOPBACK}",
+                extra_params=ardupilot_run_params(config.sim.rate_hz),
+                service_port=ports[0],
+                gcs_port=ports[1] if len(ports) > 1 else None,
+                ready_timeout_s=60.0,
+                on_netns=on_netns,
+            )
+        except _Interrupted:
+            print("fplir-sitl stopped", flush=True)
+            return 0
+        except (ConfigError, LinkError, OSError) as exc:
+            return fail(f"cannot start ArduCopter: {exc}")
+        finally:
+            starting = False
+        outs = " ".join(f"udpout:{h}:{p}" for h, p in config.outs)
+        print(
+            f"fplir-sitl ready sysid={config.sysid} serve=none out={outs} "
+            f"speedup={config.speedup:g} autopilot=ardupilot netns={proc.netns}",
+            flush=True,
+        )
+        code = 0
+        while not stop.wait(0.2):
+            if proc.process.poll() is not None:
+                print(
+                    f"fplir-sitl: error: ArduCopter exited with code {proc.process.returncode}: "
+                    f"{proc.last_output_line() or 'no output'}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                code = 1
+                break
+            if not backend.alive():
+                print(
+                    f"fplir-sitl: error: the physics backend failed: {backend.error!r}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                code = 1
+                break
+        return code
+    finally:
+        try:
+            if proc is not None:
+                with contextlib.suppress(LinkError):
+                    proc.stop()
+        finally:
+            backend.close()
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+        if proc is not None:
+            print("fplir-sitl stopped", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``fplir-sitl``; returns the exit code."""
     try:
@@ -778,6 +1042,8 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f"fplir-sitl: error: {exc}", file=sys.stderr)
         return 2
+    if config.autopilot == "ardupilot":
+        return run_ardupilot(config)
     server = SitlServer(config)
     try:
         server.open()

@@ -48,7 +48,7 @@ import tempfile
 import threading
 import time
 import weakref
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -677,6 +677,7 @@ def start_arducopter(
     service_port: int | None = None,
     gcs_port: int | None = None,
     ready_timeout_s: float = 30.0,
+    on_netns: Callable[[str | None], object] | None = None,
 ) -> ArduCopterProcess:
     """Start ArduCopter SITL, bridged to loopback, and wait (bounded) for its first HEARTBEAT.
 
@@ -705,6 +706,11 @@ def start_arducopter(
         (``udpin``); free ports when None.
     ready_timeout_s:
         Bound on the wait for the first HEARTBEAT (sysid 1, compid 1) through the bridge.
+    on_netns:
+        Called with ArduCopter's namespace (None: it runs in the root namespace) once that
+        exists and before ArduCopter starts, e.g. to bind an external physics backend's socket
+        there (``model="JSON:127.0.0.1"``), which must answer while this waits for the
+        HEARTBEAT. An exception from it aborts the start, leaving nothing behind.
 
     Returns
     -------
@@ -747,6 +753,8 @@ def start_arducopter(
         bridge = UdpBridge(routes, netns)
         cleanup.callback(_close_quietly, bridge)
         bridge.start()
+        if on_netns is not None:
+            on_netns(netns)
         cmd = [
             str(binary),
             "--model",

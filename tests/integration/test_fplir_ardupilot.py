@@ -1,0 +1,267 @@
+"""``fplir-sitl --autopilot ardupilot``: the real ArduCopter flying the FPLIR physics over JSON.
+
+Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (``ARDUPILOT_DEFAULTS`` or the
+``params/`` folder beside its ``bin/`` gives the defaults). The SITL runs as a child process in
+its own session, sending MAVLink to free loopback ports; a pymavlink ground station flies it.
+Every wait is on vehicle state or vehicle time with a wall-clock bound, and every test checks
+that no process of that session and no namespace of that process is left behind.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink._dialect import mavlink2
+from fplir_companion.mavlink.groundstation import GroundStation
+from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, NETNS_PREFIX, arducopter_from_env
+from fplir_companion.sim.sitl_process import free_udp_port
+
+FOUND = arducopter_from_env()
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.timeout(180),
+    pytest.mark.skipif(
+        FOUND is None,
+        reason=f"{ARDUCOPTER_BIN_ENV} is not set (point it at an ArduCopter SITL binary)",
+    ),
+]
+
+ROOT = Path(__file__).resolve().parents[2]
+SPEEDUP = 50.0
+TAKEOFF_M = 3.0
+#: Wall-clock bounds; the lock-stepped pair runs at about 15-20 x real time here.
+READY_LINE_S = 60.0
+READY_TO_ARM_S = 120.0
+FLIGHT_WALL_S = 60.0
+#: Vehicle time: settling after reaching the take-off height, then the measured hover.
+SETTLE_S = 5.0
+HOVER_S = 5.0
+
+
+@dataclass
+class Sitl:
+    """A running ``fplir-sitl --autopilot ardupilot`` and what it printed when ready."""
+
+    process: subprocess.Popen[str]
+    ports: tuple[int, int]
+    ready_line: str
+
+    @property
+    def netns(self) -> str:
+        """The namespace named in the ready line."""
+        return self.ready_line.split("netns=", 1)[1].split()[0]
+
+
+def _command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sitl.server", "--autopilot", "ardupilot", *args]
+
+
+def _popen(cmd: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+
+
+def _read_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
+    """The next stdout line of ``proc`` ("" if it ends or ``timeout_s`` passes first)."""
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    return proc.stdout.readline() if ready else ""
+
+
+def _session_processes(sid: int) -> list[str]:
+    """Live processes (not zombies) of session ``sid``: ``"pid command"``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[3]) == sid and fields[0] != "Z":
+            found.append(f"{entry.name} {cmdline.strip()}")
+    return found
+
+
+def _netns_of(pid: int) -> list[str]:
+    """The namespaces that process ``pid``'s ArduCopter launcher made and that still exist."""
+    out = subprocess.run(
+        ["ip", "netns", "list"], capture_output=True, text=True, timeout=5, check=False
+    ).stdout
+    prefix = f"{NETNS_PREFIX}-{pid}-"
+    return [ln.split()[0] for ln in out.splitlines() if ln.startswith(prefix)]
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(k) for k in (task / "children").read_text().split()]
+    return kids
+
+
+def _assert_nothing_left(pid: int) -> None:
+    assert _session_processes(pid) == [], "processes of the SITL's session are left"
+    assert _netns_of(pid) == [], "the SITL's network namespace is left"
+
+
+@pytest.fixture
+def sitl() -> Iterator[Sitl]:
+    ports = (free_udp_port(), free_udp_port())
+    proc = _popen(
+        _command(
+            "--speedup",
+            f"{SPEEDUP:g}",
+            "--out",
+            f"udpout:127.0.0.1:{ports[0]}",
+            "--out",
+            f"udpout:127.0.0.1:{ports[1]}",
+        )
+    )
+    try:
+        line = _read_line(proc, READY_LINE_S)
+        if not line.startswith("fplir-sitl ready"):
+            proc.kill()
+            _, err = proc.communicate(timeout=10)
+            pytest.fail(f"fplir-sitl --autopilot ardupilot did not start: {line!r} {err!r}")
+        yield Sitl(proc, ports, line.strip())
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.communicate(timeout=5)
+    _assert_nothing_left(proc.pid)
+
+
+def _wait_vehicle_ms(gs: GroundStation, msg_type: str, until_ms: int, timeout_s: float) -> Any:
+    """The first ``msg_type`` stamped at or after ``until_ms`` of vehicle time (bounded)."""
+    return gs.wait(msg_type, lambda m: m.time_boot_ms >= until_ms, timeout_s)
+
+
+def test_arducopter_takes_off_and_hovers_the_fplir_still(sitl: Sitl) -> None:
+    assert "autopilot=ardupilot" in sitl.ready_line
+    arducopter = _children(sitl.process.pid)
+    assert len(arducopter) == 1
+    with GroundStation(f"udpin:127.0.0.1:{sitl.ports[0]}", heartbeat_timeout_s=30.0) as gs:
+        hb = gs.wait("HEARTBEAT", lambda m: True, 5.0)
+        assert hb.type == mavlink2.MAV_TYPE_HEXAROTOR
+        gs.request_streams({30: 20.0, 32: 20.0})  # ATTITUDE, LOCAL_POSITION_NED
+        gs.wait_ready_to_arm(READY_TO_ARM_S)
+        for name, value in (("FRAME_CLASS", 2.0), ("FRAME_TYPE", 1.0), ("MOT_PWM_MIN", 1000.0)):
+            gs.conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+            msg = gs.recv_param(name, 5.0)
+            assert msg is not None and msg.param_value == value, name
+
+        on_ground = gs.wait("LOCAL_POSITION_NED", lambda m: True, 5.0)
+        assert abs(on_ground.z) < 0.2 and math.hypot(on_ground.vx, on_ground.vy) < 0.05
+
+        gs.set_mode(c.COPTER_MODE_GUIDED)
+        gs.arm()
+        gs.takeoff(TAKEOFF_M)
+        up = gs.wait("LOCAL_POSITION_NED", lambda m: -m.z > TAKEOFF_M - 0.1, FLIGHT_WALL_S)
+        start_ms = up.time_boot_ms + round(SETTLE_S * 1000)
+        end_ms = start_ms + round(HOVER_S * 1000)
+        _wait_vehicle_ms(gs, "LOCAL_POSITION_NED", start_ms, FLIGHT_WALL_S)
+
+        alts: list[float] = []
+        tilts: list[tuple[float, float]] = []
+        last_ms = start_ms
+        while last_ms < end_ms:
+            m = gs.recv(("LOCAL_POSITION_NED", "ATTITUDE"), FLIGHT_WALL_S)
+            assert m is not None, "the SITL stopped sending while hovering"
+            last_ms = m.time_boot_ms
+            if m.get_type() == "LOCAL_POSITION_NED":
+                alts.append(-m.z)
+            else:
+                tilts.append((math.degrees(m.roll), math.degrees(m.pitch)))
+
+    assert len(alts) >= 0.8 * 20 * HOVER_S and len(tilts) >= 0.8 * 20 * HOVER_S
+    assert max(abs(a - TAKEOFF_M) for a in alts) <= 0.05, (min(alts), max(alts))
+    assert max(abs(r) for r, _ in tilts) <= 1.0, tilts
+    assert max(abs(p) for _, p in tilts) <= 1.0, tilts
+
+    assert sitl.netns in _netns_of(sitl.process.pid)
+    sitl.process.send_signal(signal.SIGTERM)
+    out, _ = sitl.process.communicate(timeout=15)
+    assert sitl.process.returncode == 0
+    assert "fplir-sitl stopped" in out
+    for pid in arducopter:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    _assert_nothing_left(sitl.process.pid)
+
+
+def test_sigint_stops_arducopter_and_deletes_the_namespace(sitl: Sitl) -> None:
+    arducopter = _children(sitl.process.pid)
+    assert len(arducopter) == 1
+    assert sitl.netns in _netns_of(sitl.process.pid)
+    sitl.process.send_signal(signal.SIGINT)
+    out, err = sitl.process.communicate(timeout=15)
+    assert sitl.process.returncode == 0, err
+    assert out.strip().endswith("fplir-sitl stopped")
+    with pytest.raises(ProcessLookupError):
+        os.kill(arducopter[0], 0)
+    _assert_nothing_left(sitl.process.pid)
+
+
+def _run_failing(*args: str) -> tuple[int, str, int]:
+    proc = _popen(_command("--out", f"udpout:127.0.0.1:{free_udp_port()}", *args))
+    _, err = proc.communicate(timeout=60)
+    return proc.returncode, err, proc.pid
+
+
+def test_a_missing_ardupilot_bin_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    missing = tmp_path / "no-such-arducopter"
+    code, err, pid = _run_failing("--ardupilot-bin", str(missing))
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("fplir-sitl: error: --ardupilot-bin:")
+    assert str(missing) in lines[0]
+    _assert_nothing_left(pid)
+
+
+def test_a_binary_that_is_not_arducopter_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    fake = tmp_path / "fake-arducopter"
+    fake.write_text("#!/bin/sh\necho 'fake: not an autopilot' >&2\nexit 3\n", encoding="ascii")
+    fake.chmod(0o755)
+    code, err, pid = _run_failing("--ardupilot-bin", str(fake))
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "exited with code 3" in lines[0] and "fake: not an autopilot" in lines[0]
+    _assert_nothing_left(pid)
+
+
+def test_flags_it_cannot_honour_are_one_line_and_exit_2() -> None:
+    for args in (("--serve", "tcpin:127.0.0.1:0"), ("--sysid", "7"), ("--rate-hz", "1000")):
+        code, err, pid = _run_failing(*args)
+        assert code == 2, args
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("fplir-sitl: error:"), err
+        assert args[0] in lines[0]
+        _assert_nothing_left(pid)
