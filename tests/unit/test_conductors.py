@@ -266,8 +266,8 @@ BAD = {
     "none": ('frame = "local_ned"\n', "conductor: missing"),
     "not_tables": ("conductor = [1, 2]\n", "conductor: must be a non-empty array of tables"),
     "unknown_key": (
-        GOOD.replace('name = "earth"', 'name = "earth"\nsag_m = 0.5'),
-        "conductor[2].sag_m: unknown key",
+        GOOD.replace('name = "earth"', 'name = "earth"\nvoltage_kv = 110'),
+        "conductor[2].voltage_kv: unknown key",
     ),
     "no_name": (GOOD.replace('name = "earth"\n', ""), "conductor[2].name: missing"),
     "empty_name": (GOOD.replace('"earth"', '""'), "conductor[2].name: must be a non-empty string"),
@@ -345,7 +345,8 @@ def test_check_report_without_conductors_reads_any_format() -> None:
     plan = FsPath(__file__).resolve().parents[1] / "data" / "line-approach.plan"
     ok, line = check_report(str(plan), None, 1.5)
     assert ok
-    assert line.startswith(f"{plan}: ok: line-approach, 5 waypoints, ")
+    # The TAKEOFF is the take-off height and the LAND on_done: 3 waypoints of the 5 items.
+    assert line.startswith(f"{plan}: ok: line-approach, 3 waypoints, ")
 
 
 def test_check_report_bad_input(tmp_path: FsPath) -> None:
