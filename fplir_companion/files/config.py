@@ -198,9 +198,14 @@ class SafetyConfig:
     min_clearance_m:
         Smallest allowed distance to a conductor (m).
     max_speed_m_s:
-        Bound on the commanded speed (m/s).
+        Bound on the commanded speed (m/s); a flight asking for more (``--speed``, the path's
+        ``speed_m_s``, ``guidance.speed_m_s``) is refused before it starts (``files.limits``).
     max_accel_m_s2:
-        Bound on the commanded acceleration feed-forward (m/s²).
+        Bound on the commanded acceleration feed-forward (m/s²); a path whose corner arcs
+        (or the join's merge) need a larger centripetal acceleration v²/R is refused before it
+        starts (``files.limits``). The default, 1 m/s², is a tilt of about 6° for the 38 kg
+        hexarotor: gentle beside energised conductors, and well inside its thrust (hover at
+        about half of it) so that attitude control keeps its margin for wind.
     max_join_distance_m:
         Farthest hand-over from the path that the service joins (m); farther, it refuses
         and holds.
@@ -228,9 +233,13 @@ class MissionConfig:
         Arm, take off and switch mode itself (SITL and tests only; a real robot is handed over
         by its pilot).
     takeoff_altitude_m:
-        Take-off height above the take-off point (m, up), used by ``auto_start``.
+        Take-off height above the take-off point (m, up), used by ``auto_start``. A path's
+        own ``takeoff_altitude_m`` (a path file's key, an imported mission's NAV_TAKEOFF) wins
+        over it; without one, a vehicle standing below the path's first waypoint takes off to
+        that waypoint's height (``service.runner``).
     on_done:
-        At the end of the path: ``hold`` (loiter) or ``land``.
+        At the end of the path: ``hold`` (loiter) or ``land``. A path's own ``on_done`` (a
+        path file's key, an imported mission's last NAV_LAND) wins over it.
     path:
         The path file, resolved against the config file's folder, or ``None`` when it comes
         from the command line.

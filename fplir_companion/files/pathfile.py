@@ -6,10 +6,17 @@
     frame = "local_ned"            # metres from the autopilot's local origin
     speed_m_s = 0.2                # optional cruise speed
     start_ned_m = [0.0, 5.0, 0.0]  # optional start (default: the first waypoint)
+    takeoff_altitude_m = 3.0       # optional take-off height (m above the take-off point)
+    on_done = "land"               # optional: "hold" or "land" at the end
     [[waypoint]]
     north_m = 0.0
     east_m = 5.0
     down_m = 0.0
+    hold_s = 5.0                   # optional: hold here this long (s, >= 0; default 0)
+
+``takeoff_altitude_m`` and ``on_done``, when present, win over the configuration's
+``[mission]`` keys of the same names (``service.runner``); a waypoint with ``hold_s`` > 0 is
+reached exactly and held (``mission.logic``).
 
 Every mistake raises ``PathFileError`` naming the file and the key (``waypoint[3].east_m``).
 """
@@ -27,7 +34,7 @@ from msgspec import Meta
 from fplir_companion.errors import GuidanceError, PathFileError
 from fplir_companion.files.schema import Frame, NedPoint, Says, convert
 from fplir_companion.files.tomlfile import read_toml
-from fplir_companion.guidance.path import WaypointPath
+from fplir_companion.guidance.path import OnDone, WaypointPath
 from fplir_companion.guidance.vec import Vec3
 
 
@@ -38,6 +45,13 @@ class _Waypoint:
     north_m: float
     east_m: float
     down_m: float
+    hold_s: Annotated[float, Meta(ge=0.0)] = 0.0
+
+
+#: Bounds of a path's take-off height (m), those of the configuration's
+#: ``mission.takeoff_altitude_m``: clear of ground effect, below the legal ceiling.
+TAKEOFF_ALTITUDE_MIN_M = 0.5
+TAKEOFF_ALTITUDE_MAX_M = 120.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -46,8 +60,12 @@ class _PathFile:
 
     frame: Frame = "local_ned"
     name: Annotated[str, Meta(min_length=1), Says("must be a non-empty string")] | None = None
+    on_done: OnDone | None = None
     speed_m_s: Annotated[float, Meta(gt=0)] | None = None
     start_ned_m: NedPoint | None = None
+    takeoff_altitude_m: (
+        Annotated[float, Meta(ge=TAKEOFF_ALTITUDE_MIN_M, le=TAKEOFF_ALTITUDE_MAX_M)] | None
+    ) = None
     waypoint: Annotated[
         tuple[_Waypoint, ...],
         Says(
@@ -72,7 +90,16 @@ def parse_path(data: dict[str, Any], src: str) -> WaypointPath:
     keys = [f"waypoint[{i}]" for i in range(1, len(wps) + 1)]
     name = Path(src).stem if f.name is None else f.name
     return build_path(
-        src, name, wps, keys, "waypoint", speed_m_s=f.speed_m_s, start_ned_m=f.start_ned_m
+        src,
+        name,
+        wps,
+        keys,
+        "waypoint",
+        speed_m_s=f.speed_m_s,
+        start_ned_m=f.start_ned_m,
+        hold_s=tuple(w.hold_s for w in f.waypoint),
+        takeoff_altitude_m=f.takeoff_altitude_m,
+        on_done=f.on_done,
     )
 
 
@@ -85,6 +112,9 @@ def build_path(
     *,
     speed_m_s: float | None = None,
     start_ned_m: Vec3 | None = None,
+    hold_s: Sequence[float] = (),
+    takeoff_altitude_m: float | None = None,
+    on_done: OnDone | None = None,
 ) -> WaypointPath:
     """Check the rules every path source shares and build the path.
 
@@ -107,6 +137,12 @@ def build_path(
         Cruise speed (m/s), or None.
     start_ned_m:
         Simulation start, local NED (m), or None.
+    hold_s:
+        Hold at each waypoint (s, >= 0, aligned with ``waypoints_ned_m``), or empty: none.
+    takeoff_altitude_m:
+        Take-off height (m), or None.
+    on_done:
+        ``hold`` or ``land`` at the end, or None.
 
     Raises
     ------
@@ -129,6 +165,9 @@ def build_path(
             waypoints_ned_m=tuple(waypoints_ned_m),
             speed_m_s=speed_m_s,
             start_ned_m=start_ned_m,
+            hold_s=tuple(hold_s),
+            takeoff_altitude_m=takeoff_altitude_m,
+            on_done=on_done,
         )
     except GuidanceError as exc:  # pragma: no cover - the checks above come first
         raise PathFileError(src, list_key, str(exc)) from exc

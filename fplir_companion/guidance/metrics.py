@@ -7,6 +7,12 @@
   e(t) enters and stays within a band for the rest of the window: 5 % of the window's peak
   (``convergence_time_5pct_s``) and 0.05 m (``convergence_time_5cm_s``); None if never.
 - Whole run: ``rms_error_m``, ``max_error_m``, ``duration_s``, ``completed``.
+- Timed holds at waypoints (``WaypointPath.hold_s``) are not following: the samples inside a
+  hold are left out of every error figure, and the metrics run on *flight time*, vehicle time
+  with the holds taken out. So ``duration_s`` is the time spent flying (``hold_s``, beside it,
+  the time spent holding), and a corner window at a hold waypoint starts flying when the hold
+  ends: its convergence is not lengthened by the wait. ``switch_time_s`` stays the vehicle
+  time of the switch. A run without holds is measured exactly as before.
 """
 
 from __future__ import annotations
@@ -71,13 +77,14 @@ class CornerMetrics:
 
 @dataclass(frozen=True, slots=True)
 class RunMetrics:
-    """Metrics of a whole run."""
+    """Metrics of a whole run; ``duration_s`` is flight time, ``hold_s`` the time held."""
 
     completed: bool
     duration_s: float
     rms_error_m: float
     max_error_m: float
     corners: tuple[CornerMetrics, ...]
+    hold_s: float = 0.0
 
 
 def convergence_time_s(
@@ -106,6 +113,8 @@ def run_metrics(
     switch_times_s: dict[int, float],
     radii_m: dict[int, float],
     completed: bool,
+    *,
+    holds_s: Sequence[tuple[float, float]] = (),
 ) -> RunMetrics:
     """Whole-run and per-corner metrics from sampled errors.
 
@@ -121,13 +130,22 @@ def run_metrics(
         Acceptance radius used at each switch (m).
     completed:
         Whether the last waypoint was reached.
+    holds_s:
+        (start, end) of each timed hold, in the samples' time: samples with
+        start < t < end are holding, not following, and are left out (module doc).
     """
     n = len(times_s)
     if n != len(errors_m):
         raise ValueError("times_s and errors_m differ in length")
-    rms = math.sqrt(sum(e * e for e in errors_m) / n) if n else 0.0
-    peak = max(errors_m) if n else 0.0
-    duration = times_s[-1] - times_s[0] if n else 0.0
+    holds = sorted(holds_s)
+    keep = [k for k in range(n) if not any(a < times_s[k] < b for a, b in holds)]
+    ts_all = [flight_time_s(times_s[k], holds) for k in keep]
+    es_all = [errors_m[k] for k in keep]
+    m = len(keep)
+    rms = math.sqrt(sum(e * e for e in es_all) / m) if m else 0.0
+    peak = max(es_all) if m else 0.0
+    duration = ts_all[-1] - ts_all[0] if m else 0.0
+    held = sum((b if math.isfinite(b) else max(times_s[-1], a)) - a for a, b in holds) if n else 0.0
     corners = []
     last_wp = len(path.waypoints_ned_m) - 1
     for wp in range(1, last_wp):
@@ -139,16 +157,28 @@ def run_metrics(
             )
             continue
         t1 = min((t for k, t in switch_times_s.items() if k > wp), default=math.inf)
-        idx = [
-            k for k in range(n) if t0 <= times_s[k] < t1 or (t1 == math.inf and times_s[k] >= t0)
-        ]
-        ts = [times_s[k] for k in idx]
-        es = [errors_m[k] for k in idx]
+        f0 = flight_time_s(t0, holds)
+        f1 = flight_time_s(t1, holds)
+        idx = [k for k in range(m) if f0 <= ts_all[k] < f1 or (f1 == math.inf and ts_all[k] >= f0)]
+        ts = [ts_all[k] for k in idx]
+        es = [es_all[k] for k in idx]
         wpeak = max(es) if es else None
         c5 = convergence_time_s(ts, es, 0.05 * wpeak) if wpeak is not None else None
         ccm = convergence_time_s(ts, es, BAND_5CM_M) if es else None
         corners.append(CornerMetrics(wp, angle, radii_m.get(wp, math.nan), t0, wpeak, c5, ccm))
-    return RunMetrics(completed, duration, rms, peak, tuple(corners))
+    return RunMetrics(completed, duration, rms, peak, tuple(corners), held)
+
+
+def flight_time_s(t_s: float, holds_s: Sequence[tuple[float, float]]) -> float:
+    """``t_s`` with the holds before it taken out: the time spent flying up to ``t_s`` (s).
+
+    Time within a hold counts up to the hold's start; without holds it is ``t_s`` itself.
+    """
+    out = t_s
+    for a, b in holds_s:
+        if t_s > a:
+            out -= min(t_s, b) - a
+    return out
 
 
 def _rounded(x: float | None, nd: int = 4) -> float | None:

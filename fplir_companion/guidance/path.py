@@ -11,6 +11,12 @@ The path frame of a segment with unit direction u:
 A vertical segment (a pure climb, how the robot rises to a line) has no horizontal direction of
 its own; its l is borrowed from the nearest segment that has one (east when none has), so the
 frame is defined everywhere and guidance has no singularity on a climb.
+
+A path also carries what its file says about the mission around the geometry: a timed hold at
+any waypoint (``hold_s``, the QGroundControl NAV_LOITER_TIME), the take-off height and what to
+do at the end (``on_done``). The law never looks at them; the mission state machine flies a
+path with holds as consecutive pieces (``split_at_holds``), each ending exactly on its hold
+waypoint, and holds there.
 """
 
 from __future__ import annotations
@@ -18,12 +24,17 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 from fplir_companion.errors import GuidanceError
 from fplir_companion.guidance.vec import Vec3, cross, dist, dot, is_finite, norm, sub
 
 #: Below this horizontal length fraction a segment counts as vertical (its own l is undefined).
 _VERTICAL_EPS = 1e-6
+
+#: What the vehicle does once the path is complete: hold (loiter) or land.
+OnDone = Literal["hold", "land"]
+ON_DONE_CHOICES: tuple[OnDone, ...] = ("hold", "land")
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +77,15 @@ class WaypointPath:
         Cruise speed from the path file, or None.
     start_ned_m:
         Where the robot starts in simulation, or None (first waypoint).
+    hold_s:
+        Time to hold at each waypoint before going on (s, vehicle time), aligned with
+        ``waypoints_ned_m``; every value finite and >= 0. Given as ``()`` (the default), it
+        becomes all zeros, so a path without holds compares equal however it was built.
+    takeoff_altitude_m:
+        Take-off height the mission asks for (m above the take-off point), or None (the
+        service decides; ``service.runner``).
+    on_done:
+        ``hold`` or ``land`` once the path is complete, or None (the configuration decides).
     segments:
         ``n - 1`` segments; ``segments[i]`` runs from ``waypoints[i]`` to ``waypoints[i+1]``.
     corner_angles_rad:
@@ -77,6 +97,9 @@ class WaypointPath:
     waypoints_ned_m: tuple[Vec3, ...]
     speed_m_s: float | None = None
     start_ned_m: Vec3 | None = None
+    hold_s: tuple[float, ...] = ()
+    takeoff_altitude_m: float | None = None
+    on_done: OnDone | None = None
     segments: tuple[Segment, ...] = field(init=False, repr=False)
     corner_angles_rad: tuple[float, ...] = field(init=False, repr=False)
 
@@ -93,6 +116,27 @@ class WaypointPath:
                     f"path {self.name!r}: waypoints {i + 1} and {i + 2} are the same point "
                     "(zero-length segment)"
                 )
+        holds = tuple(float(h) for h in self.hold_s) if self.hold_s else (0.0,) * len(wps)
+        if len(holds) != len(wps):
+            raise GuidanceError(
+                f"path {self.name!r}: {len(holds)} hold times for {len(wps)} waypoints"
+            )
+        for i, h in enumerate(holds):
+            if not (math.isfinite(h) and h >= 0.0):
+                raise GuidanceError(
+                    f"path {self.name!r}: hold at waypoint {i + 1} must be finite and >= 0, got {h}"
+                )
+        object.__setattr__(self, "hold_s", holds)
+        alt = self.takeoff_altitude_m
+        if alt is not None and not (math.isfinite(alt) and alt > 0.0):
+            raise GuidanceError(
+                f"path {self.name!r}: take-off height must be finite and > 0, got {alt}"
+            )
+        if self.on_done is not None and self.on_done not in ON_DONE_CHOICES:
+            raise GuidanceError(
+                f"path {self.name!r}: on_done must be one of {', '.join(ON_DONE_CHOICES)}, "
+                f"got {self.on_done!r}"
+            )
         object.__setattr__(self, "segments", _segments(wps))
         object.__setattr__(self, "corner_angles_rad", _corner_angles(self.segments))
 
@@ -100,6 +144,57 @@ class WaypointPath:
     def length_m(self) -> float:
         """Total length of the polyline (m)."""
         return sum(s.length_m for s in self.segments)
+
+
+@dataclass(frozen=True, slots=True)
+class PathPiece:
+    """One piece of a path split at its hold waypoints (``split_at_holds``).
+
+    Attributes
+    ----------
+    first_waypoint:
+        Index in the whole path of the piece's first waypoint; the piece's segment k is the
+        path's segment ``first_waypoint + k``.
+    path:
+        The piece: the path's waypoints ``first_waypoint`` to its last hold waypoint (or the
+        path's end), with their holds, the path's name and speed.
+    """
+
+    first_waypoint: int
+    path: WaypointPath
+
+    @property
+    def last_waypoint(self) -> int:
+        """Index in the whole path of the piece's last waypoint."""
+        return self.first_waypoint + len(self.path.waypoints_ned_m) - 1
+
+
+def split_at_holds(path: WaypointPath) -> tuple[PathPiece, ...]:
+    """The path cut at every inner waypoint with a hold: consecutive pieces, flown in turn.
+
+    Why: guidance rounds an inner waypoint (a corner arc, an acceptance circle) and reaches
+    only a path's last waypoint exactly (its end radius, slowing to a crawl). A hold waypoint
+    must be reached, not cut: as the last waypoint of its piece it is. A path without holds is
+    one piece, the path itself.
+    """
+    wps = path.waypoints_ned_m
+    cuts = [i for i in range(1, len(wps) - 1) if path.hold_s[i] > 0.0]
+    if not cuts:
+        return (PathPiece(0, path),)
+    bounds = [0, *cuts, len(wps) - 1]
+    return tuple(
+        PathPiece(
+            a,
+            WaypointPath(
+                path.name,
+                wps[a : b + 1],
+                path.speed_m_s,
+                path.start_ned_m if a == 0 else None,
+                path.hold_s[a : b + 1],
+            ),
+        )
+        for a, b in itertools.pairwise(bounds)
+    )
 
 
 def corner_angle_rad(u_in: Vec3, u_out: Vec3) -> float:

@@ -40,6 +40,17 @@ so every safety rule is a unit test:
   ``min_clearance_m``: brake and hold (zero-velocity setpoints) until the pilot takes over.
 - **Limits**: every setpoint is finite, its speed at most ``max_speed_m_s`` and its
   acceleration at most ``max_accel_m_s2``; a non-finite guidance output brakes instead.
+- **Timed holds** (``WaypointPath.hold_s``, a mission's NAV_LOITER_TIME): the path is flown as
+  consecutive pieces cut at its hold waypoints (``guidance.path.split_at_holds``), so guidance
+  reaches each hold waypoint as a path end (its end radius, slowing to a crawl, no corner arc)
+  instead of rounding it. There the logic holds position (a velocity setpoint pulling the
+  vehicle onto the waypoint, ``HOLD_GAIN_1_S``), starts the hold's clock once the vehicle is
+  within ``HOLD_ARRIVAL_M`` of it, holds ``hold_s`` of vehicle time, then flies the next piece
+  from rest; the phase stays FOLLOW and the failsafes keep watching. Events ``hold_started``
+  (the clock) and ``hold_done`` name the waypoint (from 1) and the vehicle times; the
+  samples of a hold are marked (``Sample.holding``) and ``holds`` keeps the intervals, so the
+  metrics leave the wait out. A hold at the last waypoint comes before DONE; holds behind a
+  hand-over point are not flown (nor are the waypoints there).
 
 Time: guidance steps once per fresh LOCAL_POSITION_NED with dt from the autopilot's
 ``time_boot_ms``, so a run against the SITL at ``--speedup 10`` behaves like one at 1×;
@@ -54,7 +65,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from fplir_companion.files.config import SafetyConfig
-from fplir_companion.guidance.conductors import Conductor, clearance_m, path_clearance
+from fplir_companion.guidance.conductors import Obstacle, clearance_m, path_clearance
 from fplir_companion.guidance.law import (
     Guidance,
     GuidanceOutput,
@@ -65,7 +76,7 @@ from fplir_companion.guidance.law import (
 )
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import WaypointPath, closest_point
+from fplir_companion.guidance.path import PathPiece, WaypointPath, closest_point, split_at_holds
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
@@ -78,6 +89,18 @@ _AIRBORNE_HEIGHT_FRACTION = 0.9
 _STEADY_CLIMB_M_S = 0.15
 #: A hand-over this close to the path (m) follows it at once, without a join leg.
 JOIN_TOLERANCE_M = 0.05
+#: The clock of a hold starts once the vehicle is this close to its waypoint (m): the end
+#: radius of ``improved``, so that a method whose switcher stops 0.5 m short (an acceptance
+#: circle) holds its time at the waypoint too, not on the way there. If the position hold
+#: cannot bring it that close within ``HOLD_APPROACH_MAX_S`` (wind, a biased position), the
+#: clock starts anyway: a hold must end.
+HOLD_ARRIVAL_M = 0.05
+HOLD_APPROACH_MAX_S = 10.0
+#: Position hold at a hold waypoint: velocity setpoint = gain × (waypoint - position), at most
+#: the path speed (1/s). A time constant of 1 s: about five times slower than a multicopter's
+#: velocity response with the lead time's 0.1-0.2 s of latency, so the pull is well damped, and
+#: a few centimetres of overshoot at the arrival are taken back within the first seconds.
+HOLD_GAIN_1_S = 1.0
 
 
 class Phase(StrEnum):
@@ -118,6 +141,36 @@ class Sample:
     pos_ned_m: Vec3
     error_m: float
     output: GuidanceOutput
+    holding: bool = False
+    """A timed hold's position: after the one that reached the waypoint, before the one that
+    ended the hold (which, unless the hold was at the last waypoint, steps the next piece)."""
+
+
+@dataclass(frozen=True, slots=True)
+class HoldRecord:
+    """A timed hold as flown: its waypoint (0-based) and vehicle times (s).
+
+    ``reached_s`` is the position at which guidance reached the waypoint (the flight stops
+    there), ``start_s`` the one at which the hold's clock started (the vehicle within
+    ``HOLD_ARRIVAL_M`` of the waypoint), ``end_s`` the first one ``hold_s`` after that, which
+    ended the hold; None until they come. The samples strictly between ``reached_s`` and
+    ``end_s`` are the hold's (``Sample.holding``).
+    """
+
+    waypoint: int
+    reached_s: float
+    start_s: float | None = None
+    end_s: float | None = None
+
+
+@dataclass(slots=True)
+class _Holding:
+    """The hold being flown: which, how long, and when it was reached and its clock started."""
+
+    waypoint: int
+    hold_s: float
+    reached_ms: int
+    clock_ms: int | None = None
 
 
 @dataclass
@@ -149,7 +202,7 @@ class MissionLogic:
     safety: SafetyConfig
     in_control: Callable[[int], bool]
     takeoff_altitude_m: float = 2.0
-    conductors: tuple[Conductor, ...] = ()
+    conductors: tuple[Obstacle, ...] = ()
     record: bool = True
     phase: Phase = Phase.WAIT_LINK
     events: list[Event] = field(default_factory=list)
@@ -157,11 +210,18 @@ class MissionLogic:
     failsafes: list[str] = field(default_factory=list)
     switch_times_s: dict[int, float] = field(default_factory=dict)
     radii_m: dict[int, float] = field(default_factory=dict)
+    holds: list[HoldRecord] = field(default_factory=list)
     completed: bool = False
 
     def __post_init__(self) -> None:
-        self._guidance = make_guidance(self.path, self.params)
-        self._gstate: GuidanceState = initial_state(self._guidance)
+        # The path in pieces ending at its hold waypoints (one piece without holds), each with
+        # its own guidance; ``_gstate`` is the state within the current piece (or the join).
+        self._pieces: tuple[PathPiece, ...] = split_at_holds(self.path)
+        self._piece_guidance = tuple(make_guidance(pc.path, self.params) for pc in self._pieces)
+        self._piece = 0
+        self._gstate: GuidanceState = initial_state(self._piece_guidance[0])
+        self._holding: _Holding | None = None
+        self._join_hold: int | None = None
         self._armed = False
         self._mode_ok = False
         self._mode = ""
@@ -269,6 +329,12 @@ class MissionLogic:
         return self._last_out
 
     @property
+    def hold_intervals_s(self) -> list[tuple[float, float]]:
+        """(reached, end) of every recorded hold in vehicle time, for ``run_metrics``'s
+        ``holds_s``; a hold still running ends at infinity."""
+        return [(h.reached_s, math.inf if h.end_s is None else h.end_s) for h in self.holds]
+
+    @property
     def mode(self) -> str:
         """The autopilot's mode name, as last seen."""
         return self._mode
@@ -306,6 +372,8 @@ class MissionLogic:
         self._last_out = None
         self._min_error_m = target.distance_m
         self._error_check_armed = False
+        self._holding = None
+        self._join_hold = None
         seg = target.segment
         self._hold_yaw_rad = self.path.segments[seg].yaw_rad
         d_m = target.distance_m
@@ -319,15 +387,24 @@ class MissionLogic:
         if d_m <= JOIN_TOLERANCE_M:
             self._join = None
             self._error_check_armed = True
-            self._gstate = GuidanceState(seg)
             self._set_phase(now_s, Phase.FOLLOW, f"handed over on the path, segment {seg + 1}")
+            at_wp = self._hold_waypoint_at(target.point_ned_m, seg)
+            if at_wp is not None:
+                self._begin_hold(now_s, lp, at_wp)
+            else:
+                self._follow_segment(seg)
             return
         # The join leg, then the path's own segment from the join point on: one small path,
         # so the corner at the join point gets the same switcher, fillet and speed profile.
         q, seg = self._join_point(target.segment, target.along_m, d_m)
         path_wps = self.path.waypoints_ned_m
         wps: tuple[Vec3, ...]
-        if not _same(q, path_wps[seg + 1]):
+        hold_wp = self._hold_waypoint_at(q, seg)
+        if hold_wp is not None:
+            # A hold waypoint is reached exactly: the leg ends there, no corner arc.
+            wps = (pos, q)
+            self._join_hold = hold_wp
+        elif not _same(q, path_wps[seg + 1]):
             wps = (pos, q, path_wps[seg + 1])
         elif seg + 2 < len(path_wps):
             wps, seg = (pos, q, path_wps[seg + 2]), seg + 1
@@ -358,6 +435,132 @@ class MissionLogic:
         )
         self._set_phase(now_s, Phase.JOIN, f"handed over {d_m:.2f} m from the path")
 
+    def _hold_waypoint_at(self, q: Vec3, seg: int) -> int | None:
+        """The waypoint with a hold that ``q`` (a point of segment ``seg``) is on, or None."""
+        wps = self.path.waypoints_ned_m
+        for k in (seg, seg + 1):
+            if self.path.hold_s[k] > 0.0 and _same(q, wps[k]):
+                return k
+        return None
+
+    def _follow_segment(self, seg: int) -> None:
+        """Follow the path from its segment ``seg`` on: the piece holding it, from there."""
+        for k, pc in enumerate(self._pieces):
+            if pc.first_waypoint <= seg < pc.last_waypoint:
+                self._piece = k
+                self._gstate = GuidanceState(seg - pc.first_waypoint)
+                return
+        raise AssertionError(f"segment {seg} is in no piece")  # pragma: no cover
+
+    def _begin_hold(self, now_s: float, lp: LocalPosition, waypoint: int) -> None:
+        """Stop at ``waypoint`` (0-based), reached at this position, and hold there."""
+        self._holding = _Holding(waypoint, self.path.hold_s[waypoint], lp.time_boot_ms)
+        if self.record:
+            self.holds.append(HoldRecord(waypoint, lp.time_boot_ms / 1000.0))
+        self._hold_clock(now_s, lp)
+
+    def _hold_clock(self, now_s: float, lp: LocalPosition) -> float | None:
+        """The hold's time so far (s of vehicle time), or None while it approaches its
+        waypoint; starts the clock (event ``hold_started``) on arrival."""
+        h = self._holding
+        assert h is not None
+        if h.clock_ms is None:
+            waited_s = ((lp.time_boot_ms - h.reached_ms) & 0xFFFFFFFF) / 1000.0
+            dist_m = math.dist(lp.pos_ned_m, self.path.waypoints_ned_m[h.waypoint])
+            if dist_m > HOLD_ARRIVAL_M and waited_s < HOLD_APPROACH_MAX_S:
+                return None
+            h.clock_ms = lp.time_boot_ms
+            t_s = lp.time_boot_ms / 1000.0
+            if self.record and self.holds and self.holds[-1].start_s is None:
+                r = self.holds[-1]
+                self.holds[-1] = HoldRecord(r.waypoint, r.reached_s, t_s)
+            self._event(
+                now_s,
+                "hold_started",
+                f"waypoint {h.waypoint + 1} at t = {t_s:.3f} s (vehicle time), {dist_m:.3f} m "
+                f"from it: holding {h.hold_s:g} s",
+            )
+        return ((lp.time_boot_ms - h.clock_ms) & 0xFFFFFFFF) / 1000.0
+
+    def _hold_output(self, waypoint: int, p_lead: Vec3, pos: Vec3) -> GuidanceOutput:
+        """The position hold's setpoint on a hold waypoint, as a guidance output.
+
+        The yaw and segment are those of the segment arriving there (the first segment at the
+        path's start): the heading is kept while holding, turned when the next piece starts.
+        """
+        q = self.path.waypoints_ned_m[waypoint]
+        seg = max(waypoint - 1, 0)
+        k = HOLD_GAIN_1_S
+        vel = _clip_norm(
+            (k * (q[0] - p_lead[0]), k * (q[1] - p_lead[1]), k * (q[2] - p_lead[2])),
+            self.params.speed_m_s,
+        )
+        return GuidanceOutput(
+            vel_ned_m_s=vel,
+            accel_ned_m_s2=(0.0, 0.0, 0.0),
+            yaw_rad=self.path.segments[seg].yaw_rad,
+            speed_m_s=math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2),
+            segment=seg,
+            switched_at=-1,
+            done=False,
+            proj_ned_m=q,
+            los_ned_m=q,
+            d_e_m=0.0,
+            h_e_m=0.0,
+            psi_e_rad=0.0,
+            gamma_e_rad=0.0,
+            acceptance_radius_m=0.0,
+            dist_to_wp_m=math.dist(pos, q),
+        )
+
+    def _hold_step(
+        self, now_s: float, lp: LocalPosition, t_s: float, p_lead: Vec3
+    ) -> Setpoint | None:
+        """A position during a hold: the hold's setpoint, or None once it is over (the same
+        position then steps the next piece)."""
+        h = self._holding
+        assert h is not None
+        elapsed_s = self._hold_clock(now_s, lp)
+        if elapsed_s is None or elapsed_s < h.hold_s:
+            err = following_error(self.path, lp.pos_ned_m).error_m
+            out = self._hold_output(h.waypoint, p_lead, lp.pos_ned_m)
+            self._last_out = out
+            if self.record:
+                self.samples.append(Sample(t_s, lp.pos_ned_m, err, out, holding=True))
+            self._hold_yaw_rad = out.yaw_rad
+            return self._checked(now_s, lp, err, out)
+        self._holding = None
+        if self.record and self.holds and self.holds[-1].end_s is None:
+            r = self.holds[-1]
+            self.holds[-1] = HoldRecord(r.waypoint, r.reached_s, r.start_s, t_s)
+        self._event(
+            now_s,
+            "hold_done",
+            f"waypoint {h.waypoint + 1} at t = {t_s:.3f} s (vehicle time): held {elapsed_s:.3f} s",
+        )
+        if h.waypoint == len(self.path.waypoints_ned_m) - 1:
+            self.completed = True
+            self._set_phase(now_s, Phase.DONE, "last waypoint reached and held")
+            return self._brake()
+        self._follow_segment(h.waypoint)
+        # From rest: the first setpoint points where guidance wants to go (as at a hand-over).
+        self._vel_ref = (0.0, 0.0, 0.0)
+        return None
+
+    def _path_output(self, out: GuidanceOutput) -> tuple[GuidanceOutput, int | None]:
+        """A piece's output in the whole path's indices, and the hold waypoint it reached."""
+        pc = self._pieces[self._piece]
+        first = pc.first_waypoint
+        if first:
+            switched = out.switched_at + first if out.switched_at >= 0 else -1
+            out = out._replace(segment=out.segment + first, switched_at=switched)
+        if not out.done:
+            return out, None
+        last = len(self.path.waypoints_ned_m) - 1
+        if pc.last_waypoint < last or self.path.hold_s[last] > 0.0:
+            return out._replace(done=False), pc.last_waypoint
+        return out, None
+
     def _join_point(self, seg: int, along_m: float, d_m: float) -> tuple[Vec3, int]:
         """Where the join leg meets the path, and on which segment.
 
@@ -380,9 +583,10 @@ class MissionLogic:
         self._set_phase(now_s, Phase.HOLD, "join refused")
 
     def _joined(self, now_s: float, t_s: float, err_m: float) -> None:
-        """The join leg is flown: follow the path from the joined segment on."""
+        """The join leg is flown: follow the path from the joined segment on (or hold first)."""
         self._join = None
-        self._gstate = GuidanceState(self._join_segment)
+        if self._join_hold is None:
+            self._follow_segment(self._join_segment)
         self._event(
             now_s,
             "joined",
@@ -401,16 +605,21 @@ class MissionLogic:
             dt_s = min(dt_s, _MAX_DT_S)
         self._last_step_ms = lp.time_boot_ms
         t_s = lp.time_boot_ms / 1000.0
-        prev_out = self._last_out
         lead = self.params.lead_time_s
         v = lp.vel_ned_m_s
         p = lp.pos_ned_m
         # Latency compensation: guidance acts on where the vehicle will be when it answers.
         p_lead = (p[0] + lead * v[0], p[1] + lead * v[1], p[2] + lead * v[2]) if lead else p
+        if self._holding is not None:
+            held = self._hold_step(now_s, lp, t_s, p_lead)
+            if held is not None:
+                return held
+        prev_out = self._last_out
         joining = self._join is not None
-        g = self._join if self._join is not None else self._guidance
+        g = self._join if self._join is not None else self._piece_guidance[self._piece]
         self._gstate, out = step(g, self._gstate, p_lead, self._vel_ref, dt_s)
         err = following_error(self.path, lp.pos_ned_m).error_m
+        hold_at: int | None = None
         if joining:
             # The join leg's own indices mean nothing to a ground station: report the segment
             # being joined, and no waypoint of the path reached.
@@ -419,7 +628,12 @@ class MissionLogic:
             yaw = self.path.segments[self._join_segment].yaw_rad
             out = out._replace(segment=self._join_segment, switched_at=-1, done=False, yaw_rad=yaw)
             if joined:
+                hold_at = self._join_hold
                 self._joined(now_s, t_s, err)
+        else:
+            out, hold_at = self._path_output(out)
+        if hold_at is not None:
+            out = self._hold_output(hold_at, p_lead, p)._replace(switched_at=out.switched_at)
         self._last_out = out
         if self.record:
             self.samples.append(Sample(t_s, lp.pos_ned_m, err, out))
@@ -428,11 +642,19 @@ class MissionLogic:
             if prev_out is not None:
                 self.radii_m[out.switched_at] = prev_out.acceptance_radius_m
             self._event(now_s, "waypoint", f"reached waypoint {out.switched_at + 1}")
+        if hold_at is not None:
+            self._begin_hold(now_s, lp, hold_at)
         self._hold_yaw_rad = out.yaw_rad
         if out.done:
             self.completed = True
             self._set_phase(now_s, Phase.DONE, "last waypoint reached")
             return self._brake()
+        return self._checked(now_s, lp, err, out)
+
+    def _checked(
+        self, now_s: float, lp: LocalPosition, err: float, out: GuidanceOutput
+    ) -> Setpoint:
+        """The failsafe checks on this position, then ``out`` as a limited setpoint."""
         self._min_error_m = min(self._min_error_m, err)
         if err <= self.safety.max_following_error_m and self._join is None:
             self._error_check_armed = True

@@ -13,7 +13,9 @@ at φ0 = 0°: M = a(1 - e²) = 6 335 439.3 m -> 1.105742 m north; N = a -> 1.113
 The samples in tests/data are the same mission written by QGroundControl (.plan) and by
 Mission Planner (.waypoints): home (47°, 8°, 488 m AMSL); TAKEOFF to 3 m above home; speed
 0.3 m/s; waypoints 2e-5° north at 6 m, then 3e-5° east at 6.5 m, then 4e-5° north at 494.5 m
-AMSL (= 6.5 m above home); LAND there.
+AMSL (= 6.5 m above home); LAND there. The TAKEOFF is the take-off height (3 m), not a
+waypoint, and the LAND is ``on_done = "land"`` at the last waypoint (tests/unit/
+test_mission_import.py has the conversions themselves).
 """
 
 from __future__ import annotations
@@ -42,11 +44,9 @@ N4 = 4 * NORTH_1E5_47_M
 E3 = 3 * EAST_1E5_47_M
 
 SAMPLE_NED_M = [
-    (0.0, 0.0, -3.0),
     (N2, 0.0, -6.0),
     (N2, E3, -6.5),
     (N4, E3, -6.5),
-    (N4, E3, 0.0),
 ]
 
 
@@ -94,6 +94,9 @@ def test_sample_files(file: Path) -> None:
     assert path.name == "line-approach"
     assert path.speed_m_s == pytest.approx(0.3)
     _assert_waypoints(path.waypoints_ned_m, SAMPLE_NED_M)
+    assert path.takeoff_altitude_m == 3.0
+    assert path.on_done == "land"
+    assert path.start_ned_m == (0.0, 0.0, 0.0)  # the TAKEOFF's position: home, on the ground
 
 
 @pytest.mark.parametrize("file", [PLAN, WPL], ids=["plan", "wpl"])
@@ -102,11 +105,9 @@ def test_home_from_the_argument_wins(file: Path) -> None:
     # down; the AMSL waypoint (494.5 m) is now 4.5 m above home. The TAKEOFF at the old home
     # (plan) or at "here" = the new home (WPL, lat/lon 0) differ, as each file says.
     path = load_any_path(file, home_lat_lon_alt=(47.00002, 8.0, 490.0))
-    first = (-N2, 0.0, -3.0) if file == PLAN else (0.0, 0.0, -3.0)
-    _assert_waypoints(
-        path.waypoints_ned_m,
-        [first, (0.0, 0.0, -6.0), (0.0, E3, -6.5), (N2, E3, -4.5), (N2, E3, 0.0)],
-    )
+    start = (-N2, 0.0, 0.0) if file == PLAN else (0.0, 0.0, 0.0)
+    assert path.start_ned_m == pytest.approx(start, abs=2e-6)
+    _assert_waypoints(path.waypoints_ned_m, [(0.0, 0.0, -6.0), (0.0, E3, -6.5), (N2, E3, -4.5)])
 
 
 def test_toml_goes_to_the_toml_loader() -> None:
@@ -221,7 +222,7 @@ PLAN_BAD: dict[str, tuple[Any, str]] = {
     ),
     "rtl": (
         lambda p: _set(_items(p), 5, "command", 20),
-        "mission.items[5].command: command 20 is not supported: NAV_RETURN_TO_LAUNCH",
+        "mission.items[5]: MAV_CMD_NAV_RETURN_TO_LAUNCH would fly another route; not supported",
     ),
     "unknown_command": (
         lambda p: _set(_items(p), 2, "command", 31000),
@@ -247,12 +248,8 @@ PLAN_BAD: dict[str, tuple[Any, str]] = {
         ),
         "mission.items[4].params[1]: a second cruise speed 0.5 m/s differs from 0.3 m/s",
     ),
-    "zero_length": (
-        lambda p: _items(p).insert(4, copy.deepcopy(_items(p)[3])),
-        "mission.items[4]: repeats mission.items[3] (zero-length segment)",
-    ),
     "one_waypoint": (
-        lambda p: _set(p, "mission", "items", _items(p)[:2]),
+        lambda p: _set(p, "mission", "items", _items(p)[:3]),
         "mission.items: needs at least 2 waypoints, got 1",
     ),
 }
@@ -292,13 +289,6 @@ def _cell(lines: list[str], line: int, column: int, value: str) -> list[str]:
     return lines
 
 
-def _repeat_line_8(lines: list[str]) -> list[str]:
-    """Line 8 (index 6) again as index 7; the LAND moves to line 10, index 8."""
-    again = _cell([lines[7]], 1, 1, "7")
-    land = _cell([lines[8]], 1, 1, "8")
-    return [*lines[:8], *again, *land]
-
-
 WPL_BAD: dict[str, tuple[Any, str]] = {
     "header": (lambda ls: ["QGC WPL 120", *ls[1:]], "line 1: expected the header 'QGC WPL 110'"),
     "columns": (
@@ -313,7 +303,10 @@ WPL_BAD: dict[str, tuple[Any, str]] = {
         lambda ls: _cell(ls, 6, 1, "7"),
         "line 6: column 1: index 7 out of sequence, expected 4",
     ),
-    "rtl": (lambda ls: _cell(ls, 9, 4, "20"), "line 9: column 4: command 20 is not supported"),
+    "rtl": (
+        lambda ls: _cell(ls, 9, 4, "20"),
+        "line 9: MAV_CMD_NAV_RETURN_TO_LAUNCH would fly another route; not supported",
+    ),
     "frame": (lambda ls: _cell(ls, 5, 3, "11"), "line 5: column 3: frame 11 is not supported"),
     "home_frame": (
         lambda ls: _cell(ls, 2, 3, "3"),
@@ -321,8 +314,7 @@ WPL_BAD: dict[str, tuple[Any, str]] = {
     ),
     "home_lat": (lambda ls: _cell(ls, 2, 9, "nan"), "line 2: column 9: must be finite"),
     "no_home": (lambda ls: ls[:1], "line 2: missing: row 0 (the home position)"),
-    "zero_length": (_repeat_line_8, "line 9: repeats line 8 (zero-length segment)"),
-    "one_waypoint": (lambda ls: ls[:4], "needs at least 2 waypoints, got 1"),
+    "one_waypoint": (lambda ls: ls[:5], "needs at least 2 waypoints, got 1"),
 }
 
 
