@@ -80,7 +80,7 @@ def make_fillets(
     max_tangent_fraction: float = 0.45,
     min_arc_s: float = 0.5,
 ) -> tuple[Fillet | None, ...]:
-    """A fillet per waypoint (None at the ends and at straight-through waypoints).
+    """A fillet per waypoint (None at the ends, at straight-through waypoints and at reversals).
 
     Parameters
     ----------
@@ -102,7 +102,9 @@ def make_fillets(
     for i in range(1, len(path.waypoints_ned_m) - 1):
         theta = path.corner_angles_rad[i]
         turn = math.pi - theta
-        if turn < _STRAIGHT_EPS_RAD:
+        if turn < _STRAIGHT_EPS_RAD or theta < _STRAIGHT_EPS_RAD:
+            # Straight through, or straight back: a reversal has no arc (its radius and the
+            # distance of its centre are 0/0); the vehicle stops at the waypoint and turns.
             out.append(None)
             continue
         s_in, s_out = segs[i - 1], segs[i]

@@ -166,3 +166,16 @@ def test_switcher_never_goes_backwards_and_setpoints_stay_finite(
     for o in run.outputs:
         assert all(math.isfinite(x) for x in (*o.vel_ned_m_s, *o.accel_ned_m_s2))
         assert math.hypot(*o.vel_ned_m_s) <= speed_cap
+
+
+def test_a_path_that_turns_straight_back_has_no_arc_there_and_is_flown_to_its_end() -> None:
+    from fplir_companion.sim.experiments import simulate_kinematic
+
+    path = WaypointPath("back", ((0.0, 0.0, -2.0), (5.0, 0.0, -2.0), (1.0, 0.0, -2.0)), 0.2)
+    assert path.corner_angles_rad[1] == pytest.approx(0.0, abs=1e-12)
+    assert make_fillets(path, (0.2, 0.2, 0.2), 1.0, 0.1) == (None, None, None)
+    for method in ("traditional", "improved"):
+        run = simulate_kinematic(path, method_params(method, 0.2))
+        assert run.metrics.completed, method
+        # Turning back at 0.2 m/s: the vehicle overshoots the reversal by less than a metre.
+        assert max(p[0] for p in run.pos_ned_m) < 5.0 + 1.0, method
