@@ -14,17 +14,40 @@ from fplir_companion.cli.format import fmt, format_fleet_table
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.sim.fleet import MIN_SETPOINT_RATE_HZ, fleet_ok, free_tcp_endpoint, run_fleet
+from fplir_companion.sim.fleet import (
+    MAX_STEP_GAP_S,
+    MIN_SETPOINT_RATE_HZ,
+    fleet_failures,
+    free_tcp_endpoint,
+    run_fleet,
+    vehicle_problems,
+)
+
+#: Most vehicles of a fleet: one MAVLink sysid each.
+MAX_VEHICLES = 255
+
+
+def vehicle_count(text: str) -> int:
+    """An argparse ``type`` for ``--vehicles``: a whole number 1..255 (one MAVLink sysid each)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 1 <= n <= MAX_VEHICLES:
+        raise argparse.ArgumentTypeError(
+            f"must be 1..{MAX_VEHICLES} (one MAVLink sysid each), got {text!r}"
+        )
+    return n
 
 
 def add_fleet_args(parser: argparse.ArgumentParser) -> None:
     """``--vehicles N`` and ``--router ENDPOINT`` for ``demo``."""
     parser.add_argument(
         "--vehicles",
-        type=int,
+        type=vehicle_count,
         default=1,
         metavar="N",
-        help="fly N SITL vehicles at once through a zenoh router (default 1)",
+        help="fly N SITL vehicles at once through a zenoh router (1..255, default 1)",
     )
     parser.add_argument(
         "--router",
@@ -36,11 +59,16 @@ def add_fleet_args(parser: argparse.ArgumentParser) -> None:
 def cmd_fleet_demo(
     args: argparse.Namespace, cfg: CompanionConfig, path: WaypointPath, params: GuidanceParams
 ) -> int:
-    """``demo --vehicles N``: fly the fleet, print a table per vehicle and the setpoint rates.
+    """``demo --vehicles N``: fly the fleet, print a table per vehicle, the setpoint rates and
+    the verdict.
 
     Reads ``args.vehicles``, ``args.speedup``, ``args.json`` and (optionally) ``args.router``.
-    With ``--json`` the last stdout line is ``{"speedup", "router", "wall_s", "vehicles":
-    [row...]}``. Exit 0 only if every vehicle completed with no failsafe.
+    Exit 0 only if every vehicle completed with no failsafe, kept at least
+    ``MIN_SETPOINT_RATE_HZ`` of setpoints and paused guidance for at most ``MAX_STEP_GAP_S``
+    (vehicle time, ``sim.fleet.vehicle_problems``); otherwise exit 1, with one line per failed
+    vehicle (``fplir3: setpoint rate 8.2 Hz below 10 Hz; longest gap 1.85 s above 0.5 s``).
+    With ``--json`` the last stdout line is ``{"speedup", "router", "wall_s", "ok",
+    "failures", "vehicles": [row...]}``, each row with its ``problems``.
     """
     as_json = bool(getattr(args, "json", False))
     endpoint = getattr(args, "router", None) or free_tcp_endpoint()
@@ -76,17 +104,27 @@ def cmd_fleet_demo(
         flush=True,
     )
     t0 = time.monotonic()
-    rows = asyncio.run(main())
+    flown = asyncio.run(main())
     wall_s = time.monotonic() - t0
+    rows = [{**r, "problems": vehicle_problems(r)} for r in flown]
+    failures = fleet_failures(rows)
     print(format_fleet_table(rows))
-    rates = [r["setpoint_rate_hz"] for r in rows]
     print(
         "setpoint rates (Hz of vehicle time): "
         + ", ".join(f"{r['vehicle_id']} {fmt(r['setpoint_rate_hz'], 1)}" for r in rows)
         + f"; speed-up {args.speedup:g}, wall {wall_s:.1f} s"
     )
-    if any(x is None or x < MIN_SETPOINT_RATE_HZ for x in rates):
-        print(f"warning: a vehicle kept less than {MIN_SETPOINT_RATE_HZ:g} Hz of setpoints")
+    if failures or not rows:
+        print(f"fleet FAILED: {len(failures)} of {len(rows)} vehicles")
+        for line in failures:
+            print(line)
+    else:
+        print(
+            f"fleet ok: {len(rows)} vehicles completed with no failsafe, setpoints at least "
+            f"{MIN_SETPOINT_RATE_HZ:g} Hz, guidance gaps at most {MAX_STEP_GAP_S:g} s "
+            "(vehicle time)"
+        )
+    ok = bool(rows) and not failures
     if as_json:
         print(
             json.dumps(
@@ -94,8 +132,10 @@ def cmd_fleet_demo(
                     "speedup": args.speedup,
                     "router": endpoint,
                     "wall_s": round(wall_s, 2),
+                    "ok": ok,
+                    "failures": failures,
                     "vehicles": rows,
                 }
             )
         )
-    return 0 if fleet_ok(rows) else 1
+    return 0 if ok else 1

@@ -21,14 +21,23 @@ from fplir_companion.telemetry.ground import (
     DEFAULT_ENDPOINT,
     GroundStation,
     Recorder,
+    VehicleTable,
     load_recording,
+    open_station,
 )
 
 _positive = positive()
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
-    """``watch``: the live table, or with ``--once`` one snapshot after a bounded wait."""
+    """``watch``: the live table, or with ``--once`` one snapshot after a bounded wait.
+
+    Started before any vehicle or router, it says once on stderr ``waiting for vehicles on
+    <endpoint> …`` and keeps waiting, retrying the connection while nothing listens there, until
+    the first vehicle appears; Ctrl-C ends it with exit 0. With ``--once`` the whole wait, the
+    connection included, is bounded by ``--timeout``: exit 1 when no vehicle reported in time.
+    ``--duration`` bounds the live table the same way (exit 0).
+    """
     record: IO[str] | None = None
     if args.record is not None:
         try:
@@ -36,52 +45,74 @@ def cmd_watch(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise ConfigError("--record", "", f"cannot write {args.record}: {exc}") from exc
     recorder = Recorder(record) if record is not None else None
+    endpoints = args.connect or [DEFAULT_ENDPOINT]
+    where = ", ".join(endpoints)
+    said: list[bool] = []
+
+    def say_waiting() -> None:
+        if not said:
+            said.append(True)
+            print(f"waiting for vehicles on {where} …", file=sys.stderr, flush=True)
+
+    limit_s = args.timeout if args.once else args.duration
+    end_s = math.inf if limit_s is None else time.monotonic() + limit_s
     try:
-        station = GroundStation(
-            args.connect or [DEFAULT_ENDPOINT], args.vehicle, args.mode, recorder
+        station = open_station(
+            endpoints,
+            args.vehicle,
+            args.mode,
+            recorder,
+            timeout_s=limit_s,
+            on_waiting=say_waiting,
         )
+        if station is None:
+            if args.once:
+                _print_snapshot(VehicleTable(args.vehicle).snapshot(time.monotonic()), args)
+                return 1
+            return 0
         try:
-            return _watch(station, args)
+            if station.table.count() == 0:
+                say_waiting()
+            return _watch(station, args, end_s, where)
         finally:
             station.close()
+    except KeyboardInterrupt:
+        return 0
     finally:
         if record is not None:
             record.close()
 
 
-def _watch(station: GroundStation, args: argparse.Namespace) -> int:
+def _print_snapshot(snapshot: dict[str, Any], args: argparse.Namespace) -> None:
+    print(json.dumps(snapshot) if args.json else format_vehicles(snapshot), flush=True)
+
+
+def _watch(station: GroundStation, args: argparse.Namespace, end_s: float, where: str) -> int:
     if args.once:
-        ok = station.wait_ready(args.timeout)
-        now_s = time.monotonic()
-        if args.json:
-            print(json.dumps(station.table.snapshot(now_s)))
-        else:
-            print(format_vehicles(station.table.snapshot(now_s)))
+        ok = station.wait_ready(max(0.0, end_s - time.monotonic()))
+        _print_snapshot(station.table.snapshot(time.monotonic()), args)
         return 0 if ok else 1
     tty = sys.stdout.isatty()
     period_s = 1.0 / args.refresh_hz
-    end_s = math.inf if args.duration is None else time.monotonic() + args.duration
-    try:
-        while True:
-            now_s = time.monotonic()
-            text = format_vehicles(station.table.snapshot(now_s))
-            if tty:
-                # Home + clear: redraw in place without a curses dependency.
-                sys.stdout.write("\x1b[H\x1b[2J" + text + "\n")
-            elif args.json:
-                sys.stdout.write(json.dumps(station.table.snapshot(now_s)) + "\n")
-            else:
-                sys.stdout.write(text + "\n\n")
-            sys.stdout.flush()
-            if station.recorder is not None:
-                station.recorder.flush()
-            if now_s >= end_s:
-                return 0
-            with station.table.changed:
-                # Wake at the refresh period (or the end); samples do not force a redraw.
-                station.table.changed.wait(min(period_s, max(0.0, end_s - now_s)))
-    except KeyboardInterrupt:
-        return 0
+    while True:
+        now_s = time.monotonic()
+        snapshot = station.table.snapshot(now_s)
+        text = format_vehicles(snapshot, waiting_on=where)
+        if tty:
+            # Home + clear: redraw in place without a curses dependency.
+            sys.stdout.write("\x1b[H\x1b[2J" + text + "\n")
+        elif args.json:
+            sys.stdout.write(json.dumps(snapshot) + "\n")
+        else:
+            sys.stdout.write(text + "\n\n")
+        sys.stdout.flush()
+        if station.recorder is not None:
+            station.recorder.flush()
+        if now_s >= end_s:
+            return 0
+        with station.table.changed:
+            # Wake at the refresh period (or the end); samples do not force a redraw.
+            station.table.changed.wait(min(period_s, max(0.0, end_s - now_s)))
 
 
 def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -101,7 +132,10 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--once", action="store_true", help="print one snapshot and exit")
     p.add_argument("--json", action="store_true", help="snapshots as JSON")
     p.add_argument(
-        "--timeout", type=_positive, default=5.0, help="--once: longest wait for data, s"
+        "--timeout",
+        type=_positive,
+        default=5.0,
+        help="--once: longest wait for data, connection included, s",
     )
     p.add_argument("--refresh-hz", type=_positive, default=2.0, help="table refresh rate")
     p.add_argument("--duration", type=_positive, help="stop after this many seconds")
@@ -110,15 +144,21 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def plot_recording(path: Path, out_dir: Path) -> list[Path]:
-    """Write per-vehicle PNGs (3-D path, xoy, xoz, errors vs time) of a recording.
+    """Write per-vehicle PNGs (3-D view, plan, profile, errors vs time) of a recording.
 
-    Plots show north/east and altitude = -down, labelled; the dashed line is the path as
-    guidance saw it (its projections P').
+    Panels, axes and styles are those of ``compare --out`` (``cli.figures``); the reference is
+    the path as guidance saw it, its projections P', and the profile's along-track axis runs
+    along P' (along the flown track when the recording has no P').
     """
     tracks = load_recording(path)
-    from fplir_companion.cli.figures import label_overview, pyplot
-
-    plt = pyplot()
+    from fplir_companion.cli.figures import (
+        AlongTrack,
+        Series,
+        Trace,
+        overview_figure,
+        save,
+        simplify,
+    )
 
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -126,37 +166,24 @@ def plot_recording(path: Path, out_dir: Path) -> list[Path]:
         raise ConfigError("--out", "", f"cannot create {out_dir}: {exc}") from exc
     files: list[Path] = []
     for vehicle, tr in sorted(tracks.items()):
-        n = [p[0] for p in tr.pos_ned_m]
-        e = [p[1] for p in tr.pos_ned_m]
-        u = [-p[2] for p in tr.pos_ned_m]
-        fig = plt.figure(figsize=(12, 9))
-        ax3 = fig.add_subplot(2, 2, 1, projection="3d")
-        axy = fig.add_subplot(2, 2, 2)
-        axz = fig.add_subplot(2, 2, 3)
-        axe = fig.add_subplot(2, 2, 4)
-        if tr.proj_ned_m:
-            pn = [p[0] for p in tr.proj_ned_m]
-            pe = [p[1] for p in tr.proj_ned_m]
-            pu = [-p[2] for p in tr.proj_ned_m]
-            ax3.plot(pe, pn, pu, "k--", label="path (P')")
-            axy.plot(pe, pn, "k--", label="path (P')")
-            axz.plot(pn, pu, "k--", label="path (P')")
-        ax3.plot(e, n, u, label=vehicle)
-        axy.plot(e, n, label=vehicle)
-        axz.plot(n, u, label=vehicle)
-        axe.plot(tr.t_guid_s, tr.cross_track_m, label="cross-track d_e")
-        axe.plot(tr.t_guid_s, tr.vertical_m, label="vertical h_e")
-        label_overview(ax3, axy, axz, axe, "error (m)", "cross-track and vertical error")
-        fig.suptitle(f"{vehicle}: {path.name}")
-        fig.tight_layout()
-        f = out_dir / f"{path.stem}-{vehicle}.png"
-        try:
-            fig.savefig(f, dpi=110)
-        except OSError as exc:
-            raise ConfigError("--out", "", f"cannot write {f}: {exc}") from exc
-        finally:
-            plt.close(fig)
-        files.append(f)
+        reference = tr.proj_ned_m or None
+        along = AlongTrack(
+            simplify(tr.proj_ned_m, 0.01) if tr.proj_ned_m else simplify(tr.pos_ned_m, 0.1)
+        )
+        fig = overview_figure(
+            f"{vehicle}: {path.name}",
+            reference,
+            [Trace(vehicle, tr.pos_ned_m)],
+            [
+                Series("cross-track d_e", tr.t_guid_s, tr.cross_track_m),
+                Series("vertical h_e", tr.t_guid_s, tr.vertical_m),
+            ],
+            along,
+            error_label="error (m)",
+            error_title="cross-track and vertical error",
+            reference_label="path (P')",
+        )
+        files.append(save(fig, out_dir / f"{path.stem}-{vehicle}.png"))
     return files
 
 

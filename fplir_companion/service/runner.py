@@ -15,7 +15,13 @@ silently — a crash of any of them ends the service with that error:
   itself is clocked by the positions in **control** (``telemetry_rate_hz`` of vehicle time).
 
 The stop event (SIGTERM/SIGINT) ends every task; then the service brakes, hands over to the hold
-mode if it was flying, and returns.
+mode if it was flying, and returns. On the robot the hand-over waits (bounded) for the
+autopilot's acknowledgement, with the link's retries; a simulated flight whose simulator is torn
+down with the service (``stop_handover="request"``) sends the request once and does not wait.
+
+Segments are counted from 0 inside (guidance, the mission logic) and shown and published from
+1 (segment k joins waypoints k and k + 1): the progress line, the ``guidance`` payload's and the
+status queryable's ``segment``, the events' texts.
 
 Receiving runs on the link's own thread and sending is one non-blocking ``sendto``, so
 receive, guidance and send never wait on each other; telemetry goes through the publisher's
@@ -30,16 +36,17 @@ import hashlib
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.files.config import CompanionConfig
-from fplir_companion.guidance.conductors import Conductor
+from fplir_companion.guidance.conductors import Obstacle
 from fplir_companion.guidance.metrics import run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
 from fplir_companion.guidance.path import WaypointPath
+from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.messages import (
@@ -51,7 +58,7 @@ from fplir_companion.mavlink.messages import (
 )
 from fplir_companion.mission.logic import Event, MissionLogic, Phase, Sample, Setpoint
 from fplir_companion.service.notify import SystemdNotifier
-from fplir_companion.telemetry.publisher import NullTelemetry
+from fplir_companion.telemetry.publisher import NullTelemetry, OutageLog
 
 log = logging.getLogger("fplir_companion.service.runner")
 
@@ -61,8 +68,10 @@ MIN_TAKEOFF_HEIGHT_M = 0.5
 WATCHDOG_PERIOD_S = 0.25
 #: Period of the telemetry task: heartbeat watch, status while no position comes (s).
 TELEMETRY_TASK_PERIOD_S = 0.5
-#: While waiting for the autopilot's first HEARTBEAT, a log line this often (s).
+#: While waiting for the autopilot's first HEARTBEAT, or while it is lost, a log line this often (s).
 HEARTBEAT_LOG_PERIOD_S = 10.0
+#: Bound on the wait for the hold mode's acknowledgement at a stop (s), retries included.
+HANDOVER_TIMEOUT_S = 3.0
 
 
 class TelemetrySink(Protocol):
@@ -110,7 +119,7 @@ class ServiceOptions:
     progress:
         Called with a one-line progress text about once per simulated second.
     land_when_done:
-        Overrides ``mission.on_done`` when not None.
+        Overrides the path's ``on_done`` and ``mission.on_done`` when not None.
     record:
         Keep every step and event for the report (demo, compare, tests); ``run``, which serves
         for days, keeps none, so its memory does not grow with flight time.
@@ -121,6 +130,11 @@ class ServiceOptions:
     model:
         What is flown, for the run summary's ``model``: ``vehicle`` on the robot, or the
         simulator the caller started (``sitl``, ``ardupilot``).
+    stop_handover:
+        At a stop while flying: ``confirm`` (``run``) requests the hold mode and waits, at
+        most ``HANDOVER_TIMEOUT_S``, for the autopilot's acknowledgement with the link's
+        retries; ``request`` sends the request once and returns, for a simulator that is torn
+        down with the service (a Ctrl-C reaches it too, and it would never answer).
     """
 
     exit_when_done: bool = False
@@ -130,6 +144,7 @@ class ServiceOptions:
     record: bool = True
     heartbeat_timeout_s: float | None = None
     model: str = "vehicle"
+    stop_handover: Literal["confirm", "request"] = "confirm"
 
 
 @dataclass
@@ -168,7 +183,7 @@ async def run_service(
     notifier: Notifier | None = None,
     options: ServiceOptions | None = None,
     connection: str | None = None,
-    conductors: Sequence[Conductor] = (),
+    conductors: Sequence[Obstacle] = (),
 ) -> ServiceReport:
     """Run the service until ``stop`` is set (or, with ``exit_when_done``, the path is done).
 
@@ -211,7 +226,7 @@ class _Service:
         tel: TelemetrySink,
         ntf: Notifier,
         opts: ServiceOptions,
-        conductors: tuple[Conductor, ...],
+        conductors: tuple[Obstacle, ...],
     ) -> None:
         self.cfg = cfg
         self.path = path
@@ -234,10 +249,13 @@ class _Service:
         self._state_due_s: float | None = None
         self._event_log: list[Event] = []
         self._t0 = time.monotonic()
-        # Which configuration is flying, for the status queryable: config, path and parameters.
-        self.config_digest = hashlib.sha256(
-            repr((cfg, path.waypoints_ned_m, params)).encode()
-        ).hexdigest()[:16]
+        self.hb_outage = OutageLog(
+            log, f"autopilot HEARTBEAT on {link.url}", "missing", HEARTBEAT_LOG_PERIOD_S
+        )
+        # Which configuration is flying, for the status queryable: config, path (with its
+        # holds, take-off height and on_done) and parameters.
+        flown = (path.waypoints_ned_m, path.hold_s, path.takeoff_altitude_m, path.on_done)
+        self.config_digest = hashlib.sha256(repr((cfg, *flown, params)).encode()).hexdigest()[:16]
 
     async def run(self) -> ServiceReport:
         hb = await self._wait_autopilot()
@@ -345,8 +363,8 @@ class _Service:
 
     async def _actions(self) -> None:
         logic = self._logic()
-        if self.cfg.mission.auto_start:
-            await self._auto_start()
+        if self.cfg.mission.auto_start and not await self._unless_stopped(self._auto_start()):
+            return
         deadline = (
             None
             if self.opts.mission_timeout_s is None
@@ -369,9 +387,12 @@ class _Service:
                 f"mission not completed within {self.opts.mission_timeout_s:g} s "
                 f"(phase {logic.phase}, failsafes {logic.failsafes or 'none'})"
             )
+        # Precedence: the caller's option, then the path's own on_done (a mission's last
+        # NAV_LAND, a path file's key), then the configuration.
         land = self.opts.land_when_done
         if land is None:
-            land = self.cfg.mission.on_done == "land"
+            on_done = self.path.on_done or self.cfg.mission.on_done
+            land = on_done == "land"
         fl = self.link.flavour
         assert fl is not None
         mode = fl.land_mode if land else fl.hold_mode
@@ -391,7 +412,7 @@ class _Service:
         else:
             height = self._takeoff_height_m(lp)
             logic.takeoff_altitude_m = height
-            self._event("auto_start", f"arming in {fl.control_mode}, take-off to {height:.2f} m")
+            self._event("auto_start", f"arming in {fl.control_mode}, {self._takeoff_text(height)}")
             if fl.setpoint_lead_s > 0.0:
                 await self._prestream(fl.setpoint_lead_s)
             await self.link.set_mode(fl.control_mode)
@@ -428,6 +449,11 @@ class _Service:
                     self._event("heartbeat_lost", f"no autopilot HEARTBEAT for {hb_age:.1f} s")
                 else:
                     self._event("heartbeat_back", "autopilot HEARTBEAT received again")
+                    self.hb_outage.up()
+            if hb_lost:
+                # The event says it once; the log keeps saying it every HEARTBEAT_LOG_PERIOD_S
+                # while the link stays lost, whatever the flight does meanwhile.
+                self.hb_outage.down(self._link_lost_detail())
             self.tel.set_status(self._status())
             self.ntf.status(f"{logic.phase} mode={logic.mode or '-'}")
             with contextlib.suppress(TimeoutError):
@@ -489,13 +515,59 @@ class _Service:
         except TimeoutError:
             raise LinkError("no LOCAL_POSITION_NED from the autopilot within 5 s") from None
 
-    def _takeoff_height_m(self, lp: LocalPosition | None) -> float:
-        """Take-off height for ``auto_start`` (m above the take-off point).
+    def _takeoff_text(self, height_m: float) -> str:
+        """The take-off as commanded, for the log: the height sent in MAV_CMD_NAV_TAKEOFF, and
+        why it is not ``mission.takeoff_altitude_m`` when it is not (the path's first waypoint
+        sets it when the vehicle stands below it)."""
+        text = f"take-off to {height_m:.2f} m above the take-off point"
+        cfg_m = self.cfg.mission.takeoff_altitude_m
+        if self.path.takeoff_altitude_m is not None:
+            text += " (the path's takeoff_altitude_m, which wins over mission.takeoff_altitude_m)"
+        elif abs(height_m - cfg_m) >= 0.005:
+            text += (
+                f" (the path's first waypoint height, at least {MIN_TAKEOFF_HEIGHT_M:.2f} m, not "
+                f"mission.takeoff_altitude_m {cfg_m:.2f} m: the vehicle stands below the path's "
+                "start)"
+            )
+        return text
 
-        Below the path's first waypoint: its height, at least ``MIN_TAKEOFF_HEIGHT_M`` (a path
-        that starts on the ground starts flying just above it). Elsewhere:
-        ``mission.takeoff_altitude_m``.
+    def _link_lost_detail(self) -> str:
+        logic = self._logic()
+        pos_age_s = self.link.latest_age_s(LocalPosition)
+        return f"phase {logic.phase}, last position {pos_age_s:.1f} s ago"
+
+    async def _unless_stopped(self, work: Coroutine[Any, Any, None]) -> bool:
+        """Run ``work`` unless the stop event comes first (then cancel it); whether it ended.
+
+        A stop during ``auto_start`` must not wait for the acknowledgements of a take-off that
+        is being abandoned (a SITL that a Ctrl-C stopped too would never send them).
         """
+        task = asyncio.ensure_future(work)
+        stop_wait = asyncio.ensure_future(self.stop.wait())
+        try:
+            await asyncio.wait({task, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stop_wait.cancel()
+            if not task.done():
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        if task.cancelled():
+            return False
+        task.result()  # a refused command raises here, as itself
+        return True
+
+    def _takeoff_height_m(self, lp: LocalPosition | None) -> float:
+        """Take-off height for ``auto_start`` (m above the take-off point), also the height
+        the airborne test expects without EXTENDED_SYS_STATE.
+
+        The path's own ``takeoff_altitude_m`` (a mission's NAV_TAKEOFF, a path file's key)
+        when it has one. Otherwise, below the path's first waypoint: its height, at least
+        ``MIN_TAKEOFF_HEIGHT_M`` (a path that starts on the ground starts flying just above
+        it); elsewhere: ``mission.takeoff_altitude_m``.
+        """
+        if self.path.takeoff_altitude_m is not None:
+            return self.path.takeoff_altitude_m
         p1 = self.path.waypoints_ned_m[0]
         if lp is None:
             return max(MIN_TAKEOFF_HEIGHT_M, -p1[2])
@@ -553,7 +625,7 @@ class _Service:
         self.tel.publish_guidance(
             {
                 "t_s": lp.time_boot_ms / 1000.0,
-                "segment": out.segment,
+                "segment": out.segment + 1,
                 "proj_ned_m": list(out.proj_ned_m),
                 "los_ned_m": list(out.los_ned_m),
                 "d_e_m": out.d_e_m,
@@ -586,7 +658,7 @@ class _Service:
             "phase": str(logic.phase),
             "mode": logic.mode,
             "armed": logic.armed,
-            "segment": None if out is None else out.segment,
+            "segment": None if out is None else out.segment + 1,
             "d_e_m": None if out is None else out.d_e_m,
             "h_e_m": None if out is None else out.h_e_m,
             "link_age_s": self.link.latest_age_s(LocalPosition),
@@ -632,15 +704,28 @@ class _Service:
             with contextlib.suppress(LinkError, ValueError):
                 self._send(logic.hold_setpoint())
         fl = self.link.flavour
-        if fl is not None:
-            self._event("shutdown", f"braked; handing over to {fl.hold_mode}")
-            try:
-                await asyncio.wait_for(self.link.set_mode(fl.hold_mode), timeout=3.0)
-            except (MissionError, LinkError, ValueError, TimeoutError) as exc:
-                # The brake is out and the request was sent; an unacknowledged hand-over (the
-                # link is down, a SIGTERM during a failsafe) must not turn a stop into a crash.
-                reason = str(exc) or "no COMMAND_ACK within 3 s"
-                log.error("hand-over to %s not confirmed: %s", fl.hold_mode, reason)
+        if fl is None:
+            return
+        if self.opts.stop_handover == "request":
+            self._event("shutdown", f"braked; {fl.hold_mode} requested (the simulator stops too)")
+            with contextlib.suppress(LinkError, ValueError):
+                self.link.send_message(
+                    codec.command_long_message(
+                        self.link.target_sysid,
+                        self.link.target_compid,
+                        c.MAV_CMD_DO_SET_MODE,
+                        fl.set_mode_params(fl.hold_mode),
+                    )
+                )
+            return
+        self._event("shutdown", f"braked; handing over to {fl.hold_mode}")
+        try:
+            await asyncio.wait_for(self.link.set_mode(fl.hold_mode), timeout=HANDOVER_TIMEOUT_S)
+        except (MissionError, LinkError, ValueError, TimeoutError) as exc:
+            # The brake is out and the request was sent; an unacknowledged hand-over (the link
+            # is down, a SIGTERM during a failsafe) must not turn a stop into a crash.
+            reason = str(exc) or f"no COMMAND_ACK within {HANDOVER_TIMEOUT_S:g} s"
+            log.error("hand-over to %s not confirmed: %s", fl.hold_mode, reason)
 
     def _report(self) -> ServiceReport:
         logic = self._logic()
@@ -652,6 +737,7 @@ class _Service:
             logic.switch_times_s,
             logic.radii_m,
             logic.completed,
+            holds_s=logic.hold_intervals_s,
         )
         summary = summary_of(self.path, self.params, self.opts.model, metrics)
         events = [{"t_s": e.t_s, "event": e.event, "detail": e.detail} for e in self._event_log]

@@ -22,6 +22,11 @@ SITLs share the cores, so a loop that cannot keep up shows as a rate below the 1
 ArduPilot GUIDED needs. ``setpoint_rate_hz`` = setpoints sent / flight duration (first to
 last guidance step, simulated seconds); ``max_step_gap_s`` is the longest pause between two
 guidance steps in simulated seconds.
+
+A fleet run passes only if every vehicle completed its path with no failsafe, kept at least
+``MIN_SETPOINT_RATE_HZ`` of setpoints and never paused guidance for more than
+``MAX_STEP_GAP_S``, both in vehicle time (``vehicle_problems``): a vehicle that arrived but was
+flown by a stuttering stream is not a fleet that works on this computer.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import contextlib
 import itertools
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -48,6 +53,10 @@ from fplir_companion.telemetry.publisher import ZenohTelemetry
 LANE_EAST_M = 5.0
 #: Setpoint rate every vehicle must keep while in control (Hz of vehicle time: ArduPilot's GUIDED needs 10).
 MIN_SETPOINT_RATE_HZ = 10.0
+#: Longest pause between two guidance steps a vehicle may have (s of vehicle time): five
+#: setpoint periods at 10 Hz, as long as the service's own staleness bound
+#: (``safety.telemetry_timeout_s``, 0.5 s by default).
+MAX_STEP_GAP_S = 0.5
 
 Progress = Callable[[str], None]
 
@@ -198,6 +207,7 @@ async def _fly(
             progress=vehicle_progress,
             heartbeat_timeout_s=30.0,
             model="sitl",
+            stop_handover="request",
         ),
     )
     return {
@@ -337,6 +347,56 @@ async def _fly_all(
     return [t.result() for t in tasks]
 
 
-def fleet_ok(rows: Sequence[dict[str, Any]]) -> bool:
-    """Every vehicle completed with no failsafe."""
-    return bool(rows) and all(r["completed"] and not r["failsafes"] for r in rows)
+def _shown(value: float, limit: float, unit: str, decimals: int) -> str:
+    """``value`` printed so that it never reads as ``limit`` itself (``9.96``, not ``10.0``)."""
+    text = f"{value:.{decimals}f}"
+    if float(text) == limit:
+        text = f"{value:.{decimals + 1}f}"
+    return f"{text} {unit}"
+
+
+def vehicle_problems(row: Mapping[str, Any]) -> list[str]:
+    """Why one vehicle of a fleet run failed (empty: it did not).
+
+    A row of ``run_fleet``: not completed, failsafes, a setpoint rate below
+    ``MIN_SETPOINT_RATE_HZ`` (or none at all: fewer than two guidance steps) and a longest gap
+    between guidance steps above ``MAX_STEP_GAP_S``, in this order, each as a short phrase
+    (``setpoint rate 8.2 Hz below 10 Hz``, ``longest gap 1.85 s above 0.5 s``).
+    """
+    problems: list[str] = []
+    if not row["completed"]:
+        problems.append("path not completed")
+    if row["failsafes"]:
+        problems.append(f"failsafes {', '.join(row['failsafes'])}")
+    rate = row["setpoint_rate_hz"]
+    if rate is None:
+        problems.append("no setpoint rate: fewer than two guidance steps")
+    elif rate < MIN_SETPOINT_RATE_HZ:
+        problems.append(
+            f"setpoint rate {_shown(rate, MIN_SETPOINT_RATE_HZ, 'Hz', 1)} "
+            f"below {MIN_SETPOINT_RATE_HZ:g} Hz"
+        )
+    gap = row["max_step_gap_s"]
+    if gap is not None and gap > MAX_STEP_GAP_S:
+        problems.append(
+            f"longest gap {_shown(gap, MAX_STEP_GAP_S, 's', 2)} above {MAX_STEP_GAP_S:g} s"
+        )
+    return problems
+
+
+def fleet_failures(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """One line per failed vehicle, ``<vehicle_id>: <problem>; <problem>`` (empty: all passed).
+
+    For example ``fplir3: setpoint rate 8.2 Hz below 10 Hz; longest gap 1.85 s above 0.5 s``.
+    """
+    out = []
+    for r in rows:
+        problems = vehicle_problems(r)
+        if problems:
+            out.append(f"{r['vehicle_id']}: {'; '.join(problems)}")
+    return out
+
+
+def fleet_ok(rows: Sequence[Mapping[str, Any]]) -> bool:
+    """At least one vehicle, and every one passed (``vehicle_problems`` is empty for each)."""
+    return bool(rows) and not fleet_failures(rows)

@@ -6,6 +6,14 @@ when it is withdrawn), keeps one row per vehicle and redraws a plain-ANSI table.
 writes every sample as a JSON line ``{"t_rx_s", "key", "payload"}`` (liveliness changes as
 ``{"alive": true|false}`` on the ``alive`` key); ``plot`` turns such a file into PNG figures.
 
+A ground station is often started before the vehicles and their router: ``open_station``
+retries the connection while nothing listens at the endpoint (``NothingListening``), so that
+``watch`` waits for the first vehicle instead of failing.
+
+Segments are numbered from 1 wherever they are shown or published: segment k is the leg from
+waypoint k to waypoint k + 1 (the path's first segment is 1). Waypoints in event texts are
+numbered from 1 too. Inside the service, guidance and the mission logic count from 0.
+
 Payload fields (JSON objects, UTF-8; every one has ``t_s`` and ``vehicle_id``; NED metres,
 seconds, radians; non-finite numbers are sent as ``null``):
 
@@ -13,14 +21,16 @@ seconds, radians; non-finite numbers are sent as ``null``):
     ``t_s``, ``pos_ned_m`` [n, e, d], ``vel_ned_m_s`` [n, e, d], ``attitude_rad``
     [roll, pitch, yaw], ``mode`` (str), ``armed`` (bool), ``phase`` (str).
 ``fplir/<id>/guidance``
-    ``t_s``, ``segment`` (int), ``proj_ned_m`` (P', the projection on the segment),
+    ``t_s``, ``segment`` (int, from 1: segment k joins waypoints k and k + 1; while joining,
+    the segment being joined), ``proj_ned_m`` (P', the projection on the segment),
     ``los_ned_m`` (P_LOS), ``d_e_m`` (cross-track), ``h_e_m`` (vertical), ``psi_e_rad``,
     ``gamma_e_rad``, ``acceptance_radius_m``, ``dist_to_wp_m``, ``vel_sp_ned_m_s``,
     ``accel_sp_ned_m_s2``, ``yaw_sp_rad``.
 ``fplir/<id>/events``
     ``t_s``, ``event`` (str), ``detail`` (str), plus free fields.
 ``fplir/<id>/status`` (queryable)
-    the service's status dict, plus ``vehicle_id``, ``t_s`` and ``telemetry``
+    the service's status dict (its ``segment`` counted from 1, as in ``guidance``; ``null``
+    before guidance flies), plus ``vehicle_id``, ``t_s`` and ``telemetry``
     {``published``, ``dropped``, ``errors``, ``queued``, ``connected``}.
 """
 
@@ -41,6 +51,12 @@ from fplir_companion.files.config import ZenohConfig
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 EXIT_USAGE = 2
 _KINDS = ("state", "guidance", "events")
+#: Pause between two attempts to reach an endpoint where nothing listens yet (s).
+CONNECT_RETRY_S = 0.5
+
+
+class NothingListening(LinkError):
+    """Client mode: nothing answers at the endpoint (yet); the connection may be retried."""
 
 
 def _num(x: Any) -> float | None:
@@ -247,8 +263,10 @@ class GroundStation:
     ------
     ConfigError
         For an endpoint zenoh rejects.
-    LinkError
+    NothingListening
         When nothing answers at ``connect`` (client mode).
+    LinkError
+        When zenoh cannot open the session for another reason.
     """
 
     def __init__(
@@ -279,9 +297,10 @@ class GroundStation:
         try:
             self._session = zenoh.open(conf)
         except zenoh.ZError as exc:
-            raise LinkError(
-                f"zenoh: cannot connect to {', '.join(connect)}: {_zenoh_reason(exc)}"
-            ) from exc
+            text = f"zenoh: cannot connect to {', '.join(connect)}: {_zenoh_reason(exc)}"
+            if cfg.mode == "client" and "unable to connect" in str(exc).lower():
+                raise NothingListening(text) from exc
+            raise LinkError(text) from exc
         who = vehicle or "*"
         self._sample_put = zenoh.SampleKind.PUT
         try:
@@ -350,6 +369,50 @@ class GroundStation:
     def close(self) -> None:
         """Undeclare everything and close the session."""
         self._session.close()
+
+
+def open_station(
+    connect: Sequence[str],
+    vehicle: str | None = None,
+    mode: str = "client",
+    recorder: Recorder | None = None,
+    *,
+    timeout_s: float | None = None,
+    on_waiting: Callable[[], None] | None = None,
+    retry_s: float = CONNECT_RETRY_S,
+) -> GroundStation | None:
+    """A ``GroundStation`` on ``connect``, retried while nothing listens there (client mode).
+
+    Parameters
+    ----------
+    connect, vehicle, mode, recorder:
+        As for ``GroundStation``.
+    timeout_s:
+        Give up after this long (s) and return None; None retries until interrupted.
+    on_waiting:
+        Called at the first attempt that finds nothing listening (``watch`` says it waits).
+    retry_s:
+        Pause between two attempts (s).
+
+    Raises
+    ------
+    ConfigError, LinkError
+        As ``GroundStation``, except ``NothingListening``, which is retried.
+    """
+    end_s = math.inf if timeout_s is None else time.monotonic() + timeout_s
+    waiting = False
+    while True:
+        try:
+            return GroundStation(connect, vehicle, mode, recorder)
+        except NothingListening:
+            if not waiting:
+                waiting = True
+                if on_waiting is not None:
+                    on_waiting()
+        left_s = end_s - time.monotonic()
+        if left_s <= 0.0:
+            return None
+        time.sleep(min(retry_s, left_s))
 
 
 # --------------------------------------------------------------------------------------------

@@ -25,13 +25,22 @@ Error handling
   ``ConfigError("[zenoh]", key, reason)`` from :meth:`ZenohTelemetry.open`.
 * An unreachable router (client mode, nothing listening at ``connect``) is not an error of the
   caller: ``open`` returns, the worker retries with back-off, and publications queue up and are
-  dropped oldest-first until the link exists.
+  dropped oldest-first until the link exists. A router lost later (client mode) is noticed
+  within ``QueueOptions.link_check_s``; zenoh reconnects by itself.
 * ``publish_*``, ``set_status`` and ``stats`` never raise and never wait on I/O.
+
+Logging
+-------
+The flight goes on while the router is down, so the operator must hear about it without a
+line per retry: ``OutageLog`` writes one warning when the router is found missing, one every
+``OUTAGE_LOG_PERIOD_S`` (10 s) of its clock while it stays missing (with the messages dropped
+so far), and one line when it is back (logger ``fplir_companion.telemetry.publisher``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import threading
 import time
@@ -43,8 +52,12 @@ from typing import Any, Protocol
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import ZenohConfig
 
+log = logging.getLogger("fplir_companion.telemetry.publisher")
+
 #: The ``source`` of every ConfigError raised here: the config file section.
 CONFIG_SECTION = "[zenoh]"
+#: While something stays down, one log line this often (s of the logger's clock).
+OUTAGE_LOG_PERIOD_S = 10.0
 
 #: Channels of the queue and their key expression suffixes.
 STATE = "state"
@@ -127,6 +140,84 @@ def encode_payload(payload: Mapping[str, Any], vehicle_id: str) -> bytes:
 
 
 # --------------------------------------------------------------------------------------------
+# outages
+
+
+class OutageLog:
+    """Log lines about something that is down, at most one per period while it stays down.
+
+    ``down`` is called at every failed attempt or check (as often as the caller retries); it
+    logs a warning the first time (``<subject> <state>: <detail>``) and then once per
+    ``period_s`` of ``clock`` (``<subject> <state> for <n> s: <detail>``, n counted in whole
+    periods since the first line); ``up`` logs once that it is back (``<subject> back after
+    <n> s``) and re-arms the first line.
+
+    Parameters
+    ----------
+    logger:
+        Where the lines go.
+    subject:
+        What is down, as the operator reads it (``zenoh router at tcp/10.0.0.1:7447``).
+    state:
+        How it is down (``unreachable``, ``missing``).
+    period_s:
+        Least time between two lines while it stays down (s).
+    clock:
+        Monotonic clock (s); injectable so that tests need not wait ten seconds.
+    """
+
+    def __init__(
+        self,
+        logger: logging.Logger,
+        subject: str,
+        state: str = "unreachable",
+        period_s: float = OUTAGE_LOG_PERIOD_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._logger = logger
+        self.subject = subject
+        self.state = state
+        self.period_s = period_s
+        self._clock = clock
+        self._since_s: float | None = None
+        self._next_s = math.inf
+
+    @property
+    def is_down(self) -> bool:
+        """Whether ``down`` was called since the last ``up``."""
+        return self._since_s is not None
+
+    def down(self, detail: str) -> bool:
+        """It is (still) down; whether a line was logged."""
+        now_s = self._clock()
+        if self._since_s is None:
+            self._since_s = now_s
+            self._next_s = now_s + self.period_s
+            self._logger.warning("%s %s: %s", self.subject, self.state, detail)
+            return True
+        if now_s < self._next_s:
+            return False
+        # On the grid of whole periods since the first line (10, 20, 30 s) however the calls
+        # fall, and never two lines within one period.
+        periods = math.floor((now_s - self._since_s) / self.period_s)
+        self._next_s = self._since_s + (periods + 1) * self.period_s
+        self._logger.warning(
+            "%s %s for %.0f s: %s", self.subject, self.state, periods * self.period_s, detail
+        )
+        return True
+
+    def up(self) -> bool:
+        """It is back; whether a line was logged (only after a ``down``)."""
+        if self._since_s is None:
+            return False
+        down_s = self._clock() - self._since_s
+        self._since_s = None
+        self._next_s = math.inf
+        self._logger.info("%s back after %.0f s", self.subject, down_s)
+        return True
+
+
+# --------------------------------------------------------------------------------------------
 # the transport seam
 
 
@@ -137,7 +228,9 @@ class SinkUnreachable(Exception):
 class Sink(Protocol):
     """Where the worker thread delivers messages (zenoh in production, a fake in unit tests).
 
-    Only the worker thread calls a sink, so it may block.
+    Only the worker thread calls a sink, so it may block. A sink that can tell whether its
+    peer is still there also has ``linked() -> bool`` (zenoh in client mode: a router is
+    connected); the worker asks it every ``QueueOptions.link_check_s``.
     """
 
     def put(self, channel: str, data: bytes) -> None:
@@ -167,6 +260,9 @@ class QueueOptions:
     open_wait_s:
         How long ``open`` waits for the first attempt, so that configuration errors are
         raised to the caller while a slow network does not hold it up (s).
+    link_check_s:
+        How often an open sink that can tell (``linked()``) is asked whether its peer is
+        still there (s).
     """
 
     capacity: int = 1000
@@ -174,6 +270,7 @@ class QueueOptions:
     retry_initial_s: float = 0.25
     retry_max_s: float = 5.0
     open_wait_s: float = 5.0
+    link_check_s: float = 1.0
 
 
 class QueuedTelemetry:
@@ -188,7 +285,10 @@ class QueuedTelemetry:
     options:
         Queue size and timeouts.
     clock:
-        Monotonic clock (s) for the status reply's ``t_s`` when the status has none.
+        Monotonic clock (s) for the status reply's ``t_s`` when the status has none, and of
+        the outage log.
+    peer:
+        What the sink reaches, for the log (``zenoh router at tcp/10.0.0.1:7447``).
     """
 
     def __init__(
@@ -197,6 +297,7 @@ class QueuedTelemetry:
         sink_factory: SinkFactory,
         options: QueueOptions | None = None,
         clock: Callable[[], float] = time.monotonic,
+        peer: str = "telemetry sink",
     ) -> None:
         self.vehicle_id = vehicle_id
         self._opts = options or QueueOptions()
@@ -204,6 +305,7 @@ class QueuedTelemetry:
             raise ValueError("capacity must be at least 1")
         self._factory = sink_factory
         self._clock = clock
+        self._outage = OutageLog(log, f"telemetry {vehicle_id}: {peer}", clock=clock)
         self._cv = threading.Condition()
         self._queue: deque[tuple[str, bytes]] = deque()
         self._status: dict[str, Any] = {}
@@ -340,6 +442,8 @@ class QueuedTelemetry:
             try:
                 sink = self._factory(self._status_reply)
             except SinkUnreachable:
+                # Logged before it is counted: whoever sees the count sees the line too.
+                self._outage.down(self._outage_detail())
                 with self._cv:
                     self._errors += 1
                 self._first_attempt.set()
@@ -350,6 +454,7 @@ class QueuedTelemetry:
                 self._first_attempt.set()
                 return None
             else:
+                self._outage.up()
                 with self._cv:
                     self._connected = True
                 self._first_attempt.set()
@@ -366,14 +471,45 @@ class QueuedTelemetry:
         with self._cv:
             return self._stopping
 
+    def _outage_detail(self) -> str:
+        with self._cv:
+            dropped = self._dropped
+        return f"retrying, telemetry lost meanwhile ({dropped} dropped so far); the flight goes on"
+
+    def _check_link(self, sink: Sink) -> None:
+        """Ask the sink (if it can tell) whether its peer is there; log an outage and its end."""
+        linked = getattr(sink, "linked", None)
+        if not callable(linked):
+            return
+        try:
+            up = bool(linked())
+        except Exception:
+            up = False
+        with self._cv:
+            self._connected = up
+        if up:
+            self._outage.up()
+        else:
+            self._outage.down(self._outage_detail())
+
     def _drain(self, sink: Sink) -> None:
+        next_check_s = time.monotonic() + self._opts.link_check_s
         while True:
+            now_s = time.monotonic()
+            if now_s >= next_check_s:
+                self._check_link(sink)
+                next_check_s = now_s + self._opts.link_check_s
             with self._cv:
-                self._cv.wait_for(lambda: self._queue or self._stopping)
+                self._cv.wait_for(
+                    lambda: self._queue or self._stopping,
+                    timeout=max(0.0, next_check_s - time.monotonic()),
+                )
                 if self._stopping and (
                     not self._queue or time.monotonic() >= self._flush_deadline_s
                 ):
                     return
+                if not self._queue:
+                    continue
                 # Everything queued in one go: one wake-up per burst (a state and its guidance
                 # come together), not one per message.
                 batch = list(self._queue)
@@ -540,6 +676,7 @@ class _ZenohSink:
                 CONFIG_SECTION, _open_error_key(message, cfg), _zenoh_reason(exc)
             ) from exc
         self._session: Any = session
+        self._client = cfg.mode == "client"
         self._status_key = key_expr(vehicle_id, "status")
         self._encoding = zenoh.Encoding.APPLICATION_JSON
         self._status_reply = status_reply
@@ -577,6 +714,11 @@ class _ZenohSink:
     def put(self, channel: str, data: bytes) -> None:
         self._publishers[channel].put(data, encoding=self._encoding)
 
+    def linked(self) -> bool:
+        """Client mode: whether a router is connected (zenoh reconnects by itself after a
+        loss). A peer is linked by definition: other peers come and go."""
+        return not self._client or bool(list(self._session.info.routers_zid()))
+
     def close(self) -> None:
         # The token first, so that ground stations see the vehicle leave even if the rest of
         # the teardown is slow.
@@ -594,7 +736,11 @@ class ZenohTelemetry(QueuedTelemetry):
 
     @classmethod
     def open(
-        cls, cfg: ZenohConfig, vehicle_id: str, options: QueueOptions | None = None
+        cls,
+        cfg: ZenohConfig,
+        vehicle_id: str,
+        options: QueueOptions | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> ZenohTelemetry:
         """Open the session (in the worker thread) and return once it is up or pending.
 
@@ -609,6 +755,8 @@ class ZenohTelemetry(QueuedTelemetry):
             The ``<vehicle_id>`` of the key expressions.
         options:
             Queue size and timeouts (defaults: ``QueueOptions()``).
+        clock:
+            Monotonic clock (s) of the status reply and of the outage log (tests).
 
         Raises
         ------
@@ -622,7 +770,9 @@ class ZenohTelemetry(QueuedTelemetry):
             return _ZenohSink(cfg, vehicle_id, status_reply)
 
         opts = options or QueueOptions()
-        tel = cls(vehicle_id, factory, opts)
+        where = ", ".join(cfg.connect) or "-"
+        peer = f"zenoh router at {where} (client mode)" if cfg.mode == "client" else "zenoh"
+        tel = cls(vehicle_id, factory, opts, clock=clock, peer=peer)
         fatal = tel.wait_first_attempt(opts.open_wait_s)
         if fatal is not None:
             tel.close()

@@ -288,7 +288,8 @@ async def test_outside_client_sees_state_guidance_events_alive_status(
 
     guidance = inbox.get(f"fplir/{vid}/guidance")
     assert all(g.keys() >= GUIDANCE_FIELDS and g["vehicle_id"] == vid for g in guidance)
-    assert {g["segment"] for g in guidance} == {0, 1}
+    # Published from 1: segment k joins waypoints k and k + 1 (two segments here).
+    assert {g["segment"] for g in guidance} == {1, 2}
     # With the state, at 10 Hz of vehicle time, while guidance flies (not braking).
     t_guidance = [g["t_s"] for g in guidance]
     assert set(t_guidance) <= set(t_state)
@@ -303,7 +304,7 @@ async def test_outside_client_sees_state_guidance_events_alive_status(
     assert len(statuses) == 1
     status = statuses[0]
     assert status.keys() >= STATUS_FIELDS and status["vehicle_id"] == vid
-    assert status["phase"] == "FOLLOW" and status["segment"] in (0, 1)
+    assert status["phase"] == "FOLLOW" and status["segment"] in (1, 2)
     assert isinstance(status["d_e_m"], float) and abs(status["d_e_m"]) < 0.5
     assert 0.0 <= status["link_age_s"] < 1.0
     assert status["telemetry"]["connected"] == 1

@@ -272,8 +272,10 @@ def test_watch_once_json(
     assert (tmp_path / "figs" / f"flight-{VEHICLE}.png").stat().st_size > 0
 
 
-def test_watch_dead_endpoint_is_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
-    dead = f"tcp/127.0.0.1:{free_port()}"
-    assert cli_main(["watch", "--connect", dead, "--once"]) == 2
+def test_watch_bad_endpoint_is_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    # A dead endpoint is waited for (tests/integration/test_watch_waits.py); a wrong one is a
+    # usage error.
+    bad = "tcp/127.0.0.1:99999"
+    assert cli_main(["watch", "--connect", bad, "--once"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "cannot connect" in err[0] and dead in err[0]
+    assert len(err) == 1 and "connect[0]" in err[0] and "99999" in err[0]
