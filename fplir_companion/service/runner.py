@@ -157,6 +157,8 @@ class ServiceReport:
     setpoints_sent: int = 0
     events: list[dict[str, Any]] = field(default_factory=list)
     samples: list[Sample] = field(default_factory=list)
+    #: (start, end) of every timed hold, vehicle time (s): the metrics leave them out.
+    holds_s: list[tuple[float, float]] = field(default_factory=list)
 
 
 def service_params(
@@ -742,7 +744,13 @@ class _Service:
         summary = summary_of(self.path, self.params, self.opts.model, metrics)
         events = [{"t_s": e.t_s, "event": e.event, "detail": e.detail} for e in self._event_log]
         return ServiceReport(
-            logic.completed, list(logic.failsafes), summary, self.sent, events, list(s)
+            logic.completed,
+            list(logic.failsafes),
+            summary,
+            self.sent,
+            events,
+            list(s),
+            list(logic.hold_intervals_s),
         )
 
     def _logic(self) -> MissionLogic:

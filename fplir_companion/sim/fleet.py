@@ -156,11 +156,11 @@ def plan_fleet(
             zenoh=zen,
             mission=replace(cfg.mission, auto_start=True, path=None),
         )
-        vpath = WaypointPath(
-            path.name,
-            tuple(_shift(p, east_m) for p in path.waypoints_ned_m),
-            path.speed_m_s,
-            _shift(start, east_m),
+        # Only the geometry moves: holds, take-off height and on_done are the path's own.
+        vpath = replace(
+            path,
+            waypoints_ned_m=tuple(_shift(p, east_m) for p in path.waypoints_ned_m),
+            start_ned_m=_shift(start, east_m),
         )
         out.append(FleetVehicle(k, vcfg, vpath, _shift(start, east_m), east_m))
     return out

@@ -386,3 +386,29 @@ def test_run_metrics_leave_the_hold_out() -> None:
     # Without the hold the same samples give the run as before: the 9 m are in it.
     plain = run_metrics(path, t, e, {1: 3.0, 2: 10.0}, {1: 0.0}, True)
     assert plain.max_error_m == 9.0 and plain.duration_s == 10.0 and plain.hold_s == 0.0
+
+
+def test_the_simulated_flights_keep_what_the_path_says_besides_its_geometry() -> None:
+    from fplir_companion.files.config import parse_config
+    from fplir_companion.sim.fleet import plan_fleet
+    from fplir_companion.sim.flights import ardupilot_path
+
+    path = WaypointPath(
+        "held",
+        ((0.0, 0.0, -2.0), (4.0, 0.0, -2.0), (4.0, 4.0, -2.0)),
+        0.2,
+        hold_s=(0.0, 3.0, 0.0),
+        takeoff_altitude_m=2.5,
+        on_done="land",
+    )
+    cfg = parse_config({"zenoh": {"enabled": False}}, source="test")
+    moved = [
+        ardupilot_path(path),
+        *(v.path for v in plan_fleet(cfg, path, 2, "tcp/127.0.0.1:7447", udp_ports=[1, 2])),
+    ]
+    for p in moved:
+        assert p.hold_s == (0.0, 3.0, 0.0)
+        assert p.takeoff_altitude_m == 2.5
+        assert p.on_done == "land"
+    # The second fleet vehicle flies the lane 5 m east; the geometry really moved.
+    assert moved[2].waypoints_ned_m[1] == (4.0, 5.0, -2.0)
