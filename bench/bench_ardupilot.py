@@ -17,7 +17,8 @@ never asserted).
 Skipped (one line, exit 0) when ARDUCOPTER_BIN is unset. Every flight is bounded in wall time.
 
 Run: ``.venv/bin/python bench/bench_ardupilot.py [--paths a,b] [--speeds 0.2,0.5]
-[--speedup 10] [--no-joins] [--profile ardupilot|builtin] [--set name=value ...]``
+[--speedup 10] [--no-joins] [--profile ardupilot|builtin] [--set name=value ...]
+[--physics hexa|fplir]``
 (``--profile builtin`` flies the profile tuned on fplir-sitl, as before tuning; ``--set``
 overrides one profile value of ``improved``, for tuning).
 """
@@ -43,6 +44,7 @@ from fplir_companion.guidance.vec import Vec3
 from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from fplir_companion.sim.experiments import Run
 from fplir_companion.sim.flights import (
+    ARDUPILOT_PHYSICS,
     ArduPilotSitl,
     ardupilot_path,
     first_on_path_s,
@@ -170,6 +172,13 @@ def main() -> int:
         help="vehicle profile of improved (builtin: the one tuned on fplir-sitl, for comparison)",
     )
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument(
+        "--physics",
+        choices=ARDUPILOT_PHYSICS,
+        default="hexa",
+        help="what ArduCopter flies: hexa, its built-in hexarotor (default), or fplir, the FPLIR "
+        "model (fplir-sitl --autopilot ardupilot)",
+    )
     args = ap.parse_args()
     try:
         found = arducopter_from_env()
@@ -180,12 +189,12 @@ def main() -> int:
         print(f"bench_ardupilot: skipped ({ARDUCOPTER_BIN_ENV} is not set)")
         return 0
     binary, defaults = found
-    sitl = ArduPilotSitl(binary, tuple(defaults), speedup=args.speedup)
+    sitl = ArduPilotSitl(binary, tuple(defaults), speedup=args.speedup, physics=args.physics)
     overrides = _overrides(args.set)
     t0 = time.monotonic()
     print(
         f"improved ({args.profile} profile{', ' + str(overrides) if overrides else ''}) vs AUTO on "
-        f"ArduCopter SITL at --speedup {args.speedup:g}; goals: every corner ≤ "
+        f"ArduCopter SITL ({args.physics} physics) at --speedup {args.speedup:g}; goals: every corner ≤ "
         f"{CORNER_RATIO_GOAL:.0%} of AUTO's, path time ≤ AUTO's",
         flush=True,
     )

@@ -38,6 +38,9 @@ _metres = positive("m")
 
 #: ArduCopter's own AUTO mode as a method of ``compare --model ardupilot``.
 AUTO_METHOD = "auto"
+#: What ArduCopter flies in ``compare --model ardupilot --physics`` (as ``sim.flights``'s
+#: ARDUPILOT_PHYSICS, which the parser does not import).
+ARDUPILOT_PHYSICS = ("fplir", "hexa")
 
 
 def _methods(text: str) -> list[str]:
@@ -51,12 +54,18 @@ def _methods(text: str) -> list[str]:
     return names
 
 
+def _path_file(path_arg: str | None) -> str:
+    """The path file given, default paper-abc's."""
+    from fplir_companion.files.pathfile import default_path_file
+
+    return path_arg if path_arg is not None else str(default_path_file())
+
+
 def _load(path_arg: str | None) -> WaypointPath:
     """A path file of any supported format (TOML, QGC .plan, QGC WPL), default paper-abc."""
-    from fplir_companion.files.pathfile import default_path_file
     from fplir_companion.files.pathimport import load_any_path
 
-    return load_any_path(path_arg if path_arg is not None else default_path_file())
+    return load_any_path(_path_file(path_arg))
 
 
 def _compare(path: WaypointPath, speed: float | None, methods: Sequence[str]) -> list[Any]:
@@ -68,7 +77,7 @@ def _compare(path: WaypointPath, speed: float | None, methods: Sequence[str]) ->
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from fplir_companion.errors import ConfigError
-    from fplir_companion.sim.experiments import summary
+    from fplir_companion.sim.experiments import simulate_kinematic, summary
 
     methods = args.methods
     if methods is None:
@@ -77,8 +86,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--methods", AUTO_METHOD, "is ArduCopter's own AUTO mode: use it with --model ardupilot"
         )
-    sitl = _ardupilot_sitl(args.speedup) if args.model == "ardupilot" else None
-    path = _load(args.path)
+    sitl = _ardupilot_sitl(args.model, args.speedup, args.physics)
+    path_file = _path_file(args.path)
+    path = _load(path_file)
+    v, flown_params = _compare_params(args.model, path, path_file, args.speed, methods)
     if sitl is not None:
         from fplir_companion.sim.flights import ardupilot_path
 
@@ -88,16 +99,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
         ]
         print(
             f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model ardupilot "
-            f"(flown shifted by NED ({', '.join(f'{x:.2f}' for x in shift)}) m: "
+            f"({sitl.physics} physics; flown shifted by NED ({', '.join(f'{x:.2f}' for x in shift)}) m: "
             "take-off at home below its start)",
             flush=True,
         )
-        runs = _compare_ardupilot(flown, args.speed, methods, sitl)
+        runs = _compare_ardupilot(flown, v, methods, flown_params, sitl)
     else:
+        known = [p for p in flown_params if p is not None]
         if args.model == "sitl":
-            runs = _compare_sitl(path, args.speed, methods, args.speedup)
+            runs = _compare_sitl(path, known, args.speedup)
         else:
-            runs = _compare(path, args.speed, methods)
+            runs = [simulate_kinematic(path, p) for p in known]
         print(f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}")
     summaries = [summary(r) for r in runs]
     print(format_table(summaries))
@@ -116,37 +128,75 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0 if all(s["completed"] for s in summaries) else 1
 
 
-def _compare_sitl(
-    path: WaypointPath, speed: float | None, methods: Sequence[str], speedup: float
-) -> list[Any]:
+def _compare_params(
+    model: str, path: WaypointPath, path_file: str, speed: float | None, methods: Sequence[str]
+) -> tuple[float, list[Any]]:
+    """The cruise speed and the parameters each method flies with on ``model`` (None: AUTO),
+    refused (``files.limits``) when beyond the built-in safety limits.
+
+    The kinematic model is checked for speed only: nothing clips its acceleration, so it flies
+    the arcs it plans (the paper comparison's ``improved`` uses 2 m/s² on its arcs); the SITL
+    models fly the service, whose setpoints are clipped, and are checked for corners and join.
+    """
+    from fplir_companion.files.config import CompanionConfig
+    from fplir_companion.files.limits import check_accel, check_speed, flight_speed
+    from fplir_companion.guidance.params import for_vehicle
+    from fplir_companion.service.runner import service_params
+
+    cfg = CompanionConfig()
+    origin = flight_speed(speed, path, path_file, cfg.guidance.speed_m_s, cfg.source)
+    check_speed(origin, cfg.safety, cfg.source)
+    v = origin.speed_m_s
+    out: list[Any] = []
+    for m in methods:
+        if m == AUTO_METHOD:
+            out.append(None)
+            continue
+        if model == "kinematic":
+            out.append(method_params(m, v))
+            continue
+        if model == "sitl":
+            params = service_params(cfg, m, v)
+        else:
+            keep = frozenset(cfg.guidance.overrides)
+            params = for_vehicle(cfg.guidance.params_for(m, v), keep, autopilot="ardupilot")
+        check_accel(path, path_file, params, origin, cfg.safety, cfg.source)
+        out.append(params)
+    return v, out
+
+
+def _compare_sitl(path: WaypointPath, flown_params: Sequence[Any], speedup: float) -> list[Any]:
     from dataclasses import replace
 
     from fplir_companion.files.config import CompanionConfig
-    from fplir_companion.service.runner import service_params
     from fplir_companion.sim.flights import fly_in_sitl, report_to_run
 
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
-    v = speed if speed is not None else path.speed_m_s
 
     async def fly(params: Any) -> Any:
         stop = asyncio.Event()
         _install_stop(stop)
         return await fly_in_sitl(cfg, path, params, speedup=speedup, stop=stop)
 
-    runs = []
-    for m in methods:
-        params = service_params(cfg, m, v)
-        runs.append(report_to_run(asyncio.run(fly(params)), path, params))
-    return runs
+    return [report_to_run(asyncio.run(fly(p)), path, p) for p in flown_params]
 
 
-def _ardupilot_sitl(speedup: float) -> ArduPilotSitl:
-    """The ArduCopter SITL named by ARDUCOPTER_BIN (ConfigError naming it when unset or bad)."""
+def _ardupilot_sitl(model: str, speedup: float, physics: str | None) -> ArduPilotSitl | None:
+    """For ``--model ardupilot``: the ArduCopter SITL named by ARDUCOPTER_BIN, flying
+    ``physics`` (default ``fplir``: the FPLIR model under ArduCopter; ``hexa``: ArduPilot's
+    built-in hexa); None for the other models. ConfigError (one line) when ARDUCOPTER_BIN is
+    unset or bad, or ``--physics`` is given without ``--model ardupilot``."""
     from fplir_companion.errors import ConfigError
     from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
     from fplir_companion.sim.flights import ArduPilotSitl
 
+    if model != "ardupilot":
+        if physics is not None:
+            raise ConfigError(
+                "--physics", "", "chooses what ArduCopter flies: use it with --model ardupilot"
+            )
+        return None
     found = arducopter_from_env()
     if found is None:
         raise ConfigError(
@@ -155,35 +205,34 @@ def _ardupilot_sitl(speedup: float) -> ArduPilotSitl:
             "not set: point it at an ArduCopter SITL binary to use --model ardupilot",
         )
     binary, defaults = found
-    return ArduPilotSitl(binary, tuple(defaults), speedup=speedup)
+    return ArduPilotSitl(binary, tuple(defaults), speedup=speedup, physics=physics or "fplir")
 
 
 def _compare_ardupilot(
-    path: WaypointPath, speed: float | None, methods: Sequence[str], sitl: ArduPilotSitl
+    path: WaypointPath,
+    speed_m_s: float,
+    methods: Sequence[str],
+    flown_params: Sequence[Any],
+    sitl: ArduPilotSitl,
 ) -> list[Any]:
     """Each method flown on a fresh ArduCopter SITL: the service (GUIDED) or AUTO."""
     from dataclasses import replace
 
     from fplir_companion.files.config import CompanionConfig
-    from fplir_companion.guidance.params import for_vehicle
     from fplir_companion.sim.flights import fly_auto_in_ardupilot, fly_in_ardupilot, report_to_run
 
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
-    v = speed if speed is not None else path.speed_m_s
-    keep = frozenset(cfg.guidance.overrides)
 
-    async def fly(method: str) -> Any:
+    async def fly(method: str, params: Any) -> Any:
         stop = asyncio.Event()
         _install_stop(stop)
         if method == AUTO_METHOD:
-            v_auto = cfg.guidance.params_for(None, v).speed_m_s
-            return await fly_auto_in_ardupilot(path, v_auto, sitl, stop=stop)
-        params = for_vehicle(cfg.guidance.params_for(method, v), keep, autopilot="ardupilot")
+            return await fly_auto_in_ardupilot(path, speed_m_s, sitl, stop=stop)
         report = await fly_in_ardupilot(cfg, path, params, sitl, stop=stop)
         return report_to_run(report, path, params, "ardupilot")
 
-    return [asyncio.run(fly(m)) for m in methods]
+    return [asyncio.run(fly(m, p)) for m, p in zip(methods, flown_params, strict=True)]
 
 
 def _load_config(arg: str | None) -> Any:
@@ -192,22 +241,38 @@ def _load_config(arg: str | None) -> Any:
     return load_config(arg) if arg is not None else CompanionConfig()
 
 
-def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> WaypointPath:
-    """The path to fly: ``--path``, else ``[mission] path``, else (``default``) paper-abc.
+def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> tuple[WaypointPath, str]:
+    """The path to fly and its file: ``--path``, else ``[mission] path``, else (``default``)
+    paper-abc.
 
     ``run`` has no default: a real robot flies only a path someone chose.
     """
     from fplir_companion.files.pathimport import load_any_path
 
     if args.path is not None:
-        return load_any_path(args.path)
+        return load_any_path(args.path), str(args.path)
     if cfg.mission.path is not None:
-        return load_any_path(cfg.mission.path)
+        return load_any_path(cfg.mission.path), str(cfg.mission.path)
     if not default:
         from fplir_companion.errors import ConfigError
 
         raise ConfigError(cfg.source, "mission.path", "no path to fly: set it or give --path")
-    return _load(None)
+    return _load(None), _path_file(None)
+
+
+def _limited_params(
+    cfg: Any, path: WaypointPath, path_file: str, speed: float | None, method: str | None
+) -> Any:
+    """The parameters the service flies ``path`` with, refused (``ConfigError``, nothing
+    started) when its speed, a corner arc or the join exceeds the config's safety limits."""
+    from fplir_companion.files.limits import check_accel, check_speed, flight_speed
+    from fplir_companion.service.runner import service_params
+
+    origin = flight_speed(speed, path, path_file, cfg.guidance.speed_m_s, cfg.source)
+    check_speed(origin, cfg.safety, cfg.source)
+    params = service_params(cfg, method, origin.speed_m_s)
+    check_accel(path, path_file, params, origin, cfg.safety, cfg.source)
+    return params
 
 
 def _clearance(cfg: Any, path: WaypointPath) -> Any:
@@ -246,11 +311,11 @@ def _install_stop(stop: asyncio.Event) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from fplir_companion.service.notify import SystemdNotifier
-    from fplir_companion.service.runner import ServiceOptions, run_service, service_params
+    from fplir_companion.service.runner import ServiceOptions, run_service
 
     cfg = _load_config(args.config)
-    path = _service_path(args, cfg, default=False)
-    params = service_params(cfg, None, path.speed_m_s)
+    path, path_file = _service_path(args, cfg, default=False)
+    params = _limited_params(cfg, path, path_file, None, None)
     conductors = _clearance(cfg, path)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
 
@@ -288,16 +353,14 @@ def _telemetry(cfg: Any) -> Iterator[Any]:
 def cmd_demo(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from fplir_companion.service.runner import service_params
     from fplir_companion.sim.flights import fly_in_sitl
 
     cfg = _load_config(args.config)
-    path = _service_path(args, cfg, default=True)
+    path, path_file = _service_path(args, cfg, default=True)
     if args.config is None:
         # The built-in demo needs no zenoh router and must not collide with a running service.
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
-    speed = args.speed if args.speed is not None else path.speed_m_s
-    params = service_params(cfg, args.method, speed)
+    params = _limited_params(cfg, path, path_file, args.speed, args.method)
     if args.vehicles > 1:
         from fplir_companion.cli.fleet import cmd_fleet_demo
 
@@ -332,12 +395,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     from fplir_companion.files.checks import check_report
+    from fplir_companion.files.pathimport import load_any_path
 
+    cfg = _load_config(args.config)
     min_clearance = args.min_clearance
     if min_clearance is None:
-        min_clearance = _load_config(args.config).safety.min_clearance_m
-    ok, line = check_report(args.path, args.conductors, min_clearance)
-    print(line)
+        min_clearance = cfg.safety.min_clearance_m
+    params = _limited_params(cfg, load_any_path(args.path), args.path, args.speed, None)
+    ok, text = check_report(args.path, args.conductors, min_clearance, params)
+    print(text)
     return 0 if ok else 1
 
 
@@ -379,6 +445,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--speedup", type=_factor, default=10.0, help="SITL speed-up (--model sitl, ardupilot)"
     )
+    p.add_argument(
+        "--physics",
+        choices=ARDUPILOT_PHYSICS,
+        default=None,
+        help="what ArduCopter flies (--model ardupilot): fplir, the FPLIR model through "
+        "fplir-sitl --autopilot ardupilot (default), or hexa, ArduPilot's built-in hexarotor",
+    )
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
     p.set_defaults(func=cmd_compare)
@@ -404,14 +477,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="validate a path file (and its clearance to conductors)")
     p.add_argument("--path", required=True, help="TOML, QGroundControl .plan or QGC WPL 110")
     p.add_argument("--conductors", help="conductor file (TOML)")
-    p.add_argument("--config", help="companion config: safety.min_clearance_m")
+    p.add_argument(
+        "--config",
+        help="companion config: the method, profile and speed to check, and the [safety] limits",
+    )
     p.add_argument("--min-clearance", type=_metres, help="clearance limit, m (default: config's)")
+    p.add_argument(
+        "--speed",
+        type=_speed,
+        help="cruise speed to check, m/s (default: the path's, else config's)",
+    )
     p.set_defaults(func=cmd_check)
 
     from fplir_companion.cli.ground import add_plot_parser, add_watch_parser
 
     add_watch_parser(sub)
     add_plot_parser(sub)
+
+    from fplir_companion.cli.plan import add_plan_parser
+
+    add_plan_parser(sub)
 
     p = sub.add_parser("bench", help="print guidance speed figures")
     p.add_argument("--path")

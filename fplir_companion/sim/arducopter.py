@@ -69,6 +69,8 @@ NETNS_SERIAL_PORTS = {SERVICE: 14551, GCS: 14550}
 NETNS_PREFIX = "fplir-ac"
 LOG_NAME = "arducopter.log"
 EXTRA_PARM_NAME = "extra.parm"
+#: ArduCopter's MAVLink system id parameter (SYSID_THISMAV before ArduPilot 4.7).
+SYSID_PARAM = "MAV_SYSID"
 
 _CLONE_NEWNET = 0x40000000
 _NETNS_DIR = pathlib.Path("/run/netns")
@@ -188,8 +190,9 @@ class _Endpoint:
         self.outer.close()
 
 
-def _has_autopilot_heartbeat(data: bytes) -> bool:
-    """Whether a datagram holds a HEARTBEAT from sysid 1, compid 1 (bad bytes are skipped)."""
+def _has_autopilot_heartbeat(data: bytes, sysid: int = 1) -> bool:
+    """Whether a datagram holds a HEARTBEAT from ``sysid`` (ArduCopter's MAV_SYSID),
+    compid 1 (bad bytes are skipped)."""
     parser = mavlink2.MAVLink(None)
     parser.robust_parsing = True
     try:
@@ -197,7 +200,7 @@ def _has_autopilot_heartbeat(data: bytes) -> bool:
     except mavlink2.MAVError:
         return False
     return any(
-        m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1
+        m.get_type() == "HEARTBEAT" and m.get_srcSystem() == sysid and m.get_srcComponent() == 1
         for m in msgs
     )
 
@@ -259,10 +262,18 @@ class UdpBridge:
         one, read back with :meth:`inner_port`) and the peer's port on 127.0.0.1.
     netns:
         The namespace the inner sockets are bound in; None for the root namespace.
+    sysid:
+        The system id whose HEARTBEAT counts as ArduCopter's (its MAV_SYSID).
     """
 
-    def __init__(self, routes: Mapping[str, tuple[int, int]], netns: str | None = None) -> None:
+    def __init__(
+        self,
+        routes: Mapping[str, tuple[int, int]],
+        netns: str | None = None,
+        sysid: int = 1,
+    ) -> None:
         self.netns = netns
+        self.sysid = sysid
         self._endpoints: dict[str, _Endpoint] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -441,7 +452,7 @@ class UdpBridge:
             ep.outer.sendto(data, ep.peer_addr)
             ep.to_peer += 1
             ep.last_to_peer_s = time.monotonic()
-        if not ep.heartbeat.is_set() and _has_autopilot_heartbeat(data):
+        if not ep.heartbeat.is_set() and _has_autopilot_heartbeat(data, self.sysid):
             ep.heartbeat.set()
 
     def _from_peer(self, ep: _Endpoint) -> None:
@@ -558,6 +569,20 @@ def _parm_text(params: Mapping[str, float]) -> str:
             raise ConfigError("extra_params", name, f"must be finite, got {value!r}")
         lines.append(f"{name} {v:.10g}\n")
     return "".join(lines)
+
+
+def _with_sysid(params: Mapping[str, float], sysid: int) -> dict[str, float]:
+    """``params`` with MAV_SYSID = ``sysid`` (left out for the default 1 when unset);
+    ConfigError when ``sysid`` is not 1-255 or ``params`` set another one."""
+    if not 1 <= sysid <= 255:
+        raise ConfigError("sysid", "", f"must be 1..255, got {sysid}")
+    out = dict(params)
+    given = out.get(SYSID_PARAM)
+    if isinstance(given, int | float) and given != sysid:
+        raise ConfigError("extra_params", SYSID_PARAM, f"is {given:g}, but sysid is {sysid}")
+    if sysid != 1:
+        out[SYSID_PARAM] = float(sysid)
+    return out
 
 
 # --- the process ---
@@ -678,6 +703,7 @@ def start_arducopter(
     gcs_port: int | None = None,
     ready_timeout_s: float = 30.0,
     on_netns: Callable[[str | None], object] | None = None,
+    sysid: int = 1,
 ) -> ArduCopterProcess:
     """Start ArduCopter SITL, bridged to loopback, and wait (bounded) for its first HEARTBEAT.
 
@@ -705,12 +731,15 @@ def start_arducopter(
         The root-namespace ports on 127.0.0.1 where the service and the ground station listen
         (``udpin``); free ports when None.
     ready_timeout_s:
-        Bound on the wait for the first HEARTBEAT (sysid 1, compid 1) through the bridge.
+        Bound on the wait for the first HEARTBEAT (``sysid``, compid 1) through the bridge.
     on_netns:
         Called with ArduCopter's namespace (None: it runs in the root namespace) once that
         exists and before ArduCopter starts, e.g. to bind an external physics backend's socket
         there (``model="JSON:127.0.0.1"``), which must answer while this waits for the
         HEARTBEAT. An exception from it aborts the start, leaving nothing behind.
+    sysid:
+        The MAVLink system id ArduCopter runs as: MAV_SYSID, added to ``extra_params``
+        unless they already set it (to the same value), and the HEARTBEAT the start waits for.
 
     Returns
     -------
@@ -720,7 +749,8 @@ def start_arducopter(
     Raises
     ------
     ConfigError
-        The binary cannot run, a defaults file is missing, or an extra parameter is bad (before
+        The binary cannot run, a defaults file is missing, an extra parameter is bad, or
+        ``sysid`` is not 1-255 or disagrees with ``extra_params``' MAV_SYSID (before
         anything is started).
     LinkError
         It exited or sent no HEARTBEAT within ``ready_timeout_s`` (its last output line is in
@@ -728,7 +758,7 @@ def start_arducopter(
     """
     binary = _check_binary(binary)
     parms = _check_defaults(defaults, ARDUPILOT_DEFAULTS_ENV)
-    extra_text = _parm_text(extra_params or {})
+    extra_text = _parm_text(_with_sysid(extra_params or {}, sysid))
     svc_port = service_port if service_port is not None else free_udp_port()
     gcs = gcs_port if gcs_port is not None else free_udp_port()
     if gcs == svc_port:
@@ -750,7 +780,7 @@ def start_arducopter(
             }
         else:
             routes = {SERVICE: (0, svc_port), GCS: (0, gcs)}
-        bridge = UdpBridge(routes, netns)
+        bridge = UdpBridge(routes, netns, sysid=sysid)
         cleanup.callback(_close_quietly, bridge)
         bridge.start()
         if on_netns is not None:

@@ -5,7 +5,9 @@ below the path's start), one ``run_service`` with ``auto_start`` on, ended when 
 complete (or a bound on wall time runs out), the child stopped on every exit path.
 
 ArduCopter SITL (``fly_in_ardupilot``, ``fly_auto_in_ardupilot``): one flight = one fresh
-ArduCopter (``sim.arducopter``) and a ground station on its second link. The same start for
+ArduCopter (``sim.arducopter``, flying ArduPilot's built-in hexa, or ``fplir-sitl --autopilot
+ardupilot``, flying the FPLIR model: ``ArduPilotSitl.physics``) and a ground station on its
+second link. The same start for
 every method: the ground station waits until ArduCopter is ready to arm, switches to GUIDED,
 arms and takes off at home to the first waypoint's height, as a pilot would, and waits until
 IN_AIR and a short hover. Then either the service (``auto_start`` off) takes over in GUIDED and
@@ -26,9 +28,9 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
-from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.errors import ConfigError, LinkError, MissionError
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.metrics import following_error, run_metrics
 from fplir_companion.guidance.params import GuidanceParams
@@ -37,11 +39,10 @@ from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as mav
 from fplir_companion.service.runner import ServiceOptions, ServiceReport, TelemetrySink, run_service
 from fplir_companion.sim.experiments import Run
-from fplir_companion.sim.sitl_process import start_sitl
+from fplir_companion.sim.sitl_process import SitlProcess, free_udp_port, start_sitl
 
 if TYPE_CHECKING:
     from fplir_companion.mavlink.groundstation import GroundStation
-    from fplir_companion.sim.arducopter import ArduCopterProcess
 
 
 def flight_budget_s(path: WaypointPath, params: GuidanceParams, speedup: float) -> float:
@@ -95,7 +96,10 @@ async def _bounded_flight(
     """One ``run_service`` flight against a started simulator, ended when the path is done.
 
     The mission bound (``budget_s``) runs from the take-off; a second bound, a minute longer,
-    covers the whole flight with start-up and shutdown, so a flight never hangs its caller.
+    covers the whole flight with start-up and shutdown, so a flight never hangs its caller. A
+    stop (Ctrl-C) brakes and requests the hold mode without waiting for an acknowledgement
+    (``ServiceOptions.stop_handover``): the simulator goes with the flight, so the stop is
+    immediate, where ``run`` on the robot waits for the hand-over to be confirmed.
     """
     flight = run_service(
         cfg,
@@ -110,6 +114,9 @@ async def _bounded_flight(
             progress=progress,
             heartbeat_timeout_s=30.0,
             model=model,
+            # The simulator is stopped right after this flight (a Ctrl-C reaches it as well):
+            # a stop requests the hold mode once and does not wait for its acknowledgement.
+            stop_handover="request",
         ),
     )
     try:
@@ -136,7 +143,9 @@ def report_to_run(
     n_last = len(path.waypoints_ned_m) - 1
     if report.completed and s:
         switches[n_last] = times[-1]
-    metrics = run_metrics(path, times, errors, switches, radii, report.completed)
+    metrics = run_metrics(
+        path, times, errors, switches, radii, report.completed, holds_s=report.holds_s
+    )
     return Run(
         path,
         params,
@@ -183,13 +192,14 @@ def ardupilot_path(path: WaypointPath) -> WaypointPath:
     home, as ``fplir-sitl`` puts the robot on the ground below the start; and, when its first
     waypoint is on the ground (lower than ``GROUND_START_M``), lifted by ``ARDUPILOT_LIFT_M``.
     Only a translation: lengths, corner angles and climbs are the path's own, so every metric
-    means what it means on the other models. The name is kept; the start becomes home.
+    means what it means on the other models. Name, holds, take-off height and on_done are kept;
+    the start becomes home.
     """
     start = path.start_ned_m or path.waypoints_ned_m[0]
     lift = ARDUPILOT_LIFT_M if -path.waypoints_ned_m[0][2] < GROUND_START_M else 0.0
     dn, de = -start[0], -start[1]
     wps = tuple((n + dn, e + de, d - lift) for n, e, d in path.waypoints_ned_m)
-    return WaypointPath(path.name, wps, path.speed_m_s, (0.0, 0.0, 0.0))
+    return replace(path, waypoints_ned_m=wps, start_ned_m=(0.0, 0.0, 0.0))
 
 
 def auto_switch_times(
@@ -245,21 +255,112 @@ def path_time_s(run: Run) -> float | None:
     return t_end - t0
 
 
+#: What ArduCopter flies: ``fplir``, the FPLIR's 6-DOF model (``fplir-sitl --autopilot
+#: ardupilot``), or ``hexa``, ArduPilot's own light built-in hexarotor (``--model hexa``).
+ARDUPILOT_PHYSICS = ("fplir", "hexa")
+#: Bound on ``fplir-sitl --autopilot ardupilot``'s ready line (it waits up to 60 s itself).
+_FPLIR_READY_S = 90.0
+#: Bound on its stop: it stops ArduCopter (5 s at most) and deletes the namespace.
+_FPLIR_STOP_S = 15.0
+
+
 @dataclass(frozen=True, slots=True)
 class ArduPilotSitl:
-    """Which ArduCopter SITL to start, and how (``sim.arducopter.start_arducopter``)."""
+    """Which ArduCopter SITL to start, and how.
+
+    ``physics`` ``hexa`` starts ArduCopter with its built-in hexarotor
+    (``sim.arducopter.start_arducopter``); ``fplir`` starts ``fplir-sitl --autopilot
+    ardupilot`` (ArduCopter flying the FPLIR model over its JSON interface), a child process
+    that sends the same two links to the service's and the ground station's ports.
+    ``extra_params`` (parameters loaded at start) are only for ``hexa``: ``fplir`` loads
+    ``sitl/ardupilot/fplir-hexa.parm``.
+    """
 
     binary: Path
     defaults: tuple[Path, ...]
     speedup: float = 10.0
     extra_params: Mapping[str, float] | None = None
+    physics: str = "hexa"
+
+    def __post_init__(self) -> None:
+        if self.physics not in ARDUPILOT_PHYSICS:
+            raise ConfigError(
+                "physics", "", f"unknown {self.physics!r} (use {', '.join(ARDUPILOT_PHYSICS)})"
+            )
+        if self.physics == "fplir" and self.extra_params:
+            raise ConfigError("extra_params", "", "only with physics hexa")
 
     def wall_s(self, vehicle_s: float) -> float:
         """A wall-time bound for ``vehicle_s`` of simulated time, with a margin (s)."""
         return vehicle_s / self.speedup + 15.0
 
 
-def _start(sitl: ArduPilotSitl) -> ArduCopterProcess:
+class _Autopilot(Protocol):
+    """A started ArduCopter SITL: where the service and the ground station listen."""
+
+    @property
+    def service_url(self) -> str: ...
+
+    @property
+    def gcs_url(self) -> str: ...
+
+    def stop(self) -> object: ...
+
+
+@dataclass(frozen=True, slots=True)
+class FplirArduCopter:
+    """A running ``fplir-sitl --autopilot ardupilot``: ArduCopter's SERIAL1 goes to
+    ``service_url``, SERIAL0 to ``gcs_url`` (both ``udpin`` on 127.0.0.1)."""
+
+    sitl: SitlProcess
+
+    @property
+    def service_url(self) -> str:
+        """Where the service listens (the first ``--out`` port)."""
+        return f"udpin:127.0.0.1:{self.sitl.udp_ports[0]}"
+
+    @property
+    def gcs_url(self) -> str:
+        """Where the ground station listens (the second ``--out`` port)."""
+        return f"udpin:127.0.0.1:{self.sitl.udp_ports[1]}"
+
+    def stop(self) -> int | None:
+        """SIGTERM (bounded): it stops ArduCopter and deletes its namespace; the exit code."""
+        return self.sitl.stop(_FPLIR_STOP_S)
+
+
+def start_fplir_arducopter(sitl: ArduPilotSitl) -> FplirArduCopter:
+    """Start ``fplir-sitl --autopilot ardupilot`` with ``sitl``'s binary, defaults and speed-up,
+    the robot on the ground at home, on two free ports; wait (bounded) until it is ready.
+
+    Raises
+    ------
+    LinkError
+        It exited or printed no ready line within its bound (its last stderr line is in it).
+    """
+    ports = [free_udp_port(), free_udp_port()]
+    while ports[1] == ports[0]:
+        ports[1] = free_udp_port()
+    process = start_sitl(
+        speedup=sitl.speedup,
+        start_ned_m=(0.0, 0.0, 0.0),
+        udp_ports=ports,
+        extra_args=(
+            "--autopilot",
+            "ardupilot",
+            "--ardupilot-bin",
+            str(sitl.binary),
+            "--ardupilot-defaults",
+            ",".join(str(d) for d in sitl.defaults),
+        ),
+        ready_timeout_s=_FPLIR_READY_S,
+    )
+    return FplirArduCopter(process)
+
+
+def _start(sitl: ArduPilotSitl) -> _Autopilot:
+    if sitl.physics == "fplir":
+        return start_fplir_arducopter(sitl)
     from fplir_companion.sim.arducopter import start_arducopter
 
     return start_arducopter(

@@ -1,5 +1,7 @@
 """``fplir-companion compare --model ardupilot``: the service and ArduCopter's own AUTO on the
-real ArduCopter SITL, one short path, one summary each.
+real ArduCopter SITL, one short path, one summary each, with ArduCopter flying its own
+built-in hexa (``--physics hexa``) and the FPLIR model (``--physics fplir``,
+``fplir-sitl --autopilot ardupilot``).
 
 Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (a variable that is set but
 wrong fails with its one-line error). Each method flies on a fresh ArduCopter at
@@ -53,14 +55,17 @@ east_m = 3.0
 down_m = -3.5
 """
 
-#: Measured on this path (repeated runs at --speedup 10): improved 1.7-3.0 cm, AUTO 4.9-5.5 cm
-#: per corner; the bounds leave room for run-to-run spread, not for a regression to AUTO's level.
-IMPROVED_CORNER_MAX_M = 0.04
-AUTO_CORNER_MAX_M = 0.08
+#: Per corner on this path (repeated runs at --speedup 10), by what ArduCopter flies: on its
+#: built-in hexa improved 1.7-3.0 cm, AUTO 4.9-5.5 cm; on the FPLIR model (three runs)
+#: improved 6.8-7.3 / 7.5-7.9 cm, AUTO 6.8-6.9 / 8.8 cm. The bounds leave room for run-to-run
+#: spread, not for a regression.
+IMPROVED_CORNER_MAX_M = {"hexa": 0.04, "fplir": 0.10}
+AUTO_CORNER_MAX_M = {"hexa": 0.08, "fplir": 0.10}
 
 
+@pytest.mark.parametrize("physics", ["hexa", "fplir"])
 def test_improved_and_auto_fly_the_same_path(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], physics: str
 ) -> None:
     if FOUND_ERROR is not None:
         pytest.fail(str(FOUND_ERROR), pytrace=False)
@@ -77,13 +82,15 @@ def test_improved_and_auto_fly_the_same_path(
             str(path_file),
             "--speedup",
             "10",
+            "--physics",
+            physics,
             "--json",
         ]
     )
     out = capsys.readouterr().out
     assert rc == 0, out
     lines = out.strip().splitlines()
-    assert lines[0].startswith("path short-l: 4 waypoints, model ardupilot")
+    assert lines[0].startswith(f"path short-l: 4 waypoints, model ardupilot ({physics} physics;")
     assert any(ln.startswith("path time (first waypoint passed to last reached): ") for ln in lines)
     runs = json.loads(lines[-1])["runs"]
     assert [r["method"] for r in runs] == ["improved", "auto"]
@@ -102,12 +109,15 @@ def test_improved_and_auto_fly_the_same_path(
             assert c["switch_time_s"] is not None
             assert c["max_error_m"] is not None
     imp, auto = runs
-    assert all(c["max_error_m"] <= IMPROVED_CORNER_MAX_M for c in imp["corners"]), imp
-    assert all(c["max_error_m"] <= AUTO_CORNER_MAX_M for c in auto["corners"]), auto
-    # Every corner of improved tighter than every corner of AUTO (3.0 cm against 4.9 cm at worst).
-    assert max(c["max_error_m"] for c in imp["corners"]) < min(
-        c["max_error_m"] for c in auto["corners"]
-    )
+    assert all(c["max_error_m"] <= IMPROVED_CORNER_MAX_M[physics] for c in imp["corners"]), imp
+    assert all(c["max_error_m"] <= AUTO_CORNER_MAX_M[physics] for c in auto["corners"]), auto
+    if physics == "hexa":
+        # Every corner of improved tighter than every corner of AUTO (3.0 cm against 4.9 cm at
+        # worst). On the FPLIR model the ``ardupilot`` profile (tuned on the light hexa) is
+        # not: 7.9 against 6.8 cm at worst.
+        assert max(c["max_error_m"] for c in imp["corners"]) < min(
+            c["max_error_m"] for c in auto["corners"]
+        )
     # Switch times increase along the path in both.
     for r in runs:
         times = [c["switch_time_s"] for c in r["corners"]]

@@ -9,6 +9,8 @@ that no process of that session and no namespace of that process is left behind.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import math
 import os
 import select
@@ -16,17 +18,36 @@ import signal
 import subprocess
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import CompanionConfig
+from fplir_companion.files.pathfile import config_dir, load_path
+from fplir_companion.guidance.params import for_vehicle
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mavlink.groundstation import GroundStation
-from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, NETNS_PREFIX, arducopter_from_env
+from fplir_companion.sim import flights
+from fplir_companion.sim.arducopter import (
+    ARDUCOPTER_BIN_ENV,
+    NETNS_PREFIX,
+    _has_autopilot_heartbeat,
+    _with_sysid,
+    arducopter_from_env,
+)
+from fplir_companion.sim.flights import (
+    ArduPilotSitl,
+    FplirArduCopter,
+    ardupilot_path,
+    fly_in_ardupilot,
+    start_fplir_arducopter,
+)
 from fplir_companion.sim.sitl_process import free_udp_port
+from sitl.server import ardupilot_run_params
 
 FOUND = arducopter_from_env()
 
@@ -126,8 +147,10 @@ def _assert_nothing_left(pid: int) -> None:
     assert _netns_of(pid) == [], "the SITL's network namespace is left"
 
 
-@pytest.fixture
-def sitl() -> Iterator[Sitl]:
+@contextlib.contextmanager
+def _running(*args: str) -> Iterator[Sitl]:
+    """``fplir-sitl --autopilot ardupilot ARGS`` on two free ports, until it is ready; at the
+    end SIGTERM (bounded), and nothing of it may be left."""
     ports = (free_udp_port(), free_udp_port())
     proc = _popen(
         _command(
@@ -137,24 +160,37 @@ def sitl() -> Iterator[Sitl]:
             f"udpout:127.0.0.1:{ports[0]}",
             "--out",
             f"udpout:127.0.0.1:{ports[1]}",
+            *args,
         )
     )
     try:
         line = _read_line(proc, READY_LINE_S)
         if not line.startswith("fplir-sitl ready"):
-            proc.kill()
-            _, err = proc.communicate(timeout=10)
+            # SIGTERM first: it stops a half-started ArduCopter and deletes the namespace,
+            # which a SIGKILL would leave behind.
+            _, err = _terminate(proc)
             pytest.fail(f"fplir-sitl --autopilot ardupilot did not start: {line!r} {err!r}")
         yield Sitl(proc, ports, line.strip())
     finally:
         if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.communicate(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.communicate(timeout=5)
+            _terminate(proc)
     _assert_nothing_left(proc.pid)
+
+
+def _terminate(proc: subprocess.Popen[str]) -> tuple[str, str]:
+    """SIGTERM and a bounded wait (SIGKILL to its session as a last resort); its output."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.communicate(timeout=15)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        return proc.communicate(timeout=5)
+
+
+@pytest.fixture
+def sitl() -> Iterator[Sitl]:
+    with _running() as running:
+        yield running
 
 
 def _wait_vehicle_ms(gs: GroundStation, msg_type: str, until_ms: int, timeout_s: float) -> Any:
@@ -258,10 +294,146 @@ def test_a_binary_that_is_not_arducopter_is_one_line_and_exit_2(tmp_path: Path) 
 
 
 def test_flags_it_cannot_honour_are_one_line_and_exit_2() -> None:
-    for args in (("--serve", "tcpin:127.0.0.1:0"), ("--sysid", "7"), ("--rate-hz", "1000")):
+    for args in (("--serve", "tcpin:127.0.0.1:0"), ("--sysid", "0"), ("--rate-hz", "1000")):
         code, err, pid = _run_failing(*args)
         assert code == 2, args
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("fplir-sitl: error:"), err
         assert args[0] in lines[0]
         _assert_nothing_left(pid)
+
+
+SYSID = 7
+
+
+def test_sysid_makes_arducopter_that_system() -> None:
+    with _running("--sysid", str(SYSID)) as sitl:
+        assert f"sysid={SYSID} " in sitl.ready_line
+        url = f"udpin:127.0.0.1:{sitl.ports[1]}"
+        with GroundStation(url, target_sysid=SYSID, heartbeat_timeout_s=30.0) as gs:
+            # Every vehicle HEARTBEAT on the wire (not only those the ground station keeps).
+            seen = [gs.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0)]
+            seen += [gs.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0)]
+            vehicle = [m for m in seen if m is not None and m.type != mavlink2.MAV_TYPE_GCS]
+            assert vehicle and {m.get_srcSystem() for m in vehicle} == {SYSID}
+            gs.conn.mav.param_request_read_send(SYSID, 1, b"MAV_SYSID", -1)
+            msg = gs.recv_param("MAV_SYSID", 5.0)
+            assert msg is not None and msg.param_value == SYSID
+            # Commands addressed to that system are obeyed: it arms and takes off.
+            gs.wait_ready_to_arm(READY_TO_ARM_S)
+            gs.request_streams({32: 10.0})  # LOCAL_POSITION_NED
+            gs.set_mode(c.COPTER_MODE_GUIDED)
+            gs.arm()
+            gs.takeoff(1.0)
+            gs.wait("LOCAL_POSITION_NED", lambda m: -m.z > 0.9, FLIGHT_WALL_S)
+
+
+def test_the_bridge_counts_only_the_given_systems_heartbeat() -> None:
+    def heartbeat(sysid: int) -> bytes:
+        mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        msg = mav.heartbeat_encode(mavlink2.MAV_TYPE_HEXAROTOR, 3, 0, 0, 0)
+        return bytes(msg.pack(mav))
+
+    assert _has_autopilot_heartbeat(heartbeat(1))
+    assert not _has_autopilot_heartbeat(heartbeat(SYSID))
+    assert _has_autopilot_heartbeat(heartbeat(SYSID), SYSID)
+    assert not _has_autopilot_heartbeat(heartbeat(1), SYSID)
+    assert not _has_autopilot_heartbeat(b"\x00garbage", SYSID)
+
+
+def test_the_sysid_becomes_arducopters_mav_sysid() -> None:
+    assert _with_sysid({"GUID_TIMEOUT": 2.0}, 1) == {"GUID_TIMEOUT": 2.0}
+    assert _with_sysid({}, SYSID) == {"MAV_SYSID": float(SYSID)}
+    assert _with_sysid({"MAV_SYSID": 7.0}, 7) == {"MAV_SYSID": 7.0}
+    with pytest.raises(ConfigError, match="MAV_SYSID: is 3, but sysid is 7"):
+        _with_sysid({"MAV_SYSID": 3.0}, 7)
+    with pytest.raises(ConfigError, match=r"must be 1\.\.255"):
+        _with_sysid({}, 0)
+    assert ardupilot_run_params(400.0, SYSID)["MAV_SYSID"] == SYSID
+
+
+# --- the service, and the launcher compare uses (sim.flights, physics fplir) -----------------
+
+#: paper-abc at its own 0.2 m/s under ArduCopter on the FPLIR model, ``improved`` with the
+#: ``ardupilot`` profile (what ``compare --model ardupilot`` flies). Measured over 17 flights at
+#: --speedup 5 and 10 with the machine's load average at 3-5: corners 2.4-4.2 / 2.9-4.2 /
+#: 3.6-4.6 cm (AUTO on the same start: 3.5-3.6 / 5.1-5.2 / 5.3-5.5 cm), and once 15.5 cm at
+#: corner c; the larger figures come with gaps of up to 0.65 s of vehicle time between the
+#: positions the service got (it was late under load, and acts on the newest only).
+PAPER_SPEED_M_S = 0.2
+PAPER_CORNER_MAX_M = (0.05, 0.06, 0.07)
+FLIGHT_SPEEDUP = 10.0
+
+
+def _ardupilot_sitl() -> ArduPilotSitl:
+    assert FOUND is not None
+    binary, defaults = FOUND
+    return ArduPilotSitl(binary, tuple(defaults), speedup=FLIGHT_SPEEDUP, physics="fplir")
+
+
+def _pid_and_netns(handle: FplirArduCopter) -> tuple[int, str]:
+    line = handle.sitl.ready_line
+    assert "autopilot=ardupilot" in line, line
+    return handle.sitl.process.pid, line.split("netns=", 1)[1].split()[0]
+
+
+def _assert_stopped(pid: int, netns: str, arducopter: list[int]) -> None:
+    assert arducopter, "no ArduCopter child was seen"
+    for child in arducopter:
+        with pytest.raises(ProcessLookupError):
+            os.kill(child, 0)
+    assert netns not in _netns_of(pid), "the SITL's network namespace is left"
+
+
+def test_the_compare_launcher_stops_arducopter_and_its_namespace() -> None:
+    handle = start_fplir_arducopter(_ardupilot_sitl())
+    pid, netns = _pid_and_netns(handle)
+    try:
+        arducopter = _children(pid)
+        assert len(arducopter) == 1
+        assert netns in _netns_of(pid)
+        with GroundStation(handle.gcs_url, heartbeat_timeout_s=30.0) as gs:
+            assert gs.wait("HEARTBEAT", lambda m: True, 5.0).type == mavlink2.MAV_TYPE_HEXAROTOR
+    finally:
+        code = handle.stop()
+    assert code == 0
+    _assert_stopped(pid, netns, arducopter)
+
+
+@pytest.mark.timeout(240)
+def test_the_service_flies_paper_abc_under_arducopter_on_the_fplir_model(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    started: list[tuple[int, str, list[int]]] = []
+
+    def recording(sitl: ArduPilotSitl) -> FplirArduCopter:
+        handle = start_fplir_arducopter(sitl)
+        pid, netns = _pid_and_netns(handle)
+        started.append((pid, netns, _children(pid)))
+        return handle
+
+    monkeypatch.setattr(flights, "start_fplir_arducopter", recording)
+    cfg = CompanionConfig()
+    cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    path = ardupilot_path(load_path(config_dir() / "paths" / "paper-abc.toml"))
+    params = for_vehicle(
+        cfg.guidance.params_for("improved", PAPER_SPEED_M_S),
+        frozenset(cfg.guidance.overrides),
+        autopilot="ardupilot",
+    )
+    report = asyncio.run(fly_in_ardupilot(cfg, path, params, _ardupilot_sitl()))
+
+    assert len(started) == 1
+    _assert_stopped(*started[0])
+    s = report.summary
+    assert report.completed and report.failsafes == [], s
+    assert s["model"] == "ardupilot" and s["speed_m_s"] == PAPER_SPEED_M_S
+    corners = [c["max_error_m"] for c in s["corners"]]
+    assert [c["index"] for c in s["corners"]] == [1, 2, 3]
+    assert all(c["switch_time_s"] is not None for c in s["corners"])
+    assert all(e is not None for e in corners), corners
+    assert all(e <= bound for e, bound in zip(corners, PAPER_CORNER_MAX_M, strict=True)), corners
+    # About the length at cruise speed (vehicle time), and at least 10 setpoints a second.
+    cruise_s = path.length_m / PAPER_SPEED_M_S
+    assert cruise_s - 5.0 < s["duration_s"] < 1.2 * cruise_s
+    assert report.setpoints_sent >= 10.0 * s["duration_s"]

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
-from fplir_companion.cli.main import main
-from fplir_companion.errors import GuidanceError
+from fplir_companion.cli import main as cli_main
+from fplir_companion.cli.main import _ardupilot_sitl, build_parser, main
+from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.files.pathimport import load_any_path
 from fplir_companion.guidance.law import corner_speed_m_s, make_guidance
@@ -24,6 +26,8 @@ from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.sim.experiments import Run, simulate_kinematic
 from fplir_companion.sim.flights import (
     ARDUPILOT_LIFT_M,
+    ARDUPILOT_PHYSICS,
+    ArduPilotSitl,
     ardupilot_path,
     auto_switch_times,
     first_on_path_s,
@@ -209,6 +213,68 @@ def test_unknown_method_is_still_a_usage_error(capsys: pytest.CaptureFixture[str
         main(["compare", "--model", "ardupilot", "--methods", "autopilot"])
     assert exc.value.code == 2
     assert "unknown method 'autopilot'" in capsys.readouterr().err
+
+
+# --- what ArduCopter flies: --physics ---
+
+
+def test_physics_is_parsed_and_defaults_to_none() -> None:
+    parser = build_parser()
+    assert parser.parse_args(["compare", "--model", "ardupilot"]).physics is None
+    for physics in ("fplir", "hexa"):
+        args = parser.parse_args(["compare", "--model", "ardupilot", "--physics", physics])
+        assert args.physics == physics
+    assert cli_main.ARDUPILOT_PHYSICS == ARDUPILOT_PHYSICS
+
+
+def test_an_unknown_physics_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["compare", "--model", "ardupilot", "--physics", "quad"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'quad'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("model", ["kinematic", "sitl"])
+def test_physics_needs_the_ardupilot_model(model: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compare", "--model", model, "--physics", "fplir"]) == 2
+    out = capsys.readouterr()
+    assert out.out == ""
+    assert out.err == (
+        "fplir-companion: --physics: chooses what ArduCopter flies: use it with --model ardupilot\n"
+    )
+
+
+def _fake_arducopter(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    binary = tmp_path / "bin" / "arducopter"
+    binary.parent.mkdir()
+    binary.write_text("#!/bin/sh\nexit 1\n", encoding="ascii")
+    binary.chmod(0o755)
+    parm = tmp_path / "copter.parm"
+    parm.write_text("", encoding="ascii")
+    monkeypatch.setenv("ARDUCOPTER_BIN", str(binary))
+    monkeypatch.setenv("ARDUPILOT_DEFAULTS", str(parm))
+
+
+def test_the_default_physics_is_the_fplir_model(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _fake_arducopter(tmp_path, monkeypatch)
+    fplir = _ardupilot_sitl("ardupilot", 5.0, None)
+    assert fplir is not None and fplir.physics == "fplir" and fplir.speedup == 5.0
+    hexa = _ardupilot_sitl("ardupilot", 10.0, "hexa")
+    assert hexa is not None and hexa.physics == "hexa"
+    assert _ardupilot_sitl("sitl", 10.0, None) is None
+    # The library's default keeps what its callers had: ArduPilot's own hexa.
+    assert ArduPilotSitl(fplir.binary, fplir.defaults).physics == "hexa"
+
+
+def test_a_bad_physics_or_its_parameters_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="physics: unknown 'quad'"):
+        ArduPilotSitl(tmp_path / "arducopter", (), physics="quad")
+    with pytest.raises(ConfigError, match="extra_params: only with physics hexa"):
+        ArduPilotSitl(
+            tmp_path / "arducopter", (), extra_params={"GUID_TIMEOUT": 2.0}, physics="fplir"
+        )
 
 
 # --- corner speed from the allowed deviation (the ardupilot profile's corner_deviation_m) ---
