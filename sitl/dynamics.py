@@ -244,6 +244,7 @@ def step(
     rotor_cmd_rpm: Rotors,
     wind_ned_m_s: Vec3,
     dt_s: float,
+    external: tuple[Vec3, Vec3, bool] | None = None,
 ) -> RigidBodyState:
     """Advance the airframe by one fixed step.
 
@@ -262,6 +263,10 @@ def step(
         Air velocity, NED, m/s (drag acts on the velocity relative to it).
     dt_s : float
         Step length, s.
+    external : (force NED N, torque FRD N·m, supported), optional
+        Contact with something other than the ground (the line, ``sitl.line``): a force at the
+        CG and a torque added to the step's, and whether it carries the robot (reported as
+        ``on_ground``, so the autopilot's land detector sees the robot resting on it).
 
     Returns
     -------
@@ -302,6 +307,10 @@ def step(
     ix, iy, iz = params.inertia_kg_m2
     cd_rot = params.drag_rot_nm_s_rad
     # Euler's equations with gyroscopic coupling and rotor/airframe damping.
+    if external is not None:
+        tau_x += external[1][0]
+        tau_y += external[1][1]
+        tau_z += external[1][2]
     p_dot = (tau_x - (iz - iy) * q * r - cd_rot * p) / ix
     q_dot = (tau_y - (ix - iz) * p * r - cd_rot * q) / iy
     r_dot = (tau_z - (iy - ix) * p * q - cd_rot * r) / iz
@@ -322,6 +331,10 @@ def step(
     an = (-thrust * zx - drag * rn) * inv_m
     ae = (-thrust * zy - drag * re) * inv_m
     ad = (-thrust * zz - drag * rd) * inv_m + GRAVITY_M_S2
+    if external is not None:
+        an += external[0][0] * inv_m
+        ae += external[0][1] * inv_m
+        ad += external[0][2] * inv_m
     vn += an * dt_s
     ve += ae * dt_s
     vd += ad * dt_s
@@ -364,5 +377,5 @@ def step(
         quat_wxyz=quat,
         rate_frd_rad_s=(p, q, r),
         rotor_rpm=(r0, r1, r2, r3, r4, r5),
-        on_ground=False,
+        on_ground=external is not None and external[2],
     )

@@ -35,9 +35,13 @@ from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from fplir_companion.errors import ConfigError
+from fplir_companion.files.conductorfile import load_conductors
+from fplir_companion.guidance.conductors import Conductor, Tower
 from sitl.ardupilot_json import JSON_PORT, JsonPhysics
 from sitl.autopilot import FORCE_MAGIC, Mode, decode_position_target
 from sitl.dynamics import Wind, euler_from_quat
+from sitl.line import LineModel
 from sitl.sim import SimConfig, Simulation
 
 EARTH_RADIUS_M = 6378137.0
@@ -126,6 +130,7 @@ class ServerConfig:
     sysid: int
     autopilot: str = "builtin"
     ardupilot_bin: str | None = None
+    ardupilot_defaults: str | None = None
 
 
 def parse_args(argv: list[str] | None) -> ServerConfig:
@@ -151,6 +156,11 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     p.add_argument("--seed", type=int, default=0, help="gust seed")
     p.add_argument("--rate-hz", type=_positive, default=400.0, help="physics rate (>= 250)")
     p.add_argument(
+        "--conductors",
+        default=None,
+        help="conductor file: the robot can land and walk on its conductors (builtin only)",
+    )
+    p.add_argument(
         "--autopilot",
         choices=AUTOPILOTS,
         default="builtin",
@@ -158,6 +168,11 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     )
     p.add_argument(
         "--ardupilot-bin", default=None, help="ArduCopter SITL binary (default $ARDUCOPTER_BIN)"
+    )
+    p.add_argument(
+        "--ardupilot-defaults",
+        default=None,
+        help="ArduPilot .parm files A,B loaded before the FPLIR's (default $ARDUPILOT_DEFAULTS)",
     )
     ns = p.parse_args(argv)
     if not 1 <= ns.sysid <= 255:
@@ -178,15 +193,42 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     else:
         if ns.ardupilot_bin is not None:
             raise UsageError("--ardupilot-bin needs --autopilot ardupilot")
+        if ns.ardupilot_defaults is not None:
+            raise UsageError("--ardupilot-defaults needs --autopilot ardupilot")
         serve_text = DEFAULT_SERVE if ns.serve is None else ns.serve
     serve = None if serve_text == "none" else _host_port(serve_text, ("tcpin",))
     sim = SimConfig(
         rate_hz=ns.rate_hz,
         start_ned_m=(ns.start[0], ns.start[1], 0.0),
         wind=Wind(ns.wind, ns.gust, ns.seed),
+        line=_line(ns.conductors, ns.autopilot),
     )
     return ServerConfig(
-        outs, serve, ns.speedup, sim, ns.home, ns.sysid, ns.autopilot, ns.ardupilot_bin
+        outs,
+        serve,
+        ns.speedup,
+        sim,
+        ns.home,
+        ns.sysid,
+        ns.autopilot,
+        ns.ardupilot_bin,
+        ns.ardupilot_defaults,
+    )
+
+
+def _line(conductors: str | None, autopilot: str) -> LineModel | None:
+    """The line of ``--conductors FILE``; UsageError naming the file and the key."""
+    if conductors is None:
+        return None
+    if autopilot != "builtin":
+        raise UsageError("--conductors needs --autopilot builtin")
+    try:
+        obstacles = load_conductors(conductors)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    return LineModel(
+        [o for o in obstacles if isinstance(o, Conductor)],
+        [o for o in obstacles if isinstance(o, Tower)],
     )
 
 
@@ -208,8 +250,6 @@ def _check_ardupilot_args(ns: argparse.Namespace, outs: tuple[tuple[str, int], .
             )
     if len({port for _, port in outs}) != len(outs):
         raise UsageError("--autopilot ardupilot needs two different --out ports")
-    if ns.sysid != 1:
-        raise UsageError(f"--sysid {ns.sysid} cannot be honoured with --autopilot ardupilot (1)")
     if ns.rate_hz > 800.0:
         raise UsageError(
             f"--rate-hz {ns.rate_hz:g} cannot be honoured with --autopilot ardupilot "
@@ -466,7 +506,7 @@ class SitlServer:
         return True
 
     def _flush_statustexts(self) -> None:
-        for severity, text in self.sim.autopilot.pop_statustexts():
+        for severity, text in self.sim.pop_statustexts():
             self.mav.statustext_send(severity, text.encode()[:50])
 
     def _send_heartbeat(self) -> None:
@@ -724,6 +764,14 @@ class SitlServer:
             result, after = ok, self._send_autopilot_version
         elif command == _M.MAV_CMD_GET_HOME_POSITION:
             result, after = ok, self._send_home
+        elif command == _M.MAV_CMD_DO_SET_ACTUATOR:
+            # The walking wheels: param1 in [-1, 1] of the line's max walking speed (0 brakes),
+            # positive toward increasing arc length of the conductor (docs/sitl.md).
+            if self.sim.config.line is not None and math.isfinite(p[0]) and abs(p[0]) <= 1.0:
+                self.sim.walk_cmd = p[0]
+                result = ok
+            else:
+                result = _M.MAV_RESULT_DENIED
         self._ack(msg, command, result)
         self._flush_statustexts()
         if after is not None:
@@ -898,8 +946,10 @@ class JsonBackendThread:
             self.error = exc
 
 
-def ardupilot_run_params(rate_hz: float) -> dict[str, float]:
-    """SITL-run parameters for ArduCopter: physics at ``rate_hz``, its main loop at half that.
+def ardupilot_run_params(rate_hz: float, sysid: int = 1) -> dict[str, float]:
+    """SITL-run parameters for ArduCopter: physics at ``rate_hz``, its main loop at half that,
+    MAVLink system id ``sysid`` (MAV_SYSID; SYSID_THISMAV before ArduPilot 4.7), so that
+    ``--sysid`` means what it means for the built-in autopilot.
 
     ArduCopter refuses to arm unless its gyro rate (the JSON frame rate) is at least 1.8 × its
     loop rate, so ``--rate-hz 400`` (the physics step of the built-in SITL) runs its loop at
@@ -910,19 +960,21 @@ def ardupilot_run_params(rate_hz: float) -> dict[str, float]:
         "SIM_RATE_HZ": rate_hz,
         "SCHED_LOOP_RATE": float(round(rate_hz / 2.0)),
         "LOG_BACKEND_TYPE": 0.0,
+        "MAV_SYSID": float(sysid),
     }
 
 
 def run_ardupilot(config: ServerConfig) -> int:
     """``--autopilot ardupilot``: ArduCopter SITL flying our physics; returns the exit code.
 
-    ArduCopter gets ``--defaults`` = ARDUPILOT_DEFAULTS (or the ``params/`` beside the binary)
-    followed by :data:`FPLIR_PARM`, ``--model JSON:127.0.0.1``, ``--speedup``, ``--home``
-    (heading 0, the robot's start yaw) and SIM_RATE_HZ = ``--rate-hz``; it runs in a private
-    network namespace where the physics backend's socket is bound (UDP 9002). Its SERIAL1 is
-    bridged to the first ``--out`` port on 127.0.0.1, SERIAL0 to the second (a free port when
-    only one is given). Start-up problems are one line on stderr and exit code 2, with
-    nothing left running; SIGINT/SIGTERM stop ArduCopter and delete the namespace (exit 0).
+    ArduCopter gets ``--defaults`` = ``--ardupilot-defaults`` or ARDUPILOT_DEFAULTS (or the
+    ``params/`` beside the binary) followed by :data:`FPLIR_PARM`, ``--model JSON:127.0.0.1``,
+    ``--speedup``, ``--home`` (heading 0, the robot's start yaw), SIM_RATE_HZ = ``--rate-hz``
+    and MAV_SYSID = ``--sysid``; it runs in a private network namespace where the physics
+    backend's socket is bound (UDP 9002). Its SERIAL1 is bridged to the first ``--out`` port on
+    127.0.0.1, SERIAL0 to the second (a free port when only one is given). Start-up problems
+    are one line on stderr and exit code 2, with nothing left running; SIGINT/SIGTERM stop
+    ArduCopter and delete the namespace (exit 0).
     """
     from fplir_companion.errors import ConfigError, LinkError
     from fplir_companion.sim import arducopter as ac
@@ -934,11 +986,15 @@ def run_ardupilot(config: ServerConfig) -> int:
     env = dict(os.environ)
     if config.ardupilot_bin is not None:
         env[ac.ARDUCOPTER_BIN_ENV] = config.ardupilot_bin
+    if config.ardupilot_defaults is not None:
+        env[ac.ARDUPILOT_DEFAULTS_ENV] = config.ardupilot_defaults
     try:
         found = ac.arducopter_from_env(env)
     except ConfigError as exc:
         if config.ardupilot_bin is not None and exc.source == ac.ARDUCOPTER_BIN_ENV:
             return fail(f"--ardupilot-bin: {exc.reason}")
+        if config.ardupilot_defaults is not None and exc.source == ac.ARDUPILOT_DEFAULTS_ENV:
+            return fail(f"--ardupilot-defaults: {exc.reason}")
         return fail(str(exc))
     if found is None:
         return fail(f"--autopilot ardupilot needs --ardupilot-bin or {ac.ARDUCOPTER_BIN_ENV}")
@@ -983,11 +1039,12 @@ def run_ardupilot(config: ServerConfig) -> int:
                 speedup=config.speedup,
                 home=(lat, lon, alt, heading_deg),
                 model=f"JSON:{ac.LOOPBACK}",
-                extra_params=ardupilot_run_params(config.sim.rate_hz),
+                extra_params=ardupilot_run_params(config.sim.rate_hz, config.sysid),
                 service_port=ports[0],
                 gcs_port=ports[1] if len(ports) > 1 else None,
                 ready_timeout_s=60.0,
                 on_netns=on_netns,
+                sysid=config.sysid,
             )
         except _Interrupted:
             print("fplir-sitl stopped", flush=True)

@@ -9,7 +9,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from sitl.autopilot import Autopilot, AutopilotParams
-from sitl.dynamics import RigidBodyState, VehicleParams, Wind, resting_state, step
+from sitl.dynamics import (
+    ZERO3,
+    ZERO_ROTORS,
+    RigidBodyState,
+    VehicleParams,
+    Wind,
+    resting_state,
+    step,
+    total_thrust_n,
+)
+from sitl.line import NO_CONTACT, Contact, LineModel
+
+#: MAV_SEVERITY_CRITICAL, the severity of a collision's STATUSTEXT.
+SEVERITY_CRITICAL = 2
 
 
 @dataclass(frozen=True)
@@ -26,6 +39,9 @@ class SimConfig:
         Initial heading.
     wind : Wind
         Steady wind and gusts.
+    line : LineModel or None
+        The conductors and towers (``fplir-sitl --conductors``): the robot can land, hang and
+        walk on the conductors, and touching them anywhere else (or a tower) is a collision.
     """
 
     rate_hz: float = 400.0
@@ -34,6 +50,7 @@ class SimConfig:
     wind: Wind = field(default_factory=Wind)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     autopilot: AutopilotParams = field(default_factory=AutopilotParams)
+    line: LineModel | None = None
 
 
 class Simulation:
@@ -54,6 +71,13 @@ class Simulation:
         self.state: RigidBodyState = resting_state(n, e, config.start_yaw_rad)
         self.autopilot = Autopilot(config.vehicle, config.autopilot)
         self.autopilot.update(self.state, 0.0, self.dt_s)
+        #: Walking command in [-1, 1] of the line's max walking speed (DO_SET_ACTUATOR).
+        self.walk_cmd = 0.0
+        #: The line's contact in the last step.
+        self.contact: Contact = NO_CONTACT
+        #: The first collision (``collision with A1 at ...``), or "": the vehicle then stops.
+        self.collision = ""
+        self._statustexts: list[tuple[int, str]] = []
 
     @property
     def time_s(self) -> float:
@@ -63,9 +87,48 @@ class Simulation:
     def step(self) -> None:
         """Advance one physics step: control from the current state, then integrate."""
         t = self.steps * self.dt_s
+        if self.collision:
+            self.steps += 1
+            return
         cmd = self.autopilot.update(self.state, t, self.dt_s)
-        self.state = step(self.config.vehicle, self.state, cmd, self.wind.at(t), self.dt_s)
+        line = self.config.line
+        external = None
+        if line is not None:
+            thrust_n = total_thrust_n(self.config.vehicle, self.state.rotor_rpm)
+            self.contact = line.contact(self.state, thrust_n, self.walk_cmd)
+            if self.contact.collision:
+                self._stop(self.contact.collision, self.contact.collision_detail)
+                self.steps += 1
+                return
+            if self.contact.on_line:
+                c = self.contact
+                external = (c.force_ned_n, c.torque_frd_nm, c.supported)
+        self.state = step(
+            self.config.vehicle, self.state, cmd, self.wind.at(t), self.dt_s, external
+        )
         self.steps += 1
+
+    def _stop(self, text: str, detail: str) -> None:
+        """A collision: report it, cut the motors and freeze the wreck where it hit."""
+        self.collision = text
+        self._statustexts.append((SEVERITY_CRITICAL, text))
+        if detail:
+            self._statustexts.append((SEVERITY_CRITICAL, detail))
+        self.autopilot.disarm(self.time_s, force=True)
+        self.state = RigidBodyState(
+            pos_ned_m=self.state.pos_ned_m,
+            vel_ned_m_s=ZERO3,
+            quat_wxyz=self.state.quat_wxyz,
+            rate_frd_rad_s=ZERO3,
+            rotor_rpm=ZERO_ROTORS,
+            on_ground=False,
+        )
+
+    def pop_statustexts(self) -> list[tuple[int, str]]:
+        """(severity, text) lines of the autopilot and of collisions since the last call."""
+        out = self.autopilot.pop_statustexts() + self._statustexts
+        self._statustexts = []
+        return out
 
     def run_for(self, duration_s: float) -> None:
         """Advance by ``duration_s`` (rounded to whole steps)."""

@@ -18,6 +18,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from fplir_companion.errors import LinkError
@@ -140,6 +141,7 @@ def start_sitl(
     serve_tcp: bool = False,
     extra_args: Sequence[str] = (),
     ready_timeout_s: float = 15.0,
+    conductors: str | Path | None = None,
 ) -> SitlProcess:
     """Start ``fplir-sitl`` on loopback and wait (bounded) for its ready line.
 
@@ -161,6 +163,8 @@ def start_sitl(
         More command-line arguments.
     ready_timeout_s:
         Bound on the wait for the ready line.
+    conductors:
+        ``--conductors``: the line the robot can land and walk on, and collide with.
 
     Raises
     ------
@@ -179,6 +183,8 @@ def start_sitl(
     if start_ned_m is not None:
         n, e, _ = start_ned_m
         cmd += ["--start", f"{n:g},{e:g},0"]
+    if conductors is not None:
+        cmd += ["--conductors", str(conductors)]
     cmd += list(extra_args)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # stderr to a file, not a pipe: a chatty child must never block on a full pipe.

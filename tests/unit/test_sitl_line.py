@@ -1,0 +1,141 @@
+"""The line in the SITL: hanging, walking, lift-off and collisions (sitl/line.py, sitl/sim.py)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from fplir_companion.files.conductorfile import load_conductors
+from fplir_companion.guidance.conductors import Conductor, Tower, point_along
+from sitl.autopilot import LandedState, Mode
+from sitl.dynamics import RigidBodyState, quat_from_yaw
+from sitl.line import LineModel, hanging_state
+from sitl.sim import SEVERITY_CRITICAL, SimConfig, Simulation
+
+CONDUCTORS = "config/conductors/two-spans.toml"
+
+
+@pytest.fixture(scope="module")
+def line() -> LineModel:
+    obstacles = load_conductors(CONDUCTORS)
+    return LineModel(
+        [o for o in obstacles if isinstance(o, Conductor)],
+        [o for o in obstacles if isinstance(o, Tower)],
+    )
+
+
+def _on_line(line: LineModel, at_m: float = 10.0) -> Simulation:
+    sim = Simulation(SimConfig(line=line))
+    sim.state = hanging_state(line, "A1", at_m)
+    return sim
+
+
+def test_hangs_on_the_line_with_millimetre_penetration(line: LineModel) -> None:
+    sim = _on_line(line)
+    start = sim.state.pos_ned_m
+    sim.run_for(5.0)
+    c = sim.contact
+    assert c.on_line and c.supported and c.conductor == "A1"
+    assert not sim.collision
+    assert 0.0 < c.penetration_m < 0.003  # 38 kg on 2e5 N/m: 1.9 mm
+    assert math.dist(sim.state.pos_ned_m, start) < 0.02  # the brake holds it on the slope
+    assert math.hypot(*sim.state.vel_ned_m_s) < 0.005
+    assert sim.autopilot.landed_state == LandedState.ON_GROUND
+
+
+def test_walks_at_the_commanded_speed_along_the_slope(line: LineModel) -> None:
+    sim = _on_line(line)
+    sim.run_for(1.0)
+    at0 = sim.contact.at_m
+    sim.walk_cmd = 1.0
+    sim.run_for(10.0)
+    walked_m = sim.contact.at_m - at0
+    assert walked_m == pytest.approx(5.0, abs=0.05)  # 0.5 m/s for 10 s
+    conductor = line.conductors[0]
+    wire, _ = point_along(conductor, sim.contact.at_m)
+    # The CG stays 0.35 m (plus the spring's 2 mm) below the wire: walking follows the sag.
+    assert sim.state.pos_ned_m[2] - wire[2] == pytest.approx(0.352, abs=0.01)
+    sim.walk_cmd = -0.5
+    sim.run_for(4.0)
+    assert sim.contact.at_m - at0 == pytest.approx(4.0, abs=0.08)
+    assert not sim.collision
+
+
+def test_lifts_off_straight_up_when_thrust_exceeds_weight(line: LineModel) -> None:
+    sim = _on_line(line)
+    sim.run_for(1.0)
+    before = sim.state.pos_ned_m
+    ap = sim.autopilot
+    assert ap.set_mode(int(Mode.GUIDED), sim.time_s).accepted
+    assert ap.arm(sim.time_s).accepted
+    assert ap.takeoff(-before[2] + 2.0, sim.time_s).accepted
+    sim.run_for(6.0)
+    after = sim.state.pos_ned_m
+    assert not sim.contact.on_line
+    assert before[2] - after[2] == pytest.approx(2.0, abs=0.05)
+    assert math.hypot(after[0] - before[0], after[1] - before[1]) < 0.05
+    assert not sim.collision
+
+
+def _dropped(line: LineModel, east_offset_m: float, height_m: float) -> Simulation:
+    """Disarmed, level, facing along A1, ``height_m`` above its resting height on the line."""
+    sim = _on_line(line)
+    p = sim.state.pos_ned_m
+    sim.state = RigidBodyState(
+        pos_ned_m=(p[0], p[1] + east_offset_m, p[2] - height_m),
+        quat_wxyz=quat_from_yaw(0.0),
+        on_ground=False,
+    )
+    return sim
+
+
+def test_a_gentle_drop_in_the_groove_is_a_touchdown(line: LineModel) -> None:
+    sim = _dropped(line, 0.03, 0.002)
+    sim.run_for(2.0)
+    assert not sim.collision
+    assert sim.contact.on_line
+    assert abs(sim.state.pos_ned_m[1] - 1.0) < 0.01  # the groove centres the wire
+
+
+@pytest.mark.parametrize(
+    ("east_offset_m", "detail"),
+    [(0.09, "wheel flange"), (0.4, "outside the slot")],
+)
+def test_touching_the_conductor_elsewhere_is_a_collision(
+    line: LineModel, east_offset_m: float, detail: str
+) -> None:
+    sim = _dropped(line, east_offset_m, 0.3)
+    sim.run_for(2.0)
+    assert sim.collision.startswith("collision with A1 at N")
+    lines = sim.pop_statustexts()
+    assert (SEVERITY_CRITICAL, sim.collision) in lines
+    assert any(detail in text for _, text in lines)
+    assert all(len(text) <= 50 for _, text in lines)
+    # The vehicle is stopped: disarmed and frozen where it hit.
+    frozen = sim.state.pos_ned_m
+    sim.run_for(1.0)
+    assert sim.state.pos_ned_m == frozen
+    assert not sim.autopilot.armed
+
+
+def test_wheels_pushed_through_the_groove_bottom_out(line: LineModel) -> None:
+    sim = _dropped(line, 0.0, -0.06)  # the wheels 6 cm into the wire: past the groove's depth
+    sim.state = replace(sim.state, vel_ned_m_s=(0.0, 0.0, 1.0))
+    sim.step()
+    assert sim.collision.startswith("collision with A1")
+    assert any("bottomed out" in t for _, t in sim.pop_statustexts())
+
+
+def test_a_tower_inside_the_body_box_is_a_collision(line: LineModel) -> None:
+    sim = Simulation(SimConfig(line=line))
+    sim.state = RigidBodyState(pos_ned_m=(60.0, 1.5, -6.0), on_ground=False)
+    sim.step()
+    assert sim.collision.startswith("collision with T1 at N60.00 E1.50")
+
+
+def test_no_line_no_contact() -> None:
+    sim = Simulation(SimConfig())
+    sim.run_for(0.5)
+    assert not sim.contact.on_line and not sim.collision
