@@ -30,12 +30,26 @@ The law works in the path frame of the current segment (u along, l lateral, w no
   waypoint per step; passing P_i along-track near the line also switches (a missed circle).
 - Speed: cruise, or (``corner_speed``) a profile slowing into and speeding out of corners at
   ``max_accel_m_s2``; the along-track acceleration is part of the feed-forward.
+
+How ``step`` is laid out, stage by stage (each with its equations in its docstring):
+
+1. ``_track``: the robot's progress along the current segment and the switcher's verdict on
+   its end (Eq. 3 / Eq. 5, missed circle); after a switch, the same for the next segment.
+2. The path frame: the segment's own (built once, ``Guidance._frames``), or on a corner arc
+   ``_arc_frame``.
+3. ``_law``: the errors from the reference point, ``_los_point`` (Eq. 2), the heading reference
+   (LOS, Eq. 6), the state-feedback law (Eq. 14: ``_with_cross_track``, ``_turn_rate``), the
+   speed (``_profile_speed_m_s``) and the setpoint.
+
+Everything fixed for a path is derived once, when the ``Guidance`` is built (``_Limits``,
+``_Corner``, ``_Frame``). The records read in every step are slots dataclasses: their fields
+read about three times faster than a NamedTuple's in CPython 3.11.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from fplir_companion.errors import GuidanceError
@@ -44,11 +58,16 @@ from fplir_companion.guidance.gains import PlaneGains, desired_poles, place_gain
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Segment, WaypointPath, nearest_segment
 from fplir_companion.guidance.switching import adaptive_radius_m
-from fplir_companion.guidance.vec import Vec3, wrap_pi
+from fplir_companion.guidance.vec import Vec3
 
 _HALF_PI = 0.5 * math.pi - 1e-9
+_TWO_PI = 2.0 * math.pi
 #: Below this speed (m/s) the velocity has no usable direction; the law then aligns at once.
 _MIN_DIRECTION_SPEED_M_S = 1e-3
+_ZERO: Vec3 = (0.0, 0.0, 0.0)
+# Looked up once: reading ``__new__`` off ``tuple`` or ``object`` costs 0.4 % of a step a time.
+_tuple_new = tuple.__new__
+_object_new = object.__new__
 
 
 class GuidanceState(NamedTuple):
@@ -101,15 +120,72 @@ class GuidanceOutput(NamedTuple):
     """Distance from the robot to that waypoint (m)."""
 
 
+def _new_output(
+    *,
+    vel_ned_m_s: Vec3,
+    accel_ned_m_s2: Vec3,
+    yaw_rad: float,
+    speed_m_s: float,
+    segment: int,
+    switched_at: int,
+    done: bool,
+    proj_ned_m: Vec3,
+    los_ned_m: Vec3,
+    d_e_m: float,
+    h_e_m: float,
+    psi_e_rad: float,
+    gamma_e_rad: float,
+    acceptance_radius_m: float,
+    dist_to_wp_m: float,
+) -> GuidanceOutput:
+    """A ``GuidanceOutput`` by keyword, at the cost of building it positionally.
+
+    Calling the class with keywords costs about 10 % of a step more: CPython packs them into a
+    dict first, while a function's keyword-only parameters take them as they are. The tuple
+    below lists the fields in the class's order (``tests/unit/test_law_structure.py``).
+    """
+    return _tuple_new(
+        GuidanceOutput,
+        (
+            vel_ned_m_s,
+            accel_ned_m_s2,
+            yaw_rad,
+            speed_m_s,
+            segment,
+            switched_at,
+            done,
+            proj_ned_m,
+            los_ned_m,
+            d_e_m,
+            h_e_m,
+            psi_e_rad,
+            gamma_e_rad,
+            acceptance_radius_m,
+            dist_to_wp_m,
+        ),
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class Guidance:
-    """A path with its parameters and designed gains; build it with ``make_guidance``."""
+    """A path with its parameters and designed gains; build it with ``make_guidance``.
+
+    ``_limits``, ``_corners`` and ``_frames`` are derived from the rest when it is built.
+    """
 
     path: WaypointPath
     params: GuidanceParams
     horizontal: PlaneGains
     vertical: PlaneGains
     fillets: tuple[Fillet | None, ...]
+    _limits: _Limits = field(init=False, repr=False, compare=False)
+    _corners: tuple[_Corner, ...] = field(init=False, repr=False, compare=False)
+    _frames: tuple[_Frame, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_limits", _limits(self.params, self.horizontal, self.vertical))
+        object.__setattr__(self, "_corners", _corners(self.path, self.params, self.fillets))
+        object.__setattr__(self, "_frames", tuple(_segment_frame(s) for s in self.path.segments))
 
 
 def make_guidance(path: WaypointPath, params: GuidanceParams) -> Guidance:
@@ -165,8 +241,8 @@ def corner_speed_m_s(p: GuidanceParams, corner_angle_rad: float) -> float:
 def initial_state(g: Guidance, pos_ned_m: Vec3 | None = None) -> GuidanceState:
     """State at the start: segment 0, or the segment nearest ``pos_ned_m`` (a hand-over)."""
     if pos_ned_m is None:
-        return GuidanceState(0)
-    return GuidanceState(nearest_segment(g.path, pos_ned_m))
+        return GuidanceState(segment=0)
+    return GuidanceState(segment=nearest_segment(g.path, pos_ned_m))
 
 
 def acceptance_radius_m(p: GuidanceParams, speed_m_s: float, corner_angle_rad: float) -> float:
@@ -178,48 +254,143 @@ def acceptance_radius_m(p: GuidanceParams, speed_m_s: float, corner_angle_rad: f
     )
 
 
-def _with_cross_track(ref_rad: float, term_rad: float, dist_m: float) -> float:
-    """ψ_des = atan(tan ψ_ref + (k1/k2) d_e): the law's cross-track term, bounded.
-
-    Its linearisation is ψ_ref + (k1/k2) d_e, the placed law. Far from the path tan ψ_ref grows
-    without bound (the reference points at the path), so the cross-track term can never turn
-    the robot away from the path nor make it circle in place. k1 is negative for slow poles at
-    high speed; then the sum is kept on the path's side (``dist_m``'s sign): near the path the
-    placed design already is (1/Δ + k1/k2 > 0), far off this stops the term from steering away.
-    """
-    if ref_rad >= _HALF_PI or ref_rad <= -_HALF_PI:
-        return ref_rad
-    x = math.tan(ref_rad) + term_rad
-    if x * dist_m < 0.0:
-        x = 0.0
-    return math.atan(x)
+# --- derived once per Guidance ---
 
 
-def _hold(
-    state: GuidanceState, g: Guidance, pos: Vec3, switched_at: int
-) -> tuple[GuidanceState, GuidanceOutput]:
-    seg = g.path.segments[state.segment]
-    zero = (0.0, 0.0, 0.0)
-    end = seg.end_ned_m
-    d_end = math.sqrt((pos[0] - end[0]) ** 2 + (pos[1] - end[1]) ** 2 + (pos[2] - end[2]) ** 2)
-    out = GuidanceOutput(
-        zero,
-        zero,
-        seg.yaw_rad,
-        0.0,
-        state.segment,
-        switched_at,
-        True,
-        end,
-        end,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-        d_end,
+@dataclass(frozen=True, slots=True)
+class _Limits:
+    """The law's gains and bounds, from the parameters and the designed gains."""
+
+    speed_m_s: float
+    """Cruise speed V (m/s)."""
+    lookahead_m: float
+    """Δ: radius of the LOS sphere (m)."""
+    lookahead_sq_m2: float
+    """Δ² (m²)."""
+    eq6_heading: bool
+    """``heading = "adaptive"``: Eq. 6 is blended into the LOS angle."""
+    m_1_m: float
+    """m of Eq. 6 (1/m)."""
+    heading_blend: float
+    """b: the weight of Eq. 6 in the blend."""
+    los_blend: float
+    """1 - b: the weight of the LOS angle in it."""
+    lateral_cross_track_rad_m: float
+    """k1/k2 of the lateral plane: ψ_des's cross-track term per metre of d_e (rad/m)."""
+    normal_cross_track_rad_m: float
+    """k1/k2 of the normal plane, per metre of h_e (rad/m)."""
+    turn_gain_1_s: float
+    """k2: turn rate per radian from the direction to the desired one (1/s)."""
+    max_approach_angle_rad: float
+    """Bound on ψ_des and γ_des (rad), < 90°."""
+    max_turn_rate_rad_s: float
+    """Bound on the turn rate ω (rad/s)."""
+    corner_speed: bool
+    """The speed profile into and out of corners is on."""
+    max_accel_m_s2: float
+    """Bound on the along-track acceleration, and the profile's (m/s²)."""
+
+
+def _limits(p: GuidanceParams, horizontal: PlaneGains, vertical: PlaneGains) -> _Limits:
+    return _Limits(
+        speed_m_s=p.speed_m_s,
+        lookahead_m=p.lookahead_m,
+        lookahead_sq_m2=p.lookahead_m * p.lookahead_m,
+        eq6_heading=p.heading == "adaptive",
+        m_1_m=p.m_1_m,
+        heading_blend=p.heading_blend,
+        los_blend=1.0 - p.heading_blend,
+        lateral_cross_track_rad_m=horizontal.k_d_rad_s_m / horizontal.k_angle_1_s,
+        normal_cross_track_rad_m=vertical.k_d_rad_s_m / vertical.k_angle_1_s,
+        turn_gain_1_s=horizontal.k_angle_1_s,
+        max_approach_angle_rad=p.max_approach_angle_rad,
+        max_turn_rate_rad_s=p.max_turn_rate_rad_s,
+        corner_speed=p.corner_speed,
+        max_accel_m_s2=p.max_accel_m_s2,
     )
-    return GuidanceState(state.segment, True), out
+
+
+@dataclass(frozen=True, slots=True)
+class _Corner:
+    """What the switcher and the speed profile use at one waypoint."""
+
+    angle_rad: float
+    """θ: the angle between the segments meeting there, π straight through (Eq. 5)."""
+    fixed_radius_m: float | None
+    """The acceptance radius where it does not depend on speed (m); None: Eq. 5 at the
+    robot's speed."""
+    lead_m: float
+    """How far before the waypoint, along-track, passing it counts (m): T with a fillet, else 0."""
+    tangent_m: float
+    """The fillet's tangent distance T (m), 0 without one: where the corner's arc begins."""
+    speed_m_s: float
+    """The speed through the corner (``corner_speed_m_s``)."""
+
+
+def _corners(
+    path: WaypointPath, p: GuidanceParams, fillets: tuple[Fillet | None, ...]
+) -> tuple[_Corner, ...]:
+    """Each waypoint's switching circle and corner speed.
+
+    The radius is ``end_radius_m`` at the last waypoint if set, else the fillet's tangent
+    distance T with the lead T too (the switch comes at the arc's entry), else the switcher's:
+    R0 (Eq. 3), or Eq. 5, which depends on the speed (``acceptance_radius_m``).
+    """
+    last = len(path.waypoints_ned_m) - 1
+    out: list[_Corner] = []
+    for wp, angle in enumerate(path.corner_angles_rad):
+        f = fillets[wp] if fillets else None
+        radius: float | None = None
+        lead = 0.0
+        if wp >= last and p.end_radius_m is not None:
+            radius = p.end_radius_m
+        elif f is not None:
+            radius = lead = f.tangent_m
+        elif p.switcher == "fixed":
+            radius = p.r0_m
+        out.append(
+            _Corner(
+                angle_rad=angle,
+                fixed_radius_m=radius,
+                lead_m=lead,
+                tangent_m=f.tangent_m if f is not None else 0.0,
+                speed_m_s=corner_speed_m_s(p, angle),
+            )
+        )
+    return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    """The path frame the law works in (see ``path``), and how it turns.
+
+    A segment's is its own and fixed (``_segment_frame``); on a corner arc it turns with the
+    robot's angle along the arc (``_arc_frame``).
+    """
+
+    segment: Segment
+    """The segment it belongs to (for an arc: the segment whose start it rounds)."""
+    u: Vec3
+    """Along the path (unit, NED)."""
+    l: Vec3
+    """Lateral, to the right (unit, NED)."""
+    w: Vec3
+    """Normal, u × l (unit, NED)."""
+    axis: Vec3
+    """The axis the frame turns about: the arc's; zero on a segment."""
+    rate_rad_s: float
+    """The frame's turn rate about ``axis`` (rad/s), fed forward; 0 on a segment."""
+    arc_point_ned_m: Vec3 | None
+    """On an arc, its point at the robot's angle (the reference); None on a segment."""
+
+
+def _segment_frame(seg: Segment) -> _Frame:
+    return _Frame(
+        segment=seg, u=seg.u, l=seg.l, w=seg.w, axis=_ZERO, rate_rad_s=0.0, arc_point_ned_m=None
+    )
+
+
+# --- one step ---
 
 
 def step(
@@ -257,102 +428,326 @@ def step(
     """
     px, py, pz = pos_ned_m
     vx, vy, vz = vel_ned_m_s
-    if not (
-        math.isfinite(px)
-        and math.isfinite(py)
-        and math.isfinite(pz)
-        and math.isfinite(vx)
-        and math.isfinite(vy)
-        and math.isfinite(vz)
-    ):
+    # x·0 is 0 for a finite x and NaN for ±inf or NaN: one test covers all six.
+    if not math.isfinite(px * 0.0 + py * 0.0 + pz * 0.0 + vx * 0.0 + vy * 0.0 + vz * 0.0):
         raise GuidanceError(f"guidance input is not finite: pos {pos_ned_m}, vel {vel_ned_m_s}")
     if not dt_s > 0.0:
         raise GuidanceError(f"guidance dt_s must be > 0, got {dt_s}")
     if state.done:
         return _hold(state, g, pos_ned_m, -1)
-    p = g.params
-    path = g.path
-    segs = path.segments
-    i = state.segment
     speed_now = math.sqrt(vx * vx + vy * vy + vz * vz)
-    v_for_radius = speed_now if speed_now > _MIN_DIRECTION_SPEED_M_S else p.speed_m_s
+    # Eq. 5's speed: the robot's, or cruise while it has none.
+    v_for_radius = speed_now if speed_now > _MIN_DIRECTION_SPEED_M_S else g._limits.speed_m_s
 
     # --- switcher (Eq. 3 / Eq. 5, plus the missed-circle rule), one waypoint per step ---
-    seg = segs[i]
+    track = _track(g, state.segment, pos_ned_m, v_for_radius)
+    switched_at = -1
+    if track.reached:
+        switched_at = track.segment + 1
+        if switched_at >= len(g.path.segments):
+            return _hold(state, g, pos_ned_m, switched_at)
+        track = _track(g, switched_at, pos_ned_m, v_for_radius)
+
+    # --- the path frame: the segment's, or on the corner arc at its start, turned along it ---
+    i = track.segment
+    frame = g._frames[i]
+    arc = g.fillets[i] if g.fillets else None
+    if arc is not None and track.along_m < arc.tangent_m:
+        frame = _arc_frame(frame, arc, pos_ned_m, vel_ned_m_s, speed_now, g._limits.speed_m_s)
+
+    out = _law(
+        g,
+        track,
+        frame,
+        pos_ned_m=pos_ned_m,
+        vel_ned_m_s=vel_ned_m_s,
+        speed_now_m_s=speed_now,
+        dt_s=dt_s,
+        switched_at=switched_at,
+    )
+    # No switch: the state is unchanged (and immutable), no new object needed.
+    return (state if switched_at < 0 else GuidanceState(segment=i)), out
+
+
+def _hold(
+    state: GuidanceState, g: Guidance, pos: Vec3, switched_at: int
+) -> tuple[GuidanceState, GuidanceOutput]:
+    """The path is complete: zero velocity at the last waypoint, and ``done`` from now on."""
+    seg = g.path.segments[state.segment]
+    end = seg.end_ned_m
+    d_end = math.sqrt((pos[0] - end[0]) ** 2 + (pos[1] - end[1]) ** 2 + (pos[2] - end[2]) ** 2)
+    out = _new_output(
+        vel_ned_m_s=_ZERO,
+        accel_ned_m_s2=_ZERO,
+        yaw_rad=seg.yaw_rad,
+        speed_m_s=0.0,
+        segment=state.segment,
+        switched_at=switched_at,
+        done=True,
+        proj_ned_m=end,
+        los_ned_m=end,
+        d_e_m=0.0,
+        h_e_m=0.0,
+        psi_e_rad=0.0,
+        gamma_e_rad=0.0,
+        acceptance_radius_m=0.0,
+        dist_to_wp_m=d_end,
+    )
+    return GuidanceState(segment=state.segment, done=True), out
+
+
+@dataclass(slots=True)
+class _Track:
+    """The robot's progress along one segment, and the switcher's verdict on the segment's end.
+
+    ``_track`` fills one in, field by field, and nothing changes it after. Calling the class
+    with keywords would cost about 7 % of a step more (CPython packs them into a dict first),
+    and a frozen one about 20 % (its ``__init__`` sets each field through
+    ``object.__setattr__``).
+    """
+
+    segment: int
+    """The segment's index."""
+    along_m: float
+    """t: along-track distance from the segment's start to the robot's projection (m)."""
+    proj_along_m: float
+    """t clamped to the segment, [0, length] (m)."""
+    proj_ned_m: Vec3
+    """P', the segment's point at ``proj_along_m``."""
+    dist_to_wp_m: float
+    """Distance from the robot to the waypoint ending the segment (m)."""
+    acceptance_radius_m: float
+    """That waypoint's acceptance radius (m)."""
+    reached: bool
+    """That waypoint is reached: the robot is in its circle, or past it near the line."""
+
+
+def _track(g: Guidance, segment: int, pos_ned_m: Vec3, speed_m_s: float) -> _Track:
+    """Where the robot is along ``segment``, and whether the waypoint ending it is reached.
+
+    Reached: inside its acceptance circle (Eq. 3, or Eq. 5 at ``speed_m_s``), or past it
+    along-track (less the fillet's lead) near the line (``_near_line``).
+    """
+    seg = g.path.segments[segment]
+    corner = g._corners[segment + 1]
+    px, py, pz = pos_ned_m
     sx, sy, sz = seg.start_ned_m
     ux, uy, uz = seg.u
+    ex, ey, ez = seg.end_ned_m
+    length = seg.length_m
     rx, ry, rz = px - sx, py - sy, pz - sz
     t = rx * ux + ry * uy + rz * uz
-    ex, ey, ez = seg.end_ned_m
     d_wp = math.sqrt((px - ex) ** 2 + (py - ey) ** 2 + (pz - ez) ** 2)
-    radius, lead = _switch_radius(g, i + 1, v_for_radius)
-    switched_at = -1
-    if d_wp <= radius or (t >= seg.length_m - lead and _near_line(seg, rx, ry, rz, t, radius, p)):
-        switched_at = i + 1
-        if i + 1 >= len(segs):
-            return _hold(state, g, pos_ned_m, switched_at)
-        i += 1
-        seg = segs[i]
-        sx, sy, sz = seg.start_ned_m
-        ux, uy, uz = seg.u
-        rx, ry, rz = px - sx, py - sy, pz - sz
-        t = rx * ux + ry * uy + rz * uz
-        ex, ey, ez = seg.end_ned_m
-        d_wp = math.sqrt((px - ex) ** 2 + (py - ey) ** 2 + (pz - ez) ** 2)
-        radius, lead = _switch_radius(g, i + 1, v_for_radius)
-    lx, ly, lz = seg.l
-    wx, wy, wz = seg.w
-    length = seg.length_m
-    delta = p.lookahead_m
-    d2 = delta * delta
-    frame_rate = 0.0
-    ax: Vec3 = (0.0, 0.0, 0.0)
-    r = rp = 0.0
-    on_arc = False
-    arc = g.fillets[i] if g.fillets else None
-    if arc is not None and t < arc.tangent_m:
-        phi, rp = arc_angle_rad(arc, pos_ned_m)
-        if phi < arc.turn_rad:
-            # --- on the corner arc: the frame turns with the robot's angle along it ---
-            on_arc = True
-            phi = phi if phi > 0.0 else 0.0
-            c, s_ = math.cos(phi), math.sin(phi)
-            ax = arc.axis
-            ux, uy, uz = rotate(arc.u_in, ax, c, s_)
-            lx, ly, lz = rotate(arc.l_in, ax, c, s_)
-            wx, wy, wz = rotate(arc.w_in, ax, c, s_)
-            rho = rotate(arc.rho_entry, ax, c, s_)
-            cx, cy, cz = arc.center_ned_m
-            r = arc.radius_m
-            # The reference: the nearest point of the arc.
-            qx, qy, qz = cx + r * rho[0], cy + r * rho[1], cz + r * rho[2]
-    if not on_arc:
-        # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a
-        # robot past the end comes back to P_i instead of following the line's extension.
-        tp = t if t > 0.0 else 0.0
-        tp = tp if tp < length else length
-        qx, qy, qz = sx + tp * ux, sy + tp * uy, sz + tp * uz
+    radius = corner.fixed_radius_m
+    if radius is None:
+        p = g.params
+        radius = adaptive_radius_m(
+            p.r0_m, p.r_min_m, p.k_m, p.a_s_m, p.b_1_rad, speed_m_s, corner.angle_rad
+        )
+    # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a
+    # robot past the end comes back to P_i instead of following the line's extension.
+    tp = t if t > 0.0 else 0.0
+    tp = tp if tp < length else length
+    track = _object_new(_Track)
+    track.segment = segment
+    track.along_m = t
+    track.proj_along_m = tp
+    track.proj_ned_m = (sx + tp * ux, sy + tp * uy, sz + tp * uz)
+    track.dist_to_wp_m = d_wp
+    track.acceptance_radius_m = radius
+    track.reached = d_wp <= radius or (
+        t >= length - corner.lead_m
+        and _near_line(seg, rx, ry, rz, t, radius, g._limits.lookahead_m)
+    )
+    return track
 
-    # --- errors in the path frame ---
+
+def _near_line(
+    seg: Segment, rx: float, ry: float, rz: float, t: float, radius: float, lookahead_m: float
+) -> bool:
+    """Whether the robot is close enough to the segment's line for the missed-circle rule.
+
+    Passing P_i along-track switches only near the line (within twice the larger of the circle
+    and the lookahead); a robot far off the path first closes on the current segment, whose
+    LOS point is clamped at P_i, so no waypoint is skipped however far away it starts.
+    """
+    ox, oy, oz = rx - t * seg.u[0], ry - t * seg.u[1], rz - t * seg.u[2]
+    gate = 2.0 * max(radius, lookahead_m)
+    return ox * ox + oy * oy + oz * oz <= gate * gate
+
+
+def _arc_frame(
+    segment_frame: _Frame,
+    arc: Fillet,
+    pos_ned_m: Vec3,
+    vel_ned_m_s: Vec3,
+    speed_now_m_s: float,
+    cruise_m_s: float,
+) -> _Frame:
+    """On the corner arc (``fillet``): the frame turns with the robot's angle φ along it.
+
+    The reference is the arc's nearest point, and the arc's turn rate is fed forward: the frame
+    turns at the robot's angular rate, its along-track speed over its in-plane radius. Once φ
+    is past the arc's end, the segment's own frame.
+    """
+    phi, rp = arc_angle_rad(arc, pos_ned_m)
+    if phi >= arc.turn_rad:
+        return segment_frame
+    phi = phi if phi > 0.0 else 0.0
+    c, s_ = math.cos(phi), math.sin(phi)
+    ax = arc.axis
+    u = rotate(arc.u_in, ax, c, s_)
+    rho = rotate(arc.rho_entry, ax, c, s_)
+    cx, cy, cz = arc.center_ned_m
+    r = arc.radius_m
+    vx, vy, vz = vel_ned_m_s
+    ux, uy, uz = u
+    v_along = (
+        vx * ux + vy * uy + vz * uz if speed_now_m_s > _MIN_DIRECTION_SPEED_M_S else cruise_m_s
+    )
+    return _Frame(
+        segment=segment_frame.segment,
+        u=u,
+        l=rotate(arc.l_in, ax, c, s_),
+        w=rotate(arc.w_in, ax, c, s_),
+        axis=ax,
+        rate_rad_s=max(v_along, 0.0) / max(rp, 0.5 * r),
+        arc_point_ned_m=(cx + r * rho[0], cy + r * rho[1], cz + r * rho[2]),
+    )
+
+
+def _law(
+    g: Guidance,
+    track: _Track,
+    frame: _Frame,
+    *,
+    pos_ned_m: Vec3,
+    vel_ned_m_s: Vec3,
+    speed_now_m_s: float,
+    dt_s: float,
+    switched_at: int,
+) -> GuidanceOutput:
+    """The heading reference and the state-feedback law, in the frame (u, l, w)."""
+    k = g._limits
+    px, py, pz = pos_ned_m
+    ux, uy, uz = frame.u
+    lx, ly, lz = frame.l
+    wx, wy, wz = frame.w
+
+    # --- errors in the path frame, from the reference point: P', or the arc's point ---
+    ref_ned_m = frame.arc_point_ned_m
+    if ref_ned_m is None:
+        ref_ned_m = track.proj_ned_m
+    qx, qy, qz = ref_ned_m
     dx, dy, dz = qx - px, qy - py, qz - pz
     d_e = dx * lx + dy * ly + dz * lz
     h_e = dx * wx + dy * wy + dz * wz
-    d_sq = dx * dx + dy * dy + dz * dz
-    along = math.sqrt(d2 - d_sq) if d_sq < d2 else 0.0
+    los_ned_m = _los_point(g, track, frame, ref_ned_m, pos_ned_m, dx * dx + dy * dy + dz * dz)
 
-    # --- LOS point (Eq. 2) with fallback: on the arc's tangent, clamped at P_i, or continued
-    # on the next segment ---
-    if on_arc:
-        lpx, lpy, lpz = qx + along * ux, qy + along * uy, qz + along * uz
-        v_along = (
-            vx * ux + vy * uy + vz * uz if speed_now > _MIN_DIRECTION_SPEED_M_S else p.speed_m_s
-        )
-        # The arc's turn rate, fed forward: the frame turns at the robot's angular rate.
-        frame_rate = max(v_along, 0.0) / max(rp, 0.5 * r)
-    elif tp + along <= length:
-        t_los = tp + along
-        lpx, lpy, lpz = sx + t_los * ux, sy + t_los * uy, sz + t_los * uz
-    elif p.los_next_segment and i + 1 < len(segs):
+    # --- reference angles: LOS vector, Eq. 6, or a blend ---
+    lpx, lpy, lpz = los_ned_m
+    # LOS vector in the path frame.
+    lvx, lvy, lvz = lpx - px, lpy - py, lpz - pz
+    r_u = lvx * ux + lvy * uy + lvz * uz
+    r_l = lvx * lx + lvy * ly + lvz * lz
+    r_w = lvx * wx + lvy * wy + lvz * wz
+    psi_ref = math.atan2(r_l, r_u)
+    gam_ref = math.atan2(r_w, math.hypot(r_u, r_l))
+    if k.eq6_heading:
+        m = k.m_1_m
+        md_e = m * d_e
+        # Eq. 6: n ∝ m·(P' - P) + u (P' - P is perpendicular to u), so its angles are:
+        psi_6 = math.atan2(md_e, 1.0)
+        gam_6 = math.atan2(m * h_e, math.hypot(1.0, md_e))
+        b = k.heading_blend
+        b_los = k.los_blend
+        psi_ref = b * psi_6 + b_los * psi_ref
+        gam_ref = b * gam_6 + b_los * gam_ref
+
+    # --- state-feedback law (Eq. 14, corrected and bounded) ---
+    amax = k.max_approach_angle_rad
+    psi_des = _with_cross_track(psi_ref, k.lateral_cross_track_rad_m * d_e, d_e, amax)
+    gam_des = _with_cross_track(gam_ref, k.normal_cross_track_rad_m * h_e, h_e, amax)
+    cgd = math.cos(gam_des)
+    sgd = math.sin(gam_des)
+    cpd = cgd * math.cos(psi_des)
+    spd = cgd * math.sin(psi_des)
+    n_des: Vec3 = (
+        cpd * ux + spd * lx + sgd * wx,
+        cpd * uy + spd * ly + sgd * wy,
+        cpd * uz + spd * lz + sgd * wz,
+    )
+    if speed_now_m_s > _MIN_DIRECTION_SPEED_M_S:
+        vx, vy, vz = vel_ned_m_s
+        n: Vec3 = (vx / speed_now_m_s, vy / speed_now_m_s, vz / speed_now_m_s)
+    else:
+        n = n_des
+    nx, ny, nz = n
+    n_u = nx * ux + ny * uy + nz * uz
+    n_l = nx * lx + ny * ly + nz * lz
+    n_w = nx * wx + ny * wy + nz * wz
+    ox, oy, oz = _turn_rate(k, frame, n, n_des)
+
+    # --- speed (optional corner profile) and outputs ---
+    v = _profile_speed_m_s(g, track, frame) if k.corner_speed else k.speed_m_s
+    # Acceleration of V·n turning at Ω: V (Ω × n); the new direction is n turned by Ω·dt.
+    ax, ay, az = v * (oy * nz - oz * ny), v * (oz * nx - ox * nz), v * (ox * ny - oy * nx)
+    om = math.sqrt(ox * ox + oy * oy + oz * oz)
+    if om > 0.0:
+        turn = om * dt_s
+        nx, ny, nz = rotate(n, (ox / om, oy / om, oz / om), math.cos(turn), math.sin(turn))
+    if speed_now_m_s > _MIN_DIRECTION_SPEED_M_S and v != speed_now_m_s:
+        # Along-track acceleration towards the commanded speed (the speed profile's a_x).
+        a_x = (v - speed_now_m_s) / max(dt_s, 0.2)
+        amx = k.max_accel_m_s2
+        a_x = amx if a_x > amx else (-amx if a_x < -amx else a_x)
+        nv = speed_now_m_s
+        vx, vy, vz = vel_ned_m_s
+        ax, ay, az = ax + a_x * vx / nv, ay + a_x * vy / nv, az + a_x * vz / nv
+    return _new_output(
+        vel_ned_m_s=(v * nx, v * ny, v * nz),
+        accel_ned_m_s2=(ax, ay, az),
+        yaw_rad=frame.segment.yaw_rad,
+        speed_m_s=v,
+        segment=track.segment,
+        switched_at=switched_at,
+        done=False,
+        proj_ned_m=ref_ned_m,
+        los_ned_m=los_ned_m,
+        d_e_m=d_e,
+        h_e_m=h_e,
+        # Wrapped to [-π, π) as ``vec.wrap_pi`` does; written out, as a call costs 1 % of a step.
+        psi_e_rad=(psi_ref - math.atan2(n_l, n_u) + math.pi) % _TWO_PI - math.pi,
+        gamma_e_rad=gam_ref - math.atan2(n_w, math.hypot(n_u, n_l)),
+        acceptance_radius_m=track.acceptance_radius_m,
+        dist_to_wp_m=track.dist_to_wp_m,
+    )
+
+
+def _los_point(
+    g: Guidance, track: _Track, frame: _Frame, ref_ned_m: Vec3, pos_ned_m: Vec3, d_sq_m2: float
+) -> Vec3:
+    """P_LOS (Eq. 2): sqrt(Δ² - d²) ahead of the reference point, with its fallbacks.
+
+    d is the robot's distance to the reference point (``d_sq_m2`` = d²); farther than Δ,
+    P_LOS is that point. On the arc P_LOS is on the arc's tangent; on the segment it is
+    clamped at P_i, or (with ``los_next_segment``) continued on the next segment.
+    """
+    d2 = g._limits.lookahead_sq_m2
+    along = math.sqrt(d2 - d_sq_m2) if d_sq_m2 < d2 else 0.0
+    ux, uy, uz = frame.u
+    if frame.arc_point_ned_m is not None:
+        qx, qy, qz = ref_ned_m
+        return (qx + along * ux, qy + along * uy, qz + along * uz)
+    seg = frame.segment
+    t_los = track.proj_along_m + along
+    if t_los <= seg.length_m:
+        sx, sy, sz = seg.start_ned_m
+        return (sx + t_los * ux, sy + t_los * uy, sz + t_los * uz)
+    segs = g.path.segments
+    i = track.segment
+    if g.params.los_next_segment and i + 1 < len(segs):
+        px, py, pz = pos_ned_m
         nxt = segs[i + 1]
         nsx, nsy, nsz = nxt.start_ned_m
         nux, nuy, nuz = nxt.u
@@ -363,143 +758,41 @@ def step(
         disc = bq * bq - cq
         s = -bq + math.sqrt(disc) if disc > 0.0 else 0.0
         s = min(max(s, 0.0), nxt.length_m)
-        lpx, lpy, lpz = nsx + s * nux, nsy + s * nuy, nsz + s * nuz
-    else:
-        lpx, lpy, lpz = ex, ey, ez
-    out = _law(
-        g,
-        i,
-        switched_at,
-        pos_ned_m,
-        vel_ned_m_s,
-        speed_now,
-        dt_s,
-        t,
-        radius,
-        d_wp,
-        (ux, uy, uz),
-        (lx, ly, lz),
-        (wx, wy, wz),
-        (qx, qy, qz),
-        (lpx, lpy, lpz),
-        d_e,
-        h_e,
-        ax,
-        frame_rate,
-    )
-    # The same segment: the state is unchanged (and immutable), no new object needed.
-    return (state if state.segment == i else GuidanceState(i)), out
+        return (nsx + s * nux, nsy + s * nuy, nsz + s * nuz)
+    return seg.end_ned_m
 
 
-def _near_line(
-    seg: Segment, rx: float, ry: float, rz: float, t: float, radius: float, p: GuidanceParams
-) -> bool:
-    """Whether the robot is close enough to the segment's line for the missed-circle rule.
+def _with_cross_track(ref_rad: float, term_rad: float, dist_m: float, max_rad: float) -> float:
+    """ψ_des = atan(tan ψ_ref + (k1/k2) d_e): the law's cross-track term, bounded.
 
-    Passing P_i along-track switches only near the line (within twice the larger of the circle
-    and the lookahead); a robot far off the path first closes on the current segment, whose
-    LOS point is clamped at P_i, so no waypoint is skipped however far away it starts.
+    Its linearisation is ψ_ref + (k1/k2) d_e, the placed law. Far from the path tan ψ_ref grows
+    without bound (the reference points at the path), so the cross-track term can never turn
+    the robot away from the path nor make it circle in place. k1 is negative for slow poles at
+    high speed; then the sum is kept on the path's side (``dist_m``'s sign): near the path the
+    placed design already is (1/Δ + k1/k2 > 0), far off this stops the term from steering away.
+    The result is bounded to ±``max_rad`` (``max_approach_angle_rad``). The same serves γ_des
+    with (h_e, γ_ref).
     """
-    ox, oy, oz = rx - t * seg.u[0], ry - t * seg.u[1], rz - t * seg.u[2]
-    gate = 2.0 * max(radius, p.lookahead_m)
-    return ox * ox + oy * oy + oz * oz <= gate * gate
-
-
-def _switch_radius(g: Guidance, wp: int, speed_m_s: float) -> tuple[float, float]:
-    """(acceptance radius, along-track lead) for the waypoint ending the current segment.
-
-    The lead is the fillet's tangent distance T (switch at the arc entry) or 0.
-    """
-    p = g.params
-    last = wp >= len(g.path.waypoints_ned_m) - 1
-    if last and p.end_radius_m is not None:
-        return p.end_radius_m, 0.0
-    if g.fillets:
-        f = g.fillets[wp]
-        if f is not None:
-            return f.tangent_m, f.tangent_m
-    return acceptance_radius_m(p, speed_m_s, g.path.corner_angles_rad[wp]), 0.0
-
-
-def _law(
-    g: Guidance,
-    i: int,
-    switched_at: int,
-    pos: Vec3,
-    vel: Vec3,
-    speed_now: float,
-    dt_s: float,
-    t: float,
-    radius: float,
-    d_wp: float,
-    u: Vec3,
-    l: Vec3,
-    w: Vec3,
-    q: Vec3,
-    los: Vec3,
-    d_e: float,
-    h_e: float,
-    axis: Vec3,
-    frame_rate: float,
-) -> GuidanceOutput:
-    """The heading reference and the state-feedback law, in the frame (u, l, w)."""
-    p = g.params
-    path = g.path
-    segs = path.segments
-    seg = segs[i]
-    length = seg.length_m
-    px, py, pz = pos
-    vx, vy, vz = vel
-    ux, uy, uz = u
-    lx, ly, lz = l
-    wx, wy, wz = w
-    lpx, lpy, lpz = los
-    # LOS vector in the path frame.
-    lvx, lvy, lvz = lpx - px, lpy - py, lpz - pz
-    r_u = lvx * ux + lvy * uy + lvz * uz
-    r_l = lvx * lx + lvy * ly + lvz * lz
-    r_w = lvx * wx + lvy * wy + lvz * wz
-
-    # --- reference angles: LOS vector, Eq. 6, or a blend ---
-    psi_ref = math.atan2(r_l, r_u)
-    gam_ref = math.atan2(r_w, math.hypot(r_u, r_l))
-    if p.heading == "adaptive":
-        m = p.m_1_m
-        # Eq. 6: n ∝ m·(P' - P) + u (P' - P is perpendicular to u), so its angles are:
-        psi_6 = math.atan2(m * d_e, 1.0)
-        gam_6 = math.atan2(m * h_e, math.hypot(1.0, m * d_e))
-        b = p.heading_blend
-        psi_ref = b * psi_6 + (1.0 - b) * psi_ref
-        gam_ref = b * gam_6 + (1.0 - b) * gam_ref
-
-    # --- state-feedback law (Eq. 14, corrected and bounded) ---
-    kh = g.horizontal
-    kv = g.vertical
-    amax = p.max_approach_angle_rad
-    psi_des = _with_cross_track(psi_ref, (kh.k_d_rad_s_m / kh.k_angle_1_s) * d_e, d_e)
-    psi_des = amax if psi_des > amax else (-amax if psi_des < -amax else psi_des)
-    gam_des = _with_cross_track(gam_ref, (kv.k_d_rad_s_m / kv.k_angle_1_s) * h_e, h_e)
-    gam_des = amax if gam_des > amax else (-amax if gam_des < -amax else gam_des)
-    cgd = math.cos(gam_des)
-    sgd = math.sin(gam_des)
-    cpd = cgd * math.cos(psi_des)
-    spd = cgd * math.sin(psi_des)
-    dnx = cpd * ux + spd * lx + sgd * wx
-    dny = cpd * uy + spd * ly + sgd * wy
-    dnz = cpd * uz + spd * lz + sgd * wz
-    if speed_now > _MIN_DIRECTION_SPEED_M_S:
-        nx, ny, nz = vx / speed_now, vy / speed_now, vz / speed_now
+    if ref_rad >= _HALF_PI or ref_rad <= -_HALF_PI:
+        a = ref_rad
     else:
-        nx, ny, nz = dnx, dny, dnz
-    n_u = nx * ux + ny * uy + nz * uz
-    n_l = nx * lx + ny * ly + nz * lz
-    n_w = nx * wx + ny * wy + nz * wz
-    psi = math.atan2(n_l, n_u)
-    gam = math.atan2(n_w, math.hypot(n_u, n_l))
-    # The two planes' laws as one rotation of n towards n_des, at k2 times the angle between
-    # them (about n × n_des). Near the path this is exactly ω = k2 (ψ_des - ψ) in the lateral
-    # plane and k3 (γ_des - γ) in the normal one; far from it, it has no pole (no singularity
-    # when the robot flies along ±w) and always turns the short way.
+        x = math.tan(ref_rad) + term_rad
+        if x * dist_m < 0.0:
+            x = 0.0
+        a = math.atan(x)
+    return max_rad if a > max_rad else (-max_rad if a < -max_rad else a)
+
+
+def _turn_rate(k: _Limits, frame: _Frame, n: Vec3, n_des: Vec3) -> Vec3:
+    """Ω: the two planes' laws as one rotation of the direction n towards n_des.
+
+    At k2 times the angle between them (about n × n_des), bounded to ``max_turn_rate_rad_s``.
+    Near the path this is exactly ω = k2 (ψ_des - ψ) in the lateral plane and k3 (γ_des - γ)
+    in the normal one; far from it, it has no pole (no singularity when the robot flies along
+    ±w) and always turns the short way. On an arc the frame's own rate is added.
+    """
+    nx, ny, nz = n
+    dnx, dny, dnz = n_des
     crx, cry, crz = ny * dnz - nz * dny, nz * dnx - nx * dnz, nx * dny - ny * dnx
     sin_a = math.sqrt(crx * crx + cry * cry + crz * crz)
     cos_a = nx * dnx + ny * dny + nz * dnz
@@ -508,77 +801,40 @@ def _law(
         ox, oy, oz = crx / sin_a, cry / sin_a, crz / sin_a
     elif cos_a < 0.0:
         # Exactly backwards: turn about the frame's normal axis.
-        ox, oy, oz = wx, wy, wz
+        ox, oy, oz = frame.w
     else:
         ox = oy = oz = 0.0
-    rate = g.horizontal.k_angle_1_s * ang
-    wmax = p.max_turn_rate_rad_s
+    rate = k.turn_gain_1_s * ang
+    wmax = k.max_turn_rate_rad_s
     rate = wmax if rate > wmax else rate
     ox, oy, oz = rate * ox, rate * oy, rate * oz
-    if frame_rate != 0.0:
+    fr = frame.rate_rad_s
+    if fr != 0.0:
         # On an arc the frame turns about its axis; the direction turns with it (feed-forward).
-        ox, oy, oz = ox + frame_rate * axis[0], oy + frame_rate * axis[1], oz + frame_rate * axis[2]
+        fx, fy, fz = frame.axis
+        ox, oy, oz = ox + fr * fx, oy + fr * fy, oz + fr * fz
+    return (ox, oy, oz)
 
-    # --- speed (optional corner profile) and outputs ---
-    v = p.speed_m_s
-    if p.corner_speed:
-        last = i + 1 >= len(segs)
-        # Slow to the corner speed by the next arc's entry; to a crawl at the final waypoint.
-        v_next = (
-            p.corner_speed_min_ratio * 0.25 * v
-            if last
-            else corner_speed_m_s(p, path.corner_angles_rad[i + 1])
-        )
-        lead = 0.0
-        if g.fillets and not last:
-            f_next = g.fillets[i + 1]
-            lead = f_next.tangent_m if f_next is not None else 0.0
-        to_go = max(length - lead - t, 0.0)
-        v = min(v, math.sqrt(v_next * v_next + 2.0 * p.max_accel_m_s2 * to_go))
-        if i > 0:
-            # Out of the previous corner, speed up at the same acceleration, no faster.
-            v_prev = corner_speed_m_s(p, path.corner_angles_rad[i])
-            f_prev = g.fillets[i] if g.fillets else None
-            gone = t - (f_prev.tangent_m if f_prev is not None else 0.0)
-            if frame_rate != 0.0 or gone < 0.0:
-                v = min(v, v_prev)
-            else:
-                v = min(v, math.sqrt(v_prev * v_prev + 2.0 * p.max_accel_m_s2 * gone))
-    # Acceleration of V·n turning at Ω: V (Ω × n); the new direction is n turned by Ω·dt.
-    acc = (
-        v * (oy * nz - oz * ny),
-        v * (oz * nx - ox * nz),
-        v * (ox * ny - oy * nx),
-    )
-    om = math.sqrt(ox * ox + oy * oy + oz * oz)
-    if om > 0.0:
-        turn = om * dt_s
-        nx, ny, nz = rotate(
-            (nx, ny, nz), (ox / om, oy / om, oz / om), math.cos(turn), math.sin(turn)
-        )
-    if speed_now > _MIN_DIRECTION_SPEED_M_S and v != speed_now:
-        # Along-track acceleration towards the commanded speed (the speed profile's a_x).
-        a_x = (v - speed_now) / max(dt_s, 0.2)
-        amx = p.max_accel_m_s2
-        a_x = amx if a_x > amx else (-amx if a_x < -amx else a_x)
-        nv = speed_now
-        acc = (acc[0] + a_x * vx / nv, acc[1] + a_x * vy / nv, acc[2] + a_x * vz / nv)
-    vel_sp = (v * nx, v * ny, v * nz)
-    out = GuidanceOutput(
-        vel_sp,
-        acc,
-        seg.yaw_rad,
-        v,
-        i,
-        switched_at,
-        False,
-        q,
-        (lpx, lpy, lpz),
-        d_e,
-        h_e,
-        wrap_pi(psi_ref - psi),
-        gam_ref - gam,
-        radius,
-        d_wp,
-    )
-    return out
+
+def _profile_speed_m_s(g: Guidance, track: _Track, frame: _Frame) -> float:
+    """The ``corner_speed`` profile: slow into a corner and speed up out of it, at a_max."""
+    k = g._limits
+    corners = g._corners
+    amax = k.max_accel_m_s2
+    v = k.speed_m_s
+    i = track.segment
+    t = track.along_m
+    last = i + 1 >= len(g.path.segments)
+    # Slow to the corner speed by the next arc's entry; to a crawl at the final waypoint.
+    v_next = g.params.corner_speed_min_ratio * 0.25 * v if last else corners[i + 1].speed_m_s
+    to_go = max(frame.segment.length_m - corners[i + 1].tangent_m - t, 0.0)
+    v = min(v, math.sqrt(v_next * v_next + 2.0 * amax * to_go))
+    if i > 0:
+        # Out of the previous corner, speed up at the same acceleration, no faster.
+        prev = corners[i]
+        gone = t - prev.tangent_m
+        if frame.rate_rad_s != 0.0 or gone < 0.0:
+            v = min(v, prev.speed_m_s)
+        else:
+            v = min(v, math.sqrt(prev.speed_m_s * prev.speed_m_s + 2.0 * amax * gone))
+    return v
