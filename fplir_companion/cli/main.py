@@ -407,6 +407,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+#: ``bench`` times the guidance step in this many batches and prints the best and the median:
+#: on a shared machine the best batch is the one the scheduler left alone.
+BENCH_BATCHES = 7
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from fplir_companion.guidance.law import initial_state, make_guidance, step
 
@@ -416,12 +421,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
         st = initial_state(g)
         pos = (0.3, 5.2, -0.1)
         vel = (0.19, 0.05, -0.02)
-        n = args.steps
-        t0 = time.perf_counter()
-        for _ in range(n):
-            step(g, st, pos, vel, 0.1)
-        us = (time.perf_counter() - t0) / n * 1e6
-        print(f"guidance step {name:<17} {us:6.2f} µs/step (target <= 5)")
+        n = max(1, args.steps // BENCH_BATCHES)
+        batches_us: list[float] = []
+        for _ in range(BENCH_BATCHES):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                step(g, st, pos, vel, 0.1)
+            batches_us.append((time.perf_counter() - t0) / n * 1e6)
+        batches_us.sort()
+        print(
+            f"guidance step {name:<17} {batches_us[0]:6.2f} µs/step best of {BENCH_BATCHES}, "
+            f"median {batches_us[BENCH_BATCHES // 2]:.2f} (target <= 5)"
+        )
     t0 = time.perf_counter()
     _compare(path, None, METHODS)
     print(f"compare, 4 methods on {path.name}: {time.perf_counter() - t0:.3f} s wall (target < 2)")
