@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -344,6 +344,26 @@ def _legend(ax: Any, where: str) -> None:
         ax.legend(fontsize="small", loc=where, framealpha=0.85, handlelength=3.0)
 
 
+def _draw_lines(
+    ax: Any,
+    reference_ned_m: Sequence[Vec3] | None,
+    traces: Sequence[Trace],
+    reference_label: str,
+    coords: Callable[[Sequence[Vec3]], tuple[Array, ...]],
+    reference_coords: Callable[[Sequence[Vec3]], tuple[Array, ...]] | None = None,
+) -> None:
+    """Every trace in its method's style, then the reference above them, in one panel.
+
+    ``coords`` maps NED points to the panel's coordinate arrays (x, y, and z in 3-D);
+    ``reference_coords``, when given, maps the reference instead (the profile densifies it).
+    One home for the drawing order and the styles, so every view shows them alike.
+    """
+    for i, tr in enumerate(traces):
+        ax.plot(*coords(tr.pos_ned_m), label=tr.label, **method_style(i, len(traces)))
+    if reference_ned_m:
+        ax.plot(*(reference_coords or coords)(reference_ned_m), **reference_style(reference_label))
+
+
 def draw_3d(
     ax: Any,
     reference_ned_m: Sequence[Vec3] | None,
@@ -356,12 +376,7 @@ def draw_3d(
     ``ax`` must have been made with ``computed_zorder=False``, or mplot3d reorders the lines
     by depth and hides the reference under the traces.
     """
-    for i, tr in enumerate(traces):
-        enu = _enu(tr.pos_ned_m)
-        ax.plot(enu[:, 0], enu[:, 1], enu[:, 2], label=tr.label, **method_style(i, len(traces)))
-    if reference_ned_m:
-        enu = _enu(reference_ned_m)
-        ax.plot(enu[:, 0], enu[:, 1], enu[:, 2], **reference_style(reference_label))
+    _draw_lines(ax, reference_ned_m, traces, reference_label, lambda p: tuple(_enu(p).T))
     for c in corners:
         e, n, u = _enu([c.pos_ned_m])[0]
         ax.text(e, n, u, f"  {c.letter}", fontweight="bold", zorder=REFERENCE_ZORDER + 1)
@@ -386,12 +401,7 @@ def draw_plan(
     legend: str = "best",
 ) -> None:
     """The plan view (xoy): east horizontal, north vertical, one scale, the reference on top."""
-    for i, tr in enumerate(traces):
-        enu = _enu(tr.pos_ned_m)
-        ax.plot(enu[:, 0], enu[:, 1], label=tr.label, **method_style(i, len(traces)))
-    if reference_ned_m:
-        enu = _enu(reference_ned_m)
-        ax.plot(enu[:, 0], enu[:, 1], **reference_style(reference_label))
+    _draw_lines(ax, reference_ned_m, traces, reference_label, lambda p: tuple(_enu(p)[:, :2].T))
     for c in corners:
         e, n, _ = _enu([c.pos_ned_m])[0]
         dx, dy = _outward(c, reference_ned_m)
@@ -425,16 +435,19 @@ def draw_profile(
     legend: str = "best",
 ) -> None:
     """The profile view (xoz): along-track s horizontal, up vertical, the reference on top."""
-    for i, tr in enumerate(traces):
-        ax.plot(
-            along.of(tr.pos_ned_m),
-            _enu(tr.pos_ned_m)[:, 2],
-            label=tr.label,
-            **method_style(i, len(traces)),
-        )
-    if reference_ned_m:
-        dense = densify(reference_ned_m)
-        ax.plot(along.of(dense), -dense[:, 2], **reference_style(reference_label))
+
+    def reference(p: Sequence[Vec3]) -> tuple[Array, ...]:
+        dense = densify(p)
+        return (along.of(dense), -dense[:, 2])
+
+    _draw_lines(
+        ax,
+        reference_ned_m,
+        traces,
+        reference_label,
+        lambda p: (along.of(p), _enu(p)[:, 2]),
+        reference,
+    )
     for c in corners:
         ax.annotate(
             c.letter,
@@ -646,28 +659,27 @@ def _errors(runs: Sequence[Run]) -> list[Series]:
     return [Series(r.params.method, r.times_s, r.errors_m) for r in runs]
 
 
-def runs_overview(runs: Sequence[Run]) -> Any:
-    """The overview figure of ``runs`` (one path, one speed, any methods)."""
-    return overview_figure(
+def _runs_panels(
+    runs: Sequence[Run],
+) -> tuple[str, Sequence[Vec3], list[Trace], list[Series], AlongTrack]:
+    """What every figure of ``runs`` shows: title, reference, traces, errors, along-track axis."""
+    return (
         _runs_title(runs),
         runs[0].path.waypoints_ned_m,
         _traces(runs),
         _errors(runs),
         runs_along(runs),
-        runs_corners(runs),
     )
+
+
+def runs_overview(runs: Sequence[Run]) -> Any:
+    """The overview figure of ``runs`` (one path, one speed, any methods)."""
+    return overview_figure(*_runs_panels(runs), runs_corners(runs))
 
 
 def runs_corner(runs: Sequence[Run], corner: Corner) -> Any:
     """The zoom figure of ``runs`` at ``corner`` (one of ``runs_corners(runs)``)."""
-    return corner_figure(
-        _runs_title(runs),
-        runs[0].path.waypoints_ned_m,
-        _traces(runs),
-        _errors(runs),
-        runs_along(runs),
-        corner,
-    )
+    return corner_figure(*_runs_panels(runs), corner)
 
 
 def save(fig: Any, file: Path) -> Path:

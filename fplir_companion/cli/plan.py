@@ -36,7 +36,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from fplir_companion.files.config import load_config
     from fplir_companion.files.missionfile import load_mission
     from fplir_companion.files.pathfile import config_dir
-    from fplir_companion.mission.plan import PlanLimits, PlannedFlight, plan_mission
+    from fplir_companion.mission.plan import PlanLimits, PlannedFlight, flight_stem, plan_mission
     from fplir_companion.service.runner import service_params
 
     cfg = load_config(args.config if args.config is not None else config_dir() / "companion.toml")
@@ -67,7 +67,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
             print(f"{step.key} {step.label}")
             last_key = step.key
         if isinstance(step, PlannedFlight):
-            file = out / f"{step.key.replace('[', '').replace(']', '')}-{step.kind}.toml"
+            file = out / f"{flight_stem(step.key, step.kind)}.toml"
             _write(file, step, mission.source)
             written += 1
         print(f"  {_describe(step, file if isinstance(step, PlannedFlight) else None)}")

@@ -469,9 +469,7 @@ def parse_mission(
         The stop distance of walks before a tower (m).
     """
     f = convert(data, _MissionFile, src)
-    cond_file = base_dir / f.conductors
-    if not cond_file.is_file():
-        raise ConfigError(src, "conductors", f"no such file: {cond_file}")
+    cond_file = _named_file(src, "conductors", base_dir / f.conductors)
     obstacles = Obstacles.of(load_conductors(cond_file))
     raw_legs: list[Any] = data["leg"]
     legs = tuple(_legs(f, raw_legs, src, base_dir, obstacles, tower_stop_m))
@@ -560,11 +558,16 @@ def _legs(
             where = f"in the air (after {key})"
         else:
             assert leg.path is not None
-            path_file = base_dir / leg.path
-            if not path_file.is_file():
-                raise ConfigError(src, f"{key}.path", f"no such file: {path_file}")
+            path_file = _named_file(src, f"{key}.path", base_dir / leg.path)
             yield Fly(key, leg.path, load_any_path(path_file), leg.speed_m_s)
             where = f"in the air (after {key})"
+
+
+def _named_file(src: str, key: str, file: Path) -> Path:
+    """``file``, which the mission names at ``key``: refused before it is read if it is missing."""
+    if not file.is_file():
+        raise ConfigError(src, key, f"no such file: {file}")
+    return file
 
 
 def _on_conductor(src: str, key: str, c: Conductor, at_m: float) -> None:

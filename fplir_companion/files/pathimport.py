@@ -101,6 +101,7 @@ from fplir_companion.files.pathfile import (
     build_path,
     load_path,
 )
+from fplir_companion.files.tomlfile import read_text
 from fplir_companion.guidance.path import OnDone, WaypointPath
 from fplir_companion.guidance.vec import Vec3
 
@@ -234,12 +235,7 @@ def import_path(
     if Path(file).suffix.lower() == ".toml":
         path = load_path(file)
         return ImportedPath(path, (), path.takeoff_altitude_m, path.on_done)
-    try:
-        text = Path(file).read_bytes().decode("utf-8-sig")
-    except OSError as exc:
-        raise PathFileError(src, "", f"cannot read: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise PathFileError(src, "", "not UTF-8 text") from exc
+    text = read_text(file, PathFileError, "utf-8-sig")
     head = text.lstrip()
     if head.startswith("QGC WPL"):
         return import_wpl(text, src, home_lat_lon_alt=home_lat_lon_alt)

@@ -162,6 +162,11 @@ class PlannedFlight:
         return self.path.length_m
 
 
+def flight_stem(key: str, kind: FlightKind) -> str:
+    """``leg4-crossing``: a planned flight's name without the mission's (and its file's stem)."""
+    return f"{key.replace('[', '').replace(']', '')}-{kind}"
+
+
 @dataclass(frozen=True, slots=True)
 class PlannedLanding:
     """The vertical descent from the hover point onto the conductor (not flown yet).
@@ -335,12 +340,23 @@ def _speed(mission: Mission, leg: LandOnLine | Walk | LiftOff | Fly, limits: Pla
     return v
 
 
-def _below(limits: PlanLimits, what: str, near: Nearest) -> _NoRoute:
-    return _NoRoute(
-        f"{what} {near.distance_m:.2f} m from {near.what}, below safety.min_clearance_m = "
-        f"{limits.min_clearance_m:g}",
-        near.distance_m,
-    )
+def _clear(limits: PlanLimits, near: Nearest, what: str) -> None:
+    """Refuse (``_NoRoute``) when ``near`` is closer than ``min_clearance_m``, saying ``what`` is.
+
+    Every clearance rule of the planner (hover point, descent, route, walk, lift-off, fly leg)
+    refuses with the same words.
+    """
+    if near.distance_m < limits.min_clearance_m:
+        raise _NoRoute(
+            f"{what} {near.distance_m:.2f} m from {near.what}, below safety.min_clearance_m = "
+            f"{limits.min_clearance_m:g}",
+            near.distance_m,
+        )
+
+
+def _passes(what: str, near: Nearest) -> str:
+    """``the walk passes at NED (...)``: where a polyline comes nearest ``near``'s obstacle."""
+    return f"{what} passes at {_at(near.where_ned_m)}"
 
 
 def _at(p: Vec3) -> str:
@@ -366,22 +382,20 @@ def _land(
     assert c is not None  # the mission file checked the name
     landing, tangent = point_along(c, leg.at_m)
     hover = _up(landing, limits.hover_height_m)
-    near = obstacles.nearest(hover)
-    if near.distance_m < limits.min_clearance_m:
-        raise _below(limits, "the hover point is", near)
+    _clear(limits, obstacles.nearest(hover), "the hover point is")
     near_descent = obstacles.nearest_to_polyline((hover, landing), skip=c.name)
-    if near_descent.distance_m < limits.min_clearance_m:
-        what = (
-            "the landing point is"
-            if dist(near_descent.where_ned_m, landing) < 1e-6
-            else f"the descent to the line passes at {_at(near_descent.where_ned_m)}"
-        )
-        raise _below(limits, what, near_descent)
+    _clear(
+        limits,
+        near_descent,
+        "the landing point is"
+        if dist(near_descent.where_ned_m, landing) < 1e-6
+        else _passes("the descent to the line", near_descent),
+    )
     if math.hypot(tangent[0], tangent[1]) < 1e-6:
         raise _NoRoute(f"conductor {c.name} is vertical at {leg.at_m:g} m: no heading to land with")
     params = replace(limits.guidance, speed_m_s=speed)
     kind: FlightKind = "crossing" if airborne else "approach"
-    name = f"{mission.name}-{leg.key.replace('[', '').replace(']', '')}-{kind}"
+    name = f"{mission.name}-{flight_stem(leg.key, kind)}"
     best: tuple[tuple[int, float], tuple[Vec3, ...], Nearest, float, int] | None = None
     failed: list[_NoRoute] = []
     for sign in (1, -1):
@@ -470,9 +484,8 @@ def _judge(
     if tight is not None:
         raise _NoRoute(tight)
     near = obstacles.nearest_to_polyline(wps)
+    _clear(limits, near, _passes("the route", near))
     flown = near.distance_m - cut
-    if near.distance_m < limits.min_clearance_m:
-        raise _below(limits, f"the route passes at {_at(near.where_ned_m)}", near)
     if flown < limits.min_clearance_m:
         raise _NoRoute(
             f"the route's corner arcs cut to {flown:.2f} m from {near.what}, below "
@@ -551,8 +564,7 @@ def _walk(leg: Walk, speed: float, obstacles: Obstacles, limits: PlanLimits) -> 
         point_along(c, leg.from_m + (leg.to_m - leg.from_m) * k / n)[0] for k in range(n + 1)
     )
     near = obstacles.nearest_to_polyline(pts, skip=c.name)
-    if near.distance_m < limits.min_clearance_m:
-        raise _below(limits, f"the walk passes at {_at(near.where_ned_m)}", near)
+    _clear(limits, near, _passes("the walk", near))
     return PlannedWalk(
         leg.key, leg.label, c.name, leg.from_m, leg.to_m, pts[0], pts[-1], near, speed
     )
@@ -566,12 +578,9 @@ def _lift_off(
     assert c is not None
     start = point_along(c, leg.at_m)[0]
     top = _up(start, limits.hover_height_m)
-    near_top = obstacles.nearest(top)
-    if near_top.distance_m < limits.min_clearance_m:
-        raise _below(limits, "the top of the lift-off is", near_top)
+    _clear(limits, obstacles.nearest(top), "the top of the lift-off is")
     near = obstacles.nearest_to_polyline((start, top), skip=c.name)
-    if near.distance_m < limits.min_clearance_m:
-        raise _below(limits, f"the lift-off passes at {_at(near.where_ned_m)}", near)
+    _clear(limits, near, _passes("the lift-off", near))
     return PlannedLiftOff(leg.key, leg.label, c.name, leg.at_m, start, top, near, speed)
 
 
@@ -593,7 +602,7 @@ def _fly(
     wps, holds = src.waypoints_ned_m, src.hold_s
     if dist(pos, wps[0]) > _JOIN_GAP_M:
         wps, holds = (pos, *wps), (0.0, *holds)
-    name = f"{mission.name}-{leg.key.replace('[', '').replace(']', '')}-fly"
+    name = f"{mission.name}-{flight_stem(leg.key, 'fly')}"
     path = WaypointPath(
         name=name,
         waypoints_ned_m=wps,
@@ -603,7 +612,6 @@ def _fly(
         on_done=src.on_done if last else "hold",
     )
     near = obstacles.nearest_to_polyline(wps)
-    if near.distance_m < limits.min_clearance_m:
-        raise _below(limits, f"the path passes at {_at(near.where_ned_m)}", near)
+    _clear(limits, near, _passes("the path", near))
     _, cut = _corners(path, replace(limits.guidance, speed_m_s=speed), limits)
     return PlannedFlight(leg.key, leg.label, "fly", path, near, near.distance_m - cut)

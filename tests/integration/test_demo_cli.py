@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -11,25 +10,9 @@ import time
 
 import pytest
 
+from tests.integration.processes import alive, children
+
 pytestmark = pytest.mark.integration
-
-
-def _sitl_children(pid: int) -> list[int]:
-    out = subprocess.run(["ps", "-o", "pid=,ppid=,args=", "-e"], capture_output=True, text=True)
-    kids = []
-    for line in out.stdout.splitlines():
-        parts = line.split(None, 2)
-        if len(parts) == 3 and int(parts[1]) == pid and "sitl.server" in parts[2]:
-            kids.append(int(parts[0]))
-    return kids
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
 
 
 @pytest.mark.timeout(180)
@@ -80,16 +63,16 @@ def test_ctrl_c_mid_flight_exits_and_leaves_no_sitl_behind() -> None:
             if "FOLLOW" in line or not line:
                 break
         assert "FOLLOW" in line, proc.stderr.read() if proc.stderr else ""
-        kids = _sitl_children(proc.pid)
+        kids = children(proc.pid, "sitl.server")
         assert len(kids) == 1
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30.0)
         assert "Traceback" not in err
         assert proc.returncode in (0, 1)  # interrupted: not completed
         end = time.monotonic() + 10.0
-        while _alive(kids[0]) and time.monotonic() < end:
+        while alive(kids[0]) and time.monotonic() < end:
             time.sleep(0.05)
-        assert not _alive(kids[0])
+        assert not alive(kids[0])
     finally:
         if proc.poll() is None:
             proc.kill()

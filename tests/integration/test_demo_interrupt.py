@@ -29,28 +29,12 @@ import time
 
 import pytest
 
+from tests.integration.processes import alive, children
+
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 #: Bound on SIGINT to exit (s): the stop path has no wait of its own (module doc).
 STOP_BOUND_S = 1.5
-
-
-def _children(pid: int, needle: str) -> list[int]:
-    out = subprocess.run(["ps", "-o", "pid=,ppid=,args=", "-e"], capture_output=True, text=True)
-    kids = []
-    for line in out.stdout.splitlines():
-        parts = line.split(None, 2)
-        if len(parts) == 3 and int(parts[1]) == pid and needle in parts[2]:
-            kids.append(int(parts[0]))
-    return kids
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
 
 
 def test_ctrl_c_of_demo_ends_within_a_second_without_waiting_for_loiter() -> None:
@@ -81,7 +65,7 @@ def test_ctrl_c_of_demo_ends_within_a_second_without_waiting_for_loiter() -> Non
                 seen.append(lines.get(timeout=0.5))
             except queue.Empty:
                 continue
-        kids = _children(proc.pid, "sitl.server")
+        kids = children(proc.pid, "sitl.server")
         assert len(kids) == 1
         t_sigint = time.monotonic()
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the demo and its SITL
@@ -102,4 +86,4 @@ def test_ctrl_c_of_demo_ends_within_a_second_without_waiting_for_loiter() -> Non
     assert "Traceback" not in err
     assert "not confirmed" not in err, err  # it did not wait for LOITER's acknowledgement
     assert stop_s < STOP_BOUND_S
-    assert not _alive(kids[0])
+    assert not alive(kids[0])

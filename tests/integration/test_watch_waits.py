@@ -17,7 +17,6 @@ import os
 import queue
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -30,6 +29,7 @@ import pytest
 from fplir_companion.files.config import ZenohConfig
 from fplir_companion.telemetry.publisher import QueueOptions, ZenohTelemetry
 from tests.integration.waits import wait_until_blocking
+from tests.integration.zenoh_helpers import free_endpoint, peer_config, publish_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
@@ -44,12 +44,6 @@ STATE = {
 }
 #: Published from 1: the vehicle is on the path's second segment.
 GUIDANCE = {"segment": 2, "d_e_m": 0.04, "h_e_m": -0.01, "proj_ned_m": [0.1, 5.0, -2.0]}
-
-
-def free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 class Lines:
@@ -112,8 +106,7 @@ def end(proc: subprocess.Popen[str], *readers: Lines) -> None:
 
 def peer_vehicle(endpoint: str) -> ZenohTelemetry:
     """A vehicle's telemetry in peer mode listening on ``endpoint`` (watch connects to it)."""
-    cfg = ZenohConfig(mode="peer", listen=(endpoint,), connect=(), multicast_scouting=False)
-    return ZenohTelemetry.open(cfg, VEHICLE)
+    return ZenohTelemetry.open(peer_config(endpoint), VEHICLE)
 
 
 @pytest.fixture
@@ -122,20 +115,6 @@ def flying() -> Iterator[threading.Event]:
     stop = threading.Event()
     yield stop
     stop.set()
-
-
-def publish_until(tel: ZenohTelemetry, stop: threading.Event) -> threading.Thread:
-    def fly() -> None:
-        t_s = 0.0
-        while not stop.is_set():
-            tel.publish_state({"t_s": t_s, **STATE})
-            tel.publish_guidance({"t_s": t_s, **GUIDANCE})
-            t_s += 0.05
-            stop.wait(0.05)  # a 20 Hz vehicle; the test waits on watch's output, not on this
-
-    thread = threading.Thread(target=fly, daemon=True)
-    thread.start()
-    return thread
 
 
 # --- watch ---------------------------------------------------------------------------------
@@ -186,7 +165,7 @@ def test_watch_started_first_shows_the_vehicle_that_appears_and_ctrl_c_exits_0(
         assert err.wait_for("waiting for vehicles", 20.0) == f"waiting for vehicles on {endpoint} …"
         assert proc.poll() is None  # waiting, not failed
         tel = peer_vehicle(endpoint)
-        publish_until(tel, flying)
+        publish_until(tel, flying, STATE, GUIDANCE)
 
         def vehicle_row() -> dict[str, Any] | None:
             # Its token, state and guidance travel separately: wait until all three are in.
@@ -228,7 +207,7 @@ def test_watch_once_started_first_reports_the_vehicle_when_it_appears(
     try:
         err.wait_for("waiting for vehicles", 20.0)
         tel = peer_vehicle(endpoint)
-        publish_until(tel, flying)
+        publish_until(tel, flying, STATE, GUIDANCE)
         rc = proc.wait(timeout=60.0)
     finally:
         flying.set()

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import queue
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -24,17 +23,11 @@ from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import ZenohConfig
 from fplir_companion.telemetry.publisher import QueueOptions, ZenohTelemetry
 from tests.integration.waits import wait_until_blocking
+from tests.integration.zenoh_helpers import free_endpoint, peer_config, publish_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(30)]
 
 VEHICLE = "itest1"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def client_session(endpoint: str) -> Any:
@@ -45,21 +38,14 @@ def client_session(endpoint: str) -> Any:
     return zenoh.open(conf)
 
 
-def peer_config(port: int) -> ZenohConfig:
-    return ZenohConfig(
-        mode="peer", listen=(f"tcp/127.0.0.1:{port}",), connect=(), multicast_scouting=False
-    )
-
-
 @pytest.fixture
 def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+    return free_endpoint()
 
 
 @pytest.fixture
 def telemetry(endpoint: str) -> Iterator[ZenohTelemetry]:
-    port = int(endpoint.rsplit(":", 1)[1])
-    tel = ZenohTelemetry.open(peer_config(port), VEHICLE)
+    tel = ZenohTelemetry.open(peer_config(endpoint), VEHICLE)
     yield tel
     tel.close()
 
@@ -176,7 +162,7 @@ def test_outside_client_sees_everything(telemetry: ZenohTelemetry, endpoint: str
 
 
 def test_dead_endpoint_never_blocks_nor_raises() -> None:
-    dead = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    dead = free_endpoint()  # nothing listens there
     opts = QueueOptions(capacity=500, retry_initial_s=0.05, retry_max_s=0.2)
     cfg = ZenohConfig(mode="client", listen=(), connect=(dead,), multicast_scouting=False)
     tel = ZenohTelemetry.open(cfg, "ghost", opts)
@@ -199,8 +185,7 @@ def test_dead_endpoint_never_blocks_nor_raises() -> None:
 
 
 def test_router_appearing_later_gets_the_telemetry() -> None:
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = free_endpoint()
     opts = QueueOptions(capacity=50, retry_initial_s=0.05, retry_max_s=0.2)
     cfg = ZenohConfig(mode="client", listen=(), connect=(endpoint,), multicast_scouting=False)
     tel = ZenohTelemetry.open(cfg, "late", opts)
@@ -228,9 +213,8 @@ def test_router_appearing_later_gets_the_telemetry() -> None:
 
 
 def test_port_in_use_is_a_config_error(telemetry: ZenohTelemetry, endpoint: str) -> None:
-    port = int(endpoint.rsplit(":", 1)[1])
     with pytest.raises(ConfigError, match=r"\[zenoh\]: listen: .*already in use"):
-        ZenohTelemetry.open(peer_config(port), "second")
+        ZenohTelemetry.open(peer_config(endpoint), "second")
 
 
 def test_watch_once_json(
@@ -240,17 +224,7 @@ def test_watch_once_json(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     stop = threading.Event()
-
-    def fly() -> None:
-        t_s = 0.0
-        while not stop.is_set():
-            telemetry.publish_state({"t_s": t_s, **STATE})
-            telemetry.publish_guidance({"t_s": t_s, **GUIDANCE})
-            t_s += 0.05
-            stop.wait(0.05)  # a 20 Hz vehicle; the test waits on the output, not on this
-
-    flyer = threading.Thread(target=fly, daemon=True)
-    flyer.start()
+    flyer = publish_until(telemetry, stop, STATE, GUIDANCE)
     record = tmp_path / "flight.jsonl"
     try:
         argv = ["watch", "--connect", endpoint, "--once", "--json", "--timeout", "10"]

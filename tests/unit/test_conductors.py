@@ -25,6 +25,7 @@ from fplir_companion.guidance.conductors import (
 )
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
+from tests.unit.geometry_helpers import on_segment, sampled_distance_m, segment_samples
 
 NORTH_WIRE = Conductor("north", ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0)))
 
@@ -110,25 +111,14 @@ def test_segment_distance_hand_cases(case: str) -> None:
 N_SAMPLES = 401  # per segment: a sample within L/800 of every point
 
 
-def _samples(a: Vec3, b: Vec3) -> np.ndarray:
-    s = np.linspace(0.0, 1.0, N_SAMPLES)[:, None]
-    out: np.ndarray = np.asarray(a) + s * (np.asarray(b) - np.asarray(a))
-    return out
-
-
 def _brute_bounds(p: np.ndarray, q: np.ndarray, slack_m: float) -> tuple[float, float]:
     """[lower, upper] bounds of the true distance from the sampled point sets.
 
     The sampled minimum is an upper bound; every point is within half a sample spacing of a
     sample and distance is 1-Lipschitz in each point, so minus ``slack_m`` it is a lower one.
     """
-    diff = p[:, None, :] - q[None, :, :]
-    grid = float(np.sqrt((diff * diff).sum(axis=2)).min())
+    grid = sampled_distance_m(p, q)
     return grid - slack_m, grid
-
-
-def _on_segment(x: Vec3, a: Vec3, b: Vec3) -> bool:
-    return math.dist(a, x) + math.dist(x, b) <= math.dist(a, b) + 1e-9
 
 
 coord = st.floats(-10.0, 10.0, allow_nan=False)
@@ -166,13 +156,15 @@ def test_segment_distance_against_brute_force(seg: tuple[Vec3, Vec3, Vec3, Vec3]
     p0, p1, q0, q1 = seg
     d, pp, qq = segment_distance(p0, p1, q0, q1)
     slack = (math.dist(p0, p1) + math.dist(q0, q1)) / (2 * (N_SAMPLES - 1))
-    lo, hi = _brute_bounds(_samples(p0, p1), _samples(q0, q1), slack)
+    lo, hi = _brute_bounds(
+        segment_samples(p0, p1, N_SAMPLES), segment_samples(q0, q1, N_SAMPLES), slack
+    )
     # Within a microradian of parallel the stationary point is not solved for (ill-conditioned)
     # and the end-point candidates are exact only to about a micrometre per metre of length.
     tol = 1e-6 * max(1.0, math.dist(p0, p1), math.dist(q0, q1))
     assert lo - tol <= d <= hi + tol
     assert math.dist(pp, qq) == pytest.approx(d, abs=1e-9)
-    assert _on_segment(pp, p0, p1) and _on_segment(qq, q0, q1)
+    assert on_segment(pp, p0, p1) and on_segment(qq, q0, q1)
 
 
 @settings(max_examples=40, deadline=None)
@@ -186,17 +178,17 @@ def test_path_clearance_against_brute_force(wps: list[Vec3], wires: list[list[Ve
     path = WaypointPath("p", tuple(wps))
     conds = [Conductor(f"c{i}", tuple(w)) for i, w in enumerate(wires)]
     d, name, where = path_clearance(path, conds)
-    p = np.concatenate([_samples(a, b) for a, b in itertools.pairwise(wps)])
+    p = np.concatenate([segment_samples(a, b, N_SAMPLES) for a, b in itertools.pairwise(wps)])
     best_lo, best_hi = math.inf, math.inf
     for w in wires:
-        q = np.concatenate([_samples(a, b) for a, b in itertools.pairwise(w)])
+        q = np.concatenate([segment_samples(a, b, N_SAMPLES) for a, b in itertools.pairwise(w)])
         longest = max(math.dist(a, b) for a, b in itertools.pairwise(wps))
         longest_w = max(math.dist(a, b) for a, b in itertools.pairwise(w))
         lo, hi = _brute_bounds(p, q, (longest + longest_w) / (2 * (N_SAMPLES - 1)))
         best_lo, best_hi = min(best_lo, lo), min(best_hi, hi)
     assert best_lo - 1e-9 <= d <= best_hi + 1e-9
     # The reported point is on the path and really that far from the named conductor.
-    assert any(_on_segment(where, a, b) for a, b in itertools.pairwise(wps))
+    assert any(on_segment(where, a, b) for a, b in itertools.pairwise(wps))
     named = next(c for c in conds if c.name == name)
     assert clearance_m([named], where)[0] == pytest.approx(d, abs=1e-9)
 

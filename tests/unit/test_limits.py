@@ -82,6 +82,13 @@ def _one_line(err: str) -> str:
     return lines[0]
 
 
+def _refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[str, str]:
+    """Run a command that must refuse (exit 2): what it printed, and its one error line."""
+    assert main(argv) == 2
+    out = capsys.readouterr()
+    return out.out, _one_line(out.err)
+
+
 @pytest.fixture
 def nothing_starts(monkeypatch: pytest.MonkeyPatch) -> None:
     """Fail the test if a command opens a socket, starts a SITL flight, the service or zenoh."""
@@ -317,10 +324,9 @@ def test_a_speed_request_above_the_limit_is_refused(
     nothing_starts: None,
 ) -> None:
     f = _path_file(tmp_path, STRAIGHT, 0.3)
-    assert main([*argv, "--path", str(f)]) == 2
-    out = capsys.readouterr()
-    assert out.out == ""
-    assert _one_line(out.err) == (
+    out, err = _refused([*argv, "--path", str(f)], capsys)
+    assert out == ""
+    assert err == (
         "fplir-companion: --speed: 5.0 m/s exceeds safety.max_speed_m_s = 1.0 m/s "
         "(built-in default)"
     )
@@ -332,8 +338,8 @@ def test_a_speed_request_names_the_config_its_limit_came_from(
 ) -> None:
     cfg = _config(tmp_path, max_speed_m_s=1.0)
     f = _path_file(tmp_path, STRAIGHT, 0.3)
-    assert main([command, "--config", str(cfg), "--path", str(f), "--speed", "5"]) == 2
-    assert _one_line(capsys.readouterr().err) == (
+    _, err = _refused([command, "--config", str(cfg), "--path", str(f), "--speed", "5"], capsys)
+    assert err == (
         f"fplir-companion: --speed: 5.0 m/s exceeds safety.max_speed_m_s = 1.0 m/s ({cfg})"
     )
 
@@ -344,10 +350,9 @@ def test_a_path_speed_above_the_limit_is_refused(
 ) -> None:
     cfg = _config(tmp_path, max_speed_m_s=1.0)
     f = _path_file(tmp_path, STRAIGHT, 2.0)
-    assert main([command, "--config", str(cfg), "--path", str(f)]) == 2
-    out = capsys.readouterr()
-    assert out.out == ""
-    assert _one_line(out.err) == (
+    out, err = _refused([command, "--config", str(cfg), "--path", str(f)], capsys)
+    assert out == ""
+    assert err == (
         f"fplir-companion: {f}: speed_m_s: 2.0 m/s exceeds safety.max_speed_m_s = 1.0 m/s ({cfg})"
     )
 
@@ -356,8 +361,8 @@ def test_compare_refuses_a_path_speed_above_the_default_limit(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], nothing_starts: None
 ) -> None:
     f = _path_file(tmp_path, STRAIGHT, 2.0)
-    assert main(["compare", "--path", str(f)]) == 2
-    assert _one_line(capsys.readouterr().err) == (
+    _, err = _refused(["compare", "--path", str(f)], capsys)
+    assert err == (
         f"fplir-companion: {f}: speed_m_s: 2.0 m/s exceeds safety.max_speed_m_s = 1.0 m/s "
         "(built-in default)"
     )
@@ -372,10 +377,9 @@ def test_a_corner_above_max_accel_is_refused_by_name(
     # V_c = 0.26 m/s, R = 0.26/(π/2) = 0.1655 m; the join 0.33·(π/4) = 0.259 m/s².
     cfg = _config(tmp_path, max_accel_m_s2=0.3)
     f = _path_file(tmp_path, GENTLE_THEN_RIGHT, 0.4)
-    assert main([command, "--config", str(cfg), "--path", str(f)]) == 2
-    out = capsys.readouterr()
-    assert out.out == ""
-    assert _one_line(out.err) == (
+    out, err = _refused([command, "--config", str(cfg), "--path", str(f)], capsys)
+    assert out == ""
+    assert err == (
         f"fplir-companion: {f}: waypoint[3]: corner 2 (90.0°) needs 0.41 m/s² at 0.26 m/s "
         f"with fillet radius R = 0.166 m (improved), above safety.max_accel_m_s2 = 0.3 m/s² "
         f"({cfg})"
@@ -389,8 +393,8 @@ def test_the_join_above_max_accel_is_refused(
     # R = 0.33/(π/4) = 0.4202 m) needs 0.33·π/4 = 0.259 m/s².
     cfg = _config(tmp_path, max_accel_m_s2=0.2)
     f = _path_file(tmp_path, STRAIGHT, 0.4)
-    assert main(["run", "--config", str(cfg), "--path", str(f)]) == 2
-    assert _one_line(capsys.readouterr().err) == (
+    _, err = _refused(["run", "--config", str(cfg), "--path", str(f)], capsys)
+    assert err == (
         f"fplir-companion: {f}: speed_m_s: the join's 45° merge onto the path at 0.4 m/s needs "
         f"0.26 m/s² at 0.33 m/s with fillet radius R = 0.420 m (improved), above "
         f"safety.max_accel_m_s2 = 0.2 m/s² ({cfg})"
@@ -403,8 +407,10 @@ def test_compare_in_the_sitl_refuses_a_corner_above_the_default_limit(
     # Builtin profile at 1.0 m/s, the 30° corner: V_c = 0.3 + 0.7/6 = 0.41667, β = 5π/6,
     # R = V_c/β = 0.1592 m, v²/R = V_c·β = 1.091 m/s² > 1.0.
     f = _path_file(tmp_path, SHARP, 1.0)
-    assert main(["compare", "--model", "sitl", "--methods", "improved", "--path", str(f)]) == 2
-    assert _one_line(capsys.readouterr().err) == (
+    _, err = _refused(
+        ["compare", "--model", "sitl", "--methods", "improved", "--path", str(f)], capsys
+    )
+    assert err == (
         f"fplir-companion: {f}: waypoint[2]: corner 1 (30.0°) needs 1.09 m/s² at 0.42 m/s "
         "with fillet radius R = 0.159 m (improved), above safety.max_accel_m_s2 = 1.0 m/s² "
         "(built-in default)"

@@ -27,6 +27,7 @@ from fplir_companion.guidance.conductors import (
 )
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3, cross
+from tests.unit.geometry_helpers import on_segment, sampled_distance_m, segment_samples
 
 TWO_SPANS = config_dir() / "conductors" / "two-spans.toml"
 PAPER_ABC = config_dir() / "conductors" / "paper-abc.toml"
@@ -217,11 +218,11 @@ def test_two_nearest_points_above_a_deep_span() -> None:
     d = c.distance_m(above)
     assert d < 3.0 * a - 1.0  # not the vertex
     pts, h = samples(c, 40001)
-    brute = float(np.linalg.norm(pts - np.asarray(above), axis=1).min())
+    brute = sampled_distance_m(pts, above)
     assert brute - h / 2 - 1e-9 <= d <= brute + 1e-9
     # Off-centre, the two minima differ: the global one is still found.
     off = (31.5, 0.0, above[2])
-    brute = float(np.linalg.norm(pts - np.asarray(off), axis=1).min())
+    brute = sampled_distance_m(pts, off)
     assert brute - h / 2 - 1e-9 <= c.distance_m(off) <= brute + 1e-9
 
 
@@ -259,7 +260,7 @@ def test_point_distance_against_dense_sampling(data: st.DataObject) -> None:
     pts, h = samples(c, N_DENSE)
     for _ in range(5):
         p = data.draw(points_near(c))
-        brute = float(np.linalg.norm(pts - np.asarray(p), axis=1).min())
+        brute = sampled_distance_m(pts, p)
         # The sampled minimum is reached; every curve point is within h/2 of a sample along
         # the arc, and distance is 1-Lipschitz in arc length.
         assert brute - h / 2 - 1e-9 <= c.distance_m(p) <= brute + 1e-9
@@ -315,7 +316,7 @@ def test_segment_distance_against_dense_sampling(data: st.DataObject) -> None:
         # Never below the truth (a real pair of points), at most SEGMENT_TOL_M above it.
         assert brute - h / 2 - 1e-9 <= d <= brute + SEGMENT_TOL_M
         # The reported point is on a-b and that far from the span.
-        assert math.dist(a, where) + math.dist(where, b) <= math.dist(a, b) + 1e-9
+        assert on_segment(where, a, b)
         assert c.distance_m(where) == pytest.approx(d, abs=SEGMENT_TOL_M)
 
 
@@ -405,8 +406,7 @@ point = st.tuples(coord, coord, st.floats(-30.0, 10.0))
 @given(point, point)
 def test_tower_segment_distance_against_dense_sampling(a: Vec3, b: Vec3) -> None:
     n = 4001
-    s = np.linspace(0.0, 1.0, n)[:, None]
-    pts = np.asarray(a) + s * np.subtract(b, a)
+    pts = segment_samples(a, b, n)
     lo, hi = np.asarray(T.box_ned_m[0]), np.asarray(T.box_ned_m[1])
     brute = float(np.linalg.norm(pts - np.clip(pts, lo, hi), axis=1).min())
     d, on = T.segment_distance_m(a, b)

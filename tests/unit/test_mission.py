@@ -20,8 +20,9 @@ from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.flavour import ARDUPILOT
-from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
+from fplir_companion.mavlink.messages import ExtendedSysState, LocalPosition
 from fplir_companion.mission.logic import Event, MissionLogic, Phase, Setpoint
+from tests.unit.autopilot_messages import heartbeat
 
 HEIGHT_M = 2.0
 #: Three 3 m level segments at 2 m height: north, east, north.
@@ -34,20 +35,6 @@ DT_S = 0.05
 IN_AIR = ExtendedSysState(0, c.MAV_LANDED_STATE_IN_AIR)
 TAKEOFF = ExtendedSysState(0, c.MAV_LANDED_STATE_TAKEOFF)
 ON_GROUND = ExtendedSysState(0, c.MAV_LANDED_STATE_ON_GROUND)
-
-
-def heartbeat(custom_mode: int = c.COPTER_MODE_GUIDED, armed: bool = True) -> Heartbeat:
-    base = c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (c.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return Heartbeat(
-        mav_type=13,
-        autopilot=c.MAV_AUTOPILOT_ARDUPILOTMEGA,
-        flavour="ardupilot",
-        armed=armed,
-        base_mode=base,
-        custom_mode=custom_mode,
-        mode=ARDUPILOT.mode_name(custom_mode),
-        system_status=4,
-    )
 
 
 def position(t_s: float, pos: Vec3, vel: Vec3 = (0.0, 0.0, 0.0)) -> LocalPosition:

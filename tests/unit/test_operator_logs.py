@@ -39,6 +39,7 @@ from fplir_companion.telemetry.publisher import (
     QueueOptions,
     SinkUnreachable,
 )
+from tests.unit.autopilot_messages import heartbeat
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -216,20 +217,6 @@ def test_router_lost_mid_flight_is_logged_every_10_s_and_when_back(
 
 
 # --- the service: heartbeat lost, take-off height, segments ----------------------------------
-
-
-def heartbeat(custom_mode: int = c.COPTER_MODE_GUIDED, armed: bool = True) -> Heartbeat:
-    base = c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (c.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return Heartbeat(
-        mav_type=13,
-        autopilot=c.MAV_AUTOPILOT_ARDUPILOTMEGA,
-        flavour="ardupilot",
-        armed=armed,
-        base_mode=base,
-        custom_mode=custom_mode,
-        mode=ARDUPILOT.mode_name(custom_mode),
-        system_status=4,
-    )
 
 
 class FakeLink:
