@@ -353,6 +353,11 @@ def _telemetry(cfg: Any) -> Iterator[Any]:
 def cmd_demo(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    if args.mission is not None:
+        from fplir_companion.cli.mission_demo import cmd_mission_demo
+
+        return cmd_mission_demo(args)
+
     from fplir_companion.sim.flights import fly_in_sitl
 
     cfg = _load_config(args.config)
@@ -476,6 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="fly a path in the built-in SITL and print a summary")
     p.add_argument("--config", help="companion config file (default: built-in defaults)")
     p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
+    p.add_argument(
+        "--mission", help="mission file: fly its whole work cycle (land, walk, lift off)"
+    )
     p.add_argument("--speed", type=_speed)
     p.add_argument("--method", choices=METHODS, default="improved")
     p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (default 10)")

@@ -53,6 +53,8 @@ TYPEMASK_ACCEL_IGNORE: Final = TYPEMASK_AX_IGNORE | TYPEMASK_AY_IGNORE | TYPEMAS
 MAV_CMD_NAV_LAND: Final = 21
 MAV_CMD_NAV_TAKEOFF: Final = 22
 MAV_CMD_DO_SET_MODE: Final = 176
+#: The walking wheels (param1: speed command in [-1, 1] of the maximum walking speed).
+MAV_CMD_DO_SET_ACTUATOR: Final = 187
 MAV_CMD_COMPONENT_ARM_DISARM: Final = 400
 MAV_CMD_SET_MESSAGE_INTERVAL: Final = 511
 MAV_CMD_REQUEST_MESSAGE: Final = 512
@@ -76,6 +78,10 @@ MAV_RESULT_NAMES: Final[dict[int, str]] = {
     5: "IN_PROGRESS",
     6: "CANCELLED",
 }
+
+# --- STATUSTEXT severities -------------------------------------------------------------------
+#: MAV_SEVERITY_CRITICAL: the SITL's collision reports come with it.
+MAV_SEVERITY_CRITICAL: Final = 2
 
 # --- EXTENDED_SYS_STATE landed_state ----------------------------------------------------------
 MAV_LANDED_STATE_UNDEFINED: Final = 0

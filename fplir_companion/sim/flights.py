@@ -32,12 +32,26 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from fplir_companion.errors import ConfigError, LinkError, MissionError
 from fplir_companion.files.config import CompanionConfig
+from fplir_companion.guidance.conductors import Obstacle
 from fplir_companion.guidance.metrics import following_error, run_metrics
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as mav
-from fplir_companion.service.runner import ServiceOptions, ServiceReport, TelemetrySink, run_service
+from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
+from fplir_companion.service.runner import (
+    LAND_BUDGET_S,
+    LIFT_OFF_BUDGET_S,
+    ON_LINE_BUDGET_S,
+    WALK_MARGIN_S,
+    CycleReport,
+    ServiceOptions,
+    ServiceReport,
+    TelemetrySink,
+    run_cycle,
+    run_service,
+    service_params,
+)
 from fplir_companion.sim.experiments import Run
 from fplir_companion.sim.sitl_process import SitlProcess, free_udp_port, start_sitl
 
@@ -125,6 +139,82 @@ async def _bounded_flight(
         raise MissionError(
             f"flight of {path.name} did not end within {budget_s + 60.0:.0f} s"
         ) from None
+
+
+def cycle_budget_s(cfg: CompanionConfig, plan: Sequence[PlannedStep], speedup: float) -> float:
+    """Wall-time bound of a whole work cycle (s): every flight's ``flight_budget_s`` and every
+    landing's, walk's and lift-off's vehicle-time bound at ``speedup``, plus a minute."""
+    total_s = 60.0
+    for step in plan:
+        if isinstance(step, PlannedFlight):
+            params = service_params(cfg, None, step.path.speed_m_s)
+            total_s += flight_budget_s(step.path, params, speedup)
+        elif isinstance(step, PlannedWalk):
+            walk_s = 3.0 * step.length_m / step.speed_m_s + WALK_MARGIN_S + ON_LINE_BUDGET_S
+            total_s += walk_s / speedup
+        else:
+            total_s += (LAND_BUDGET_S + LIFT_OFF_BUDGET_S + ON_LINE_BUDGET_S) / speedup
+    return total_s
+
+
+async def fly_cycle_in_sitl(
+    cfg: CompanionConfig,
+    plan: Sequence[PlannedStep],
+    obstacles: Sequence[Obstacle],
+    conductors_file: str | Path,
+    start_ned_m: Vec3,
+    *,
+    speedup: float = 10.0,
+    stop: asyncio.Event | None = None,
+    telemetry: TelemetrySink | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> CycleReport:
+    """Start a SITL with the line (``--conductors``), the robot on the ground below
+    ``start_ned_m``; fly the planned work cycle with ``run_cycle``; stop the SITL; report.
+
+    Each flight has the wall-time bound of ``flight_budget_s`` (the longest of them), the whole
+    cycle ``cycle_budget_s``. A stop brakes and requests the hold mode once without waiting
+    (the simulator stops with the demo).
+
+    Raises
+    ------
+    LinkError
+        The SITL did not start or the link failed.
+    MissionError
+        The cycle ran past its wall-time bound.
+    """
+    flights = [s for s in plan if isinstance(s, PlannedFlight)]
+    per_flight_s = max(
+        (
+            flight_budget_s(f.path, service_params(cfg, None, f.path.speed_m_s), speedup)
+            for f in flights
+        ),
+        default=60.0,
+    )
+    budget_s = cycle_budget_s(cfg, plan, speedup)
+    sitl = start_sitl(speedup=speedup, start_ned_m=start_ned_m, conductors=conductors_file)
+    try:
+        cycle = run_cycle(
+            cfg,
+            plan,
+            obstacles,
+            stop=stop if stop is not None else asyncio.Event(),
+            telemetry=telemetry,
+            connection=sitl.service_url,
+            options=ServiceOptions(
+                mission_timeout_s=per_flight_s,
+                progress=progress,
+                heartbeat_timeout_s=30.0,
+                model="sitl",
+                stop_handover="request",
+            ),
+        )
+        try:
+            return await asyncio.wait_for(cycle, budget_s)
+        except TimeoutError:
+            raise MissionError(f"work cycle did not end within {budget_s:.0f} s") from None
+    finally:
+        sitl.stop()
 
 
 def report_to_run(

@@ -1,0 +1,239 @@
+"""``fplir-companion demo --mission FILE``: a whole work cycle flown in the built-in SITL.
+
+Plans the mission as ``plan`` does (same config, same one-line errors, exit 2), starts
+``fplir-sitl`` with the mission's conductors and the robot on the ground at its
+``start_ned_m``, flies the cycle with ``service.runner.run_cycle`` over loopback, and prints
+every landing's, walk's and lift-off's measured value against its goal (touchdown lateral error
+≤ 5 cm, yaw error ≤ 3°, walk end error ≤ 5 cm, lift-off drift ≤ 5 cm) and every flight's
+following error. Exit 0 only when the cycle completed with every goal met, no collision, no
+failsafe and the cycle's own setpoints at ≥ 10 Hz of vehicle time; otherwise 1, with one line
+per reason. ``--json`` prints the report as the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import signal
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from fplir_companion.errors import ConfigError
+
+if TYPE_CHECKING:
+    from fplir_companion.guidance.conductors import Obstacle
+    from fplir_companion.mission.cycle import LegResult
+    from fplir_companion.mission.plan import PlannedStep
+    from fplir_companion.service.runner import CycleReport
+
+#: The cycle's setpoints while in control: at least this rate, no longer gap (vehicle time).
+MIN_SETPOINT_RATE_HZ = 10.0
+MAX_SETPOINT_GAP_S = 0.5
+
+
+def cmd_mission_demo(args: argparse.Namespace) -> int:
+    """Plan, fly and judge the mission of ``--mission``; the exit code."""
+    from fplir_companion.files.config import load_config
+    from fplir_companion.files.missionfile import load_mission
+    from fplir_companion.files.pathfile import config_dir
+    from fplir_companion.mission.plan import PlanLimits, plan_mission
+    from fplir_companion.service.runner import service_params
+    from fplir_companion.sim.flights import fly_cycle_in_sitl
+    from fplir_companion.telemetry.publisher import open_telemetry
+
+    for flag, given in (
+        ("--path", args.path is not None),
+        ("--vehicles", args.vehicles != 1),
+        ("--speed", args.speed is not None),
+    ):
+        if given:
+            raise ConfigError(flag, "", "not with --mission: the mission file sets the legs")
+    cfg_file = args.config if args.config is not None else config_dir() / "companion.toml"
+    cfg = load_config(cfg_file)
+    if args.config is None:
+        # The built-in demo needs no zenoh router and must not collide with a running service.
+        cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    safety = cfg.safety
+    mission = load_mission(args.mission, tower_stop_m=safety.min_clearance_m)
+    limits = PlanLimits(
+        min_clearance_m=safety.min_clearance_m,
+        guidance=service_params(cfg, None, None),
+        default_speed_m_s=cfg.guidance.speed_m_s,
+        max_speed_m_s=safety.max_speed_m_s,
+        max_accel_m_s2=safety.max_accel_m_s2,
+    )
+    plan = plan_mission(mission, limits)
+    conductors_file = Path(args.mission).parent / mission.conductors_file
+    obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
+
+    def progress(line: str) -> None:
+        if not args.json:
+            print(line, flush=True)
+
+    async def main() -> CycleReport:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        print(
+            f"flying the work cycle of {mission.name} ({len(mission.legs)} legs, "
+            f"{len(plan)} steps) in the SITL (x{args.speedup:g}) on {mission.conductors_file}",
+            flush=True,
+        )
+        tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
+        try:
+            return await fly_cycle_in_sitl(
+                cfg,
+                plan,
+                obstacles,
+                conductors_file,
+                mission.start_ned_m,
+                speedup=args.speedup,
+                stop=stop,
+                telemetry=tel,
+                progress=progress,
+            )
+        finally:
+            tel.close()
+
+    report = asyncio.run(main())
+    print(_table(report))
+    failed = verdict(report, plan)
+    for line in failed:
+        print(f"failed: {line}")
+    if not failed:
+        print("work cycle complete: every goal met")
+    if args.json:
+        print(json.dumps(as_json(mission.name, report, failed)))
+    return 0 if not failed else 1
+
+
+def _expected(plan: tuple[PlannedStep, ...] | list[PlannedStep]) -> list[tuple[str, str]]:
+    """(leg key, result name) that a completed cycle of ``plan`` measures."""
+    from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff, PlannedWalk
+
+    out: list[tuple[str, str]] = []
+    for s in plan:
+        if isinstance(s, PlannedLanding):
+            out += [(s.key, "lateral_error_m"), (s.key, "yaw_error_deg")]
+        elif isinstance(s, PlannedWalk):
+            out.append((s.key, "walk_end_error_m"))
+        elif isinstance(s, PlannedLiftOff):
+            out.append((s.key, "lift_off_drift_m"))
+    return out
+
+
+def verdict(report: CycleReport, plan: Any) -> list[str]:
+    """Why the cycle is not a success (one line each); empty when it is."""
+    out: list[str] = []
+    if report.collision:
+        out.append(f"collision: {report.collision}")
+    elif report.failure:
+        out.append(f"cycle failed: {report.failure}")
+    elif not report.completed:
+        out.append(f"cycle not completed (phase {report.phase})")
+    if report.failsafes:
+        out.append(f"failsafes: {', '.join(report.failsafes)}")
+    got = {(r.key, r.name) for r in report.results}
+    if report.completed:
+        missing = [f"{k} {n}" for k, n in _expected(plan) if (k, n) not in got]
+        if missing:
+            out.append(f"not measured: {', '.join(missing)}")
+    for r in report.results:
+        if not r.met:
+            out.append(f"{r.key} {r.label}: {_value(r)} above the goal {_goal(r)}")
+    if report.setpoints_sent and report.setpoint_rate_hz < MIN_SETPOINT_RATE_HZ:
+        out.append(
+            f"cycle setpoint rate {report.setpoint_rate_hz:.1f} Hz below "
+            f"{MIN_SETPOINT_RATE_HZ:g} Hz"
+        )
+    if report.longest_gap_s > MAX_SETPOINT_GAP_S:
+        out.append(
+            f"longest cycle setpoint gap {report.longest_gap_s:.2f} s above {MAX_SETPOINT_GAP_S:g} s"
+        )
+    return out
+
+
+def _value(r: LegResult) -> str:
+    if r.name.endswith("_deg"):
+        return f"{r.name.removesuffix('_deg')} {r.value:.2f}°"
+    return f"{r.name.removesuffix('_m')} {r.value * 100.0:.1f} cm"
+
+
+def _goal(r: LegResult) -> str:
+    if r.name.endswith("_deg"):
+        return f"{r.goal:g}°"
+    return f"{r.goal * 100.0:g} cm"
+
+
+def _table(report: CycleReport) -> str:
+    """Per flight its following error, per landing, walk and lift-off its values and goals."""
+    lines: list[str] = []
+    for f in report.flights:
+        s = f.summary
+        lines.append(
+            f"flight {s.get('path', '?')}: completed {f.completed}, "
+            f"{_num(s.get('duration_s'), 1)} s, rms {_num(s.get('rms_error_m'), 3)} m, "
+            f"max {_num(s.get('max_error_m'), 3)} m"
+        )
+    last = ""
+    for r in report.results:
+        if r.key != last:
+            lines.append(f"{r.key} {r.label}")
+            last = r.key
+        mark = "ok" if r.met else "FAILED"
+        lines.append(f"  {_value(r):<28} goal <= {_goal(r):<8} {mark}")
+    rate = report.setpoint_rate_hz
+    lines.append(
+        f"cycle setpoints: {report.setpoints_sent}, "
+        f"{'-' if math.isinf(rate) else f'{rate:.1f}'} Hz, longest gap "
+        f"{report.longest_gap_s:.2f} s (vehicle time); phase {report.phase}"
+    )
+    return "\n".join(lines)
+
+
+def _num(x: Any, digits: int) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def as_json(name: str, report: CycleReport, failed: list[str]) -> dict[str, Any]:
+    """The report as the last line of ``--json``."""
+    rate = report.setpoint_rate_hz
+    return {
+        "mission": name,
+        "ok": not failed,
+        "completed": report.completed,
+        "phase": report.phase,
+        "failure": report.failure,
+        "collision": report.collision,
+        "failsafes": report.failsafes,
+        "failed": failed,
+        "legs": [
+            {
+                "key": r.key,
+                "label": r.label,
+                "name": r.name,
+                "value": r.value,
+                "goal": r.goal,
+                "met": r.met,
+            }
+            for r in report.results
+        ],
+        "flights": [
+            {
+                "path": f.summary.get("path"),
+                "completed": f.completed,
+                "duration_s": f.summary.get("duration_s"),
+                "rms_error_m": f.summary.get("rms_error_m"),
+                "max_error_m": f.summary.get("max_error_m"),
+                "setpoints": f.setpoints_sent,
+            }
+            for f in report.flights
+        ],
+        "setpoints_sent": report.setpoints_sent,
+        "setpoint_rate_hz": None if math.isinf(rate) else rate,
+        "longest_gap_s": report.longest_gap_s,
+    }
