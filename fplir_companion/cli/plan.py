@@ -121,7 +121,8 @@ def _write(file: Path, flight: PlannedFlight, source: str) -> None:
     ]
     if path.on_done == "hold":
         lines.append(
-            "# It ends in a hold: landing, walking and lift-off are not flown by the service yet."
+            "# It ends in a hold at the hover point: `demo --mission` flies the landing, walk and"
+            "\n# lift-off that follow; `run` flies this file alone and holds there."
         )
     lines += [f"name = {_toml_str(path.name)}", 'frame = "local_ned"']
     if path.speed_m_s is not None:

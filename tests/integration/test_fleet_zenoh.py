@@ -49,7 +49,7 @@ from fplir_companion.service.runner import (
     run_service,
     service_params,
 )
-from fplir_companion.sim.fleet import MIN_SETPOINT_RATE_HZ, run_fleet
+from fplir_companion.sim.fleet import MAX_STEP_GAP_S, MIN_SETPOINT_RATE_HZ, run_fleet
 from fplir_companion.sim.sitl_process import free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import NullTelemetry, Telemetry, ZenohTelemetry
 from tests.integration import sitl_helpers
@@ -542,7 +542,9 @@ async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: FsPath) -> No
     for r in rows:
         assert r["completed"] and not r["failsafes"], r
         assert r["setpoint_rate_hz"] >= MIN_SETPOINT_RATE_HZ, r
-        assert r["max_step_gap_s"] < 0.3, r
+        # The fleet's own verdict (sim.fleet.MAX_STEP_GAP_S): ArduPilot GUIDED needs the stream
+        # kept up; five services and SITLs on two shared cores stay inside it.
+        assert r["max_step_gap_s"] <= MAX_STEP_GAP_S, r
         assert r["max_error_m"] < 0.3, r
         assert r["telemetry"]["connected"] == 1 and r["telemetry"]["published"] > 0
 
