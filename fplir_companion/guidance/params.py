@@ -209,14 +209,18 @@ VEHICLE_PROFILE: dict[str, float | bool] = {
     "lead_time_s": 0.1,
 }
 
-#: ``improved`` behind ArduCopter's GUIDED (measured on ArduCopter SITL; see ``for_vehicle``).
+#: ``improved`` behind ArduCopter's GUIDED: tuned on the FPLIR model under ArduCopter SITL
+#: (``--physics fplir``, 2026-12-17; the measurements are in ``for_vehicle`` and docs/sitl.md).
+#: paper-abc: 2.0-2.1 / 2.3-2.5 / 2.4-2.8 cm in 134.5-134.6 s at 0.2 m/s (AUTO 3.2-3.6 /
+#: 4.9-5.0 / 5.4-5.5 cm, 134.8 s), 5.7-5.8 / 5.8 / 4.4-4.7 cm in 55.4 s at 0.5 m/s (AUTO
+#: 6.2-6.6 / 8.1 / 8.0-8.2 cm, 55.6 s).
 ARDUPILOT_PROFILE: dict[str, float | bool] = {
     "corner_speed": True,
-    "corner_speed_min_ratio": 0.05,
+    "corner_speed_min_ratio": 0.2,  # was 0.05 (hexa): buys the path time
     "max_accel_m_s2": 0.5,
-    "fillet_min_arc_s": 0.5,
+    "fillet_min_arc_s": 1.4,  # was 0.5 (hexa): the heavy FPLIR needs long arcs
     "fillet_lateral_accel_m_s2": 1.0,
-    "corner_deviation_m": 0.015,
+    "corner_deviation_m": 0.03,  # was 0.015 (hexa): keeps 0.2 m/s corners fast with long arcs
     "settling_time_s": 1.5,
     "lead_time_s": 0.2,
 }
@@ -253,25 +257,56 @@ def for_vehicle(
     triggering message at ×2: dead time 0.19 s, rise 0.84 s, ``docs/sitl.md``). Its GUIDED
     shapes every setpoint (2.5 m/s², jerk 5 m/s³, a 0.5 s velocity time constant), feeds the
     acceleration forward, and tracks the *integrated* position of the setpoints, so the lag of
-    a turn comes back as an overshoot after it. Tuned against ArduCopter's own AUTO on the same
-    paths (one flight each at ``--speedup 10``, spread ±0.5 cm; the choice checked at 1×):
+    a turn comes back as an overshoot after it. On the FPLIR model (``--physics fplir``,
+    ``fplir-hexa.parm``) it answers later still: dead time 0.36 s, rise 0.80 s.
 
-    - ``lead_time_s`` 0.2 s, about ArduCopter's delay: paper-abc at 0.5 m/s measured
-      4.1 / 3.6 / 2.1 cm at its corners with 0.15 s, 1.9 / 2.0 / 1.8 cm with 0.2 s and
-      2.1 / 3.2 / 3.4 cm with 0.25 s (AUTO: 5.1 / 5.9 / 6.0 cm);
-    - slow, short, tight arcs, since the fillet's own cut r (1 - sin(θ/2)) is most of a
-      corner's error: ``corner_speed_min_ratio`` 0.05 (corner a of paper-abc at 0.41 × cruise,
-      a 28° hairpin at 0.2 ×), ``fillet_min_arc_s`` 0.5 s (0.8 s: 2.7 / 3.5 / 2.8 cm; 0.3 s,
-      at 1 m/s²: 3.3 / 3.3 / 4.0 cm) and ``fillet_lateral_accel_m_s2`` 1 m/s² (the limit on
-      every setpoint's acceleration is 1 m/s²); the builtin profile (1 s arcs, 0.1 s lead) gave
-      4.6 / 4.0 / 2.9 cm;
-    - ``max_accel_m_s2`` 0.5 m/s² into and out of corners (0.35: 2.0 / 2.2 / 2.9 cm and 0.4 s
-      slower; 0.7: 2.2 / 2.1 / 2.7 cm and no faster);
-    - ``corner_deviation_m`` 1.5 cm: at 0.2 m/s corners are flown as fast as a 1.5 cm cut
-      allows instead of at the linear profile's speed (paper-abc 133.8 s instead of 134.5 s,
-      AUTO 134.5 s; zigzag-sharp 122.8 s instead of 126.3 s, AUTO 126.0 s; corners still at
-      most 1.8 cm); at 0.5 m/s the linear profile is the faster one and stays;
-    - settling 1.5 s (1.0 s: 1.5 / 2.3 / 5.6 cm; 2.0 s: 2.4 / 1.9 / 4.8 cm).
+    Tuned on the FPLIR model under ArduCopter SITL (2026-12-17; flights of ``improved``
+    alone, ``sim.flights.fly_in_ardupilot`` at ``--speedup 10``, two per value, against AUTO's 6.1-6.6 / 8.0-8.2 / 8.0-8.2 cm in 55.6 s
+    on paper-abc at 0.5 m/s; one knob at a time from the previous profile, tuned on ArduPilot's
+    light hexa, which gave 5.6-5.9 / 6.4-6.7 / 13.1-13.6 cm in 56.5-56.6 s):
+
+    - ``fillet_min_arc_s`` 1.4 s, the one knob that mattered: the heavy FPLIR needs longer arcs
+      to follow the turn without overshooting into the corner after it (0.8 s:
+      4.0-4.2 / 5.1-7.6 / 7.1-7.3 cm; 1.2 s: 3.5-3.7 / 5.7-5.8 / 3.4 cm in 55.9-56.0 s; 1.6 s:
+      5.7 / 6.4 / 5.7 cm; 2.0 s: 8.1-8.5 / 8.9 / 6.7-8.1 cm);
+    - ``corner_speed_min_ratio`` 0.2, which buys the path time (corner a of paper-abc at
+      0.5 × cruise): with 1.2-1.4 s arcs and a 0.2 s lead, 0.05-0.1 gave 3-4 / 5-6 / 3.5 cm but
+      55.7-56.2 s, 0.15 5.2-5.3 / 5.5-5.8 / 4.5-4.6 cm in 55.55-55.6 s (AUTO's time, not
+      below), 0.2 5.8-5.9 / 6.0-6.1 / 4.4-4.5 cm in 55.35-55.4 s, 0.3 (1.2 s arcs)
+      6.3-6.4 / 7.4-8.1 / 4.6 cm in 55.35 s;
+    - ``lead_time_s`` 0.2 s kept: shorter leads are tighter and slower (1.2 s arcs: 0.1 s
+      4.7-4.9 / 3.9-4.6 / 4.1-4.4 cm in 56.4-56.5 s, 0.15 s 3.0-3.2 / 4.2-4.4 / 3.7-3.8 cm in
+      56.1 s), longer ones worse in both (previous profile: 0.3 s 7.8-8.7 / 8.7-14.3 / 12-13 cm
+      in 57.6 s, 0.5 s 10-17 cm in 60.2 s);
+    - ``corner_deviation_m`` 3 cm (was 1.5 cm): at 0.2 m/s the longer arcs would slow every
+      corner (paper-abc 134.85 s against AUTO's 134.8 s with 1.5 cm, 134.4-134.6 s with 3 cm,
+      corners 2.0-2.1 / 2.3-2.5 / 2.4-2.8 cm against AUTO's 3.2-3.7 / 4.9-5.1 / 5.4-5.6 cm); at
+      0.5 m/s the linear profile is the faster one everywhere and stays;
+    - ``max_accel_m_s2`` 0.5 m/s², ``fillet_lateral_accel_m_s2`` 1 m/s² and settling 1.5 s kept:
+      0.35 / 0.7 m/s² were slower / no tighter (1.2 s arcs, 0.15 s lead: 2.6-2.9 / 4.1-4.6 /
+      3.5-3.7 cm in 56.35 s, 3.4 / 4.4-5.2 / 3.8-4.0 cm in 56.1 s); with the arc set by
+      ``fillet_min_arc_s`` the lateral acceleration hardly sets a radius (0.6 and 2 m/s² from
+      the previous profile: corner c 12-13.5 cm either way); settling 1.2 s rings
+      (5.6-10.9 / 10.2-11.7 / 11.4-12.2 cm in 57.4-58.7 s), 2.0 and 2.5 s are looser
+      (3.9-4.7 / 4.2-5.0 / 4.0-4.8 cm).
+
+    Final (``bench/bench_ardupilot.py --physics fplir``, two runs; the README and
+    ``docs/sitl.md`` have the tables): paper-abc 2.0-2.1 / 2.3-2.5 / 2.4-2.8 cm in 134.5-134.6 s
+    at 0.2 m/s (AUTO 3.2-3.6 / 4.9-5.0 / 5.4-5.5 cm, 134.8 s) and 5.7-5.8 / 5.8 / 4.4-4.7 cm in
+    55.4 s at 0.5 m/s (AUTO 6.2-6.6 / 8.1 / 8.0-8.2 cm, 55.6 s): tighter than AUTO at every
+    corner (44-93 % of it) and faster; the 60 % goal only at 0.2 m/s, in one run of two (corner
+    a, which AUTO flies well, is 86-93 % of AUTO's at 0.5 m/s: every tighter row above is
+    slower than AUTO). Faster than AUTO on zigzag-sharp and gentle-turns too (by 1.2-3.1 s),
+    tighter at every corner at 0.2 m/s; at 0.5 m/s zigzag-sharp's first hairpin
+    (5.3-5.5 cm, AUTO 2.9-3.1 cm) and gentle-turns' 163° corner (3.1 cm, AUTO 2.4-2.5 cm) are
+    not (nor with the previous values: 4.7 and 5.2 cm). On ArduPilot's light hexa these values
+    are looser than AUTO at 0.5 m/s (paper-abc 7.6 / 8.2 / 6.0 cm against 5.1 / 5.7 / 6.0 cm):
+    one profile per autopilot cannot suit both airframes.
+
+    The previous values (tuned on ArduPilot's light built-in hexa: ``fillet_min_arc_s``
+    0.5 s, ``corner_speed_min_ratio`` 0.05, ``corner_deviation_m`` 1.5 cm) gave 1.9 / 2.0 /
+    1.8 cm there at 0.5 m/s against AUTO's 5.1 / 5.9 / 6.0 cm; what the new ones cost on the
+    hexa is in ``docs/sitl.md``.
 
     Tried and not kept: the full speed-profile acceleration as along-track feed-forward (exact
     braking into hairpins: zigzag-sharp at 0.5 m/s 1.2-1.8 cm instead of 2.4-3.6 cm, but

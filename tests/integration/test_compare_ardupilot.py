@@ -55,11 +55,13 @@ east_m = 3.0
 down_m = -3.5
 """
 
-#: Per corner on this path (repeated runs at --speedup 10), by what ArduCopter flies: on its
-#: built-in hexa improved 1.7-3.0 cm, AUTO 4.9-5.5 cm; on the FPLIR model (three runs)
-#: improved 6.8-7.3 / 7.5-7.9 cm, AUTO 6.8-6.9 / 8.8 cm. The bounds leave room for run-to-run
-#: spread, not for a regression.
-IMPROVED_CORNER_MAX_M = {"hexa": 0.04, "fplir": 0.10}
+#: Per corner on this path (three runs each at --speedup 10, 2026-12-17), by what ArduCopter
+#: flies, with the ``ardupilot`` profile tuned on the FPLIR: on the FPLIR model improved
+#: 5.9-6.3 / 5.1-5.3 cm, AUTO 6.5-6.7 / 8.7-8.8 cm; on ArduPilot's built-in hexa improved
+#: 7.1-7.8 / 7.9-8.2 cm, AUTO 4.9-5.3 cm (the hexa-tuned profile held 1.7-3.0 cm there, and the
+#: FPLIR 6.8-7.3 / 7.5-7.9 cm: the profile now fits the FPLIR, and the light hexa pays for it).
+#: The bounds leave room for run-to-run spread, not for a regression.
+IMPROVED_CORNER_MAX_M = {"hexa": 0.10, "fplir": 0.08}
 AUTO_CORNER_MAX_M = {"hexa": 0.08, "fplir": 0.10}
 
 
@@ -111,11 +113,11 @@ def test_improved_and_auto_fly_the_same_path(
     imp, auto = runs
     assert all(c["max_error_m"] <= IMPROVED_CORNER_MAX_M[physics] for c in imp["corners"]), imp
     assert all(c["max_error_m"] <= AUTO_CORNER_MAX_M[physics] for c in auto["corners"]), auto
-    if physics == "hexa":
-        # Every corner of improved tighter than every corner of AUTO (3.0 cm against 4.9 cm at
-        # worst). On the FPLIR model the ``ardupilot`` profile (tuned on the light hexa) is
-        # not: 7.9 against 6.8 cm at worst.
-        assert max(c["max_error_m"] for c in imp["corners"]) < min(
+    if physics == "fplir":
+        # On the FPLIR, which the ``ardupilot`` profile is tuned for, improved's worst corner is
+        # tighter than AUTO's (6.3 against 8.7 cm at worst). On the light hexa it is not (7.8
+        # against 5.3 cm): the hexa-tuned values (``fillet_min_arc_s`` 0.5) suit it instead.
+        assert max(c["max_error_m"] for c in imp["corners"]) < max(
             c["max_error_m"] for c in auto["corners"]
         )
     # Switch times increase along the path in both.

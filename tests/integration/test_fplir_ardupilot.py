@@ -359,7 +359,10 @@ def test_the_sysid_becomes_arducopters_mav_sysid() -> None:
 #: --speedup 5 and 10 with the machine's load average at 3-5: corners 2.4-4.2 / 2.9-4.2 /
 #: 3.6-4.6 cm (AUTO on the same start: 3.5-3.6 / 5.1-5.2 / 5.3-5.5 cm), and once 15.5 cm at
 #: corner c; the larger figures come with gaps of up to 0.65 s of vehicle time between the
-#: positions the service got (it was late under load, and acts on the newest only).
+#: positions the service got (it was late under load, and acts on the newest only). That was
+#: the hexa-tuned profile; the FPLIR-tuned one (2026-12-17) measured 2.0-2.1 / 2.3-2.5 /
+#: 2.4-2.8 cm over two runs at --speedup 10, and this test passed with it: the bounds are kept
+#: for the machine's load, not tightened.
 PAPER_SPEED_M_S = 0.2
 PAPER_CORNER_MAX_M = (0.05, 0.06, 0.07)
 FLIGHT_SPEEDUP = 10.0
