@@ -183,6 +183,24 @@ def service_params(
     )
 
 
+def _open_link(
+    cfg: CompanionConfig, url: str
+) -> contextlib.AbstractAsyncContextManager[MavlinkLink]:
+    """The MAVLink link of ``cfg.mavlink`` on ``url`` (an async context manager)."""
+    m = cfg.mavlink
+    return open_link(
+        url,
+        sysid=m.sysid,
+        compid=m.compid,
+        target_sysid=m.target_sysid,
+        target_compid=m.target_compid,
+        flavour=m.flavour,
+        command_timeout_s=m.command_timeout_s,
+        command_retries=m.command_retries,
+        heartbeat_rate_hz=m.heartbeat_rate_hz,
+    )
+
+
 async def run_service(
     cfg: CompanionConfig,
     path: WaypointPath,
@@ -209,18 +227,7 @@ async def run_service(
     tel: TelemetrySink = telemetry if telemetry is not None else NullTelemetry()
     ntf: Notifier = notifier if notifier is not None else SystemdNotifier(env={})
     url = connection or cfg.mavlink.connection
-    m = cfg.mavlink
-    async with open_link(
-        url,
-        sysid=m.sysid,
-        compid=m.compid,
-        target_sysid=m.target_sysid,
-        target_compid=m.target_compid,
-        flavour=m.flavour,
-        command_timeout_s=m.command_timeout_s,
-        command_retries=m.command_retries,
-        heartbeat_rate_hz=m.heartbeat_rate_hz,
-    ) as link:
+    async with _open_link(cfg, url) as link:
         svc = _Service(cfg, path, params, link, stop, tel, ntf, opts, tuple(conductors))
         return await svc.run()
 
@@ -903,19 +910,8 @@ async def run_cycle(
     tel: TelemetrySink = telemetry if telemetry is not None else NullTelemetry()
     ntf: Notifier = notifier if notifier is not None else SystemdNotifier(env={})
     url = connection or cfg.mavlink.connection
-    m = cfg.mavlink
     auto_cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
-    async with open_link(
-        url,
-        sysid=m.sysid,
-        compid=m.compid,
-        target_sysid=m.target_sysid,
-        target_compid=m.target_compid,
-        flavour=m.flavour,
-        command_timeout_s=m.command_timeout_s,
-        command_retries=m.command_retries,
-        heartbeat_rate_hz=m.heartbeat_rate_hz,
-    ) as link:
+    async with _open_link(cfg, url) as link:
         params = cycle_params or CycleParams(min_clearance_m=cfg.safety.min_clearance_m)
         runner = _CycleRunner(
             auto_cfg, tuple(plan), tuple(obstacles), params, link, stop, tel, ntf, opts
