@@ -81,10 +81,12 @@ def assert_waypoints(got: Any, expected: list[tuple[float, float, float]]) -> No
         assert g == pytest.approx(e, abs=2e-6)
 
 
-def refused(tmp_path: Path, items: list[Any], expected: str) -> None:
+def refused(tmp_path: Path, items: list[Any], expected: str) -> PathFileError:
+    """The import of ``items`` refused with ``expected`` after the file's name; the error."""
     f = write_plan(tmp_path, items)
-    with pytest.raises(PathFileError, match=re.escape(f"{f}: {expected}")):
+    with pytest.raises(PathFileError, match=re.escape(f"{f}: {expected}")) as info:
         import_path(f)
+    return info.value
 
 
 # ---------------------------------------------------------------- loiters become holds
@@ -238,11 +240,12 @@ def test_land_elsewhere_flies_there_first_at_the_same_height(tmp_path: Path) -> 
 
 
 def test_land_before_the_end_is_refused(tmp_path: Path) -> None:
-    refused(
+    err = refused(
         tmp_path,
         [wp(0, 0), wp(3, 0), land(), wp(3, 3)],
         "mission.items[2]: NAV_LAND before mission.items[3] (NAV_WAYPOINT) would land mid-mission",
     )
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_items_after_a_last_land_that_do_not_fly_are_fine(tmp_path: Path) -> None:
@@ -271,11 +274,12 @@ def test_items_after_a_last_land_that_do_not_fly_are_fine(tmp_path: Path) -> Non
 )
 def test_another_route_is_refused_naming_the_item(tmp_path: Path, command: int, name: str) -> None:
     other = {**wp(3, 3), "command": command}
-    refused(
+    err = refused(
         tmp_path,
         [takeoff(), wp(0, 0), wp(3, 0), wp(0, 3), other, wp(6, 0)],
         f"mission.items[4]: MAV_CMD_{name} would fly another route; not supported",
     )
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_do_jump_refused_in_wpl(tmp_path: Path) -> None:
@@ -307,12 +311,13 @@ def test_speed_before_the_second_waypoint_is_the_path_speed(tmp_path: Path) -> N
 
 def test_speed_changed_mid_path_is_refused(tmp_path: Path) -> None:
     # Converting it would fly waypoints 1 to 2 at 0.4 m/s too, which the file does not say.
-    refused(
+    err = refused(
         tmp_path,
         [wp(0, 0), wp(3, 0), do(178, 1, 0.4, -1), wp(3, 3)],
         "mission.items[2].params[1]: DO_CHANGE_SPEED 0.4 m/s after waypoint 2 would fly "
         "waypoints 1 to 2 at another speed than the rest",
     )
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_climb_speed_and_no_change_are_skipped_and_listed(tmp_path: Path) -> None:

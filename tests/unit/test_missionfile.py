@@ -177,7 +177,10 @@ def test_schema_mistakes(tmp_path: Path, change: tuple[str, str], match: str) ->
 
 
 def test_no_legs(tmp_path: Path) -> None:
-    fails(tmp_path, 'conductors = "../conductors/spans.toml"\n', "leg: missing: give at least 1")
+    err = fails(
+        tmp_path, 'conductors = "../conductors/spans.toml"\n', "leg: missing: give at least 1"
+    )
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_a_bad_conductor_file_is_named_as_itself(tmp_path: Path) -> None:
@@ -199,11 +202,12 @@ def test_a_missing_or_bad_path_file(tmp_path: Path) -> None:
 
 
 def test_an_unknown_conductor_is_named_with_those_there_are(tmp_path: Path) -> None:
-    fails(
+    err = fails(
         tmp_path,
         GOOD.replace('conductor = "L2"', 'conductor = "A9"'),
         'leg[4].conductor: no conductor "A9" in ../conductors/spans.toml (has L1, L2)',
     )
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_walk_before_any_landing(tmp_path: Path) -> None:
@@ -223,7 +227,8 @@ def test_walk_after_lift_off(tmp_path: Path) -> None:
 
 def test_lift_off_from_the_ground(tmp_path: Path) -> None:
     text = GOOD.split("[[leg]]")[0] + '[[leg]]\nkind = "lift_off"\n'
-    fails(tmp_path, text, "leg[1]: lift_off must follow a landing")
+    err = fails(tmp_path, text, "leg[1]: lift_off must follow a landing")
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_landing_or_flying_from_a_line(tmp_path: Path) -> None:
@@ -239,24 +244,27 @@ def test_landing_or_flying_from_a_line(tmp_path: Path) -> None:
 
 
 def test_distances_beyond_the_conductor(tmp_path: Path) -> None:
-    fails(
+    err = fails(
         tmp_path,
         GOOD.replace("at_m = 10.0", "at_m = 40.5"),
         "leg[1].at_m: 40.5 is beyond the end of conductor L1 (40.00 m long)",
     )
-    fails(
+    assert "\n" not in str(err)  # one line for the user
+    err = fails(
         tmp_path,
         GOOD.replace("to_m = 30.0", "to_m = 41.0"),
         "leg[2].to_m: 41 is beyond the end of conductor L1 (40.00 m long)",
     )
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_a_walk_to_where_the_robot_is(tmp_path: Path) -> None:
-    fails(
+    err = fails(
         tmp_path,
         GOOD.replace("to_m = 30.0", "to_m = 10.0"),
         "leg[2].to_m: 10 is where the robot already is",
     )
+    assert "\n" not in str(err)  # one line for the user
 
 
 def test_a_walk_stops_the_stop_distance_before_a_tower(tmp_path: Path) -> None:
