@@ -19,8 +19,8 @@ import fplir_companion.sim.flights as flights
 from fplir_companion.files.config import load_config
 from fplir_companion.files.missionfile import load_mission
 from fplir_companion.files.pathfile import config_dir
-from fplir_companion.mission.plan import PlanLimits, plan_mission
-from fplir_companion.service.runner import service_params
+from fplir_companion.mission.plan import plan_mission
+from fplir_companion.service.runner import plan_limits
 
 MISSION = Path(__file__).resolve().parents[1] / "config" / "missions" / "two-spans.toml"
 
@@ -32,13 +32,7 @@ def main(wind: str) -> None:
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     s = cfg.safety
     mission = load_mission(MISSION, tower_stop_m=s.min_clearance_m)
-    limits = PlanLimits(
-        min_clearance_m=s.min_clearance_m,
-        guidance=service_params(cfg, None, None),
-        default_speed_m_s=cfg.guidance.speed_m_s,
-        max_speed_m_s=s.max_speed_m_s,
-        max_accel_m_s2=s.max_accel_m_s2,
-    )
+    limits = plan_limits(cfg)
     plan = plan_mission(mission, limits)
     obstacles = (*mission.obstacles.conductors, *mission.obstacles.towers)
     report = asyncio.run(

@@ -23,14 +23,13 @@ from fplir_companion.files.missionfile import load_mission
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.guidance.conductors import Tower, point_along
 from fplir_companion.mission.plan import (
-    PlanLimits,
     PlannedFlight,
     PlannedLanding,
     PlannedLiftOff,
     PlannedWalk,
     plan_mission,
 )
-from fplir_companion.service.runner import service_params
+from fplir_companion.service.runner import plan_limits
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,13 +62,7 @@ def main(out: Path) -> None:
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     s = cfg.safety
     mission = load_mission(MISSION, tower_stop_m=s.min_clearance_m)
-    limits = PlanLimits(
-        min_clearance_m=s.min_clearance_m,
-        guidance=service_params(cfg, None, None),
-        default_speed_m_s=cfg.guidance.speed_m_s,
-        max_speed_m_s=s.max_speed_m_s,
-        max_accel_m_s2=s.max_accel_m_s2,
-    )
+    limits = plan_limits(cfg)
     plan = plan_mission(mission, limits)
     conductors = mission.obstacles.conductors
     towers = mission.obstacles.towers

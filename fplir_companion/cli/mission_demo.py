@@ -39,8 +39,8 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     from fplir_companion.files.config import load_config
     from fplir_companion.files.missionfile import load_mission
     from fplir_companion.files.pathfile import config_dir
-    from fplir_companion.mission.plan import PlanLimits, plan_mission
-    from fplir_companion.service.runner import service_params
+    from fplir_companion.mission.plan import plan_mission
+    from fplir_companion.service.runner import plan_limits
     from fplir_companion.sim.flights import fly_cycle_in_sitl
     from fplir_companion.telemetry.publisher import open_telemetry
 
@@ -58,13 +58,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     safety = cfg.safety
     mission = load_mission(args.mission, tower_stop_m=safety.min_clearance_m)
-    limits = PlanLimits(
-        min_clearance_m=safety.min_clearance_m,
-        guidance=service_params(cfg, None, None),
-        default_speed_m_s=cfg.guidance.speed_m_s,
-        max_speed_m_s=safety.max_speed_m_s,
-        max_accel_m_s2=safety.max_accel_m_s2,
-    )
+    limits = plan_limits(cfg)
     plan = plan_mission(mission, limits)
     conductors_file = Path(args.mission).parent / mission.conductors_file
     obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)

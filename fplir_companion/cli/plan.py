@@ -36,19 +36,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from fplir_companion.files.config import load_config
     from fplir_companion.files.missionfile import load_mission
     from fplir_companion.files.pathfile import config_dir
-    from fplir_companion.mission.plan import PlanLimits, PlannedFlight, flight_stem, plan_mission
-    from fplir_companion.service.runner import service_params
+    from fplir_companion.mission.plan import PlannedFlight, flight_stem, plan_mission
+    from fplir_companion.service.runner import plan_limits
 
     cfg = load_config(args.config if args.config is not None else config_dir() / "companion.toml")
     safety = cfg.safety
     mission = load_mission(args.mission, tower_stop_m=safety.min_clearance_m)
-    limits = PlanLimits(
-        min_clearance_m=safety.min_clearance_m,
-        guidance=service_params(cfg, None, None),
-        default_speed_m_s=cfg.guidance.speed_m_s,
-        max_speed_m_s=safety.max_speed_m_s,
-        max_accel_m_s2=safety.max_accel_m_s2,
-    )
+    limits = plan_limits(cfg)
     steps = plan_mission(mission, limits)
     out = Path(args.out) if args.out is not None else Path(f"{mission.name}-plan")
     try:

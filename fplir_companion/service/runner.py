@@ -64,7 +64,7 @@ from fplir_companion.mavlink.messages import (
 )
 from fplir_companion.mission.cycle import Command, CycleParams, CyclePhase, LegResult, WorkCycle
 from fplir_companion.mission.logic import Event, MissionLogic, Phase, Sample, Setpoint
-from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
+from fplir_companion.mission.plan import PlanLimits, PlannedFlight, PlannedStep, PlannedWalk
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.telemetry.publisher import NullTelemetry, OutageLog
 
@@ -180,6 +180,19 @@ def service_params(
         params,
         keep=frozenset(cfg.guidance.overrides),
         autopilot=cfg.guidance.profile,  # type: ignore[arg-type]  # checked by the schema
+    )
+
+
+def plan_limits(cfg: CompanionConfig) -> PlanLimits:
+    """What a mission's flights are planned to: the config's safety limits and the guidance
+    the service flies them with (``service_params``)."""
+    s = cfg.safety
+    return PlanLimits(
+        min_clearance_m=s.min_clearance_m,
+        guidance=service_params(cfg, None, None),
+        default_speed_m_s=cfg.guidance.speed_m_s,
+        max_speed_m_s=s.max_speed_m_s,
+        max_accel_m_s2=s.max_accel_m_s2,
     )
 
 

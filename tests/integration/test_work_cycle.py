@@ -23,8 +23,8 @@ from fplir_companion.cli.mission_demo import verdict
 from fplir_companion.files.config import load_config
 from fplir_companion.files.missionfile import load_mission
 from fplir_companion.files.pathfile import config_dir
-from fplir_companion.mission.plan import PlanLimits, PlannedLanding, PlannedStep, plan_mission
-from fplir_companion.service.runner import CycleReport, service_params
+from fplir_companion.mission.plan import PlannedLanding, PlannedStep, plan_mission
+from fplir_companion.service.runner import CycleReport, plan_limits
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 pytestmark = pytest.mark.integration
@@ -92,13 +92,7 @@ def _plan(mission_file: Path) -> tuple[Any, Any, tuple[PlannedStep, ...]]:
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     s = cfg.safety
     mission = load_mission(mission_file, tower_stop_m=s.min_clearance_m)
-    limits = PlanLimits(
-        min_clearance_m=s.min_clearance_m,
-        guidance=service_params(cfg, None, None),
-        default_speed_m_s=cfg.guidance.speed_m_s,
-        max_speed_m_s=s.max_speed_m_s,
-        max_accel_m_s2=s.max_accel_m_s2,
-    )
+    limits = plan_limits(cfg)
     return cfg, mission, plan_mission(mission, limits)
 
 

@@ -15,8 +15,8 @@ from fplir_companion.files.config import load_config
 from fplir_companion.files.missionfile import load_mission
 from fplir_companion.guidance.conductors import Conductor, Tower
 from fplir_companion.mission.cycle import CyclePhase, WorkCycle
-from fplir_companion.mission.plan import PlanLimits, PlannedLanding, plan_mission
-from fplir_companion.service.runner import service_params
+from fplir_companion.mission.plan import PlannedLanding, plan_mission
+from fplir_companion.service.runner import plan_limits
 from sitl.autopilot import GuidedTarget, Mode
 from sitl.dynamics import RigidBodyState, euler_from_quat, quat_from_yaw
 from sitl.line import LineModel
@@ -29,13 +29,7 @@ def _plan() -> tuple[WorkCycle, LineModel]:
     cfg = load_config("config/companion.toml")
     s = cfg.safety
     mission = load_mission(MISSION, tower_stop_m=s.min_clearance_m)
-    limits = PlanLimits(
-        min_clearance_m=s.min_clearance_m,
-        guidance=service_params(cfg, None, None),
-        default_speed_m_s=cfg.guidance.speed_m_s,
-        max_speed_m_s=s.max_speed_m_s,
-        max_accel_m_s2=s.max_accel_m_s2,
-    )
+    limits = plan_limits(cfg)
     steps = plan_mission(mission, limits)
     conductors = {c.name: c for c in mission.obstacles.conductors}
     cycle = WorkCycle(steps, conductors)
