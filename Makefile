@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# Tests import the project afresh in every SITL and service they start: let Python keep its
+# bytecode (and pytest its rewritten test modules) even where the environment turns that off.
+PYTEST := env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest
 
 .PHONY: demo test check lint bench clean
 
@@ -19,14 +22,15 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest
+	$(PYTEST)
 
-# The fast loop while editing: lint, types, layers and the unit tests (no sockets, no SITL).
+# The fast loop while editing: lint, types, layers and the unit tests (no sockets, no SITL),
+# without the ones marked slow (closed-loop simulations, property tests, figures).
 check: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest -q -m "not integration" tests/unit
+	$(PYTEST) -q -m "not integration and not slow" tests/unit
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

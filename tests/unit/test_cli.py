@@ -116,6 +116,7 @@ def test_nan_speed_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--speed: must be a finite number > 0 m/s" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_compare_json_last_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     f = tmp_path / "good.toml"
     f.write_text(GOOD)

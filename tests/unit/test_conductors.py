@@ -142,6 +142,7 @@ def segment_pairs(draw: st.DrawFn) -> tuple[Vec3, Vec3, Vec3, Vec3]:
     return p0, p1, q0, q1  # type: ignore[return-value]
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(segment_pairs())
 @example(  # crossing at a microradian: the end points decide, to a micrometre
@@ -167,6 +168,7 @@ def test_segment_distance_against_brute_force(seg: tuple[Vec3, Vec3, Vec3, Vec3]
     assert on_segment(pp, p0, p1) and on_segment(qq, q0, q1)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(
     st.lists(point, min_size=2, max_size=4, unique=True),

@@ -79,6 +79,7 @@ def _fly(cycle: WorkCycle, sim: Simulation, until: CyclePhase, max_s: float) -> 
     assert cycle.phase == until, f"{cycle.phase} after {max_s} s"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("east_error_m", "yaw_error_deg"), [(0.0, 0.0), (0.3, 8.0)])
 def test_land_walk_lift_off_meet_their_goals(east_error_m: float, yaw_error_deg: float) -> None:
     cycle, line = _plan()
@@ -106,6 +107,7 @@ def test_land_walk_lift_off_meet_their_goals(east_error_m: float, yaw_error_deg:
     assert phases == ["FLY", "LAND", "ON_LINE", "WALK", "LIFT_OFF", "FLY"]
 
 
+@pytest.mark.slow
 def test_a_collision_fails_the_cycle() -> None:
     cycle, _ = _plan()
     cycle.fail(3.0, "collision with A1 at N10.00 E1.30 D-11.00")

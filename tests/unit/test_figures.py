@@ -27,6 +27,9 @@ from fplir_companion.guidance.params import method_params  # noqa: E402
 from fplir_companion.guidance.path import WaypointPath  # noqa: E402
 from fplir_companion.sim.experiments import Run, simulate_kinematic  # noqa: E402
 
+#: Each figure renders flights of several methods: seconds, so ``make check`` leaves them out.
+pytestmark = pytest.mark.slow
+
 METHODS = ("traditional", "paper", "improved")
 #: A level path: straight through at b (180°), a right angle at a, a hairpin-like 30° at c.
 LEVEL = WaypointPath(

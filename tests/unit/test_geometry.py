@@ -145,6 +145,7 @@ def test_los_point_on_segment_line_at_lookahead(
         assert math.isfinite(x)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(
     starts=st.lists(st.tuples(coord, coord, coord), min_size=1, max_size=1),

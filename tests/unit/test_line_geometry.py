@@ -253,6 +253,7 @@ def points_near(draw: st.DrawFn, c: Conductor) -> Vec3:
 N_DENSE = 8001
 
 
+@pytest.mark.slow
 @settings(max_examples=80, deadline=None)
 @given(st.data())
 def test_point_distance_against_dense_sampling(data: st.DataObject) -> None:
@@ -303,6 +304,7 @@ def test_segment_distance_by_hand() -> None:
     assert where == (20.0, 5.0, -9.0)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(st.data())
 def test_segment_distance_against_dense_sampling(data: st.DataObject) -> None:

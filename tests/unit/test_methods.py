@@ -39,6 +39,7 @@ def test_paper_abc_corners_come_when_the_paper_says() -> None:
     assert angles[0] < 90 and angles[1] < 90 and angles[2] > 90
 
 
+@pytest.mark.slow
 def test_improved_wins_on_most_of_our_paths() -> None:
     files = sorted(glob.glob(str(config_dir() / "paths" / "*.toml")))
     assert len(files) >= 5
@@ -62,6 +63,7 @@ def test_improved_wins_on_most_of_our_paths() -> None:
     assert wins >= 0.75 * total
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("speed", [0.2, 0.5])
 @pytest.mark.parametrize("method", METHODS)
 def test_converges_and_completes_from_20_m_off(method: str, speed: float) -> None:

@@ -415,6 +415,7 @@ def test_every_written_path_passes_check(
         assert f"{f}: ok: " in text.splitlines()[0]
 
 
+@pytest.mark.slow
 def test_every_flight_keeps_the_clearance(planned: tuple[Path, str]) -> None:
     out, _ = planned
     obstacles = load_conductors(CONDUCTORS)
@@ -542,6 +543,7 @@ def test_plan_on_a_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[st
     )
 
 
+@pytest.mark.slow
 def test_plan_into_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "taken").write_text("")
     rc = main(["plan", "--mission", str(MISSION), "--out", str(tmp_path / "taken")])

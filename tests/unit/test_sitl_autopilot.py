@@ -128,6 +128,7 @@ def test_hover_holds_altitude_within_10cm_in_still_air() -> None:
     assert max(abs(d + 3.0) for d in downs) < 0.1
 
 
+@pytest.mark.slow
 def test_hover_in_steady_wind_and_gusts_stays_close() -> None:
     sim = _airborne(wind=Wind((3.0, 0.0, 0.0), 0.5, seed=1))
     sim.run_for(10.0)
@@ -148,6 +149,7 @@ def test_velocity_step_settles_within_2s() -> None:
     assert max(vn) < 1.1
 
 
+@pytest.mark.slow
 def test_guid_timeout_brakes_to_hover() -> None:
     sim = _airborne()
     ap = sim.autopilot
@@ -174,6 +176,7 @@ def test_nan_velocity_means_stop() -> None:
     assert math.hypot(*sim.state.vel_ned_m_s[:2]) < 0.05
 
 
+@pytest.mark.slow
 def test_position_target_is_reached() -> None:
     sim = _airborne()
     t = decode_position_target(
@@ -185,6 +188,7 @@ def test_position_target_is_reached() -> None:
     assert sim.state.pos_ned_m == pytest.approx((4.0, -2.0, -5.0), abs=0.05)
 
 
+@pytest.mark.slow
 def test_acceleration_target_accelerates_then_times_out() -> None:
     sim = _airborne()
     t = GuidedTarget("accel", acc_ned_m_s2=(1.0, 0.0, 0.0))
@@ -195,6 +199,7 @@ def test_acceleration_target_accelerates_then_times_out() -> None:
     assert abs(sim.state.vel_ned_m_s[0]) < 0.05
 
 
+@pytest.mark.slow
 def test_yaw_and_yaw_rate_targets() -> None:
     sim = _airborne()
     ap = sim.autopilot
@@ -245,6 +250,7 @@ def test_decode_frames_and_masks() -> None:
     assert inf.kind == "stop"
 
 
+@pytest.mark.slow
 def test_land_mode_lands_and_disarms() -> None:
     sim = _airborne()
     ap = sim.autopilot
@@ -256,6 +262,7 @@ def test_land_mode_lands_and_disarms() -> None:
     assert not ap.armed
 
 
+@pytest.mark.slow
 def test_rtl_returns_home_and_lands() -> None:
     sim = _airborne()
     ap = sim.autopilot
@@ -267,6 +274,7 @@ def test_rtl_returns_home_and_lands() -> None:
     assert not ap.armed
 
 
+@pytest.mark.slow
 def test_brake_and_loiter_hold_position() -> None:
     sim = _airborne()
     _vel(sim, (2.0, 0.0, 0.0), 3.0)
@@ -290,6 +298,7 @@ def test_auto_disarm_after_delay_on_ground() -> None:
     assert not ap.armed
 
 
+@pytest.mark.slow
 def test_same_inputs_give_identical_trajectories() -> None:
     a = _airborne(wind=Wind((1.0, 1.0, 0.0), 0.5, seed=3))
     b = _airborne(wind=Wind((1.0, 1.0, 0.0), 0.5, seed=3))
@@ -325,6 +334,7 @@ def _stream(
     return out
 
 
+@pytest.mark.slow
 def test_velocity_target_is_shaped_with_jerk_and_accel_limits() -> None:
     # shape_vel_accel: the target acceleration ramps at PSC_JERK_XY (5 m/s³) and stays within
     # WPNAV_ACCEL, so the target velocity starts as 0.5 * j * t² (5 % of 0.5 m/s at 0.1 s).
@@ -346,6 +356,7 @@ def test_velocity_target_is_shaped_with_jerk_and_accel_limits() -> None:
     assert max(jerks) <= ap.params.jerk_m_s3 + 1e-6
 
 
+@pytest.mark.slow
 def test_velocity_control_also_holds_the_integrated_position() -> None:
     # GUID_OPTIONS = 0: ArduCopter stabilises the position of the shaped target too, so a wind
     # gust that pushes the hovering vehicle away is undone, not just stopped.
@@ -360,6 +371,7 @@ def test_velocity_control_also_holds_the_integrated_position() -> None:
     assert sim.state.pos_ned_m[0] - n0 == pytest.approx(0.0, abs=0.02)
 
 
+@pytest.mark.slow
 def test_acceleration_feed_forward_removes_the_ramp_lag() -> None:
     # set_velaccel: the acceleration field is added to the shaped acceleration, so a velocity
     # ramp sent with its acceleration is followed without the shaping's lag (~ 1 / KPa = 0.5 s).
@@ -378,6 +390,7 @@ def test_acceleration_feed_forward_removes_the_ramp_lag() -> None:
     assert lags[True] < 0.1
 
 
+@pytest.mark.slow
 def test_nan_setpoint_brakes_along_the_shaped_profile_and_holds() -> None:
     # ModeGuided::init(true): velocity control toward zero from the current velocity, so the
     # brake is jerk-limited and within WPNAV_ACCEL, without reversing, and the stop is held.

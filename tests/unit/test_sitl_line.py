@@ -32,6 +32,7 @@ def _on_line(line: LineModel, at_m: float = 10.0) -> Simulation:
     return sim
 
 
+@pytest.mark.slow
 def test_hangs_on_the_line_with_millimetre_penetration(line: LineModel) -> None:
     sim = _on_line(line)
     start = sim.state.pos_ned_m
@@ -45,6 +46,7 @@ def test_hangs_on_the_line_with_millimetre_penetration(line: LineModel) -> None:
     assert sim.autopilot.landed_state == LandedState.ON_GROUND
 
 
+@pytest.mark.slow
 def test_walks_at_the_commanded_speed_along_the_slope(line: LineModel) -> None:
     sim = _on_line(line)
     sim.run_for(1.0)
@@ -63,6 +65,7 @@ def test_walks_at_the_commanded_speed_along_the_slope(line: LineModel) -> None:
     assert not sim.collision
 
 
+@pytest.mark.slow
 def test_lifts_off_straight_up_when_thrust_exceeds_weight(line: LineModel) -> None:
     sim = _on_line(line)
     sim.run_for(1.0)

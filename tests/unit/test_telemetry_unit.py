@@ -417,6 +417,7 @@ def test_load_recording(tmp_path: Path) -> None:
     assert tr.cross_track_m[0] == pytest.approx(0.1)
 
 
+@pytest.mark.slow
 def test_plot_writes_pngs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rec = tmp_path / "flight.jsonl"
     _write_recording(rec)
