@@ -14,14 +14,6 @@ from fplir_companion.cli.format import fmt, format_fleet_table
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.sim.fleet import (
-    MAX_STEP_GAP_S,
-    MIN_SETPOINT_RATE_HZ,
-    fleet_failures,
-    free_tcp_endpoint,
-    run_fleet,
-    vehicle_problems,
-)
 
 #: Most vehicles of a fleet: one MAVLink sysid each.
 MAX_VEHICLES = 255
@@ -70,6 +62,17 @@ def cmd_fleet_demo(
     With ``--json`` the last stdout line is ``{"speedup", "router", "wall_s", "ok",
     "failures", "vehicles": [row...]}``, each row with its ``problems``.
     """
+    # Imported here: every command builds the parser with ``add_fleet_args``, and ``run`` (the
+    # service on the robot) must not load the simulators.
+    from fplir_companion.sim.fleet import (
+        MAX_STEP_GAP_S,
+        MIN_SETPOINT_RATE_HZ,
+        fleet_failures,
+        free_tcp_endpoint,
+        run_fleet,
+        vehicle_problems,
+    )
+
     as_json = bool(getattr(args, "json", False))
     endpoint = getattr(args, "router", None) or free_tcp_endpoint()
 
