@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -165,3 +167,21 @@ def test_run_with_a_bad_config_key(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["run", "--config", str(cfg)]) == 2
     line = _one_line(capsys.readouterr().err)
     assert str(cfg) in line and "safety.max_speed_m_s" in line
+
+
+def test_the_command_line_of_run_loads_no_simulator_nor_plotting() -> None:
+    # A fresh interpreter: what importing the command line and building its parser loads, as
+    # ``fplir-companion run`` does on the robot before it opens the link.
+    code = (
+        "import sys\n"
+        "import fplir_companion.cli.main as m\n"
+        "m.build_parser()\n"
+        "import fplir_companion.service.runner\n"
+        "print(' '.join(sorted(sys.modules)))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    ).stdout.split()
+    loaded = [m for m in out if m.split(".")[0] in ("sitl", "matplotlib", "control", "scipy")]
+    loaded += [m for m in out if m.startswith("fplir_companion.sim")]
+    assert loaded == []
