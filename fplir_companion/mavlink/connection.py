@@ -11,17 +11,19 @@
 The link owns its transport (``transport.open_transport``: UDP, TCP or serial) and uses
 pymavlink only as the codec: the ``ardupilotmega`` dialect's parser, encoder and message classes.
 
-Receiving runs on a dedicated thread: it sleeps in ``poll`` on the transport and a wake-up pipe
-(no timeout, so an idle link costs nothing), parses with pymavlink's MAVLink 2 parser, keeps only
-messages from the target sysid/compid, decodes them into the codec dataclasses (dropping
-non-finite ones) and hands each batch to the event loop with one ``call_soon_threadsafe``. So a
-busy event loop never makes the kernel drop datagrams, and a burst of messages never blocks
-guidance: the loop sees latest-value slots, waiters and per-subscriber bounded queues (oldest
-dropped first, so a slow consumer still sees the newest state).
+Receiving runs on the event loop: a reader on the transport's descriptor (``add_reader``; no
+timeout, so an idle link costs nothing) reads what is there, at most ``_RX_MAX_READS`` reads per
+wake-up so a flood never holds the loop for long, parses with pymavlink's MAVLink 2 parser, keeps
+only messages from the target sysid/compid, decodes them into the codec dataclasses (dropping
+non-finite ones) and delivers the batch at once: latest-value slots, waiters and per-subscriber
+bounded queues (oldest dropped first, so a slow consumer still sees the newest state). The
+kernel's receive buffer (``transport.RX_SOCKET_BUFFER_BYTES``) holds what arrives while the loop
+is busy. One thread does everything: no hand-over between threads per message, which at 20 Hz
+is a measurable part of the service's CPU. A failure while receiving fails every pending wait
+and every later call with ``LinkError``.
 
-Sending happens on the event loop thread (one non-blocking send of the encoded frame). Only the
-receive thread reads the transport and only the event loop writes it; the parser and the encoder
-are separate ``MAVLink`` objects, so neither touches the other's state.
+Sending happens on the same thread (one non-blocking send of the encoded frame); the parser and
+the encoder are separate ``MAVLink`` objects, so neither touches the other's state.
 
 Errors: an unopenable URL raises ``LinkError`` (one line); no HEARTBEAT in time raises
 ``LinkError``; a refused command, or one never acknowledged, raises ``MissionError``.
@@ -32,9 +34,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import os
-import select
-import threading
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
@@ -54,8 +53,6 @@ M = TypeVar("M", bound=Message)
 _RX_MAX_READS = 64
 #: The first HEARTBEAT's retry period while a udpin/tcpin link has nobody to answer yet (s).
 _AWAITING_PEER_PERIOD_S = 0.05
-#: How long ``close`` waits for the receive thread to finish (s).
-_JOIN_TIMEOUT_S = 2.0
 
 
 @dataclass(slots=True)
@@ -150,9 +147,7 @@ class MavlinkLink:
         self.heartbeat_rate_hz = heartbeat_rate_hz
         self.stats = LinkStats()
         self._flavour: Flavour | None = FLAVOURS[flavour] if flavour != "auto" else None  # type: ignore[index]
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._wake_r = self._wake_w = -1  # the pipe that wakes the receive thread to stop
+        self._rx_fd = -1  # the descriptor the event loop watches for this link, -1 when none
         self._loop: asyncio.AbstractEventLoop | None = None
         self._parser = _new_parser()
         self._encoder = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
@@ -169,38 +164,26 @@ class MavlinkLink:
     # --- lifecycle ----------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Start the receive thread, delivering to the running event loop."""
-        if self._thread is not None:
+        """Start receiving on the running event loop (a reader on the transport)."""
+        if self._loop is not None:
             raise RuntimeError("link already started")
         self._check_alive()
         self._loop = asyncio.get_running_loop()
         self._command_lock = asyncio.Lock()
-        self._wake_r, self._wake_w = os.pipe()
-        self._thread = threading.Thread(target=self._rx_main, name="mavlink-rx", daemon=True)
-        self._thread.start()
+        self._watch(self._transport.fileno())
 
     def close(self) -> None:
         """Release everything the link holds; idempotent, and safe after a failed ``start``.
 
-        Stops the receive thread (woken through its pipe, then joined), closes the transport
-        and the pipe, and fails pending waits with LinkError.
+        Stops watching the transport, closes it, and fails pending waits with LinkError. Call
+        it from the event loop's thread (``open_link`` does).
         """
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        if self._wake_w >= 0:
-            with contextlib.suppress(OSError):
-                os.write(self._wake_w, b"x")
-        if self._thread is not None and self._thread.is_alive():
-            self._thread.join(timeout=_JOIN_TIMEOUT_S)
+        self._unwatch()
         with contextlib.suppress(OSError):
             self._transport.close()
-        for fd in (self._wake_r, self._wake_w):
-            if fd >= 0:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._wake_r = self._wake_w = -1
         self._fail_waiters(LinkError(f"MAVLink link {self.url} closed"))
 
     async def run_heartbeat(self) -> None:
@@ -497,44 +480,48 @@ class MavlinkLink:
         if self._closed:
             raise LinkError(f"MAVLink link {self.url} is closed")
 
-    def _rx_main(self) -> None:
-        """Receive thread: read, parse, filter, decode; hand batches to the event loop."""
-        loop = self._loop
-        assert loop is not None
+    def _watch(self, fd: int) -> None:
+        """Have the event loop call ``_on_readable`` when ``fd`` has data (instead of any other)."""
+        self._unwatch()
+        assert self._loop is not None
+        self._loop.add_reader(fd, self._on_readable)
+        self._rx_fd = fd
+
+    def _unwatch(self) -> None:
+        if self._rx_fd >= 0 and self._loop is not None:
+            # A descriptor the transport already closed (a tcpin peer that left) is forgotten
+            # by the selector all the same.
+            self._loop.remove_reader(self._rx_fd)
+        self._rx_fd = -1
+
+    def _on_readable(self) -> None:
+        """Event loop: read what is there (bounded), parse, filter, decode, deliver."""
         t = self._transport
-        # A MAVLink frame never spans UDP datagrams: forgetting a partial frame at the end of
-        # each one stops a garbage datagram with a false header from swallowing the next one.
-        datagrams = t.datagrams
-        poller = select.poll()
-        poller.register(self._wake_r, select.POLLIN)
-        fd = -1
+        batch: list[Message] = []
+        counts = [0, 0, 0, 0]  # received, foreign, rejected, bad_data
         try:
-            while not self._stop.is_set():
-                new_fd = t.fileno()  # tcpin: the listener until a peer connects, then the peer
-                if new_fd != fd:
-                    if fd >= 0:
-                        poller.unregister(fd)
-                    poller.register(new_fd, select.POLLIN)
-                    fd = new_fd
-                poller.poll()
-                if self._stop.is_set():
-                    return
-                batch: list[Message] = []
-                counts = [0, 0, 0, 0]  # received, foreign, rejected, bad_data
-                for _ in range(_RX_MAX_READS):
-                    data = t.recv()
-                    if not data:
-                        break
-                    if self._parse(data, batch, counts):
-                        t.heard_autopilot()
-                    if datagrams and self._parser.buf_len():
-                        self._parser = _new_parser()
-                if batch or any(counts):
-                    loop.call_soon_threadsafe(self._deliver, batch, counts)
-        except BaseException as exc:  # the loop must hear of any failure, then the thread ends
-            if not self._stop.is_set():
-                with contextlib.suppress(RuntimeError):
-                    loop.call_soon_threadsafe(self._rx_failed, exc)
+            for _ in range(_RX_MAX_READS):
+                data = t.recv()
+                if not data:
+                    break
+                if self._parse(data, batch, counts):
+                    t.heard_autopilot()
+                # A MAVLink frame never spans UDP datagrams: forgetting a partial frame at the
+                # end of each one stops a garbage datagram with a false header from swallowing
+                # the next one.
+                if t.datagrams and self._parser.buf_len():
+                    self._parser = _new_parser()
+            fd = t.fileno()  # tcpin: the listener until a peer connects, then the peer
+            if fd != self._rx_fd:
+                self._watch(fd)
+        except Exception as exc:  # the link is broken: every wait and later call hears of it
+            self._unwatch()
+            if batch or any(counts):
+                self._deliver(batch, counts)
+            self._rx_failed(exc)
+            return
+        if batch or any(counts):
+            self._deliver(batch, counts)
 
     def _parse(self, data: bytes, batch: list[Message], counts: list[int]) -> bool:
         """Parse one read into ``batch``; whether any frame came from the target."""
@@ -560,7 +547,7 @@ class MavlinkLink:
         return from_target
 
     def _deliver(self, batch: list[Message], counts: list[int]) -> None:
-        """Event loop side: update slots, wake waiters, feed subscriber queues."""
+        """Update slots, wake waiters, feed subscriber queues."""
         st = self.stats
         st.received += counts[0]
         st.foreign += counts[1]

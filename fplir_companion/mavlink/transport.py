@@ -16,8 +16,8 @@ Every transport has the same small interface (``Transport``): ``fileno`` to wait
 change: a TCP server waits on its listening socket until a peer connects), ``recv`` (never
 blocks: the bytes available, ``b""`` when none; raises when the autopilot is gone for good),
 ``send`` (one encoded frame, never blocks for long; dropped when nobody is there to hear it),
-``close`` (idempotent). ``recv`` is called from one thread (the link's receive thread), ``send``
-from another (the event loop's): each transport is safe for that split.
+``close`` (idempotent). The link calls all of them from its event loop's thread; the TCP
+server's lock keeps a send safe from another thread too.
 
 Every failure to open is a ``LinkError`` of one line, ``cannot open MAVLink connection 'URL':
 reason``, and leaves no socket or file open behind it.
@@ -35,7 +35,7 @@ from typing import Any, Protocol
 
 from fplir_companion.errors import LinkError
 
-#: Kernel receive buffer asked for, so a 2000 msg/s stream survives a stalled receive thread.
+#: Kernel receive buffer asked for, so a 2000 msg/s stream survives a busy event loop.
 RX_SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
 #: The longest a TCP connect may take (s): the link is opened on the event loop thread.
 TCP_CONNECT_TIMEOUT_S = 5.0
@@ -145,7 +145,7 @@ class UdpServer(_Udp):
             self._sock.sendto(buf, dest)
 
     def heard_autopilot(self) -> None:
-        # Written by the receive thread, read by the sender: one attribute, replaced whole.
+        # One attribute, replaced whole: a sender on another thread sees the old or the new.
         self._peer = self._sender
 
     @property
@@ -194,8 +194,8 @@ class TcpClient(_PeerKnown):
 class TcpServer:
     """``tcpin``: listens, serves one peer at a time, and listens again when it leaves.
 
-    Only the receive thread accepts and drops peers; the lock keeps a send from using a peer
-    socket while it is being closed.
+    Only ``recv`` accepts and drops peers; the lock keeps a send from using a peer socket
+    while it is being closed.
     """
 
     datagrams = False
@@ -236,7 +236,7 @@ class TcpServer:
             peer = self._peer
             if peer is None:
                 return
-            with contextlib.suppress(OSError):  # a peer gone: the receive thread drops it
+            with contextlib.suppress(OSError):  # a peer gone: the next recv drops it
                 peer.sendall(buf)
 
     def close(self) -> None:

@@ -539,12 +539,13 @@ def open_fds() -> set[str]:
     return set(os.listdir("/proc/self/fd"))
 
 
-def rx_threads() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name == "mavlink-rx"]
+def thread_ids() -> set[int | None]:
+    return {t.ident for t in threading.enumerate()}
 
 
 async def test_a_failed_open_leaves_nothing_open() -> None:
     before = open_fds()
+    threads = thread_ids()
     url = f"tcp:{LOOPBACK}:{free_tcp_port()}"  # fails at connect, after making its socket
     with pytest.raises(LinkError, match=rf"cannot open MAVLink connection '{url}': .*refused"):
         MavlinkLink(url)
@@ -552,15 +553,18 @@ async def test_a_failed_open_leaves_nothing_open() -> None:
         async with open_link(url):
             pass
     assert open_fds() == before
-    assert rx_threads() == []
+    assert thread_ids() == threads
 
 
 async def test_close_releases_everything_at_once_and_is_idempotent(fake: FakeAutopilot) -> None:
     before = open_fds()
+    threads = thread_ids()
+    loop = asyncio.get_running_loop()
     fake.heartbeat_rate_hz = 50.0
     async with linked(fake) as link:
         await link.wait_heartbeat(timeout_s=3.0)
-        assert len(rx_threads()) == 1
+        assert thread_ids() == threads  # the link receives on the event loop: no thread
+        fd = link._transport.fileno()
         pending = asyncio.create_task(link.wait_for(LocalPosition, timeout_s=5.0))
         await asyncio.sleep(0.01)
         t0 = time.monotonic()
@@ -569,26 +573,36 @@ async def test_close_releases_everything_at_once_and_is_idempotent(fake: FakeAut
         with pytest.raises(LinkError, match="closed"):
             await pending
     link.close()  # again, and open_link's exit closed it once more: harmless
-    assert closing_s < 0.5  # the receive thread sleeps without a timeout: woken, not polled
-    assert rx_threads() == []
+    assert closing_s < 0.5
+    assert not loop.remove_reader(fd)  # close stopped watching the socket before closing it
     assert open_fds() == before
     with pytest.raises(LinkError, match="is closed"):
         link.send_message(mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
 
 
-async def test_an_idle_link_never_wakes_its_receive_thread() -> None:
-    # The thread sleeps in poll without a timeout (it used to wake 20 times a second to look
-    # at its stop flag): with nothing arriving, the kernel schedules it not once.
-    async with open_link(f"udpin:{LOOPBACK}:{free_udp_port()}"):
-        await asyncio.sleep(0.1)
-        (rx,) = rx_threads()
-        schedstat = f"/proc/self/task/{rx.native_id}/schedstat"
-        with open(schedstat, encoding="ascii") as f:
-            slices0 = int(f.read().split()[2])
+async def test_an_idle_link_reads_nothing_until_a_datagram_arrives() -> None:
+    # The reader wakes only on data: with nothing arriving, no read happens at all, and one
+    # datagram makes exactly one wake-up.
+    port = free_udp_port()
+    async with open_link(f"udpin:{LOOPBACK}:{port}") as link:
+        reads: list[bytes] = []
+        transport = link._transport
+        recv = transport.recv
+
+        def counted() -> bytes:
+            data = recv()
+            reads.append(data)
+            return data
+
+        transport.recv = counted  # type: ignore[method-assign]
         await asyncio.sleep(0.5)
-        with open(schedstat, encoding="ascii") as f:
-            slices1 = int(f.read().split()[2])
-    assert slices1 - slices0 == 0
+        assert reads == []
+        enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(enc.heartbeat_encode(2, 3, 0, 0, 4).pack(enc), (LOOPBACK, port))
+        hb = await link.wait_heartbeat(timeout_s=3.0)
+    assert hb.autopilot == 3
+    assert len(reads) == 2 and reads[0] and reads[1] == b""  # the datagram, then "no more"
 
 
 async def test_a_link_never_started_closes_cleanly() -> None:
