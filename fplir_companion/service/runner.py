@@ -138,6 +138,11 @@ class ServiceOptions:
     model:
         What is flown, for the run summary's ``model``: ``vehicle`` on the robot, or the
         simulator the caller started (``sitl``, ``ardupilot``).
+    end_on_hold:
+        Also return, with the report (not completed, its failsafes), once a failsafe holds the
+        vehicle (phase HOLD), instead of holding until the pilot takes the mode away: for a
+        simulated vehicle nobody will take over (the fleet). The vehicle is handed over as at
+        a stop.
     stop_handover:
         At a stop while flying: ``confirm`` (``run``) requests the hold mode and waits, at
         most ``HANDOVER_TIMEOUT_S``, for the autopilot's acknowledgement with the link's
@@ -152,6 +157,7 @@ class ServiceOptions:
     record: bool = True
     heartbeat_timeout_s: float | None = None
     model: str = "vehicle"
+    end_on_hold: bool = False
     stop_handover: Literal["confirm", "request"] = "confirm"
 
 
@@ -386,7 +392,10 @@ class _Service:
                     self.ntf.watchdog()
                     last_watchdog = time.monotonic()
                 self._flush_events()
-                if logic.phase == Phase.DONE and not self.done.is_set():
+                if not self.done.is_set() and (
+                    logic.phase == Phase.DONE
+                    or (self.opts.end_on_hold and logic.phase == Phase.HOLD)
+                ):
                     self.done.set()
         finally:
             self.link.unsubscribe(q)
@@ -417,6 +426,10 @@ class _Service:
                 f"mission not completed within {self.opts.mission_timeout_s:g} s "
                 f"(phase {logic.phase}, failsafes {logic.failsafes or 'none'})"
             )
+        if logic.phase == Phase.HOLD:  # end_on_hold
+            self._event("mission", f"held by {', '.join(logic.failsafes)}: the run ends")
+            self.stop.set()
+            return
         # Precedence: the caller's option, then the path's own on_done (a mission's last
         # NAV_LAND, a path file's key), then the configuration.
         land = self.opts.land_when_done

@@ -207,6 +207,7 @@ async def _fly(
             progress=vehicle_progress,
             heartbeat_timeout_s=30.0,
             model="sitl",
+            end_on_hold=True,
             stop_handover="request",
         ),
     )
@@ -359,7 +360,8 @@ def vehicle_problems(row: Mapping[str, Any]) -> list[str]:
     """Why one vehicle of a fleet run failed (empty: it did not).
 
     A row of ``run_fleet``: not completed, failsafes, a setpoint rate below
-    ``MIN_SETPOINT_RATE_HZ`` (or none at all: fewer than two guidance steps) and a longest gap
+    ``MIN_SETPOINT_RATE_HZ`` (or none at all: fewer than two guidance steps, unless a failsafe
+    held the vehicle) and a longest gap
     between guidance steps above ``MAX_STEP_GAP_S``, in this order, each as a short phrase
     (``setpoint rate 8.2 Hz below 10 Hz``, ``longest gap 1.85 s above 0.5 s``).
     """
@@ -370,7 +372,8 @@ def vehicle_problems(row: Mapping[str, Any]) -> list[str]:
         problems.append(f"failsafes {', '.join(row['failsafes'])}")
     rate = row["setpoint_rate_hz"]
     if rate is None:
-        problems.append("no setpoint rate: fewer than two guidance steps")
+        if not row["failsafes"]:  # a failsafe that held the vehicle at once says why already
+            problems.append("no setpoint rate: fewer than two guidance steps")
     elif rate < MIN_SETPOINT_RATE_HZ:
         problems.append(
             f"setpoint rate {_shown(rate, MIN_SETPOINT_RATE_HZ, 'Hz', 1)} "

@@ -182,7 +182,7 @@ def start_sitl(
     cmd += ["--speedup", f"{speedup:g}", "--sysid", str(sysid)]
     if start_ned_m is not None:
         n, e, _ = start_ned_m
-        cmd += ["--start", f"{n:g},{e:g},0"]
+        cmd += [f"--start={n:g},{e:g},0"]  # "=": a negative north is no option
     if conductors is not None:
         cmd += ["--conductors", str(conductors)]
     cmd += list(extra_args)

@@ -23,6 +23,7 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import pytest
@@ -68,7 +69,7 @@ def test_a_fleet_whose_loop_stalls_exits_1_with_each_vehicle_s_gap(
 
         return await real_run_fleet(*args, progress=stall_once, **kwargs)
 
-    monkeypatch.setattr(cli_fleet, "run_fleet", run_fleet_with_a_stall)
+    monkeypatch.setattr(sim_fleet, "run_fleet", run_fleet_with_a_stall)
     args = argparse.Namespace(vehicles=2, speedup=SPEEDUP, json=True, router=None)
     rc = cli_fleet.cmd_fleet_demo(args, cfg, PATH, params)
     out = capsys.readouterr().out.splitlines()
@@ -93,3 +94,36 @@ def test_a_fleet_whose_loop_stalls_exits_1_with_each_vehicle_s_gap(
         line = f"{r['vehicle_id']}: {'; '.join(r['problems'])}"
         assert line in out and line in result["failures"]
     assert "fleet FAILED: 2 of 2 vehicles" in out
+
+
+def test_a_vehicle_held_by_a_failsafe_is_its_own_row_while_the_other_flies_on(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Vehicle 2 starts 4 m behind the path's start, beyond a 2 m max_join_distance_m: its join
+    # is refused and it holds. Nobody takes a simulated vehicle over, so its run ends there
+    # with its own row; vehicle 1 completes, and the fleet exits 1 naming vehicle 2 only.
+    cfg = parse_config(
+        {"mission": {"takeoff_altitude_m": HEIGHT_M}, "safety": {"max_join_distance_m": 2.0}},
+        source="test",
+    )
+    params = service_params(cfg, None, PATH.speed_m_s)
+    real_plan_fleet = sim_fleet.plan_fleet
+
+    def plan_with_vehicle_2_behind(*args: Any, **kwargs: Any) -> list[sim_fleet.FleetVehicle]:
+        first, second = real_plan_fleet(*args, **kwargs)
+        n, e, d = second.start_ned_m
+        return [first, replace(second, start_ned_m=(n - 4.0, e, d))]
+
+    monkeypatch.setattr(sim_fleet, "plan_fleet", plan_with_vehicle_2_behind)
+    args = argparse.Namespace(vehicles=2, speedup=SPEEDUP, json=True, router=None)
+    rc = cli_fleet.cmd_fleet_demo(args, cfg, PATH, params)
+    out = capsys.readouterr().out.splitlines()
+    result = json.loads(out[-1])
+    first, second = result["vehicles"]
+
+    assert rc == 1 and result["ok"] is False
+    assert first["vehicle_id"] == "fplir1" and first["completed"] and first["problems"] == []
+    assert second["vehicle_id"] == "fplir2" and not second["completed"]
+    assert second["failsafes"] == ["join_refused"]
+    assert second["problems"] == ["path not completed", "failsafes join_refused"]
+    assert result["failures"] == ["fplir2: path not completed; failsafes join_refused"]

@@ -21,6 +21,7 @@ from fplir_companion.cli.main import main
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mission.logic import Sample
 from fplir_companion.service.runner import ServiceReport
+from fplir_companion.sim import fleet as sim_fleet
 from fplir_companion.sim.fleet import (
     MAX_STEP_GAP_S,
     MIN_SETPOINT_RATE_HZ,
@@ -156,7 +157,7 @@ def _fake_fleet(
         calls.append(kwargs)
         return rows
 
-    monkeypatch.setattr(cli_fleet, "run_fleet", run_fleet)
+    monkeypatch.setattr(sim_fleet, "run_fleet", run_fleet)
     return calls
 
 
