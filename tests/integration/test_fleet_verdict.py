@@ -1,4 +1,7 @@
-"""``demo --vehicles N`` on a computer that cannot keep up: the run fails and says why.
+"""``demo --vehicles N`` when a vehicle fails: the run fails, says why, per vehicle.
+
+Two faults: a computer that cannot keep up (below), and a vehicle a failsafe holds (the last
+test), whose run ends with its own row while the other vehicle flies on.
 
 A real fleet (zenoh router, ``fplir-sitl`` children, services in one event loop) through
 ``cmd_fleet_demo``, whose event loop is stalled once, in a controlled way, when vehicle 1 reports
