@@ -703,8 +703,8 @@ def save(fig: Any, file: Path) -> Path:
 def plot_runs(runs: Sequence[Run], out_dir: Path) -> list[Path]:
     """Write the comparison figures of ``runs`` (same path) as PNG files into ``out_dir``.
 
-    ``<path>-<speed>ms-overview.png`` and ``<path>-<speed>ms-corner<k>.png`` for the corner at
-    waypoint k (corner a is k = 1).
+    ``<path>-<speed>ms-overview.png`` and ``<path>-<speed>ms-corner-<letter>.png`` for each
+    corner, lettered as the figures title it (``corner_letter``: waypoint 1 is corner a).
     """
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -713,5 +713,5 @@ def plot_runs(runs: Sequence[Run], out_dir: Path) -> list[Path]:
     stem = f"{runs[0].path.name}-{runs[0].params.speed_m_s:g}ms"
     files = [save(runs_overview(runs), out_dir / f"{stem}-overview.png")]
     for c in runs_corners(runs):
-        files.append(save(runs_corner(runs, c), out_dir / f"{stem}-corner{c.index}.png"))
+        files.append(save(runs_corner(runs, c), out_dir / f"{stem}-corner-{c.letter}.png"))
     return files

@@ -146,7 +146,7 @@ def test_compare_json_last_line(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert set(corner) == CORNER_KEYS
     assert corner["angle_deg"] == 90.0
     assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
-        "t-0.3ms-corner1.png",
+        "t-0.3ms-corner-a.png",
         "t-0.3ms-overview.png",
     ]
 
