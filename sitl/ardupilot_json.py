@@ -82,9 +82,9 @@ SERVO_TO_ROTOR: tuple[int, int, int, int, int, int] = (1, 4, 5, 2, 0, 3)
 _SERVO_OF_ROTOR = tuple(SERVO_TO_ROTOR.index(i) for i in range(6))
 #: The reply line of :meth:`JsonPhysics.reply` (the fields of :meth:`JsonPhysics.state_dict`).
 _REPLY_FORMAT = (
-    '\n{"timestamp":%.9f,"imu":{"gyro":[%.9g,%.9g,%.9g],"accel_body":[%.9g,%.9g,%.9g]},'
-    '"position":[%.9g,%.9g,%.9g],"velocity":[%.9g,%.9g,%.9g],'
-    '"quaternion":[%.9g,%.9g,%.9g,%.9g],"windvane":{"direction":%.9g,"speed":%.9g}}\n'
+    b'\n{"timestamp":%.9f,"imu":{"gyro":[%.9g,%.9g,%.9g],"accel_body":[%.9g,%.9g,%.9g]},'
+    b'"position":[%.9g,%.9g,%.9g],"velocity":[%.9g,%.9g,%.9g],'
+    b'"quaternion":[%.9g,%.9g,%.9g,%.9g],"windvane":{"direction":%.9g,"speed":%.9g}}\n'
 )
 #: The UDP port ArduCopter's JSON backend sends its servo packets to.
 JSON_PORT = 9002
@@ -261,6 +261,15 @@ class JsonPhysics:
     warnings: list[str] = field(default_factory=list, init=False)
     _last_frame: int | None = field(default=None, init=False, repr=False)
     _last_reply: bytes = field(default=b"", init=False, repr=False)
+    # Per-frame caches (the hot path): the sub-steps of the last frame length and the wind at
+    # the last time it was evaluated (the end of a frame is the start of the next one). Each
+    # is recomputed when what it depends on changes: the results are the plain computation's.
+    _steps_for: tuple[float, float, int, float] = field(
+        default=(math.nan, math.nan, 0, 0.0), init=False, repr=False
+    )
+    _wind_for: tuple[Any, float, Vec3] = field(
+        default=(None, math.nan, (0.0, 0.0, 0.0)), init=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         if not self.max_step_s > 0.0:
@@ -292,16 +301,20 @@ class JsonPhysics:
 
     def _advance(self, pwm_us: Sequence[float], dt_s: float) -> None:
         """:meth:`step` without building the state dict."""
-        if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise ValueError(f"step must be positive and finite, got {dt_s}")
+        steps_dt, steps_max, n, h = self._steps_for
+        if dt_s != steps_dt or self.max_step_s != steps_max:
+            if not (dt_s > 0.0 and math.isfinite(dt_s)):
+                raise ValueError(f"step must be positive and finite, got {dt_s}")
+            n = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
+            h = dt_s / n
+            self._steps_for = (dt_s, self.max_step_s, n, h)
         cmd = rotor_cmd_from_pwm(pwm_us, self.vehicle, self.esc)
-        n = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
-        h = dt_s / n
-        v0 = self.state.vel_ned_m_s
+        vehicle = self.vehicle
         st = self.state
+        v0 = st.vel_ned_m_s
         t = self.time_s
         for _ in range(n):
-            st = step(self.vehicle, st, cmd, self.wind.at(t), h)
+            st = step(vehicle, st, cmd, self._wind_at(t), h)
             t += h
         v1 = st.vel_ned_m_s
         self.accel_ned_m_s2 = (
@@ -312,6 +325,15 @@ class JsonPhysics:
         self.state = st
         self.time_s = t
 
+    def _wind_at(self, t_s: float) -> Vec3:
+        """``self.wind.at(t_s)``, remembered for the next call at the same time."""
+        wind, t_last, w = self._wind_for
+        if t_s == t_last and wind is self.wind:
+            return w
+        w = self.wind.at(t_s)
+        self._wind_for = (self.wind, t_s, w)
+        return w
+
     def specific_force_body_m_s2(self) -> Vec3:
         """What an accelerometer reads, body FRD, m/s²: Rᵀ (a − g) with g = (0, 0, 9.81) NED."""
         an, ae, ad = self.accel_ned_m_s2
@@ -320,7 +342,7 @@ class JsonPhysics:
     def apparent_wind(self) -> tuple[float, float]:
         """Apparent wind (direction rad clockwise from the nose, 0 = head-on; speed m/s)."""
         st = self.state
-        w = self.wind.at(self.time_s)
+        w = self._wind_at(self.time_s)
         vn, ve, _ = st.vel_ned_m_s
         # The air moves at (w - v) relative to the vehicle; it comes from the opposite way.
         from_n, from_e = vn - w[0], ve - w[1]
@@ -382,33 +404,31 @@ class JsonPhysics:
 
         Numbers have 9 significant digits (ArduPilot reads them as 32-bit floats, position as
         double: 9 digits are 10 µm at 1 km), the timestamp 9 decimals (1 ns).
+
         """
         st = self.state
         a = self.specific_force_body_m_s2()
         wd, ws = self.apparent_wind()
-        return (
-            _REPLY_FORMAT
-            % (
-                self.time_s,
-                *st.rate_frd_rad_s,
-                *a,
-                *st.pos_ned_m,
-                *st.vel_ned_m_s,
-                *st.quat_wxyz,
-                wd,
-                ws,
-            )
-        ).encode()
+        return _REPLY_FORMAT % (
+            self.time_s,
+            *st.rate_frd_rad_s,
+            *a,
+            *st.pos_ned_m,
+            *st.vel_ned_m_s,
+            *st.quat_wxyz,
+            wd,
+            ws,
+        )
 
     def handle_datagram(self, data: bytes) -> bytes | None:
         """The reply to a datagram, or None for one that is not a servo packet (counted)."""
         try:
             if len(data) < _HEADER_MOTORS.size:
                 raise PacketError(f"servo packet too short: {len(data)} bytes")
-            magic, rate, count, *pwm = _HEADER_MOTORS.unpack_from(data)
-            if _SIZES.get(magic) != len(data):
-                raise PacketError(f"bad servo packet: magic {magic}, {len(data)} bytes")
-            return self._frame(rate, count, pwm)
+            fields = _HEADER_MOTORS.unpack_from(data)
+            if _SIZES.get(fields[0]) != len(data):
+                raise PacketError(f"bad servo packet: magic {fields[0]}, {len(data)} bytes")
+            return self._frame(fields[1], fields[2], fields[3:])
         except PacketError:
             self.stats.bad_packets += 1
             return None

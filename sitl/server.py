@@ -12,7 +12,9 @@ every stream and every reply.
 ``--autopilot ardupilot`` flies the same physics under the real ArduCopter SITL instead of the
 built-in autopilot: ArduCopter (``--model JSON``) runs in a private loopback-only network
 namespace, :mod:`sitl.ardupilot_json` answers its servo packets there (lock-stepped, on a
-thread), and its MAVLink is bridged to the ``--out`` addresses.
+thread), and its MAVLink endpoints are its own serial ports, bridged to the addresses the flags
+give: SERIAL1 and SERIAL0 to the ``--out`` addresses, SERIAL2 to the ``--serve`` TCP clients
+(any number, whole MAVLink frames both ways: ``sim.arducopter.TcpServeBridge``).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import os
 import select
 import signal
 import socket
+import struct
 import sys
 import threading
 import time
@@ -140,7 +143,7 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     p.add_argument(
         "--serve",
         default=None,
-        help=f"tcpin:HOST:PORT, or 'none' (default {DEFAULT_SERVE}; none with ardupilot)",
+        help=f"tcpin:HOST:PORT (port 0: a free one), or 'none' (default {DEFAULT_SERVE})",
     )
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated / wall time")
     p.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), help="N,E,D start (m)")
@@ -189,13 +192,12 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     outs = tuple(_host_port(u, ("udpout", "udp")) for u in (ns.out or DEFAULT_OUTS))
     if ns.autopilot == "ardupilot":
         _check_ardupilot_args(ns, outs)
-        serve_text = "none"
     else:
         if ns.ardupilot_bin is not None:
             raise UsageError("--ardupilot-bin needs --autopilot ardupilot")
         if ns.ardupilot_defaults is not None:
             raise UsageError("--ardupilot-defaults needs --autopilot ardupilot")
-        serve_text = DEFAULT_SERVE if ns.serve is None else ns.serve
+    serve_text = DEFAULT_SERVE if ns.serve is None else ns.serve
     serve = None if serve_text == "none" else _host_port(serve_text, ("tcpin",))
     sim = SimConfig(
         rate_hz=ns.rate_hz,
@@ -234,11 +236,6 @@ def _line(conductors: str | None, autopilot: str) -> LineModel | None:
 
 def _check_ardupilot_args(ns: argparse.Namespace, outs: tuple[tuple[str, int], ...]) -> None:
     """UsageError for a flag that ``--autopilot ardupilot`` cannot honour."""
-    if ns.serve not in (None, "none"):
-        raise UsageError(
-            "--serve cannot be honoured with --autopilot ardupilot "
-            "(ArduCopter's MAVLink goes to the --out addresses only); use --serve none"
-        )
     if len(outs) > 2:
         raise UsageError(
             f"--autopilot ardupilot bridges at most two --out addresses, got {len(outs)}"
@@ -299,6 +296,21 @@ class _Link:
         except Exception:  # corrupt input must never take the vehicle down
             return []
         return list(msgs or [])
+
+
+def open_listener(address: tuple[str, int]) -> socket.socket:
+    """The listening, non-blocking TCP socket of ``--serve`` (port 0: a free one); OSError
+    when the address cannot be used."""
+    ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        ls.bind(address)
+        ls.listen(8)
+        ls.setblocking(False)
+    except BaseException:
+        ls.close()
+        raise
+    return ls
 
 
 class _FanOut:
@@ -391,13 +403,8 @@ class SitlServer:
             self._udp.append(link)
             self.fanout.links.append(link)
         if self.config.serve is not None:
-            ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            ls.bind(self.config.serve)
-            ls.listen(8)
-            ls.setblocking(False)
-            self._listen = ls
-            self.tcp_port = ls.getsockname()[1]
+            self._listen = open_listener(self.config.serve)
+            self.tcp_port = self._listen.getsockname()[1]
 
     def close(self) -> None:
         """Close every socket."""
@@ -895,8 +902,17 @@ class JsonBackendThread:
     ArduCopter's JSON backend sends each servo packet to UDP 9002 and blocks until the reply:
     this thread answers every datagram at once (``recvfrom``, ``handle_datagram``, ``sendto``
     to the sender), so the pair runs in lock-step as fast as both can go. Warnings of the
-    frame bookkeeping (lost frames, an ArduCopter restart) go to stderr, one line each.
+    frame bookkeeping (lost frames, an ArduCopter restart) go to stderr, one line each;
+    nothing else is printed or logged per frame.
+
+    The socket is blocking with a kernel receive timeout (SO_RCVTIMEO, so that :meth:`close`
+    is seen within it), not a Python one: with a Python timeout every ``recvfrom`` and
+    ``sendto`` first polls the socket, two more system calls per frame, each letting another
+    thread take the GIL while ArduCopter waits for the reply.
     """
+
+    #: How often the thread looks at the stop flag while no frame comes.
+    POLL_S = 0.2
 
     def __init__(self, physics: JsonPhysics) -> None:
         self.physics = physics
@@ -907,7 +923,13 @@ class JsonBackendThread:
 
     def start(self, sock: socket.socket) -> None:
         """Serve ArduCopter on ``sock`` (bound to its JSON port) until :meth:`close`."""
-        sock.settimeout(0.2)
+        sock.settimeout(None)
+        usec = round(self.POLL_S * 1e6)
+        sock.setsockopt(
+            socket.SOL_SOCKET,
+            socket.SO_RCVTIMEO,
+            struct.pack("@ll", usec // 1000000, usec % 1000000),
+        )
         self._sock = sock
         self._thread = threading.Thread(
             target=self._run, args=(sock,), name="json-physics", daemon=True
@@ -928,20 +950,28 @@ class JsonBackendThread:
 
     def _run(self, sock: socket.socket) -> None:
         physics = self.physics
+        # The per-frame path: bound methods looked up once.
+        handle = physics.handle_datagram
+        recvfrom = sock.recvfrom
+        sendto = sock.sendto
+        stopped = self._stop.is_set
+        warnings = physics.warnings
         try:
-            while not self._stop.is_set():
+            while not stopped():
                 try:
-                    data, addr = sock.recvfrom(512)
+                    data, addr = recvfrom(512)
                 except OSError:
-                    continue  # timeout, or ICMP from a reply to an ArduCopter that left
-                reply = physics.handle_datagram(data)
+                    continue  # the receive timeout, or ICMP from a reply to an ArduCopter gone
+                reply = handle(data)
                 if reply is not None:
-                    with contextlib.suppress(OSError):
-                        sock.sendto(reply, addr)
-                if physics.warnings:
-                    for line in physics.warnings:
+                    try:  # noqa: SIM105 - no context manager per frame
+                        sendto(reply, addr)
+                    except OSError:
+                        pass  # ArduCopter gone: it re-sends the frame when it is back
+                if warnings:
+                    for line in warnings:
                         print(f"fplir-sitl: warning: {line}", file=sys.stderr, flush=True)
-                    physics.warnings.clear()
+                    warnings.clear()
         except BaseException as exc:  # reported by run_ardupilot
             self.error = exc
 
@@ -972,9 +1002,10 @@ def run_ardupilot(config: ServerConfig) -> int:
     ``--speedup``, ``--home`` (heading 0, the robot's start yaw), SIM_RATE_HZ = ``--rate-hz``
     and MAV_SYSID = ``--sysid``; it runs in a private network namespace where the physics
     backend's socket is bound (UDP 9002). Its SERIAL1 is bridged to the first ``--out`` port on
-    127.0.0.1, SERIAL0 to the second (a free port when only one is given). Start-up problems
+    127.0.0.1, SERIAL0 to the second (a free port when only one is given), SERIAL2 to the TCP
+    clients of ``--serve`` (its socket is bound first, in the root namespace). Start-up problems
     are one line on stderr and exit code 2, with nothing left running; SIGINT/SIGTERM stop
-    ArduCopter and delete the namespace (exit 0).
+    ArduCopter, close the clients and delete the namespace (exit 0).
     """
     from fplir_companion.errors import ConfigError, LinkError
     from fplir_companion.sim import arducopter as ac
@@ -1003,6 +1034,13 @@ def run_ardupilot(config: ServerConfig) -> int:
         return fail(f"the FPLIR parameter file {FPLIR_PARM} is missing")
     if not ac._can_use_netns():
         return fail("--autopilot ardupilot needs root and ip(8): ArduCopter runs in a netns")
+    listener = None
+    if config.serve is not None:
+        try:
+            listener = open_listener(config.serve)
+        except OSError as exc:
+            host, port = config.serve
+            return fail(f"cannot open socket: --serve tcpin:{host}:{port}: {exc.strerror or exc}")
 
     physics = JsonPhysics(
         vehicle=config.sim.vehicle,
@@ -1015,9 +1053,13 @@ def run_ardupilot(config: ServerConfig) -> int:
     starting = True
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
+        # Interrupts the start once: a second signal must not cut short the clean-up the
+        # first one began (stopping ArduCopter, deleting the namespace).
+        nonlocal starting
         del signum, frame
         stop.set()
         if starting:
+            starting = False
             raise _Interrupted
 
     def on_netns(netns: str | None) -> None:
@@ -1045,6 +1087,7 @@ def run_ardupilot(config: ServerConfig) -> int:
                 ready_timeout_s=60.0,
                 on_netns=on_netns,
                 sysid=config.sysid,
+                serve=listener,
             )
         except _Interrupted:
             print("fplir-sitl stopped", flush=True)
@@ -1054,8 +1097,11 @@ def run_ardupilot(config: ServerConfig) -> int:
         finally:
             starting = False
         outs = " ".join(f"udpout:{h}:{p}" for h, p in config.outs)
+        serve = "none"
+        if config.serve is not None and proc.serve_port is not None:
+            serve = f"tcpin:{config.serve[0]}:{proc.serve_port}"
         print(
-            f"fplir-sitl ready sysid={config.sysid} serve=none out={outs} "
+            f"fplir-sitl ready sysid={config.sysid} serve={serve} out={outs} "
             f"speedup={config.speedup:g} autopilot=ardupilot netns={proc.netns}",
             flush=True,
         )
@@ -1073,6 +1119,14 @@ def run_ardupilot(config: ServerConfig) -> int:
             if not backend.alive():
                 print(
                     f"fplir-sitl: error: the physics backend failed: {backend.error!r}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                code = 1
+                break
+            if proc.serve is not None and proc.serve.error is not None:
+                print(
+                    f"fplir-sitl: error: the TCP server failed: {proc.serve.error!r}",
                     file=sys.stderr,
                     flush=True,
                 )

@@ -5,9 +5,13 @@
     netns (private, only lo)                          root namespace
     arducopter --serial1 udpclient:127.0.0.1:14551 -> UdpBridge -> service udpin:127.0.0.1:<P>
                --serial0 udpclient:127.0.0.1:14550 -> UdpBridge -> ground station udpin:127.0.0.1:<Q>
+               --serial2 udpclient:127.0.0.1:14552 -> TcpServeBridge -> TCP clients of HOST:<R>
+                                                      (only with ``serve``)
 
 The service is on SERIAL1, as a companion computer is on a telemetry port: SERIAL0 also carries
-ArduCopter's console text (plain, non-MAVLink datagrams) around start-up.
+ArduCopter's console text (plain, non-MAVLink datagrams) around start-up. SERIAL2, when served,
+goes to any number of TCP clients (:class:`TcpServeBridge`: whole MAVLink frames both ways, so
+the messages of several clients never interleave).
 
 ArduCopter binds its own ports (SERIAL2's TCP server, RC input, ...) on all interfaces, so when
 we are root it runs inside a private network namespace that has only a loopback interface: no
@@ -32,6 +36,7 @@ the binary, so the hook reaches ArduCopter itself).
 from __future__ import annotations
 
 import atexit
+import collections
 import contextlib
 import ctypes
 import itertools
@@ -41,7 +46,6 @@ import pathlib
 import re
 import select
 import shutil
-import signal
 import socket
 import subprocess
 import tempfile
@@ -54,7 +58,17 @@ from typing import Any
 
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.sim.sitl_process import _pdeathsig_hook, free_udp_port, stop_process
+from fplir_companion.sim.sitl_process import NETNS_PREFIX as NETNS_PREFIX
+from fplir_companion.sim.sitl_process import (
+    _pdeathsig_hook,
+    can_use_netns,
+    delete_netns,
+    free_udp_port,
+    netns_names,
+    remove_stale_netns,
+    run_ip,
+    stop_process,
+)
 
 ARDUCOPTER_BIN_ENV = "ARDUCOPTER_BIN"
 ARDUPILOT_DEFAULTS_ENV = "ARDUPILOT_DEFAULTS"
@@ -66,7 +80,11 @@ SERVICE = "service"
 GCS = "gcs"
 #: Where ArduCopter's SERIAL0 and SERIAL1 send, inside its namespace.
 NETNS_SERIAL_PORTS = {SERVICE: 14551, GCS: 14550}
-NETNS_PREFIX = "fplir-ac"
+#: Where its SERIAL2 sends inside the namespace when it is served over TCP.
+NETNS_SERVE_PORT = 14552
+#: Bytes queued for a TCP client that does not read, beyond its socket buffer; then it loses
+#: whole frames.
+SERVE_MAX_PENDING_BYTES = 1 << 20
 LOG_NAME = "arducopter.log"
 EXTRA_PARM_NAME = "extra.parm"
 #: ArduCopter's MAVLink system id parameter (SYSID_THISMAV before ArduPilot 4.7).
@@ -75,7 +93,6 @@ SYSID_PARAM = "MAV_SYSID"
 _CLONE_NEWNET = 0x40000000
 _NETNS_DIR = pathlib.Path("/run/netns")
 _PARAM_NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
-_IP_TIMEOUT_S = 5.0
 _netns_counter = itertools.count()
 _live: weakref.WeakSet[ArduCopterProcess] = weakref.WeakSet()
 
@@ -245,6 +262,19 @@ def _socket_in_netns(netns: str, port: int, timeout_s: float = 5.0) -> socket.so
     raise LinkError(f"binding {LOOPBACK}:{port} in netns {netns} took over {timeout_s:g} s")
 
 
+def _inner_socket(netns: str | None, port: int) -> socket.socket:
+    """A UDP socket bound to 127.0.0.1:``port`` where ArduCopter runs: in ``netns``, or here."""
+    if netns is not None:
+        return _socket_in_netns(netns, port)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((LOOPBACK, port))
+    except BaseException:
+        sock.close()
+        raise
+    return sock
+
+
 class UdpBridge:
     """Forward MAVLink datagrams between ArduCopter's serial ports and root-namespace peers.
 
@@ -281,15 +311,7 @@ class UdpBridge:
         self._closed = False
         try:
             for name, (inner_port, peer_port) in routes.items():
-                if netns is None:
-                    inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    try:
-                        inner.bind((LOOPBACK, inner_port))
-                    except BaseException:
-                        inner.close()
-                        raise
-                else:
-                    inner = _socket_in_netns(netns, inner_port)
+                inner = _inner_socket(netns, inner_port)
                 try:
                     self._endpoints[name] = _Endpoint(name, inner, peer_port)
                 except BaseException:
@@ -465,37 +487,340 @@ class UdpBridge:
             ep.to_autopilot += 1
 
 
+# --- serving one serial port over TCP ---
+
+
+def split_mavlink_frames(buf: bytes) -> tuple[list[bytes], bytes]:
+    """``buf`` cut into whole MAVLink frames, and the incomplete rest.
+
+    Frames are found by their start byte (0xFD: MAVLink 2, 0xFE: MAVLink 1) and length fields
+    (MAVLink 2: 12 bytes + payload, 13 more when signed; MAVLink 1: 8 + payload), with no CRC
+    check: the cuts only decide what a slow client may lose, every byte is passed on in order.
+    Bytes before a start byte are a chunk of their own. Joining the chunks and the rest gives
+    ``buf`` back.
+    """
+    out: list[bytes] = []
+    i, n = 0, len(buf)
+    while i < n:
+        b0 = buf[i]
+        if b0 == 0xFD:
+            if n - i < 3:
+                break
+            size = 12 + buf[i + 1] + (13 if buf[i + 2] & 0x01 else 0)
+        elif b0 == 0xFE:
+            if n - i < 2:
+                break
+            size = 8 + buf[i + 1]
+        else:
+            j = min((k for k in (buf.find(b"\xfd", i), buf.find(b"\xfe", i)) if k >= 0), default=n)
+            out.append(buf[i:j])
+            i = j
+            continue
+        if n - i < size:
+            break
+        out.append(buf[i : i + size])
+        i += size
+    return out, buf[i:]
+
+
+@dataclass(frozen=True, slots=True)
+class ServeStats:
+    """What a :class:`TcpServeBridge` has carried so far."""
+
+    clients: int
+    accepted: int
+    frames_to_clients: int
+    dropped_to_clients: int
+    messages_to_autopilot: int
+    dropped_to_autopilot: int
+
+
+class _TcpClient:
+    """One TCP client: its socket, what is queued for it, and the parser of what it sends."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.parser = mavlink2.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.pending: collections.deque[bytes] = collections.deque()
+        self.pending_bytes = 0
+        self.alive = True
+
+    def offer(self, chunks: list[bytes], max_pending: int) -> int:
+        """Send ``chunks`` (whole frames) or queue them; how many were dropped (over the cap)."""
+        if not self.pending:
+            data = chunks[0] if len(chunks) == 1 else b"".join(chunks)
+            sent = self._send(data)
+            if sent == len(data) or not self.alive:
+                return 0
+            # Queue the rest, frame by frame; the frame cut by the kernel must be finished.
+            for k, chunk in enumerate(chunks):
+                if sent >= len(chunk):
+                    sent -= len(chunk)
+                    continue
+                self.pending.append(chunk[sent:])
+                self.pending_bytes += len(chunk) - sent
+                return self._queue(chunks[k + 1 :], max_pending)
+            return 0
+        return self._queue(chunks, max_pending)
+
+    def _queue(self, chunks: list[bytes], max_pending: int) -> int:
+        dropped = 0
+        for chunk in chunks:
+            if self.pending_bytes + len(chunk) > max_pending:
+                dropped += 1
+                continue
+            self.pending.append(chunk)
+            self.pending_bytes += len(chunk)
+        return dropped
+
+    def flush(self) -> None:
+        """Send what is queued, as far as the socket takes it."""
+        while self.pending and self.alive:
+            chunk = self.pending[0]
+            sent = self._send(chunk)
+            self.pending_bytes -= sent
+            if sent < len(chunk):
+                if sent:
+                    self.pending[0] = chunk[sent:]
+                return
+            self.pending.popleft()
+
+    def _send(self, data: bytes) -> int:
+        try:
+            return self.sock.send(data, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return 0
+        except OSError:
+            self.alive = False
+            return 0
+
+    def receive(self) -> list[bytes]:
+        """The whole, valid MAVLink messages that arrived, each as its bytes (CRC checked)."""
+        try:
+            data = self.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            data = b""
+        if not data:
+            self.alive = False
+            return []
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+        except Exception:  # a client's bad bytes never stop the bridge
+            return []
+        return [bytes(m.get_msgbuf()) for m in msgs if m.get_type() != "BAD_DATA"]
+
+
+class TcpServeBridge:
+    """One serial port of ArduCopter (MAVLink over UDP) served to any number of TCP clients.
+
+    One daemon thread and ``select``. ArduCopter's serial port sends to the *inner* UDP socket
+    (inside its namespace when there is one); clients connect to ``listener`` (root
+    namespace). Both ways carry whole MAVLink frames, unchanged:
+
+    - ArduCopter -> clients: its datagrams, cut into frames (:func:`split_mavlink_frames`), go
+      to every client in order. A client that does not read gets up to ``max_pending_bytes``
+      queued beyond its socket buffer, then loses whole frames (never part of one), as a slow
+      client of the built-in SITL loses messages; the others and ArduCopter never wait for it.
+    - clients -> ArduCopter: each client's stream is parsed on its own (pymavlink, CRC checked)
+      and every message goes to ArduCopter as one datagram, to the address it last sent from,
+      so the messages of several clients never interleave. Bytes that are no valid message of
+      the ardupilotmega dialect (corrupt, or unknown ids) are dropped.
+
+    A client that leaves or fails is closed alone. ArduCopter answers on the port, so every
+    client sees every answer, as with the built-in SITL.
+
+    Parameters
+    ----------
+    listener:
+        A listening TCP socket; owned from now on (closed by :meth:`close`, or here when the
+        bridge cannot be made).
+    inner_port:
+        The port ArduCopter's serial port sends to (0: a free one, read back with
+        :attr:`inner_port`).
+    netns:
+        The namespace the inner socket is bound in; None for the root namespace.
+    max_pending_bytes:
+        Bound on what is queued for one client beyond its socket buffer.
+    """
+
+    def __init__(
+        self,
+        listener: socket.socket,
+        inner_port: int = 0,
+        netns: str | None = None,
+        max_pending_bytes: int = SERVE_MAX_PENDING_BYTES,
+    ) -> None:
+        self._listener = listener
+        try:
+            listener.setblocking(False)
+            inner = _inner_socket(netns, inner_port)
+        except BaseException:
+            listener.close()
+            raise
+        self._inner = inner
+        self.max_pending_bytes = max_pending_bytes
+        self._clients: dict[socket.socket, _TcpClient] = {}
+        self._autopilot_addr: tuple[str, int] | None = None
+        self._rest = b""
+        self._accepted = 0
+        self._frames_to_clients = 0
+        self._dropped_to_clients = 0
+        self._to_autopilot = 0
+        self._dropped_to_autopilot = 0
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._main, name="tcp-serve", daemon=True)
+
+    @property
+    def inner_port(self) -> int:
+        """The port ArduCopter's serial port must send to."""
+        return int(self._inner.getsockname()[1])
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """Where clients connect: the listener's host and (real) port."""
+        host, port = self._listener.getsockname()[:2]
+        return str(host), int(port)
+
+    @property
+    def error(self) -> BaseException | None:
+        """What made the thread fail, if it did."""
+        return self._error
+
+    def stats(self) -> ServeStats:
+        """The counters so far (read without a lock: each is one int)."""
+        return ServeStats(
+            len(self._clients),
+            self._accepted,
+            self._frames_to_clients,
+            self._dropped_to_clients,
+            self._to_autopilot,
+            self._dropped_to_autopilot,
+        )
+
+    def start(self) -> None:
+        """Start serving (once)."""
+        if not self._thread.is_alive() and not self._closed:
+            self._thread.start()
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread (bounded join), close every client, the listener and the inner
+        socket; idempotent.
+
+        Raises
+        ------
+        LinkError
+            If the thread had failed.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        for client in self._clients.values():
+            client.sock.close()
+        self._clients.clear()
+        self._listener.close()
+        self._inner.close()
+        if self._error is not None:
+            raise LinkError(f"TCP serve thread failed: {self._error!r}") from self._error
+
+    # --- thread ---
+
+    def _main(self) -> None:
+        try:
+            while not self._stop.is_set():
+                clients = self._clients
+                readable, writable, _ = select.select(
+                    [self._inner, self._listener, *clients],
+                    [s for s, c in clients.items() if c.pending],
+                    [],
+                    0.05,
+                )
+                for s in writable:
+                    clients[s].flush()
+                for s in readable:
+                    if s is self._inner:
+                        self._from_autopilot()
+                    elif s is self._listener:
+                        self._accept()
+                    else:
+                        self._from_client(clients[s])
+                for s in [s for s, c in clients.items() if not c.alive]:
+                    del clients[s]
+                    s.close()
+        except BaseException as exc:  # reported by close()
+            if not self._stop.is_set():
+                self._error = exc
+
+    def _accept(self) -> None:
+        try:
+            conn, _ = self._listener.accept()
+        except (BlockingIOError, InterruptedError, ConnectionAbortedError):
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._clients[conn] = _TcpClient(conn)
+        self._accepted += 1
+
+    def _from_autopilot(self) -> None:
+        try:
+            data, addr = self._inner.recvfrom(65536)
+        except ConnectionRefusedError:
+            return  # ICMP from an earlier datagram to an ArduCopter that is not listening
+        self._autopilot_addr = addr
+        frames, self._rest = split_mavlink_frames(self._rest + data if self._rest else data)
+        if not frames:
+            return
+        for client in self._clients.values():
+            self._dropped_to_clients += client.offer(frames, self.max_pending_bytes)
+        if self._clients:
+            self._frames_to_clients += len(frames)
+
+    def _from_client(self, client: _TcpClient) -> None:
+        for frame in client.receive():
+            if self._autopilot_addr is None:
+                self._dropped_to_autopilot += 1
+                continue
+            try:
+                self._inner.sendto(frame, self._autopilot_addr)
+            except ConnectionRefusedError:
+                self._dropped_to_autopilot += 1
+                continue
+            self._to_autopilot += 1
+
+
 # --- namespace and process helpers ---
 
 
-def _can_use_netns() -> bool:
-    """Root and ``ip`` available: ArduCopter can run in a private namespace."""
-    return os.geteuid() == 0 and shutil.which("ip") is not None
-
-
-def _ip(*args: str) -> subprocess.CompletedProcess[str]:
-    """Run ``ip ARGS`` (bounded), its output captured."""
-    return subprocess.run(
-        ["ip", *args], capture_output=True, text=True, timeout=_IP_TIMEOUT_S, check=False
-    )
+_can_use_netns = can_use_netns
 
 
 def netns_exists(name: str) -> bool:
     """Whether ``ip netns list`` lists ``name``."""
-    out = _ip("netns", "list").stdout
-    return any(line.split()[0] == name for line in out.splitlines() if line.strip())
+    return name in netns_names()
 
 
 def _create_netns() -> str:
-    """A new loopback-only network namespace with ``lo`` up; its name."""
+    """A new loopback-only network namespace with ``lo`` up; its name.
+
+    Namespaces of ours whose maker is gone (a process killed before it could delete its own)
+    are deleted first, one log line each (``sitl_process.remove_stale_netns``).
+    """
+    remove_stale_netns()
     last = ""
     for _ in range(5):
         name = f"{NETNS_PREFIX}-{os.getpid()}-{next(_netns_counter)}"
-        r = _ip("netns", "add", name)
+        r = run_ip("netns", "add", name)
         if r.returncode != 0:
             last = (r.stderr or r.stdout).strip()
             continue
-        up = _ip("-n", name, "link", "set", "lo", "up")
+        up = run_ip("-n", name, "link", "set", "lo", "up")
         if up.returncode != 0:
             _delete_netns(name)
             raise LinkError(f"cannot bring lo up in netns {name}: {up.stderr.strip()}")
@@ -505,16 +830,10 @@ def _create_netns() -> str:
 
 def _delete_netns(name: str) -> None:
     """Kill whatever still runs in ``name`` (only our children can), then delete it."""
-    with contextlib.suppress(subprocess.SubprocessError, OSError):
-        pids = _ip("netns", "pids", name).stdout.split()
-        for pid in pids:
-            with contextlib.suppress(ProcessLookupError, ValueError, PermissionError):
-                os.kill(int(pid), signal.SIGKILL)
-    with contextlib.suppress(subprocess.SubprocessError, OSError):
-        _ip("netns", "del", name)
+    delete_netns(name)
 
 
-def _close_quietly(bridge: UdpBridge) -> None:
+def _close_quietly(bridge: UdpBridge | TcpServeBridge) -> None:
     """Close ``bridge`` while another error is on its way out (that one matters more)."""
     with contextlib.suppress(LinkError):
         bridge.close()
@@ -601,12 +920,14 @@ class ArduCopterProcess:
     workdir:
         Its working directory (``eeprom.bin``, logs, :data:`LOG_NAME` with its output).
     service_url:
-        ``udpin:127.0.0.1:P``: where the service listens to talk to it (its SERIAL0).
+        ``udpin:127.0.0.1:P``: where the service listens to talk to it (its SERIAL1).
     gcs_url:
         ``udpin:127.0.0.1:Q``: a second MAVLink endpoint, for a ground station or a test
-        (its SERIAL1).
+        (its SERIAL0).
     bridge:
         The :class:`UdpBridge` between its serial ports and those two URLs (``cut``/``restore``).
+    serve:
+        The :class:`TcpServeBridge` of its SERIAL2 when it was started with ``serve``.
     """
 
     process: subprocess.Popen[bytes]
@@ -615,6 +936,7 @@ class ArduCopterProcess:
     service_url: str
     gcs_url: str
     bridge: UdpBridge
+    serve: TcpServeBridge | None = None
     _stopped: bool = field(default=False, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -631,6 +953,11 @@ class ArduCopterProcess:
         return self.bridge.peer_port(GCS)
 
     @property
+    def serve_port(self) -> int | None:
+        """The port TCP clients connect to (SERIAL2), or None when it is not served."""
+        return None if self.serve is None else self.serve.address[1]
+
+    @property
     def log_path(self) -> pathlib.Path:
         """ArduCopter's stdout and stderr (gone after :meth:`stop`)."""
         return self.workdir / LOG_NAME
@@ -642,9 +969,9 @@ class ArduCopterProcess:
     def stop(self, timeout_s: float = 5.0) -> int | None:
         """End ArduCopter and clean up everything; its exit code. Idempotent.
 
-        SIGTERM, a bounded wait, SIGKILL as a last resort; then the bridge is closed, the
-        namespace deleted (anything left in it killed first) and the working directory removed.
-        Each step runs even when an earlier one fails.
+        SIGTERM, a bounded wait, SIGKILL as a last resort; then the bridges are closed (the TCP
+        clients with them), the namespace deleted (anything left in it killed first) and the
+        working directory removed. Each step runs even when an earlier one fails.
         """
         if self._stopped:
             return self.process.returncode
@@ -654,7 +981,11 @@ class ArduCopterProcess:
             return stop_process(self.process, timeout_s)
         finally:
             try:
-                self.bridge.close()
+                try:
+                    if self.serve is not None:
+                        self.serve.close()
+                finally:
+                    self.bridge.close()
             finally:
                 if self.netns is not None:
                     _delete_netns(self.netns)
@@ -704,11 +1035,13 @@ def start_arducopter(
     ready_timeout_s: float = 30.0,
     on_netns: Callable[[str | None], object] | None = None,
     sysid: int = 1,
+    serve: socket.socket | None = None,
 ) -> ArduCopterProcess:
     """Start ArduCopter SITL, bridged to loopback, and wait (bounded) for its first HEARTBEAT.
 
     As root (with ``ip``), it runs in a new private network namespace with only ``lo``, as
-    ``-I0`` with SERIAL0/SERIAL1 sending to 127.0.0.1:14550/14551 inside it; otherwise directly,
+    ``-I0`` with SERIAL0/SERIAL1 (and SERIAL2 when served) sending to 127.0.0.1:14550/14551
+    (/14552) inside it; otherwise directly,
     with a free ``-I`` and its serial ports sending to free 127.0.0.1 ports (see the module doc:
     then some of its own ports are bound on all interfaces).
 
@@ -740,6 +1073,10 @@ def start_arducopter(
     sysid:
         The MAVLink system id ArduCopter runs as: MAV_SYSID, added to ``extra_params``
         unless they already set it (to the same value), and the HEARTBEAT the start waits for.
+    serve:
+        A listening TCP socket (root namespace) whose clients, any number, get SERIAL2
+        (:class:`TcpServeBridge`, the returned process's ``serve``). Owned from the call on:
+        closed by :meth:`ArduCopterProcess.stop`, or before this raises.
 
     Returns
     -------
@@ -756,14 +1093,21 @@ def start_arducopter(
         It exited or sent no HEARTBEAT within ``ready_timeout_s`` (its last output line is in
         the message), or the namespace or bridge could not be set up; nothing is left behind.
     """
-    binary = _check_binary(binary)
-    parms = _check_defaults(defaults, ARDUPILOT_DEFAULTS_ENV)
-    extra_text = _parm_text(_with_sysid(extra_params or {}, sysid))
-    svc_port = service_port if service_port is not None else free_udp_port()
-    gcs = gcs_port if gcs_port is not None else free_udp_port()
-    if gcs == svc_port:
-        raise ConfigError("gcs_port", "", f"must differ from service_port ({svc_port})")
+    try:
+        binary = _check_binary(binary)
+        parms = _check_defaults(defaults, ARDUPILOT_DEFAULTS_ENV)
+        extra_text = _parm_text(_with_sysid(extra_params or {}, sysid))
+        svc_port = service_port if service_port is not None else free_udp_port()
+        gcs = gcs_port if gcs_port is not None else free_udp_port()
+        if gcs == svc_port:
+            raise ConfigError("gcs_port", "", f"must differ from service_port ({svc_port})")
+    except BaseException:
+        if serve is not None:
+            serve.close()
+        raise
     with contextlib.ExitStack() as cleanup:
+        if serve is not None:
+            cleanup.callback(serve.close)
         workdir = pathlib.Path(tempfile.mkdtemp(prefix="fplir-arducopter-"))
         cleanup.callback(shutil.rmtree, workdir, ignore_errors=True)
         if extra_text:
@@ -783,6 +1127,11 @@ def start_arducopter(
         bridge = UdpBridge(routes, netns, sysid=sysid)
         cleanup.callback(_close_quietly, bridge)
         bridge.start()
+        served: TcpServeBridge | None = None
+        if serve is not None:
+            served = TcpServeBridge(serve, NETNS_SERVE_PORT if netns is not None else 0, netns)
+            cleanup.callback(_close_quietly, served)
+            served.start()
         if on_netns is not None:
             on_netns(netns)
         cmd = [
@@ -802,7 +1151,9 @@ def start_arducopter(
             "--serial1",
             f"udpclient:{LOOPBACK}:{bridge.inner_port(SERVICE)}",
         ]
-        if netns is None:
+        if served is not None:
+            cmd += ["--serial2", f"udpclient:{LOOPBACK}:{served.inner_port}"]
+        elif netns is None:
             # No namespace: keep SERIAL2 off a TCP server on all interfaces.
             cmd += ["--serial2", f"udpclient:{LOOPBACK}:{free_udp_port()}"]
         cmd.append(f"--sim-address={LOOPBACK}")
@@ -833,12 +1184,16 @@ def start_arducopter(
                     f"udpin:{LOOPBACK}:{svc_port}",
                     f"udpin:{LOOPBACK}:{gcs}",
                     bridge,
+                    served,
                 )
             if proc.poll() is not None:
                 why = f"it exited with code {proc.returncode}"
                 break
             if bridge.error is not None:
                 why = f"the bridge failed: {bridge.error!r}"
+                break
+            if served is not None and served.error is not None:
+                why = f"the TCP serve bridge failed: {served.error!r}"
                 break
             if time.monotonic() >= deadline:
                 break

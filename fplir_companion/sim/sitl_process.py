@@ -1,15 +1,24 @@
 """Start the built-in SITL (``fplir-sitl``) as a child process on loopback, for ``demo``.
 
 The SITL prints one ready line once it serves; every wait here is bounded, and ``stop`` ends
-the process on every exit path (SIGTERM, then SIGKILL).
+the process on every exit path (SIGTERM, a bounded wait, then SIGKILL).
+
+Also the bookkeeping of the network namespaces ArduCopter runs in (``sim.arducopter``, also
+inside ``fplir-sitl --autopilot ardupilot``). Each is named ``fplir-ac-<pid>-<n>`` after the
+process that made it, which deletes it when it stops. A process killed with SIGKILL cannot, so:
+``stop`` deletes the namespaces of a child it had to kill (anything still running in them is
+killed first), and making a namespace first deletes every one whose maker is gone
+(:func:`remove_stale_netns`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import selectors
+import shutil
 import signal
 import socket
 import subprocess
@@ -26,6 +35,15 @@ from fplir_companion.errors import LinkError
 READY_PREFIX = "fplir-sitl ready"
 _SERVE_RE = re.compile(r"serve=tcpin:[\d.]+:(\d+)")
 _PR_SET_PDEATHSIG = 1
+#: Bound on the wait after SIGTERM before SIGKILL when a start failed: ``fplir-sitl
+#: --autopilot ardupilot`` stops ArduCopter (5 s bound) and deletes its namespace first.
+FAILED_START_STOP_S = 15.0
+#: Network namespaces of ArduCopter are named ``NETNS_PREFIX-<pid of their maker>-<n>``.
+NETNS_PREFIX = "fplir-ac"
+_NETNS_NAME_RE = re.compile(rf"^{re.escape(NETNS_PREFIX)}-(\d+)-\d+$")
+_IP_TIMEOUT_S = 5.0
+
+log = logging.getLogger(__name__)
 
 
 def _pdeathsig_hook() -> Callable[[], None] | None:
@@ -77,6 +95,96 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+# --- network namespaces (ArduCopter's) ---
+
+
+def can_use_netns() -> bool:
+    """Root and ``ip`` available: ArduCopter can run in a private namespace."""
+    return os.geteuid() == 0 and shutil.which("ip") is not None
+
+
+def run_ip(*args: str) -> subprocess.CompletedProcess[str]:
+    """Run ``ip ARGS`` (bounded), its output captured."""
+    return subprocess.run(
+        ["ip", *args], capture_output=True, text=True, timeout=_IP_TIMEOUT_S, check=False
+    )
+
+
+def netns_names() -> list[str]:
+    """The names ``ip netns list`` lists ([] when it cannot be run)."""
+    try:
+        out = run_ip("netns", "list").stdout
+    except (subprocess.SubprocessError, OSError):
+        return []
+    return [line.split()[0] for line in out.splitlines() if line.strip()]
+
+
+def delete_netns(name: str) -> bool:
+    """Kill whatever still runs in ``name`` (SIGKILL), then delete it; whether it was deleted."""
+    with contextlib.suppress(subprocess.SubprocessError, OSError):
+        for pid in run_ip("netns", "pids", name).stdout.split():
+            with contextlib.suppress(ProcessLookupError, ValueError, PermissionError):
+                os.kill(int(pid), signal.SIGKILL)
+    try:
+        return run_ip("netns", "del", name).returncode == 0
+    except (subprocess.SubprocessError, OSError):
+        return False
+
+
+def netns_maker_pid(name: str) -> int | None:
+    """The pid in one of our namespace names (``fplir-ac-<pid>-<n>``); None for other names."""
+    m = _NETNS_NAME_RE.match(name)
+    return int(m.group(1)) if m else None
+
+
+def _pid_gone(pid: int) -> bool:
+    """Whether no process ``pid`` runs (a zombie, dead but not yet reaped, counts as gone)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[-1].split()[:1] == ["Z"]
+
+
+def remove_netns_of(pid: int) -> list[str]:
+    """Delete the namespaces process ``pid`` made (it must have ended); their names."""
+    if not can_use_netns():
+        return []
+    removed = []
+    for name in netns_names():
+        if netns_maker_pid(name) == pid and delete_netns(name):
+            log.warning("removed network namespace %s left by process %d", name, pid)
+            removed.append(name)
+    return removed
+
+
+def remove_stale_netns() -> list[str]:
+    """Delete our namespaces whose maker is gone (killed before it could); their names.
+
+    One log line (WARNING) per namespace removed. A maker pid that is alive, or reused by
+    another process, keeps its namespace.
+    """
+    if not can_use_netns():
+        return []
+    removed = []
+    for name in netns_names():
+        pid = netns_maker_pid(name)
+        if pid is None or pid == os.getpid() or not _pid_gone(pid):
+            continue
+        if delete_netns(name):
+            log.warning(
+                "removed stale network namespace %s (process %d that made it is gone)", name, pid
+            )
+            removed.append(name)
+    return removed
+
+
 def sitl_command() -> list[str]:
     """The command that runs the SITL with this interpreter."""
     return [sys.executable, "-m", "sitl.server"]
@@ -122,8 +230,15 @@ class SitlProcess:
         return f"tcp:127.0.0.1:{self.tcp_port}"
 
     def stop(self, timeout_s: float = 5.0) -> int | None:
-        """End the SITL (``stop_process``) and close its output; the exit code."""
+        """End the SITL (``stop_process``) and close its output; the exit code.
+
+        When it ended by a signal it could not handle (SIGKILL after ``timeout_s``, or killed
+        by someone else), the network namespace it may have made for ArduCopter is deleted
+        here, and whatever still runs in it killed (:func:`remove_netns_of`).
+        """
         rc = stop_process(self.process, timeout_s)
+        if rc is not None and rc < 0:
+            remove_netns_of(self.process.pid)
         if self.process.stdout is not None:
             self.process.stdout.close()
         if self.stderr_file is not None:
@@ -158,7 +273,8 @@ def start_sitl(
         port; the default 14540/14550 are never used.
     serve_tcp:
         Also serve TCP on a free port (``--serve tcpin:127.0.0.1:0``), read back from the ready
-        line.
+        line (either autopilot: with ``--autopilot ardupilot`` in ``extra_args`` the clients get
+        ArduCopter's SERIAL2).
     extra_args:
         More command-line arguments.
     ready_timeout_s:
@@ -217,7 +333,9 @@ def start_sitl(
     finally:
         sel.close()
     err = ""
-    SitlProcess(proc, ports, "").stop()
+    # SIGTERM and a wait long enough for it to stop ArduCopter and delete its namespace; only
+    # then SIGKILL (after which stop() deletes the namespace itself).
+    SitlProcess(proc, ports, "").stop(FAILED_START_STOP_S)
     with contextlib.suppress(Exception):
         err_file.seek(0)
         err = err_file.read().strip().splitlines()[-1]

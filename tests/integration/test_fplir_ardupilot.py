@@ -13,11 +13,14 @@ import asyncio
 import contextlib
 import math
 import os
+import re
 import select
 import signal
+import socket
 import subprocess
 import sys
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -29,7 +32,7 @@ from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.pathfile import config_dir, load_path
 from fplir_companion.guidance.params import for_vehicle
 from fplir_companion.mavlink import constants as c
-from fplir_companion.mavlink._dialect import mavlink2
+from fplir_companion.mavlink._dialect import mavlink2, mavutil
 from fplir_companion.mavlink.groundstation import GroundStation
 from fplir_companion.sim import flights
 from fplir_companion.sim.arducopter import (
@@ -87,7 +90,18 @@ class Sitl:
 
 
 def _command(*args: str) -> list[str]:
-    return [sys.executable, "-m", "sitl.server", "--autopilot", "ardupilot", *args]
+    """``fplir-sitl --autopilot ardupilot ARGS``, serving no TCP unless ARGS say where: its
+    default, 127.0.0.1:5760 as for the built-in autopilot, is no port chosen free."""
+    return [
+        sys.executable,
+        "-m",
+        "sitl.server",
+        "--autopilot",
+        "ardupilot",
+        "--serve",
+        "none",
+        *args,
+    ]
 
 
 def _popen(cmd: list[str]) -> subprocess.Popen[str]:
@@ -294,7 +308,7 @@ def test_a_binary_that_is_not_arducopter_is_one_line_and_exit_2(tmp_path: Path) 
 
 
 def test_flags_it_cannot_honour_are_one_line_and_exit_2() -> None:
-    for args in (("--serve", "tcpin:127.0.0.1:0"), ("--sysid", "0"), ("--rate-hz", "1000")):
+    for args in (("--conductors", "line.toml"), ("--sysid", "0"), ("--rate-hz", "1000")):
         code, err, pid = _run_failing(*args)
         assert code == 2, args
         lines = err.strip().splitlines()
@@ -326,6 +340,124 @@ def test_sysid_makes_arducopter_that_system() -> None:
             gs.arm()
             gs.takeoff(1.0)
             gs.wait("LOCAL_POSITION_NED", lambda m: -m.z > 0.9, FLIGHT_WALL_S)
+
+
+# --- --serve: ArduCopter's SERIAL2 to any number of TCP clients ------------------------------
+
+#: Bound on an answer of ArduCopter's (it comes within milliseconds of vehicle time).
+ANSWER_S = 10.0
+MAV_CMD_REQUEST_MESSAGE = 512
+AUTOPILOT_VERSION_ID = 148
+
+
+def _serve_port(ready_line: str) -> int:
+    m = re.search(r" serve=tcpin:127\.0\.0\.1:(\d+) ", ready_line)
+    assert m is not None and int(m.group(1)) != 0, ready_line
+    return int(m.group(1))
+
+
+def _from_autopilot(conn: Any, msg_type: str, pred: Callable[[Any], bool] = lambda m: True) -> Any:
+    """The next ``msg_type`` from ArduCopter (system SYSID, component 1) that ``pred`` accepts
+    within ANSWER_S, or None."""
+    deadline = time.monotonic() + ANSWER_S
+    while (left := deadline - time.monotonic()) > 0:
+        m = conn.recv_match(type=msg_type, blocking=True, timeout=min(left, 0.5))
+        if m is not None and (m.get_srcSystem(), m.get_srcComponent()) == (SYSID, 1) and pred(m):
+            return m
+    return None
+
+
+def _params(conn: Any, names: set[str]) -> dict[str, float]:
+    """PARAM_VALUEs from ArduCopter until every one of ``names`` was seen (bounded)."""
+    got: dict[str, float] = {}
+    while not names <= set(got):
+        m = _from_autopilot(conn, "PARAM_VALUE")
+        assert m is not None, f"no PARAM_VALUE of {sorted(names - set(got))}"
+        got[m.param_id] = m.param_value
+    return {n: got[n] for n in names}
+
+
+def _assert_closed(sock: socket.socket) -> None:
+    """The far end closed ``sock`` (what is still queued is read first; bounded)."""
+    deadline = time.monotonic() + ANSWER_S
+    while time.monotonic() < deadline:
+        if select.select([sock], [], [], 0.2)[0]:
+            try:
+                if sock.recv(65536) == b"":
+                    return
+            except ConnectionResetError:
+                return
+    pytest.fail("the TCP client's connection was not closed")
+
+
+def test_serve_gives_every_tcp_client_arducopters_mavlink() -> None:
+    with _running("--sysid", str(SYSID), "--serve", "tcpin:127.0.0.1:0") as sitl:
+        port = _serve_port(sitl.ready_line)
+        arducopter = _children(sitl.process.pid)
+        assert len(arducopter) == 1
+        a = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=250)
+        b = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=251)
+        try:
+            for conn in (a, b):
+                hb = _from_autopilot(conn, "HEARTBEAT")
+                assert hb is not None and hb.type == mavlink2.MAV_TYPE_HEXAROTOR
+
+            # Both clients' messages reach ArduCopter (A's in two pieces around all of B's),
+            # and every client gets every answer.
+            req = a.mav.param_request_read_encode(SYSID, 1, b"MAV_SYSID", -1).pack(a.mav)
+            a.write(req[:7])
+            b.mav.param_request_read_send(SYSID, 1, b"FRAME_CLASS", -1)
+            a.write(req[7:])
+            for conn in (a, b):
+                assert _params(conn, {"MAV_SYSID", "FRAME_CLASS"}) == {
+                    "MAV_SYSID": SYSID,
+                    "FRAME_CLASS": 2.0,
+                }
+
+            # A command, acknowledged to the client that sent it.
+            b.mav.command_long_send(
+                SYSID, 1, MAV_CMD_REQUEST_MESSAGE, 0, AUTOPILOT_VERSION_ID, 0, 0, 0, 0, 0, 0
+            )
+            ack = _from_autopilot(b, "COMMAND_ACK", lambda m: m.command == MAV_CMD_REQUEST_MESSAGE)
+            assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
+            assert ack.target_system == 251
+            assert _from_autopilot(b, "AUTOPILOT_VERSION") is not None
+
+            # A leaves: B keeps receiving, and ArduCopter keeps hearing it.
+            a.close()
+            b.mav.param_request_read_send(SYSID, 1, b"FRAME_TYPE", -1)
+            assert _params(b, {"FRAME_TYPE"}) == {"FRAME_TYPE": 1.0}
+            for _ in range(3):
+                assert _from_autopilot(b, "HEARTBEAT") is not None
+
+            # Stopping the SITL closes B's connection, ends ArduCopter, deletes the namespace
+            # (``_running`` checks the last two for the whole session).
+            sitl.process.send_signal(signal.SIGTERM)
+            out, err = sitl.process.communicate(timeout=15)
+            assert sitl.process.returncode == 0, err
+            assert out.strip().endswith("fplir-sitl stopped")
+            _assert_closed(b.port)
+            for pid in arducopter:
+                with pytest.raises(ProcessLookupError):
+                    os.kill(pid, 0)
+        finally:
+            a.close()
+            b.close()
+
+
+def test_a_serve_address_in_use_is_one_line_and_exit_2() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        code, err, pid = _run_failing("--serve", f"tcpin:127.0.0.1:{port}")
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(
+        f"fplir-sitl: error: cannot open socket: --serve tcpin:127.0.0.1:{port}"
+    )
+    _assert_nothing_left(pid)
 
 
 def test_the_bridge_counts_only_the_given_systems_heartbeat() -> None:

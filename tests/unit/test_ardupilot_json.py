@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from sitl.ardupilot_json import (
+    _REPLY_FORMAT,
     MAGIC_16,
     MAGIC_32,
     SERVO_TO_ROTOR,
@@ -257,6 +258,38 @@ def test_reply_is_the_state_in_arducopters_json_format() -> None:
     for key in ("gyro", "accel_body"):
         assert got["imu"][key] == pytest.approx(want["imu"][key], rel=1e-8, abs=1e-9)
     assert json.loads(encode_reply(want)) == want
+
+
+def test_the_per_frame_path_is_the_plain_computation_bit_for_bit() -> None:
+    """The cached sub-steps and wind change no bit: the state equals ``dynamics.step`` driven
+    directly, the reply the public methods' values."""
+    wind = Wind((2.0, -1.0, 0.3), 0.8, 3)
+    physics = JsonPhysics(start=_hovering(), wind=wind)
+    st, t = _hovering(), 0.0
+    for count in range(600):
+        rate = RATE_HZ if count < 400 else 150  # 150 Hz: two sub-steps of 3.33 ms
+        pwm = tuple(1700 + (count * 7 + 13 * ch) % 60 for ch in range(6)) + (0,) * 10
+        reply = physics.handle_datagram(_packet(count, pwm, rate))
+        dt = 1.0 / rate
+        n = max(1, math.ceil(dt / physics.max_step_s - 1e-9))
+        cmd = rotor_cmd_from_pwm(pwm, VEHICLE)
+        for _ in range(n):
+            st = step(VEHICLE, st, cmd, wind.at(t), dt / n)
+            t += dt / n
+        assert physics.state == st and physics.time_s == t
+        a = physics.specific_force_body_m_s2()
+        wd, ws = physics.apparent_wind()
+        want = _REPLY_FORMAT % (
+            t,
+            *st.rate_frd_rad_s,
+            *a,
+            *st.pos_ned_m,
+            *st.vel_ned_m_s,
+            *st.quat_wxyz,
+            wd,
+            ws,
+        )
+        assert reply == want
 
 
 def test_encode_reply_is_compact_and_refuses_nan() -> None:
