@@ -421,6 +421,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from fplir_companion.guidance.law import initial_state, make_guidance, step
 
     path = _load(args.path)
+    # The interpreter's own pace on this machine, to scale the figures below by: one
+    # ``sum(range(100))``, best of as many batches (about 0.5 µs on a quiet modern laptop).
+    ref_n = 20000
+    ref_us = []
+    for _ in range(BENCH_BATCHES):
+        t0 = time.perf_counter()
+        for _ in range(ref_n):
+            sum(range(100))
+        ref_us.append((time.perf_counter() - t0) / ref_n * 1e6)
+    print(f"interpreter reference: sum(range(100)) {min(ref_us):.2f} µs, best of {BENCH_BATCHES}")
     for name in METHODS:
         g = make_guidance(path, method_params(name, path.speed_m_s or 0.2))
         st = initial_state(g)

@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.guidance.vec import Vec3, add_scaled, cross, dot, norm, sub, unit
+from fplir_companion.guidance.vec import Vec3, add_scaled, cross, norm, sub, unit
 
 #: Corners closer to straight than this (rad from π) get no fillet: nothing to round.
 _STRAIGHT_EPS_RAD = 1e-4
@@ -145,14 +145,21 @@ def rotate(v: Vec3, axis: Vec3, c: float, s: float) -> Vec3:
 def arc_angle_rad(f: Fillet, pos_ned_m: Vec3) -> tuple[float, float]:
     """Angle φ of the robot along the arc from the entry point, and its in-plane radius (m).
 
-    φ is measured about ``axis`` (0 at entry, β at exit); not clamped.
+    φ is measured about ``axis`` (0 at entry, β at exit); not clamped. Written out in components
+    (the products and sums of ``vec``'s ``sub``, ``dot``, ``cross`` and ``norm``, in their
+    order), as every guidance step on an arc calls it.
     """
-    rho = sub(pos_ned_m, f.center_ned_m)
-    a = f.axis
-    off = dot(rho, a)
-    rp = (rho[0] - off * a[0], rho[1] - off * a[1], rho[2] - off * a[2])
-    rpn = norm(rp)
+    px, py, pz = pos_ned_m
+    cx, cy, cz = f.center_ned_m
+    ax, ay, az = f.axis
+    # ρ = P - C, and its part in the arc's plane, ρ - (ρ·a) a.
+    rx, ry, rz = px - cx, py - cy, pz - cz
+    off = rx * ax + ry * ay + rz * az
+    qx, qy, qz = rx - off * ax, ry - off * ay, rz - off * az
+    rpn = math.sqrt(qx * qx + qy * qy + qz * qz)
     if rpn < 1e-9:
         return 0.0, 0.0
-    e = f.rho_entry
-    return math.atan2(dot(a, cross(e, rp)), dot(e, rp)), rpn
+    ex, ey, ez = f.rho_entry
+    # atan2(a·(e × ρ_p), e·ρ_p)
+    sin_phi = ax * (ey * qz - ez * qy) + ay * (ez * qx - ex * qz) + az * (ex * qy - ey * qx)
+    return math.atan2(sin_phi, ex * qx + ey * qy + ez * qz), rpn

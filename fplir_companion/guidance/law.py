@@ -35,15 +35,19 @@ How ``step`` is laid out, stage by stage (each with its equations in its docstri
 
 1. ``_track``: the robot's progress along the current segment and the switcher's verdict on
    its end (Eq. 3 / Eq. 5, missed circle); after a switch, the same for the next segment.
-2. The path frame: the segment's own (built once, ``Guidance._frames``), or on a corner arc
+2. The path frame: the segment's own (built once, ``_Leg.frame``), or on a corner arc
    ``_arc_frame``.
 3. ``_law``: the errors from the reference point, ``_los_point`` (Eq. 2), the heading reference
    (LOS, Eq. 6), the state-feedback law (Eq. 14: ``_with_cross_track``, ``_turn_rate``), the
    speed (``_profile_speed_m_s``) and the setpoint.
 
-Everything fixed for a path is derived once, when the ``Guidance`` is built (``_Limits``,
-``_Corner``, ``_Frame``). The records read in every step are slots dataclasses: their fields
-read about three times faster than a NamedTuple's in CPython 3.11.
+Everything fixed for a path is derived once, when the ``Guidance`` is built: the gains and
+bounds (``_Limits``), each waypoint's switching circle and corner speed (``_Corner``), and per
+segment one record of all a step reads of it and of the corners at its ends (``_Leg``, with
+its frame and its arc, ``_Arc``), so a step looks its segment up once. Each derived value is
+computed as the step computed it before, so the step's floats do not change. The records read
+in every step are slots dataclasses: their fields read about three times faster than a
+NamedTuple's in CPython 3.11.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from fplir_companion.errors import GuidanceError
-from fplir_companion.guidance.fillet import Fillet, arc_angle_rad, make_fillets, rotate
+from fplir_companion.guidance.fillet import Fillet, arc_angle_rad, make_fillets
 from fplir_companion.guidance.gains import PlaneGains, desired_poles, place_gains
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import Segment, WaypointPath, nearest_segment
@@ -68,6 +72,16 @@ _ZERO: Vec3 = (0.0, 0.0, 0.0)
 # Looked up once: reading ``__new__`` off ``tuple`` or ``object`` costs 0.4 % of a step a time.
 _tuple_new = tuple.__new__
 _object_new = object.__new__
+# The math functions a step calls, looked up once too: a step then runs 1.4 % fewer machine
+# instructions than through ``math.`` (callgrind, CPython 3.11).
+_sqrt = math.sqrt
+_atan2 = math.atan2
+_hypot = math.hypot
+_cos = math.cos
+_sin = math.sin
+_tan = math.tan
+_atan = math.atan
+_exp = math.exp
 
 
 class GuidanceState(NamedTuple):
@@ -170,7 +184,7 @@ def _new_output(
 class Guidance:
     """A path with its parameters and designed gains; build it with ``make_guidance``.
 
-    ``_limits``, ``_corners`` and ``_frames`` are derived from the rest when it is built.
+    ``_limits``, ``_corners`` and ``_legs`` are derived from the rest when it is built.
     """
 
     path: WaypointPath
@@ -180,12 +194,14 @@ class Guidance:
     fillets: tuple[Fillet | None, ...]
     _limits: _Limits = field(init=False, repr=False, compare=False)
     _corners: tuple[_Corner, ...] = field(init=False, repr=False, compare=False)
-    _frames: tuple[_Frame, ...] = field(init=False, repr=False, compare=False)
+    _legs: tuple[_Leg, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_limits", _limits(self.params, self.horizontal, self.vertical))
         object.__setattr__(self, "_corners", _corners(self.path, self.params, self.fillets))
-        object.__setattr__(self, "_frames", tuple(_segment_frame(s) for s in self.path.segments))
+        object.__setattr__(
+            self, "_legs", _legs(self.path, self.params, self._corners, self.fillets)
+        )
 
 
 def make_guidance(path: WaypointPath, params: GuidanceParams) -> Guidance:
@@ -269,6 +285,8 @@ class _Limits:
     """Δ² (m²)."""
     eq6_heading: bool
     """``heading = "adaptive"``: Eq. 6 is blended into the LOS angle."""
+    eq6_alone: bool
+    """Eq. 6 with b = 1: the LOS angle weighs 0 in the blend (``_law``)."""
     m_1_m: float
     """m of Eq. 6 (1/m)."""
     heading_blend: float
@@ -289,6 +307,14 @@ class _Limits:
     """The speed profile into and out of corners is on."""
     max_accel_m_s2: float
     """Bound on the along-track acceleration, and the profile's (m/s²)."""
+    r0_m: float
+    """R0 of Eq. 5 (m)."""
+    r_min_m: float
+    """R_min of Eq. 5 (m)."""
+    k_m: float
+    """k of Eq. 5 (m)."""
+    a_s_m: float
+    """a of Eq. 5 (s/m)."""
 
 
 def _limits(p: GuidanceParams, horizontal: PlaneGains, vertical: PlaneGains) -> _Limits:
@@ -297,6 +323,7 @@ def _limits(p: GuidanceParams, horizontal: PlaneGains, vertical: PlaneGains) -> 
         lookahead_m=p.lookahead_m,
         lookahead_sq_m2=p.lookahead_m * p.lookahead_m,
         eq6_heading=p.heading == "adaptive",
+        eq6_alone=p.heading == "adaptive" and p.heading_blend == 1.0,
         m_1_m=p.m_1_m,
         heading_blend=p.heading_blend,
         los_blend=1.0 - p.heading_blend,
@@ -307,6 +334,10 @@ def _limits(p: GuidanceParams, horizontal: PlaneGains, vertical: PlaneGains) -> 
         max_turn_rate_rad_s=p.max_turn_rate_rad_s,
         corner_speed=p.corner_speed,
         max_accel_m_s2=p.max_accel_m_s2,
+        r0_m=p.r0_m,
+        r_min_m=p.r_min_m,
+        k_m=p.k_m,
+        a_s_m=p.a_s_m,
     )
 
 
@@ -360,16 +391,15 @@ def _corners(
     return tuple(out)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class _Frame:
     """The path frame the law works in (see ``path``), and how it turns.
 
-    A segment's is its own and fixed (``_segment_frame``); on a corner arc it turns with the
-    robot's angle along the arc (``_arc_frame``).
+    A segment's is its own and fixed (``_Leg.frame``); on a corner arc it turns with the robot's
+    angle along the arc (``_arc_frame``, which fills one in field by field, as ``_track`` does
+    its record; nothing changes a frame after).
     """
 
-    segment: Segment
-    """The segment it belongs to (for an arc: the segment whose start it rounds)."""
     u: Vec3
     """Along the path (unit, NED)."""
     l: Vec3
@@ -384,10 +414,151 @@ class _Frame:
     """On an arc, its point at the robot's angle (the reference); None on a segment."""
 
 
-def _segment_frame(seg: Segment) -> _Frame:
-    return _Frame(
-        segment=seg, u=seg.u, l=seg.l, w=seg.w, axis=_ZERO, rate_rad_s=0.0, arc_point_ned_m=None
+#: A vector the arc's frame turns, with what Rodrigues' formula needs of it besides the angle:
+#: (v, k × v, k·v) for the arc's unit axis k (``_turned``).
+_Turning = tuple[Vec3, Vec3, float]
+
+
+def _turning(v: Vec3, axis: Vec3) -> _Turning:
+    """(v, k × v, k·v), each as ``fillet.rotate`` computes it."""
+    kx, ky, kz = axis
+    vx, vy, vz = v
+    kv = kx * vx + ky * vy + kz * vz
+    return (v, (ky * vz - kz * vy, kz * vx - kx * vz, kx * vy - ky * vx), kv)
+
+
+@dataclass(frozen=True, slots=True)
+class _Arc:
+    """A corner's fillet as a step on its arc reads it (``_arc_frame``), derived once."""
+
+    fillet: Fillet
+    """The fillet (``fillet``)."""
+    tangent_m: float
+    """T: the arc is flown while the along-track distance on the outgoing segment is below it."""
+    turn_rad: float
+    """β: the direction change through the arc (rad)."""
+    center_ned_m: Vec3
+    """The arc's centre (NED, m)."""
+    radius_m: float
+    """r (m)."""
+    half_radius_m: float
+    """r / 2 (m): the smallest radius the fed-forward rate is divided by."""
+    axis: Vec3
+    """The unit axis the arc turns about."""
+    u_in: _Turning
+    """The incoming segment's u, turned along the arc to the frame's u."""
+    l_in: _Turning
+    """Its l, turned to the frame's l."""
+    w_in: _Turning
+    """Its w, turned to the frame's w."""
+    rho_entry: _Turning
+    """From the centre to the entry tangent point (unit), turned towards the arc's point."""
+
+
+def _arc(f: Fillet) -> _Arc:
+    ax = f.axis
+    return _Arc(
+        fillet=f,
+        tangent_m=f.tangent_m,
+        turn_rad=f.turn_rad,
+        center_ned_m=f.center_ned_m,
+        radius_m=f.radius_m,
+        half_radius_m=0.5 * f.radius_m,
+        axis=ax,
+        u_in=_turning(f.u_in, ax),
+        l_in=_turning(f.l_in, ax),
+        w_in=_turning(f.w_in, ax),
+        rho_entry=_turning(f.rho_entry, ax),
     )
+
+
+@dataclass(frozen=True, slots=True)
+class _Leg:
+    """One segment with the corners at its two ends: all a step reads of them, in one record.
+
+    A step looks its segment's leg up once and reads plain fields, instead of going through
+    the path's segments, the corner table and the parameters each time. Every value is
+    computed here with the operations, in the order, a step used, so its floats are the same.
+    """
+
+    start_ned_m: Vec3
+    """The segment's start (NED, m)."""
+    end_ned_m: Vec3
+    """The waypoint ending it, P_i (NED, m)."""
+    length_m: float
+    """The segment's length (m)."""
+    u: Vec3
+    """The segment's direction (unit, NED)."""
+    yaw_rad: float
+    """The segment's heading (rad): the yaw setpoint."""
+    frame: _Frame
+    """The segment's own path frame."""
+    arc: _Arc | None
+    """The fillet rounding the corner at the segment's start (flown while t < its T), or None."""
+    end_radius_m: float | None
+    """The end waypoint's acceptance radius where it does not depend on speed (m); None: Eq. 5
+    at the robot's speed."""
+    eq5_angle_term: float
+    """b·θ_it of Eq. 5 at the end waypoint, θ_it = π - 2θ_i (``switching``); 0 unless
+    ``end_radius_m`` is None."""
+    switch_along_m: float
+    """Passing this along-track distance near the line reaches the end waypoint: the length,
+    less the fillet's lead (m)."""
+    next_segment: Segment | None
+    """With ``los_next_segment``, the next segment, where the LOS point continues; else None."""
+    brake_along_m: float
+    """The speed profile's point of arrival at ``end_speed_m_s``: the length less the next
+    arc's tangent distance T (m)."""
+    end_speed_m_s: float
+    """The speed there: the next corner's, or a crawl at the last waypoint (m/s)."""
+    start_tangent_m: float
+    """The tangent distance T of the corner at the segment's start (m), 0 without a fillet."""
+    start_speed_m_s: float | None
+    """That corner's speed (m/s); None on the first segment (no corner behind it)."""
+
+
+def _legs(
+    path: WaypointPath,
+    p: GuidanceParams,
+    corners: tuple[_Corner, ...],
+    fillets: tuple[Fillet | None, ...],
+) -> tuple[_Leg, ...]:
+    """Each segment's leg, from the path, the parameters and the corner table."""
+    segs = path.segments
+    out: list[_Leg] = []
+    for i, seg in enumerate(segs):
+        end = corners[i + 1]
+        start = corners[i]
+        last = i + 1 >= len(segs)
+        f = fillets[i] if fillets else None
+        out.append(
+            _Leg(
+                start_ned_m=seg.start_ned_m,
+                end_ned_m=seg.end_ned_m,
+                length_m=seg.length_m,
+                u=seg.u,
+                yaw_rad=seg.yaw_rad,
+                frame=_Frame(
+                    u=seg.u, l=seg.l, w=seg.w, axis=_ZERO, rate_rad_s=0.0, arc_point_ned_m=None
+                ),
+                arc=_arc(f) if f is not None else None,
+                end_radius_m=end.fixed_radius_m,
+                eq5_angle_term=(
+                    p.b_1_rad * (math.pi - 2.0 * end.angle_rad)
+                    if end.fixed_radius_m is None
+                    else 0.0
+                ),
+                switch_along_m=seg.length_m - end.lead_m,
+                next_segment=segs[i + 1] if p.los_next_segment and not last else None,
+                brake_along_m=seg.length_m - end.tangent_m,
+                end_speed_m_s=(
+                    p.corner_speed_min_ratio * 0.25 * p.speed_m_s if last else end.speed_m_s
+                ),
+                start_tangent_m=start.tangent_m,
+                start_speed_m_s=start.speed_m_s if i > 0 else None,
+            )
+        )
+    return tuple(out)
 
 
 # --- one step ---
@@ -435,7 +606,7 @@ def step(
         raise GuidanceError(f"guidance dt_s must be > 0, got {dt_s}")
     if state.done:
         return _hold(state, g, pos_ned_m, -1)
-    speed_now = math.sqrt(vx * vx + vy * vy + vz * vz)
+    speed_now = _sqrt(vx * vx + vy * vy + vz * vz)
     # Eq. 5's speed: the robot's, or cruise while it has none.
     v_for_radius = speed_now if speed_now > _MIN_DIRECTION_SPEED_M_S else g._limits.speed_m_s
 
@@ -444,19 +615,19 @@ def step(
     switched_at = -1
     if track.reached:
         switched_at = track.segment + 1
-        if switched_at >= len(g.path.segments):
+        if switched_at >= len(g._legs):
             return _hold(state, g, pos_ned_m, switched_at)
         track = _track(g, switched_at, pos_ned_m, v_for_radius)
 
     # --- the path frame: the segment's, or on the corner arc at its start, turned along it ---
-    i = track.segment
-    frame = g._frames[i]
-    arc = g.fillets[i] if g.fillets else None
+    leg = track.leg
+    frame = leg.frame
+    arc = leg.arc
     if arc is not None and track.along_m < arc.tangent_m:
         frame = _arc_frame(frame, arc, pos_ned_m, vel_ned_m_s, speed_now, g._limits.speed_m_s)
 
     out = _law(
-        g,
+        g._limits,
         track,
         frame,
         pos_ned_m=pos_ned_m,
@@ -466,20 +637,20 @@ def step(
         switched_at=switched_at,
     )
     # No switch: the state is unchanged (and immutable), no new object needed.
-    return (state if switched_at < 0 else GuidanceState(segment=i)), out
+    return (state if switched_at < 0 else GuidanceState(segment=track.segment)), out
 
 
 def _hold(
     state: GuidanceState, g: Guidance, pos: Vec3, switched_at: int
 ) -> tuple[GuidanceState, GuidanceOutput]:
     """The path is complete: zero velocity at the last waypoint, and ``done`` from now on."""
-    seg = g.path.segments[state.segment]
-    end = seg.end_ned_m
-    d_end = math.sqrt((pos[0] - end[0]) ** 2 + (pos[1] - end[1]) ** 2 + (pos[2] - end[2]) ** 2)
+    leg = g._legs[state.segment]
+    end = leg.end_ned_m
+    d_end = _sqrt((pos[0] - end[0]) ** 2 + (pos[1] - end[1]) ** 2 + (pos[2] - end[2]) ** 2)
     out = _new_output(
         vel_ned_m_s=_ZERO,
         accel_ned_m_s2=_ZERO,
-        yaw_rad=seg.yaw_rad,
+        yaw_rad=leg.yaw_rad,
         speed_m_s=0.0,
         segment=state.segment,
         switched_at=switched_at,
@@ -508,6 +679,8 @@ class _Track:
 
     segment: int
     """The segment's index."""
+    leg: _Leg
+    """The segment's record."""
     along_m: float
     """t: along-track distance from the segment's start to the robot's projection (m)."""
     proj_along_m: float
@@ -528,42 +701,44 @@ def _track(g: Guidance, segment: int, pos_ned_m: Vec3, speed_m_s: float) -> _Tra
     Reached: inside its acceptance circle (Eq. 3, or Eq. 5 at ``speed_m_s``), or past it
     along-track (less the fillet's lead) near the line (``_near_line``).
     """
-    seg = g.path.segments[segment]
-    corner = g._corners[segment + 1]
+    leg = g._legs[segment]
     px, py, pz = pos_ned_m
-    sx, sy, sz = seg.start_ned_m
-    ux, uy, uz = seg.u
-    ex, ey, ez = seg.end_ned_m
-    length = seg.length_m
+    sx, sy, sz = leg.start_ned_m
+    ux, uy, uz = leg.u
+    ex, ey, ez = leg.end_ned_m
+    length = leg.length_m
     rx, ry, rz = px - sx, py - sy, pz - sz
     t = rx * ux + ry * uy + rz * uz
-    d_wp = math.sqrt((px - ex) ** 2 + (py - ey) ** 2 + (pz - ez) ** 2)
-    radius = corner.fixed_radius_m
+    d_wp = _sqrt((px - ex) ** 2 + (py - ey) ** 2 + (pz - ez) ** 2)
+    radius = leg.end_radius_m
     if radius is None:
-        p = g.params
-        radius = adaptive_radius_m(
-            p.r0_m, p.r_min_m, p.k_m, p.a_s_m, p.b_1_rad, speed_m_s, corner.angle_rad
-        )
+        # Eq. 5 (``switching.adaptive_radius_m``), written out: R0 + k sig(a V + b θ_it),
+        # at least R_min, with sig(x) = 2/(1 + e^-x) - 1 (-1 below x = -60).
+        k = g._limits
+        x = k.a_s_m * speed_m_s + leg.eq5_angle_term
+        radius = k.r0_m + k.k_m * (-1.0 if x < -60.0 else 2.0 / (1.0 + _exp(-x)) - 1.0)
+        r_min = k.r_min_m
+        radius = r_min if r_min > radius else radius
     # P' on the segment itself (the paper's projection point): beyond P_i it is P_i, so a
     # robot past the end comes back to P_i instead of following the line's extension.
     tp = t if t > 0.0 else 0.0
     tp = tp if tp < length else length
     track = _object_new(_Track)
     track.segment = segment
+    track.leg = leg
     track.along_m = t
     track.proj_along_m = tp
     track.proj_ned_m = (sx + tp * ux, sy + tp * uy, sz + tp * uz)
     track.dist_to_wp_m = d_wp
     track.acceptance_radius_m = radius
     track.reached = d_wp <= radius or (
-        t >= length - corner.lead_m
-        and _near_line(seg, rx, ry, rz, t, radius, g._limits.lookahead_m)
+        t >= leg.switch_along_m and _near_line(leg.u, rx, ry, rz, t, radius, g._limits.lookahead_m)
     )
     return track
 
 
 def _near_line(
-    seg: Segment, rx: float, ry: float, rz: float, t: float, radius: float, lookahead_m: float
+    u: Vec3, rx: float, ry: float, rz: float, t: float, radius: float, lookahead_m: float
 ) -> bool:
     """Whether the robot is close enough to the segment's line for the missed-circle rule.
 
@@ -571,14 +746,14 @@ def _near_line(
     and the lookahead); a robot far off the path first closes on the current segment, whose
     LOS point is clamped at P_i, so no waypoint is skipped however far away it starts.
     """
-    ox, oy, oz = rx - t * seg.u[0], ry - t * seg.u[1], rz - t * seg.u[2]
-    gate = 2.0 * max(radius, lookahead_m)
+    ox, oy, oz = rx - t * u[0], ry - t * u[1], rz - t * u[2]
+    gate = 2.0 * (lookahead_m if lookahead_m > radius else radius)
     return ox * ox + oy * oy + oz * oz <= gate * gate
 
 
 def _arc_frame(
     segment_frame: _Frame,
-    arc: Fillet,
+    arc: _Arc,
     pos_ned_m: Vec3,
     vel_ned_m_s: Vec3,
     speed_now_m_s: float,
@@ -587,17 +762,18 @@ def _arc_frame(
     """On the corner arc (``fillet``): the frame turns with the robot's angle φ along it.
 
     The reference is the arc's nearest point, and the arc's turn rate is fed forward: the frame
-    turns at the robot's angular rate, its along-track speed over its in-plane radius. Once φ
-    is past the arc's end, the segment's own frame.
+    turns at the robot's angular rate, its along-track speed over its in-plane radius (at
+    least half the arc's radius). Once φ is past the arc's end, the segment's own frame.
     """
-    phi, rp = arc_angle_rad(arc, pos_ned_m)
+    phi, rp = arc_angle_rad(arc.fillet, pos_ned_m)
     if phi >= arc.turn_rad:
         return segment_frame
     phi = phi if phi > 0.0 else 0.0
-    c, s_ = math.cos(phi), math.sin(phi)
+    c, s_ = _cos(phi), _sin(phi)
+    one_minus_c = 1.0 - c
     ax = arc.axis
-    u = rotate(arc.u_in, ax, c, s_)
-    rho = rotate(arc.rho_entry, ax, c, s_)
+    u = _turned(arc.u_in, ax, c, s_, one_minus_c)
+    rho = _turned(arc.rho_entry, ax, c, s_, one_minus_c)
     cx, cy, cz = arc.center_ned_m
     r = arc.radius_m
     vx, vy, vz = vel_ned_m_s
@@ -605,19 +781,28 @@ def _arc_frame(
     v_along = (
         vx * ux + vy * uy + vz * uz if speed_now_m_s > _MIN_DIRECTION_SPEED_M_S else cruise_m_s
     )
-    return _Frame(
-        segment=segment_frame.segment,
-        u=u,
-        l=rotate(arc.l_in, ax, c, s_),
-        w=rotate(arc.w_in, ax, c, s_),
-        axis=ax,
-        rate_rad_s=max(v_along, 0.0) / max(rp, 0.5 * r),
-        arc_point_ned_m=(cx + r * rho[0], cy + r * rho[1], cz + r * rho[2]),
-    )
+    half_r = arc.half_radius_m
+    frame = _object_new(_Frame)
+    frame.u = u
+    frame.l = _turned(arc.l_in, ax, c, s_, one_minus_c)
+    frame.w = _turned(arc.w_in, ax, c, s_, one_minus_c)
+    frame.axis = ax
+    frame.rate_rad_s = (0.0 if v_along < 0.0 else v_along) / (half_r if half_r > rp else rp)
+    frame.arc_point_ned_m = (cx + r * rho[0], cy + r * rho[1], cz + r * rho[2])
+    return frame
+
+
+def _turned(v: _Turning, axis: Vec3, c: float, s: float, one_minus_c: float) -> Vec3:
+    """v turned about the unit ``axis`` by the angle of cosine c, sine s: Rodrigues' formula
+    v c + (k × v) s + k (k·v)(1 - c), with k × v and k·v from the table (``_turning``)."""
+    (vx, vy, vz), (cx, cy, cz), kv = v
+    kx, ky, kz = axis
+    k1 = kv * one_minus_c
+    return (vx * c + cx * s + kx * k1, vy * c + cy * s + ky * k1, vz * c + cz * s + kz * k1)
 
 
 def _law(
-    g: Guidance,
+    k: _Limits,
     track: _Track,
     frame: _Frame,
     *,
@@ -628,7 +813,6 @@ def _law(
     switched_at: int,
 ) -> GuidanceOutput:
     """The heading reference and the state-feedback law, in the frame (u, l, w)."""
-    k = g._limits
     px, py, pz = pos_ned_m
     ux, uy, uz = frame.u
     lx, ly, lz = frame.l
@@ -642,63 +826,81 @@ def _law(
     dx, dy, dz = qx - px, qy - py, qz - pz
     d_e = dx * lx + dy * ly + dz * lz
     h_e = dx * wx + dy * wy + dz * wz
-    los_ned_m = _los_point(g, track, frame, ref_ned_m, pos_ned_m, dx * dx + dy * dy + dz * dz)
+    los_ned_m = _los_point(k, track, frame, ref_ned_m, pos_ned_m, dx * dx + dy * dy + dz * dz)
 
-    # --- reference angles: LOS vector, Eq. 6, or a blend ---
-    lpx, lpy, lpz = los_ned_m
-    # LOS vector in the path frame.
-    lvx, lvy, lvz = lpx - px, lpy - py, lpz - pz
-    r_u = lvx * ux + lvy * uy + lvz * uz
-    r_l = lvx * lx + lvy * ly + lvz * lz
-    r_w = lvx * wx + lvy * wy + lvz * wz
-    psi_ref = math.atan2(r_l, r_u)
-    gam_ref = math.atan2(r_w, math.hypot(r_u, r_l))
+    # --- reference angles: Eq. 6, the LOS vector's, or a blend ---
+    psi_ref = gam_ref = 0.0
     if k.eq6_heading:
         m = k.m_1_m
         md_e = m * d_e
         # Eq. 6: n ∝ m·(P' - P) + u (P' - P is perpendicular to u), so its angles are:
-        psi_6 = math.atan2(md_e, 1.0)
-        gam_6 = math.atan2(m * h_e, math.hypot(1.0, md_e))
-        b = k.heading_blend
-        b_los = k.los_blend
-        psi_ref = b * psi_6 + b_los * psi_ref
-        gam_ref = b * gam_6 + b_los * gam_ref
+        psi_ref = _atan2(md_e, 1.0)
+        gam_ref = _atan2(m * h_e, _hypot(1.0, md_e))
+    # With b = 1 (``eq6_alone``) the blend b·ψ_6 + (1 - b)·ψ_LOS is ψ_6 + 0·ψ_LOS, and 0·ψ_LOS
+    # is a zero (ψ_LOS is finite: ``_track`` squares the offsets from P_i, so a position that
+    # gets here is within about 1e154 m of it). A zero leaves a non-zero ψ_6 as it is, so the
+    # LOS angles are computed only where ψ_6 or γ_6 is zero, for the sign of the sum: the
+    # blend's value to the bit, without two atan2 and a hypot (the same for γ).
+    if not (k.eq6_alone and psi_ref != 0.0 and gam_ref != 0.0):
+        lpx, lpy, lpz = los_ned_m
+        # LOS vector in the path frame.
+        lvx, lvy, lvz = lpx - px, lpy - py, lpz - pz
+        r_u = lvx * ux + lvy * uy + lvz * uz
+        r_l = lvx * lx + lvy * ly + lvz * lz
+        r_w = lvx * wx + lvy * wy + lvz * wz
+        psi_los = _atan2(r_l, r_u)
+        gam_los = _atan2(r_w, _hypot(r_u, r_l))
+        if k.eq6_heading:
+            b = k.heading_blend
+            b_los = k.los_blend
+            psi_ref = b * psi_ref + b_los * psi_los
+            gam_ref = b * gam_ref + b_los * gam_los
+        else:
+            psi_ref, gam_ref = psi_los, gam_los
 
     # --- state-feedback law (Eq. 14, corrected and bounded) ---
     amax = k.max_approach_angle_rad
     psi_des = _with_cross_track(psi_ref, k.lateral_cross_track_rad_m * d_e, d_e, amax)
     gam_des = _with_cross_track(gam_ref, k.normal_cross_track_rad_m * h_e, h_e, amax)
-    cgd = math.cos(gam_des)
-    sgd = math.sin(gam_des)
-    cpd = cgd * math.cos(psi_des)
-    spd = cgd * math.sin(psi_des)
-    n_des: Vec3 = (
-        cpd * ux + spd * lx + sgd * wx,
-        cpd * uy + spd * ly + sgd * wy,
-        cpd * uz + spd * lz + sgd * wz,
-    )
+    cgd = _cos(gam_des)
+    sgd = _sin(gam_des)
+    cpd = cgd * _cos(psi_des)
+    spd = cgd * _sin(psi_des)
+    # n_des: the desired direction; n: the current one (n_des while the robot has none).
+    dnx = cpd * ux + spd * lx + sgd * wx
+    dny = cpd * uy + spd * ly + sgd * wy
+    dnz = cpd * uz + spd * lz + sgd * wz
     if speed_now_m_s > _MIN_DIRECTION_SPEED_M_S:
         vx, vy, vz = vel_ned_m_s
-        n: Vec3 = (vx / speed_now_m_s, vy / speed_now_m_s, vz / speed_now_m_s)
+        nx, ny, nz = vx / speed_now_m_s, vy / speed_now_m_s, vz / speed_now_m_s
     else:
-        n = n_des
-    nx, ny, nz = n
+        nx, ny, nz = dnx, dny, dnz
     n_u = nx * ux + ny * uy + nz * uz
     n_l = nx * lx + ny * ly + nz * lz
     n_w = nx * wx + ny * wy + nz * wz
-    ox, oy, oz = _turn_rate(k, frame, n, n_des)
+    ox, oy, oz = _turn_rate(k, frame, nx, ny, nz, dnx, dny, dnz)
 
     # --- speed (optional corner profile) and outputs ---
-    v = _profile_speed_m_s(g, track, frame) if k.corner_speed else k.speed_m_s
+    v = _profile_speed_m_s(k, track, frame) if k.corner_speed else k.speed_m_s
     # Acceleration of V·n turning at Ω: V (Ω × n); the new direction is n turned by Ω·dt.
     ax, ay, az = v * (oy * nz - oz * ny), v * (oz * nx - ox * nz), v * (ox * ny - oy * nx)
-    om = math.sqrt(ox * ox + oy * oy + oz * oz)
+    om = _sqrt(ox * ox + oy * oy + oz * oz)
     if om > 0.0:
+        # n turned by |Ω|·dt about Ω/|Ω|: Rodrigues' formula (``fillet.rotate``, written out).
         turn = om * dt_s
-        nx, ny, nz = rotate(n, (ox / om, oy / om, oz / om), math.cos(turn), math.sin(turn))
+        c = _cos(turn)
+        s_ = _sin(turn)
+        kx, ky, kz = ox / om, oy / om, oz / om
+        k1 = (kx * nx + ky * ny + kz * nz) * (1.0 - c)
+        nx, ny, nz = (
+            nx * c + (ky * nz - kz * ny) * s_ + kx * k1,
+            ny * c + (kz * nx - kx * nz) * s_ + ky * k1,
+            nz * c + (kx * ny - ky * nx) * s_ + kz * k1,
+        )
     if speed_now_m_s > _MIN_DIRECTION_SPEED_M_S and v != speed_now_m_s:
-        # Along-track acceleration towards the commanded speed (the speed profile's a_x).
-        a_x = (v - speed_now_m_s) / max(dt_s, 0.2)
+        # Along-track acceleration towards the commanded speed (the speed profile's a_x),
+        # over at least 0.2 s, bounded to ±a_max.
+        a_x = (v - speed_now_m_s) / (0.2 if dt_s < 0.2 else dt_s)
         amx = k.max_accel_m_s2
         a_x = amx if a_x > amx else (-amx if a_x < -amx else a_x)
         nv = speed_now_m_s
@@ -707,7 +909,7 @@ def _law(
     return _new_output(
         vel_ned_m_s=(v * nx, v * ny, v * nz),
         accel_ned_m_s2=(ax, ay, az),
-        yaw_rad=frame.segment.yaw_rad,
+        yaw_rad=track.leg.yaw_rad,
         speed_m_s=v,
         segment=track.segment,
         switched_at=switched_at,
@@ -717,15 +919,15 @@ def _law(
         d_e_m=d_e,
         h_e_m=h_e,
         # Wrapped to [-π, π) as ``vec.wrap_pi`` does; written out, as a call costs 1 % of a step.
-        psi_e_rad=(psi_ref - math.atan2(n_l, n_u) + math.pi) % _TWO_PI - math.pi,
-        gamma_e_rad=gam_ref - math.atan2(n_w, math.hypot(n_u, n_l)),
+        psi_e_rad=(psi_ref - _atan2(n_l, n_u) + math.pi) % _TWO_PI - math.pi,
+        gamma_e_rad=gam_ref - _atan2(n_w, _hypot(n_u, n_l)),
         acceptance_radius_m=track.acceptance_radius_m,
         dist_to_wp_m=track.dist_to_wp_m,
     )
 
 
 def _los_point(
-    g: Guidance, track: _Track, frame: _Frame, ref_ned_m: Vec3, pos_ned_m: Vec3, d_sq_m2: float
+    k: _Limits, track: _Track, frame: _Frame, ref_ned_m: Vec3, pos_ned_m: Vec3, d_sq_m2: float
 ) -> Vec3:
     """P_LOS (Eq. 2): sqrt(Δ² - d²) ahead of the reference point, with its fallbacks.
 
@@ -733,33 +935,34 @@ def _los_point(
     P_LOS is that point. On the arc P_LOS is on the arc's tangent; on the segment it is
     clamped at P_i, or (with ``los_next_segment``) continued on the next segment.
     """
-    d2 = g._limits.lookahead_sq_m2
-    along = math.sqrt(d2 - d_sq_m2) if d_sq_m2 < d2 else 0.0
+    d2 = k.lookahead_sq_m2
+    along = _sqrt(d2 - d_sq_m2) if d_sq_m2 < d2 else 0.0
     ux, uy, uz = frame.u
     if frame.arc_point_ned_m is not None:
         qx, qy, qz = ref_ned_m
         return (qx + along * ux, qy + along * uy, qz + along * uz)
-    seg = frame.segment
+    leg = track.leg
     t_los = track.proj_along_m + along
-    if t_los <= seg.length_m:
-        sx, sy, sz = seg.start_ned_m
+    if t_los <= leg.length_m:
+        sx, sy, sz = leg.start_ned_m
         return (sx + t_los * ux, sy + t_los * uy, sz + t_los * uz)
-    segs = g.path.segments
-    i = track.segment
-    if g.params.los_next_segment and i + 1 < len(segs):
+    nxt = leg.next_segment
+    if nxt is not None:
         px, py, pz = pos_ned_m
-        nxt = segs[i + 1]
         nsx, nsy, nsz = nxt.start_ned_m
         nux, nuy, nuz = nxt.u
-        # Sphere |P_i + s·u_next - P| = Δ, forward root s >= 0 (P_i is inside the sphere here).
+        # Sphere |P_i + s·u_next - P| = Δ, forward root s >= 0 (P_i is inside the sphere here),
+        # at most the next segment's length.
         ox, oy, oz = nsx - px, nsy - py, nsz - pz
         bq = ox * nux + oy * nuy + oz * nuz
         cq = ox * ox + oy * oy + oz * oz - d2
         disc = bq * bq - cq
-        s = -bq + math.sqrt(disc) if disc > 0.0 else 0.0
-        s = min(max(s, 0.0), nxt.length_m)
+        s = -bq + _sqrt(disc) if disc > 0.0 else 0.0
+        s = 0.0 if s < 0.0 else s
+        n_len = nxt.length_m
+        s = n_len if n_len < s else s
         return (nsx + s * nux, nsy + s * nuy, nsz + s * nuz)
-    return seg.end_ned_m
+    return leg.end_ned_m
 
 
 def _with_cross_track(ref_rad: float, term_rad: float, dist_m: float, max_rad: float) -> float:
@@ -776,14 +979,23 @@ def _with_cross_track(ref_rad: float, term_rad: float, dist_m: float, max_rad: f
     if ref_rad >= _HALF_PI or ref_rad <= -_HALF_PI:
         a = ref_rad
     else:
-        x = math.tan(ref_rad) + term_rad
+        x = _tan(ref_rad) + term_rad
         if x * dist_m < 0.0:
             x = 0.0
-        a = math.atan(x)
+        a = _atan(x)
     return max_rad if a > max_rad else (-max_rad if a < -max_rad else a)
 
 
-def _turn_rate(k: _Limits, frame: _Frame, n: Vec3, n_des: Vec3) -> Vec3:
+def _turn_rate(
+    k: _Limits,
+    frame: _Frame,
+    nx: float,
+    ny: float,
+    nz: float,
+    dnx: float,
+    dny: float,
+    dnz: float,
+) -> Vec3:
     """Ω: the two planes' laws as one rotation of the direction n towards n_des.
 
     At k2 times the angle between them (about n × n_des), bounded to ``max_turn_rate_rad_s``.
@@ -791,12 +1003,10 @@ def _turn_rate(k: _Limits, frame: _Frame, n: Vec3, n_des: Vec3) -> Vec3:
     in the normal one; far from it, it has no pole (no singularity when the robot flies along
     ±w) and always turns the short way. On an arc the frame's own rate is added.
     """
-    nx, ny, nz = n
-    dnx, dny, dnz = n_des
     crx, cry, crz = ny * dnz - nz * dny, nz * dnx - nx * dnz, nx * dny - ny * dnx
-    sin_a = math.sqrt(crx * crx + cry * cry + crz * crz)
+    sin_a = _sqrt(crx * crx + cry * cry + crz * crz)
     cos_a = nx * dnx + ny * dny + nz * dnz
-    ang = math.atan2(sin_a, cos_a)
+    ang = _atan2(sin_a, cos_a)
     if sin_a > 1e-9:
         ox, oy, oz = crx / sin_a, cry / sin_a, crz / sin_a
     elif cos_a < 0.0:
@@ -816,25 +1026,28 @@ def _turn_rate(k: _Limits, frame: _Frame, n: Vec3, n_des: Vec3) -> Vec3:
     return (ox, oy, oz)
 
 
-def _profile_speed_m_s(g: Guidance, track: _Track, frame: _Frame) -> float:
-    """The ``corner_speed`` profile: slow into a corner and speed up out of it, at a_max."""
-    k = g._limits
-    corners = g._corners
+def _profile_speed_m_s(k: _Limits, track: _Track, frame: _Frame) -> float:
+    """The ``corner_speed`` profile: slow into a corner and speed up out of it, at a_max.
+
+    v = min(V, sqrt(v_next² + 2 a_max s_to_go), sqrt(v_prev² + 2 a_max s_gone)): braking to
+    the next corner's speed by its arc's entry (a crawl at the last waypoint), and speeding up
+    from the previous corner's after its arc (that speed on the arc itself).
+    """
+    leg = track.leg
     amax = k.max_accel_m_s2
     v = k.speed_m_s
-    i = track.segment
     t = track.along_m
-    last = i + 1 >= len(g.path.segments)
-    # Slow to the corner speed by the next arc's entry; to a crawl at the final waypoint.
-    v_next = g.params.corner_speed_min_ratio * 0.25 * v if last else corners[i + 1].speed_m_s
-    to_go = max(frame.segment.length_m - corners[i + 1].tangent_m - t, 0.0)
-    v = min(v, math.sqrt(v_next * v_next + 2.0 * amax * to_go))
-    if i > 0:
-        # Out of the previous corner, speed up at the same acceleration, no faster.
-        prev = corners[i]
-        gone = t - prev.tangent_m
+    v_next = leg.end_speed_m_s
+    to_go = leg.brake_along_m - t
+    to_go = 0.0 if to_go < 0.0 else to_go
+    v_brake = _sqrt(v_next * v_next + 2.0 * amax * to_go)
+    v = v_brake if v_brake < v else v
+    v_prev = leg.start_speed_m_s
+    if v_prev is not None:
+        gone = t - leg.start_tangent_m
         if frame.rate_rad_s != 0.0 or gone < 0.0:
-            v = min(v, prev.speed_m_s)
+            v = v_prev if v_prev < v else v
         else:
-            v = min(v, math.sqrt(prev.speed_m_s * prev.speed_m_s + 2.0 * amax * gone))
+            v_out = _sqrt(v_prev * v_prev + 2.0 * amax * gone)
+            v = v_out if v_out < v else v
     return v

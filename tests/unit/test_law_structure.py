@@ -10,6 +10,7 @@ import pytest
 
 from fplir_companion.errors import GuidanceError
 from fplir_companion.guidance import law
+from fplir_companion.guidance.fillet import arc_angle_rad, rotate
 from fplir_companion.guidance.law import (
     GuidanceOutput,
     acceptance_radius_m,
@@ -32,7 +33,7 @@ def test_new_output_sets_each_field_from_its_own_keyword() -> None:
     params = inspect.signature(law._new_output).parameters
     assert tuple(params) == names
     assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in params.values())
-    out = law._new_output(**{name: f"<{name}>" for name in names})  # type: ignore[arg-type]
+    out = law._new_output(**{name: f"<{name}>" for name in names})
     assert type(out) is GuidanceOutput
     assert out._asdict() == {name: f"<{name}>" for name in names}
 
@@ -68,9 +69,11 @@ def test_corner_table_is_the_switching_rule(method: str, speed_m_s: float) -> No
         else:
             assert corner.fixed_radius_m is None
             assert corner.lead_m == 0.0
-            # Eq. 5 at the robot's speed, as the switcher computes it.
-            track = law._track(g, wp - 1, ZIGZAG.waypoints_ned_m[wp - 1], 0.4)
-            assert track.acceptance_radius_m == acceptance_radius_m(p, 0.4, angle)
+            if wp > 0:
+                # Eq. 5 at the robot's speed, as the switcher computes it for the segment
+                # ending at the waypoint (no segment ends at the first).
+                track = law._track(g, wp - 1, ZIGZAG.waypoints_ned_m[wp - 1], 0.4)
+                assert track.acceptance_radius_m == acceptance_radius_m(p, 0.4, angle)
 
 
 def test_derived_tables_follow_the_parameters() -> None:
@@ -80,8 +83,91 @@ def test_derived_tables_follow_the_parameters() -> None:
     faster = dataclasses.replace(g, params=method_params("paper", 0.8))
     assert faster._limits.speed_m_s == 0.8
     assert faster._corners[1].speed_m_s == 0.8
+    assert faster._legs[0].end_speed_m_s == 0.8
     assert g._limits.speed_m_s == 0.2
-    assert [f.segment for f in g._frames] == list(ZIGZAG.segments)
+    assert [
+        (leg.start_ned_m, leg.end_ned_m, leg.length_m, leg.u, leg.yaw_rad) for leg in g._legs
+    ] == [(s.start_ned_m, s.end_ned_m, s.length_m, s.u, s.yaw_rad) for s in ZIGZAG.segments]
+    assert [(leg.frame.u, leg.frame.l, leg.frame.w) for leg in g._legs] == [
+        (s.u, s.l, s.w) for s in ZIGZAG.segments
+    ]
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("los_next_segment", [False, True])
+def test_leg_table_is_the_corner_table(method: str, los_next_segment: bool) -> None:
+    p = method_params(method, 0.5, corner_speed=True, los_next_segment=los_next_segment)
+    g = make_guidance(ZIGZAG, p)
+    segs = ZIGZAG.segments
+    last = len(segs) - 1
+    for i, leg in enumerate(g._legs):
+        start, end = g._corners[i], g._corners[i + 1]
+        f = g.fillets[i] if g.fillets else None
+        assert (leg.arc.fillet if leg.arc is not None else None) is f
+        assert leg.end_radius_m == end.fixed_radius_m
+        if end.fixed_radius_m is None:
+            assert leg.eq5_angle_term == p.b_1_rad * (math.pi - 2.0 * end.angle_rad)
+        assert leg.switch_along_m == segs[i].length_m - end.lead_m
+        assert leg.brake_along_m == segs[i].length_m - end.tangent_m
+        crawl = p.corner_speed_min_ratio * 0.25 * p.speed_m_s
+        assert leg.end_speed_m_s == (crawl if i == last else end.speed_m_s)
+        assert leg.start_tangent_m == start.tangent_m
+        assert leg.start_speed_m_s == (None if i == 0 else start.speed_m_s)
+        nxt = segs[i + 1] if los_next_segment and i < last else None
+        assert leg.next_segment == nxt
+
+
+def test_arc_frame_fills_in_every_field_and_turns_the_fillet_frame() -> None:
+    g = make_guidance(ZIGZAG, method_params("improved", 0.5))
+    leg = g._legs[1]
+    arc = leg.arc
+    assert arc is not None
+    fil = arc.fillet
+    for frac in (0.0, 0.3, 0.7):
+        phi = frac * fil.turn_rad
+        c, s = math.cos(phi), math.sin(phi)
+        rho = rotate(fil.rho_entry, fil.axis, c, s)
+        r = fil.radius_m
+        cx, cy, cz = fil.center_ned_m
+        pos = (cx + r * rho[0], cy + r * rho[1], cz + r * rho[2])
+        frame = law._arc_frame(leg.frame, arc, pos, (0.3, 0.2, 0.0), 0.36, 0.5)
+        values = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame)}
+        phi_robot = arc_angle_rad(fil, pos)[0]
+        c, s = math.cos(max(phi_robot, 0.0)), math.sin(max(phi_robot, 0.0))
+        # The precomputed Rodrigues terms give ``fillet.rotate``'s vectors to the bit.
+        assert values["u"] == rotate(fil.u_in, fil.axis, c, s)
+        assert values["l"] == rotate(fil.l_in, fil.axis, c, s)
+        assert values["w"] == rotate(fil.w_in, fil.axis, c, s)
+        rho = rotate(fil.rho_entry, fil.axis, c, s)
+        assert values["arc_point_ned_m"] == (cx + r * rho[0], cy + r * rho[1], cz + r * rho[2])
+        assert values["axis"] == fil.axis
+        assert values["rate_rad_s"] > 0.0
+
+
+def _bits(out: GuidanceOutput) -> list[str]:
+    flat: list[object] = []
+    for v in out:
+        flat.extend(v if isinstance(v, tuple) else (v,))
+    return [x.hex() if isinstance(x, float) else repr(x) for x in flat]
+
+
+@pytest.mark.parametrize("method", ["adaptive-heading", "paper", "improved"])
+def test_eq6_alone_skips_the_los_angles_to_the_bit(method: str) -> None:
+    g = make_guidance(ZIGZAG, method_params(method, 0.3))
+    assert g._limits.eq6_alone
+    full = make_guidance(ZIGZAG, method_params(method, 0.3))
+    object.__setattr__(full, "_limits", dataclasses.replace(full._limits, eq6_alone=False))
+    seg = ZIGZAG.segments[0]
+    # On the path (d_e and h_e zero, with either sign), near it and far from it.
+    positions = [
+        (x, y, z) for x in (0.0, 1.0, 3.9) for y in (-0.0, 0.0, 0.2) for z in (-0.0, 0.0, 0.7)
+    ]
+    positions += [(2.0, -30.0, 5.0), (-3.0, 0.0, 0.0), seg.end_ned_m]
+    for pos in positions:
+        for vel in ((0.3, 0.0, 0.0), (0.0, 0.0, 0.0), (-0.3, 0.0, -0.0), (0.1, -0.2, 0.05)):
+            a = step(g, initial_state(g), pos, vel, 0.1)[1]
+            b = step(full, initial_state(full), pos, vel, 0.1)[1]
+            assert _bits(a) == _bits(b), (pos, vel)
 
 
 def test_state_is_kept_until_a_switch() -> None:
