@@ -77,7 +77,7 @@ FRAME_LOCAL_OFFSET_NED = 7
 FRAME_BODY_NED = 8
 FRAME_BODY_OFFSET_NED = 9
 
-LAND_DETECT_S = 0.5  # resting this long on the ground counts as landed
+LAND_DETECT_S = 0.5  # resting this long on the ground, not climbing, counts as landed
 
 
 @dataclass(frozen=True)
@@ -435,6 +435,7 @@ class Autopilot:
             return self._refuse("Takeoff: bad altitude")
         here = self._state.pos_ned_m
         self._reset_targets(self._state)
+        self._ground_since_s = math.inf  # the land detector's count starts again
         self._submode = Submode.TAKEOFF
         self._dest = (here[0], here[1], self.home_ned_m[2] - altitude_m)
         self.land_complete = False
@@ -631,9 +632,15 @@ class Autopilot:
             if self.land_complete and (self.armed or st.pos_ned_m[2] < -0.05):
                 self.land_complete = False
             return
-        if self._ground_since_s == math.inf:
+        # ArduCopter's land detector counts only while the controller is not asking to climb
+        # (its throttle at the lower limit with a descent demanded) and restarts the count
+        # otherwise: a vehicle resting on its support while it spools up to climb off it, in a
+        # take-off or under a climbing velocity target, is not landed again.
+        climbing = self.armed and (
+            self._submode == Submode.TAKEOFF or self._vt[2] < 0.0 or self._vel_ff[2] < 0.0
+        )
+        if self._ground_since_s == math.inf or climbing:
             self._ground_since_s = now_s
-        climbing = self.armed and self._submode == Submode.TAKEOFF
         if (
             not self.land_complete
             and not climbing

@@ -27,13 +27,24 @@ both):
 - support: a stiff spring-damper on the penetration along ``n_up`` (2e5 N/m, 6e3 N·s/m: the
   38 kg robot sinks 1.9 mm at rest and under 3 mm after a 0.2 m/s touchdown), never pulling;
   penetrating deeper than ``max_penetration_m`` is a collision (the groove bottomed out);
-- groove: a lateral spring-damper centring the wire in the groove;
+- groove: a lateral spring-damper centring the wire in the groove, its force at most the
+  support force times the slope of the groove's flanks (``wheel_depth_m`` over
+  ``groove_half_width_m``, 10 cm over 6 cm: 1.67). A V-groove holds the wire sideways only
+  with its flanks, which push as hard as the wheels are pressed onto the wire; past that the
+  wire slides up the flank;
 - wheels: along the tangent a drive holding the wheel speed at the commanded walking speed
-  (0 when not walking: the geared drive brakes), limited to ``max_drive_force_n``; the tangent
+  (0 when not walking: the geared drive brakes), limited to ``max_drive_force_n`` and to the
+  wheels' friction on the wire, ``traction_coefficient`` times the support force; the tangent
   is 3-D, so walking follows the slope of the sagging span;
 - torques: every force acts at the wheels (r × F about the CG); while in contact the two
   wheels and their arms also damp roll and pitch and align the body's x axis with the
-  conductor (the groove's grip).
+  conductor (the groove's grip), in proportion to the share of the weight the wheels carry.
+
+So the line lets go of the robot gradually: as the thrust takes the weight at a lift-off, the
+support force falls to zero and with it every lateral, along-line and angular hold of the
+wheels, and the wind acts on the robot in full before the wheels leave the wire. (A wire that
+held the robot sideways at full stiffness until the last millimetre and then let go at once
+would hide a lift-off's drift until the wheels were clear of it.)
 
 ``supported`` (the robot rests on the line) is contact with the thrust unable to carry the
 weight, the same rule as the ground in ``sitl.dynamics``: the autopilot's land detector reads it
@@ -73,6 +84,8 @@ class LineParams:
     stiffness_n_m, damping_n_s_m : support spring-damper along the normal.
     lateral_stiffness_n_m, lateral_damping_n_s_m : groove centring.
     drive_gain_n_s_m, max_drive_force_n : wheel speed servo along the conductor.
+    traction_coefficient : friction of the wheels on the wire: the drive's force is at most
+        this times the support force.
     max_walk_speed_m_s : wheel speed at a command of 1 (MAV_CMD_DO_SET_ACTUATOR param1).
     tilt_damping_nm_s_rad : roll and pitch damping while on the line.
     yaw_stiffness_nm_rad, yaw_damping_nm_s_rad : alignment of the body with the conductor.
@@ -91,6 +104,7 @@ class LineParams:
     lateral_damping_n_s_m: float = 2.0e3
     drive_gain_n_s_m: float = 1.5e4
     max_drive_force_n: float = 300.0
+    traction_coefficient: float = 0.8
     max_walk_speed_m_s: float = 0.5
     tilt_damping_nm_s_rad: float = 150.0
     yaw_stiffness_nm_rad: float = 500.0
@@ -377,10 +391,12 @@ class LineModel:
         f_up = prm.stiffness_n_m * pen - prm.damping_n_s_m * _dot(vw, n_up)
         f_up = max(f_up, 0.0)
         f_lat = -prm.lateral_stiffness_n_m * lat - prm.lateral_damping_n_s_m * _dot(vw, n_lat)
+        lat_max = f_up * prm.wheel_depth_m / prm.groove_half_width_m  # the flanks' hold
+        f_lat = lat_max if f_lat > lat_max else -lat_max if f_lat < -lat_max else f_lat
         cmd = 1.0 if walk_cmd > 1.0 else -1.0 if walk_cmd < -1.0 else walk_cmd
         v_cmd = cmd * prm.max_walk_speed_m_s
         f_t = prm.drive_gain_n_s_m * (v_cmd - _dot(vw, t))
-        f_max = prm.max_drive_force_n
+        f_max = min(prm.max_drive_force_n, prm.traction_coefficient * f_up)
         f_t = f_max if f_t > f_max else -f_max if f_t < -f_max else f_t
         force = (
             f_up * n_up[0] + f_lat * n_lat[0] + f_t * t[0],
@@ -395,11 +411,13 @@ class LineModel:
             yaw_err -= math.pi
         elif yaw_err < -0.5 * math.pi:
             yaw_err += math.pi
-        kd = prm.tilt_damping_nm_s_rad
+        # The grip of the wheels and their arms: as strong as the share of the weight they carry.
+        grip = min(f_up / (self.mass_kg * GRAVITY_M_S2), 1.0)
+        kd = prm.tilt_damping_nm_s_rad * grip
         torque = (
             tq[0] - kd * p,
             tq[1] - kd * q,
-            tq[2] + prm.yaw_stiffness_nm_rad * yaw_err - prm.yaw_damping_nm_s_rad * r,
+            tq[2] + grip * (prm.yaw_stiffness_nm_rad * yaw_err - prm.yaw_damping_nm_s_rad * r),
         )
         zz = 1.0 - 2.0 * (state.quat_wxyz[1] ** 2 + state.quat_wxyz[2] ** 2)
         supported = thrust_n * zz <= self.mass_kg * GRAVITY_M_S2

@@ -9,7 +9,7 @@ import pytest
 
 from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.guidance.conductors import Conductor, Tower, point_along
-from sitl.autopilot import LandedState, Mode
+from sitl.autopilot import GuidedTarget, LandedState, Mode
 from sitl.dynamics import RigidBodyState, quat_from_yaw
 from sitl.line import LineModel, hanging_state
 from sitl.sim import SEVERITY_CRITICAL, SimConfig, Simulation
@@ -141,4 +141,58 @@ def test_a_tower_inside_the_body_box_is_a_collision(line: LineModel) -> None:
 def test_no_line_no_contact() -> None:
     sim = Simulation(SimConfig())
     sim.run_for(0.5)
+    assert not sim.contact.on_line and not sim.collision
+
+
+#: 38 kg resting on the 2e5 N/m support spring (m).
+STATIC_PEN_M = 38.0 * 9.80665 / 2.0e5
+
+
+def _unloaded(line: LineModel, east_m: float) -> RigidBodyState:
+    """Resting at the lowest point of A1 (30 m, the tangent level), 1 mm of its static
+    penetration taken off (the thrust carrying part of the weight), ``east_m`` off the groove."""
+    st = hanging_state(line, "A1", 30.0)
+    p = st.pos_ned_m
+    return replace(st, pos_ned_m=(p[0], p[1] + east_m, p[2] - 0.001))
+
+
+def test_the_groove_holds_sideways_only_as_hard_as_the_wheels_are_pressed_on(
+    line: LineModel,
+) -> None:
+    c = line.contact(_unloaded(line, 0.03), 0.0, 0.0)
+    assert c.on_line and not c.collision
+    f_up = -c.force_ned_n[2]
+    assert f_up == pytest.approx(2.0e5 * (STATIC_PEN_M - 0.001), rel=0.05)  # 173 N
+    # The spring would pull 2e4 N/m × 3 cm = 600 N; the flanks (10 cm over 6 cm) give 5/3 f_up.
+    assert c.force_ned_n[1] == pytest.approx(-f_up * 0.10 / 0.06, rel=1e-9)
+    # Fully loaded (373 N), the spring's own 600 N is within what the flanks can give.
+    loaded = hanging_state(line, "A1", 30.0)
+    p = loaded.pos_ned_m
+    c = line.contact(replace(loaded, pos_ned_m=(p[0], p[1] + 0.03, p[2])), 0.0, 0.0)
+    assert c.force_ned_n[1] == pytest.approx(-600.0, rel=1e-9)
+
+
+def test_the_wheels_pull_along_the_wire_only_as_hard_as_their_friction(line: LineModel) -> None:
+    c = line.contact(_unloaded(line, 0.0), 0.0, 1.0)
+    # The drive asks for 1.5e4 N·s/m × 0.5 m/s; the motor gives 300 N, the friction 0.8 f_up.
+    assert c.force_ned_n[0] == pytest.approx(0.8 * -c.force_ned_n[2], rel=1e-9)
+    assert c.force_ned_n[0] < 300.0
+
+
+@pytest.mark.slow
+def test_a_climb_commanded_during_the_take_off_is_not_a_landing(line: LineModel) -> None:
+    sim = _on_line(line)
+    sim.run_for(1.0)
+    before = sim.state.pos_ned_m
+    ap = sim.autopilot
+    assert ap.set_mode(int(Mode.GUIDED), sim.time_s).accepted
+    assert ap.arm(sim.time_s).accepted
+    assert ap.takeoff(-before[2] + 2.0, sim.time_s).accepted
+    # The work cycle's lift-off takes over at once, while the wheels still carry the robot.
+    climb = GuidedTarget("vel", vel_ned_m_s=(0.0, 0.0, -0.3), yaw_rad=0.0)
+    for _ in range(40):
+        assert ap.set_position_target(climb, sim.time_s)
+        sim.run_for(0.05)
+    assert ap.landed_state == LandedState.IN_AIR
+    assert before[2] - sim.state.pos_ned_m[2] > 0.3
     assert not sim.contact.on_line and not sim.collision
