@@ -19,7 +19,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.cli.argtypes import positive
+from fplir_companion.cli.argtypes import positive, wind_ned_m_s
 from fplir_companion.cli.format import fmt, format_table
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
@@ -358,8 +358,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
         return cmd_mission_demo(args)
 
-    from fplir_companion.sim.flights import fly_in_sitl
+    from fplir_companion.errors import ConfigError
+    from fplir_companion.sim.flights import fly_in_sitl, wind_args
 
+    wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
+    if args.wind is not None and args.vehicles > 1:
+        raise ConfigError("--wind", "", "not with --vehicles: one vehicle's SITL only")
     cfg = _load_config(args.config)
     path, path_file = _service_path(args, cfg, default=True)
     if args.config is None:
@@ -385,7 +389,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
         )
         with _telemetry(cfg) as tel:
             return await fly_in_sitl(
-                cfg, path, params, speedup=args.speedup, stop=stop, telemetry=tel, progress=progress
+                cfg,
+                path,
+                params,
+                speedup=args.speedup,
+                stop=stop,
+                telemetry=tel,
+                progress=progress,
+                sitl_args=wind_args(wind),
             )
 
     report = asyncio.run(main())
@@ -497,6 +508,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_speed)
     p.add_argument("--method", choices=METHODS, default="improved")
     p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (default 10)")
+    p.add_argument(
+        "--wind",
+        metavar="N,E,D",
+        help="the SITL's steady wind, m/s NED (default 0,0,0); a negative north needs the "
+        "= form: --wind=-5,0,0",
+    )
     from fplir_companion.cli.fleet import add_fleet_args
 
     add_fleet_args(p)

@@ -1,13 +1,14 @@
 """``fplir-companion demo --mission FILE``: a whole work cycle flown in the built-in SITL.
 
 Plans the mission as ``plan`` does (same config, same one-line errors, exit 2), starts
-``fplir-sitl`` with the mission's conductors and the robot on the ground at its
-``start_ned_m``, flies the cycle with ``service.runner.run_cycle`` over loopback, and prints
-every landing's, walk's and lift-off's measured value against its goal (touchdown lateral error
-≤ 5 cm, yaw error ≤ 3°, walk end error ≤ 5 cm, lift-off drift ≤ 5 cm) and every flight's
-following error. Exit 0 only when the cycle completed with every goal met, no collision, no
-failsafe and the cycle's own setpoints at ≥ 10 Hz of vehicle time; otherwise 1, with one line
-per reason. ``--json`` prints the report as the last line.
+``fplir-sitl`` with the mission's conductors, the robot on the ground at its ``start_ned_m``
+and the steady wind of ``--wind`` (N,E,D m/s; a bad value is one line, exit 2), flies the cycle
+with ``service.runner.run_cycle`` over loopback, and prints every landing's, walk's and
+lift-off's measured value against its goal (touchdown lateral error ≤ 5 cm, yaw error ≤ 3°,
+walk end error ≤ 5 cm, lift-off drift ≤ 5 cm) and every flight's following error. Exit 0 only
+when the cycle completed with every goal met, no collision, no failsafe and the cycle's own
+setpoints at ≥ 10 Hz of vehicle time; otherwise 1, with one line per reason. ``--json`` prints
+the report as the last line.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ MAX_SETPOINT_GAP_S = 0.5
 
 def cmd_mission_demo(args: argparse.Namespace) -> int:
     """Plan, fly and judge the mission of ``--mission``; the exit code."""
+    from fplir_companion.cli.argtypes import wind_ned_m_s
     from fplir_companion.files.config import load_config
     from fplir_companion.files.missionfile import load_mission
     from fplir_companion.files.pathfile import config_dir
@@ -44,6 +46,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     from fplir_companion.sim.flights import fly_cycle_in_sitl
     from fplir_companion.telemetry.publisher import open_telemetry
 
+    wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
     for flag, given in (
         ("--path", args.path is not None),
         ("--vehicles", args.vehicles != 1),
@@ -72,9 +75,11 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
+        calm = "" if not any(wind) else f", wind N {wind[0]:g} E {wind[1]:g} D {wind[2]:g} m/s"
         print(
             f"flying the work cycle of {mission.name} ({len(mission.legs)} legs, "
-            f"{len(plan)} steps) in the SITL (x{args.speedup:g}) on {mission.conductors_file}",
+            f"{len(plan)} steps) in the SITL (x{args.speedup:g}{calm}) on "
+            f"{mission.conductors_file}",
             flush=True,
         )
         tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
@@ -89,6 +94,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
                 stop=stop,
                 telemetry=tel,
                 progress=progress,
+                wind_ned_m_s=wind,
             )
         finally:
             tel.close()

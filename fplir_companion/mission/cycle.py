@@ -5,14 +5,37 @@ are paths the existing ``MissionLogic`` flies; everything between two flights is
 
 ``LAND`` → ``ON_LINE`` → (``WALK`` → ``ON_LINE``)* → ``LIFT_OFF`` → next flight, or ``DONE``.
 
+**Wind.** Hovering in a wind the robot leans into it: its thrust's horizontal part holds it
+against the drag (5 m/s: 1.25 m/s², 7.3° of tilt in the SITL). Hanging on the wire it leans the
+same way, a pendulum under its wheels. Two things follow. The wheels, 0.35 m up the tilted body
+axis, are not above the CG: 4.4 cm upwind of it at 5 m/s. And the wire, which passes through
+the body's slot (12 cm each side of the body's x axis, 1.1 m tall) between the wheels and the
+bottom of the body, crosses the slot diagonally when the body moves straight up or down tilted:
+0.9 m × tan(7.3°) = 11.5 cm from the groove to the bottom. The cycle measures that lean:
+while a landing flies (before touchdown) it low-passes (``wind_filter_s``) the thrust's
+horizontal acceleration, seen in ATTITUDE (the thrust along the body's up axis, its vertical
+part carrying the weight), less the vehicle's own acceleration, seen in LOCAL_POSITION_NED's
+velocity (``measured_hover_accel_ne_m_s2``). What remains is what a hover in that wind needs
+(``WorkCycle.hover_accel_ne_m_s2``); it is kept for the lift-off from the same line (the wind
+at the landing stands for the wind minutes later and tens of metres on: a cycle measures no
+wind on the wire).
+
 - **LAND** (GUIDED velocity setpoints, from the hover point the flight ended at): the heading is
   the landing's (along the conductor); while the yaw error is above ``max_yaw_error_rad`` (3°)
-  the robot holds and turns; then it descends vertically at ``descent_m_s`` (0.2 m/s; 0.1 m/s
-  in the last ``slow_band_m``) with a lateral correction toward the point straight below which
-  the wheels meet the line. Touchdown is the CG reaching the height at which the wheels (``wheel
-  offset`` above the CG) touch the wire; the lateral and yaw errors are measured there.
-  Landed is the autopilot's EXTENDED_SYS_STATE ON_GROUND (its land detector, fed by the
-  line's support in the SITL), then the cycle disarms.
+  the robot holds and turns; then it descends at ``descent_m_s`` (0.2 m/s; 0.1 m/s in the last
+  ``slow_band_m`` above the wire) along the body's up axis as the hover leans it: the lateral
+  correction steers the CG to the point whose up axis passes through the landing point at the
+  wire's height (``on_axis_ne_m``), that point moving as the robot descends (its rate fed
+  forward). So the wire enters the slot on its centre line, stays on it up to the groove and
+  meets the wheels where they are aimed; in calm air the descent is vertical. (A vertical
+  descent of the CG in a 5 m/s cross wind put the wheels 4.4 cm off the wire, and aiming the
+  wheels with a vertical descent brought the wire in 11.5 cm off the slot's centre: a
+  collision with the body.) Touchdown is the wheels' contact point (``wheel_point_ned_m``, from
+  the attitude) reaching the wire's height; the lateral error measured there is the wheels'
+  (the goal: the groove catches the wire within 6 cm of its centre), the CG's is in the event.
+  Landed is the autopilot's EXTENDED_SYS_STATE ON_GROUND (its land detector, fed by the line's
+  support in the SITL), then the cycle disarms. The autopilot's velocity integrator already
+  holds the wind at the landing (it has flown in it): the landing sends no acceleration.
 - **ON_LINE**: disarmed. The robot hangs on its wheels, which need no thrust; stopped rotors
   cannot throw the robot off the wire in a gust of their own wash or strike it while the body
   swings, a long walk costs no hover power, and ArduCopter disarms a landed copter by itself
@@ -23,11 +46,36 @@ are paths the existing ``MissionLogic`` flies; everything between two flights is
   (command 0) at ``to_m``; the position along the conductor is the wheel point's arc length,
   found by Newton steps on ``point_along``. The walk's ``to_m`` already stops short of the
   span's end and of towers (the mission file checks it).
-- **LIFT_OFF**: arm, NAV_TAKEOFF to the lift-off's hover height (altitude above home): the
-  autopilot climbs straight up holding its horizontal position. The drift is the largest
-  horizontal distance from the start until the CG is ``min_clearance_m`` from the conductor;
-  the phase ends at the hover height, and only then does the next flight (lateral motion)
-  start.
+- **LIFT_OFF**: arm and NAV_TAKEOFF to the lift-off's hover height (altitude above home):
+  ArduCopter takes off only so, and ignores GUIDED setpoints while landed. As soon as the
+  autopilot reports the take-off under way (EXTENDED_SYS_STATE TAKEOFF or IN_AIR: the robot
+  leaving the wire) the cycle streams GUIDED setpoints that climb at ``climb_m_s`` (slowing into
+  the hover height, ``vertical_gain_1_s``) and hold the start laterally: position error to
+  velocity (``lateral_gain_1_s``, at most ``max_lateral_m_s``) and the measured velocity damped
+  (``lift_damping``). The held point is ``lift_upwind_s2`` per m/s² of the wind's push across
+  the line upwind of the start, at most ``max_lift_upwind_m`` (2 cm at 5 m/s): within the drift
+  goal, it moves the wire's diagonal crossing of the tilted body's slot 2 cm toward the slot's
+  centre (a vertical climb in 5 m/s across the line brings it out at 11.5 of the 12 cm). The drift is the largest horizontal
+  distance of the CG from the start until the CG is ``min_clearance_m`` from the conductor; the
+  phase ends at the hover height with a zero velocity (the autopilot holds where it stops until
+  the next flight's setpoints come), and only then does the next flight (lateral motion) start.
+
+  The take-off resets the autopilot's velocity integrator (ArduCopter relaxes it while the
+  motors spool up; the SITL resets it) and levels the robot, so at the moment the wheels let go
+  the wind's full push meets an autopilot that holds none of it: until its integrator charges
+  it is blown 30–40 cm away (in the SITL a NAV_TAKEOFF alone drifts 0.41 m in 5 m/s along the
+  line, and across it hits the wire). An acceleration feed-forward of the measured lean cannot hold it:
+  in GUIDED the setpoint's acceleration is that of the target trajectory (its velocity moves on
+  with it), so a steady one runs the target away. What does hold it is the autopilot's reply to
+  its own target: ``wind_reference_step`` moves the target, relative to the vehicle, so that the
+  autopilot's position and velocity controller (ArduCopter's PSC_* gains, ``PositionGains``)
+  asks for the push's lean from the start (rising at its jerk limit) while its integrator
+  charges from that target's error; the target runs 0.31 m per m/s² of push upwind of the
+  vehicle at 2 s and comes back to it as the integrator takes the push. The cycle sends that
+  target's velocity and acceleration (times the measured push) with its own correction; the
+  vehicle, pushed by the wind, stays where it is. The autopilot is as fast as the cycle is:
+  every 50 ms of vehicle time between the wheels letting go and the first setpoint costs
+  centimetres, so the runner acts on a new landed state at once.
 
 Everything is a function of the decoded messages and the time: the caller (``service.runner``)
 sends the setpoints and commands and publishes the events.
@@ -42,7 +90,11 @@ from typing import Literal
 
 from fplir_companion.guidance.conductors import Conductor, point_along
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.mavlink.constants import MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_ON_GROUND
+from fplir_companion.mavlink.constants import (
+    MAV_LANDED_STATE_IN_AIR,
+    MAV_LANDED_STATE_ON_GROUND,
+    MAV_LANDED_STATE_TAKEOFF,
+)
 from fplir_companion.mission.logic import Event
 from fplir_companion.mission.plan import (
     PlannedFlight,
@@ -51,6 +103,9 @@ from fplir_companion.mission.plan import (
     PlannedStep,
     PlannedWalk,
 )
+
+#: Standard gravity (m/s²).
+GRAVITY_M_S2 = 9.80665
 
 
 class CyclePhase(StrEnum):
@@ -78,6 +133,20 @@ class Command:
 
 
 @dataclass(frozen=True, slots=True)
+class PositionGains:
+    """The autopilot's horizontal position controller, as the lift-off's wind reference needs
+    it: ArduCopter's PSC_POSXY_P (1/s), PSC_VELXY_P (1/s), PSC_VELXY_I (1/s²), PSC_VELXY_D
+    (dimensionless) and PSC_JERK_XY (m/s³); the defaults are those ``sitl.autopilot`` flies
+    (``AutopilotParams``: ArduCopter's)."""
+
+    pos_p_1_s: float = 1.0
+    vel_p_1_s: float = 2.0
+    vel_i_1_s2: float = 1.0
+    vel_d: float = 0.25
+    jerk_m_s3: float = 5.0
+
+
+@dataclass(frozen=True, slots=True)
 class CycleParams:
     """The cycle's geometry, speeds and goals.
 
@@ -97,6 +166,21 @@ class CycleParams:
         Wheel speed at a walking command of 1 (the SITL's 0.5 m/s).
     walk_slow_m, walk_stop_m:
         Slow down within this distance of ``to_m``; brake within ``walk_stop_m`` of it.
+    climb_m_s, vertical_gain_1_s:
+        The lift-off's climb rate, and the gain that slows it into the hover height.
+    lift_upwind_s2, max_lift_upwind_m:
+        The lift-off holds a point upwind of its start across the line, this far per m/s² of
+        the wind's push across it (m/s²·s² = m), at most ``max_lift_upwind_m``.
+    lift_damping:
+        The lift-off's velocity command less this times the measured horizontal velocity
+        (dimensionless).
+    max_speed_m_s, max_accel_m_s2:
+        ``safety.max_speed_m_s`` and ``safety.max_accel_m_s2``: no horizontal setpoint of the
+        cycle asks for more.
+    wind_filter_s:
+        Time constant of the low-pass on the hover acceleration measured during a landing.
+    autopilot:
+        The autopilot's horizontal position controller (the lift-off's wind reference).
     """
 
     wheel_offset_m: float = 0.35
@@ -110,6 +194,15 @@ class CycleParams:
     max_walk_speed_m_s: float = 0.5
     walk_slow_m: float = 0.6
     walk_stop_m: float = 0.005
+    climb_m_s: float = 0.3
+    vertical_gain_1_s: float = 1.0
+    lift_upwind_s2: float = 0.016
+    max_lift_upwind_m: float = 0.02
+    lift_damping: float = 1.5
+    max_speed_m_s: float = 1.0
+    max_accel_m_s2: float = 1.0
+    wind_filter_s: float = 2.0
+    autopilot: PositionGains = field(default_factory=PositionGains)
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,10 +225,19 @@ class LegResult:
 
 
 @dataclass(frozen=True, slots=True)
-class CycleOutput:
-    """What to send now: a velocity setpoint with its yaw (or None) and commands."""
+class CycleSetpoint:
+    """A GUIDED setpoint: velocity, yaw and acceleration feed-forward (local NED)."""
 
-    setpoint: tuple[Vec3, float] | None = None
+    vel_ned_m_s: Vec3
+    yaw_rad: float
+    accel_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class CycleOutput:
+    """What to send now: a setpoint (or None) and commands."""
+
+    setpoint: CycleSetpoint | None = None
     commands: tuple[Command, ...] = ()
 
 
@@ -147,13 +249,148 @@ def _clip(x: float, lim: float) -> float:
     return lim if x > lim else -lim if x < -lim else x
 
 
+def _clip_length(x: float, y: float, lim: float) -> tuple[float, float]:
+    n = math.hypot(x, y)
+    return (x * lim / n, y * lim / n) if n > lim else (x, y)
+
+
+def body_down_ned(attitude_rad: Vec3) -> Vec3:
+    """The body's down axis in NED for ATTITUDE's (roll, pitch, yaw) (ZYX Euler angles, rad)."""
+    roll, pitch, yaw = attitude_rad
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return (cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr)
+
+
+def measured_hover_accel_ne_m_s2(
+    attitude_rad: Vec3, accel_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
+) -> tuple[float, float]:
+    """The horizontal acceleration the thrust must give to hover in place against the wind.
+
+    The thrust acts along the body's up axis and its vertical part carries the weight and the
+    vertical acceleration: per unit mass it is (g − a_d)/z_d along −z (z the body's down axis
+    in NED), so its horizontal part is −(g − a_d)·(z_n, z_e)/z_d. What of it does not
+    accelerate the vehicle (``accel_ned_m_s2``, measured) holds it against the drag: that
+    remainder is what a hover in the same wind needs (m/s², north and east). Level and
+    unaccelerated: zero.
+    """
+    z = body_down_ned(attitude_rad)
+    zd = max(z[2], 0.5)  # beyond 60° of tilt the robot is not hovering
+    up = GRAVITY_M_S2 - accel_ned_m_s2[2]
+    return (-up * z[0] / zd - accel_ned_m_s2[0], -up * z[1] / zd - accel_ned_m_s2[1])
+
+
+def wheel_point_ned_m(pos_ned_m: Vec3, attitude_rad: Vec3, wheel_offset_m: float) -> Vec3:
+    """The wheels' contact point: ``wheel_offset_m`` above the CG along the body's up axis."""
+    z = body_down_ned(attitude_rad)
+    return (
+        pos_ned_m[0] - wheel_offset_m * z[0],
+        pos_ned_m[1] - wheel_offset_m * z[1],
+        pos_ned_m[2] - wheel_offset_m * z[2],
+    )
+
+
+def on_axis_ne_m(
+    point_ned_m: Vec3, cg_down_m: float, hover_accel_ne: tuple[float, float]
+) -> tuple[float, float]:
+    """Where the CG must be, at height ``cg_down_m``, for the body's up axis to pass through
+    ``point_ned_m`` while it hovers leaning as ``hover_accel_ne`` (m/s²) needs.
+
+    Hovering, the up axis leans a/g horizontally per metre of height; the point is
+    ``point_d − cg_down_m`` below the CG (negative: above it). North and east (m).
+    """
+    h_m = point_ned_m[2] - cg_down_m
+    return (
+        point_ned_m[0] + hover_accel_ne[0] / GRAVITY_M_S2 * h_m,
+        point_ned_m[1] + hover_accel_ne[1] / GRAVITY_M_S2 * h_m,
+    )
+
+
+def upwind_offset_ne_m(
+    hover_accel_ne: tuple[float, float], yaw_rad: float, gain_s2: float, max_m: float
+) -> tuple[float, float]:
+    """A point upwind of the lift-off's start across the robot's heading ``yaw_rad`` (the
+    slot's width): ``gain_s2`` m per m/s² of the part of the hover's push against the wind
+    across the heading, at most ``max_m`` (north, east; m). Calm air, or wind along the
+    heading: none."""
+    lat_n, lat_e = -math.sin(yaw_rad), math.cos(yaw_rad)
+    across_m_s2 = hover_accel_ne[0] * lat_n + hover_accel_ne[1] * lat_e
+    off_m = _clip(gain_s2 * across_m_s2, max_m)
+    return (off_m * lat_n, off_m * lat_e)
+
+
+@dataclass(frozen=True, slots=True)
+class WindReference:
+    """The autopilot's target, relative to the vehicle, that makes it take a wind's push at once
+    (``wind_reference_step``), per m/s² of the push.
+
+    ``offset_s2`` is the target's offset from the vehicle (m per m/s²), ``vel_s`` its velocity
+    and ``accel`` its acceleration (per m/s²), ``integrator`` the autopilot's velocity
+    integrator it charges (share of the push), ``t_s`` the time since the push began.
+    """
+
+    t_s: float = 0.0
+    offset_s2: float = 0.0
+    vel_s: float = 0.0
+    accel: float = 0.0
+    integrator: float = 0.0
+
+
+def wind_reference_lean(ref: WindReference, gains: PositionGains) -> float:
+    """The acceleration the autopilot asks for, per m/s² of the push, tracking ``ref`` with the
+    vehicle at rest: the target's acceleration plus its PID on the velocity error (the target's
+    velocity plus the position correction), the D term on the error's rate."""
+    g = gains
+    err = ref.vel_s + g.pos_p_1_s * ref.offset_s2
+    derr = ref.accel + g.pos_p_1_s * ref.vel_s
+    return ref.accel + g.vel_p_1_s * err + g.vel_d * derr + ref.integrator
+
+
+def wind_reference_step(
+    ref: WindReference, dt_s: float, gains: PositionGains, push_m_s2: float
+) -> WindReference:
+    """Advance the wind reference by ``dt_s`` (semi-implicit Euler, steps of at most 5 ms).
+
+    A push of ``push_m_s2`` comes on at the lift-off (the wheels let go of the wire) and the
+    autopilot's velocity integrator starts at zero (it is reset at a take-off). Were the
+    autopilot's target to stay where the vehicle is, the push would blow the vehicle away until
+    the integrator had charged: tens of centimetres. So the target is moved instead, so that
+    the autopilot's reply to its error is the push's lean from the start, rising at the jerk
+    limit: the lean ``wind_reference_lean`` is held at min(jerk·t / push, 1), which fixes the
+    target's acceleration at every instant; its velocity and offset follow, and the integrator
+    charges from the velocity error. With the default gains the offset peaks at 0.31 m per m/s²
+    about 2 s in and decays back to zero as the integrator reaches the push (1 % left at 15 s).
+    """
+    g = gains
+    dt_s = max(dt_s, 0.0)  # a repeated (or stale) time advances nothing
+    n = max(1, math.ceil(dt_s / 0.005))
+    h = dt_s / n
+    t, e, e1, i = ref.t_s, ref.offset_s2, ref.vel_s, ref.integrator
+    ramp_s = push_m_s2 / g.jerk_m_s3 if push_m_s2 > 0.0 else 0.0
+    e2 = ref.accel
+    for _ in range(n):
+        t += h
+        lean = 1.0 if t >= ramp_s else t / ramp_s
+        # lean = e2 + kp_v (e1 + kp_p e) + kd (e2 + kp_p e1) + i, solved for e2.
+        e2 = (lean - g.vel_p_1_s * (e1 + g.pos_p_1_s * e) - g.vel_d * g.pos_p_1_s * e1 - i) / (
+            1.0 + g.vel_d
+        )
+        e1 += e2 * h
+        e += e1 * h
+        i += g.vel_i_1_s2 * (e1 + g.pos_p_1_s * e) * h
+    return WindReference(t, e, e1, e2, i)
+
+
 @dataclass
 class WorkCycle:
     """The steps of a planned mission, and the phases between its flights.
 
     The caller flies ``current_flight`` with ``MissionLogic`` while ``phase`` is FLY and then
     calls ``flight_done``; in the other phases it feeds ``on_state`` every position and sends
-    what it answers. ``results`` collects the measurements of every landing, walk and lift-off.
+    what it answers. ``results`` collects the measurements of every landing, walk and lift-off;
+    ``hover_accel_ne_m_s2`` is the last landing's measure of what a hover in the wind needs
+    (m/s², north and east; None before the first landing).
     """
 
     steps: tuple[PlannedStep, ...]
@@ -164,11 +401,17 @@ class WorkCycle:
     results: list[LegResult] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
     failure: str = ""
+    hover_accel_ne_m_s2: tuple[float, float] | None = None
     _touched: bool = False
     _disarm_sent: bool = False
     _at_m: float = math.nan
     _walk_cmd: float = math.nan
+    _hover_t_s: float = math.nan
+    _last_vel: Vec3 | None = None
     _lift_start: Vec3 | None = None
+    _lift_yaw_rad: float = 0.0
+    _ref: WindReference | None = None
+    _ref_t_s: float = math.nan
     _drift_m: float = 0.0
     _drift_done: bool = False
     _armed_sent: bool = False
@@ -209,14 +452,16 @@ class WorkCycle:
         self,
         now_s: float,
         pos_ned_m: Vec3,
-        yaw_rad: float,
+        vel_ned_m_s: Vec3,
+        attitude_rad: Vec3,
         landed_state: int,
         armed: bool,
     ) -> CycleOutput:
-        """One position of the vehicle (with its latest heading, landed state and arming)."""
+        """One position and velocity of the vehicle, with its latest attitude (ATTITUDE's roll,
+        pitch and yaw), landed state and arming."""
         s = self.step
         if isinstance(s, PlannedLanding) and self.phase == CyclePhase.LAND:
-            return self._land(now_s, s, pos_ned_m, yaw_rad, landed_state, armed)
+            return self._land(now_s, s, pos_ned_m, vel_ned_m_s, attitude_rad, landed_state, armed)
         if self.phase == CyclePhase.ON_LINE:
             if not armed and landed_state == MAV_LANDED_STATE_ON_GROUND:
                 self._next(now_s)
@@ -224,7 +469,7 @@ class WorkCycle:
         if isinstance(s, PlannedWalk) and self.phase == CyclePhase.WALK:
             return self._walk(now_s, s, pos_ned_m)
         if isinstance(s, PlannedLiftOff) and self.phase == CyclePhase.LIFT_OFF:
-            return self._lift(now_s, s, pos_ned_m, landed_state, armed)
+            return self._lift(now_s, s, pos_ned_m, vel_ned_m_s, attitude_rad, landed_state, armed)
         return CycleOutput()
 
     # --- phases -------------------------------------------------------------------------------
@@ -234,26 +479,34 @@ class WorkCycle:
         now_s: float,
         s: PlannedLanding,
         pos: Vec3,
-        yaw_rad: float,
+        vel: Vec3,
+        att: Vec3,
         landed_state: int,
         armed: bool,
     ) -> CycleOutput:
         p = self.params
-        touch_d = s.landing_ned_m[2] + p.wheel_offset_m
-        yaw_err = _wrap_pi(yaw_rad - s.heading_rad)
+        wire = s.landing_ned_m
+        yaw_err = _wrap_pi(att[2] - s.heading_rad)
         t = (math.cos(s.heading_rad), math.sin(s.heading_rad))
-        dn, de = s.landing_ned_m[0] - pos[0], s.landing_ned_m[1] - pos[1]
-        if not self._touched and pos[2] >= touch_d - 0.002:
+        wheel = wheel_point_ned_m(pos, att, p.wheel_offset_m)
+        if not self._touched:
+            self._measure_hover(now_s, vel, att)
+        if not self._touched and wheel[2] >= wire[2] - 0.002:
             self._touched = True
+            dn, de = wire[0] - wheel[0], wire[1] - wheel[1]
             lateral_m = abs(-t[1] * dn + t[0] * de)
             along_m = abs(t[0] * dn + t[1] * de)
+            cg_m = abs(-t[1] * (wire[0] - pos[0]) + t[0] * (wire[1] - pos[1]))
             self._result(s, "lateral_error_m", lateral_m, 0.05)
             self._result(s, "yaw_error_deg", abs(math.degrees(yaw_err)), 3.0)
+            an, ae = self.hover_accel_ne_m_s2 or (0.0, 0.0)
             self._event(
                 now_s,
                 "touchdown",
-                f"on {s.conductor} at {s.at_m:g} m: lateral {lateral_m * 100:.1f} cm, "
-                f"along {along_m * 100:.1f} cm, yaw {math.degrees(yaw_err):+.2f} deg",
+                f"on {s.conductor} at {s.at_m:g} m: wheels lateral {lateral_m * 100:.1f} cm, "
+                f"along {along_m * 100:.1f} cm, yaw {math.degrees(yaw_err):+.2f} deg "
+                f"(CG {cg_m * 100:.1f} cm lateral; hover against the wind "
+                f"N {an:+.2f} E {ae:+.2f} m/s2)",
             )
         if landed_state == MAV_LANDED_STATE_ON_GROUND and self._touched:
             if not armed:
@@ -263,15 +516,37 @@ class WorkCycle:
                 self._disarm_sent = True
                 return CycleOutput(commands=(Command("disarm"),))
             return CycleOutput()
-        vn = _clip(p.lateral_gain_1_s * dn, p.max_lateral_m_s)
-        ve = _clip(p.lateral_gain_1_s * de, p.max_lateral_m_s)
         if abs(yaw_err) > p.max_yaw_error_rad and not self._touched:
             vd = 0.0
-        elif touch_d - pos[2] > p.slow_band_m:
+        elif wire[2] - wheel[2] > p.slow_band_m:
             vd = p.descent_m_s
         else:
             vd = p.slow_descent_m_s
-        return CycleOutput(setpoint=((vn, ve, vd), s.heading_rad))
+        # The CG on the body's up axis through the landing point: the axis leans as the hover
+        # against the wind needs, so the CG goes down along it, and the point moves with it.
+        a = self.hover_accel_ne_m_s2 or (0.0, 0.0)
+        cn, ce = on_axis_ne_m(wire, pos[2], a)
+        ffn, ffe = -a[0] / GRAVITY_M_S2 * vd, -a[1] / GRAVITY_M_S2 * vd
+        vn = _clip(p.lateral_gain_1_s * (cn - pos[0]) + ffn, p.max_lateral_m_s)
+        ve = _clip(p.lateral_gain_1_s * (ce - pos[1]) + ffe, p.max_lateral_m_s)
+        return CycleOutput(setpoint=CycleSetpoint((vn, ve, vd), s.heading_rad))
+
+    def _measure_hover(self, now_s: float, vel: Vec3, att: Vec3) -> None:
+        """Low-pass the hover acceleration against the wind while the landing flies."""
+        dt_s = now_s - self._hover_t_s
+        last = self._last_vel
+        fresh = last is None or not 0.0 < dt_s < 1.0
+        acc: Vec3 = (0.0, 0.0, 0.0)
+        if last is not None and not fresh:
+            acc = ((vel[0] - last[0]) / dt_s, (vel[1] - last[1]) / dt_s, (vel[2] - last[2]) / dt_s)
+        self._hover_t_s, self._last_vel = now_s, vel
+        an, ae = measured_hover_accel_ne_m_s2(att, acc)
+        prev = self.hover_accel_ne_m_s2
+        if prev is None or fresh:
+            self.hover_accel_ne_m_s2 = (an, ae)
+            return
+        k = 1.0 - math.exp(-dt_s / self.params.wind_filter_s)
+        self.hover_accel_ne_m_s2 = (prev[0] + k * (an - prev[0]), prev[1] + k * (ae - prev[1]))
 
     def _walk(self, now_s: float, s: PlannedWalk, pos: Vec3) -> CycleOutput:
         p = self.params
@@ -307,11 +582,18 @@ class WorkCycle:
         return CycleOutput(commands=out)
 
     def _lift(
-        self, now_s: float, s: PlannedLiftOff, pos: Vec3, landed_state: int, armed: bool
+        self,
+        now_s: float,
+        s: PlannedLiftOff,
+        pos: Vec3,
+        vel: Vec3,
+        att: Vec3,
+        landed_state: int,
+        armed: bool,
     ) -> CycleOutput:
         p = self.params
         if self._lift_start is None:
-            self._lift_start = pos
+            self._lift_start, self._lift_yaw_rad = pos, att[2]
         if not armed and not self._armed_sent:
             self._armed_sent = True
             return CycleOutput(commands=(Command("arm"), Command("takeoff", -s.to_ned_m[2])))
@@ -324,13 +606,37 @@ class WorkCycle:
                 self._event(
                     now_s, "lift_off", f"clear of {s.conductor}: drift {self._drift_m * 100:.1f} cm"
                 )
-        if (
-            self._drift_done
-            and landed_state == MAV_LANDED_STATE_IN_AIR
-            and (abs(pos[2] - s.to_ned_m[2]) < 0.1)
-        ):
+        if landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR):
+            return CycleOutput()  # the take-off has not started: nothing to steer yet
+        err_d = s.to_ned_m[2] - pos[2]
+        if self._drift_done and landed_state == MAV_LANDED_STATE_IN_AIR and abs(err_d) < 0.05:
+            # At the hover height: stop there (GUIDED holds where a zero velocity stops it)
+            # until the next flight's setpoints come.
             self._next(now_s)
-        return CycleOutput()
+            return CycleOutput(setpoint=CycleSetpoint((0.0, 0.0, 0.0), self._lift_yaw_rad))
+        a = self.hover_accel_ne_m_s2 or (0.0, 0.0)
+        ref = self._ref
+        if ref is None:
+            ref = WindReference()
+        else:
+            ref = wind_reference_step(
+                ref, now_s - self._ref_t_s, p.autopilot, math.hypot(a[0], a[1])
+            )
+        self._ref, self._ref_t_s = ref, now_s
+        ln, le = upwind_offset_ne_m(a, self._lift_yaw_rad, p.lift_upwind_s2, p.max_lift_upwind_m)
+        cn, ce = _clip_length(
+            p.lateral_gain_1_s * (st[0] + ln - pos[0]),
+            p.lateral_gain_1_s * (st[1] + le - pos[1]),
+            p.max_lateral_m_s,
+        )
+        vn, ve = _clip_length(
+            cn + ref.vel_s * a[0] - p.lift_damping * vel[0],
+            ce + ref.vel_s * a[1] - p.lift_damping * vel[1],
+            p.max_speed_m_s,
+        )
+        an, ae = _clip_length(ref.accel * a[0], ref.accel * a[1], p.max_accel_m_s2)
+        vd = _clip(p.vertical_gain_1_s * err_d, p.climb_m_s)
+        return CycleOutput(setpoint=CycleSetpoint((vn, ve, vd), self._lift_yaw_rad, (an, ae, 0.0)))
 
     # --- bookkeeping --------------------------------------------------------------------------
 
@@ -353,7 +659,8 @@ class WorkCycle:
     def _enter(self, now_s: float) -> None:
         s = self.step
         self._touched = self._disarm_sent = self._armed_sent = self._drift_done = False
-        self._lift_start, self._drift_m = None, 0.0
+        self._lift_start, self._drift_m, self._ref = None, 0.0, None
+        self._last_vel, self._hover_t_s = None, math.nan
         self._at_m, self._walk_cmd = math.nan, math.nan
         if s is None:
             self._set(now_s, CyclePhase.DONE, "work cycle complete")

@@ -50,7 +50,6 @@ from fplir_companion.guidance.conductors import Conductor, Obstacle
 from fplir_companion.guidance.metrics import run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
@@ -62,7 +61,14 @@ from fplir_companion.mavlink.messages import (
     Message,
     StatusText,
 )
-from fplir_companion.mission.cycle import Command, CycleParams, CyclePhase, LegResult, WorkCycle
+from fplir_companion.mission.cycle import (
+    Command,
+    CycleParams,
+    CyclePhase,
+    CycleSetpoint,
+    LegResult,
+    WorkCycle,
+)
 from fplir_companion.mission.logic import Event, MissionLogic, Phase, Sample, Setpoint
 from fplir_companion.mission.plan import PlanLimits, PlannedFlight, PlannedStep, PlannedWalk
 from fplir_companion.service.notify import SystemdNotifier
@@ -540,7 +546,9 @@ class _Service:
         for msg_id, hz in (
             (c.MSG_ID_LOCAL_POSITION_NED, rate),
             (c.MSG_ID_ATTITUDE, rate),
-            (c.MSG_ID_EXTENDED_SYS_STATE, 5.0),
+            # As often as the position: a lift-off is steered from the moment the autopilot
+            # says its take-off has left the ground (landed_state TAKEOFF).
+            (c.MSG_ID_EXTENDED_SYS_STATE, rate),
         ):
             try:
                 await self.link.request_message_interval(msg_id, hz)
@@ -938,7 +946,11 @@ async def run_cycle(
     url = connection or cfg.mavlink.connection
     auto_cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
     async with _open_link(cfg, url) as link:
-        params = cycle_params or CycleParams(min_clearance_m=cfg.safety.min_clearance_m)
+        params = cycle_params or CycleParams(
+            min_clearance_m=cfg.safety.min_clearance_m,
+            max_speed_m_s=cfg.safety.max_speed_m_s,
+            max_accel_m_s2=cfg.safety.max_accel_m_s2,
+        )
         runner = _CycleRunner(
             auto_cfg, tuple(plan), tuple(obstacles), params, link, stop, tel, ntf, opts
         )
@@ -1111,10 +1123,12 @@ class _CycleRunner:
         link = self.link
         q = link.subscribe(maxsize=4096)
         period_s = 1.0 / self.cfg.rates.setpoint_rate_hz
-        last_sp: tuple[Vec3, float] | None = None
+        last_sp: CycleSetpoint | None = None
         last_sent = time.monotonic()
         at: tuple[int, CyclePhase] | None = None
         deadline_s = math.inf
+        seen = link.latest(ExtendedSysState)
+        last_landed = c.MAV_LANDED_STATE_UNDEFINED if seen is None else seen.landed_state
         try:
             while not self.halt.is_set() and cyc.phase in _LINE_PHASES:
                 try:
@@ -1125,13 +1139,21 @@ class _CycleRunner:
                 while not q.empty():
                     batch.append(q.get_nowait())
                 newest: LocalPosition | None = None
+                landed_changed = False
                 for msg in batch:
                     if isinstance(msg, LocalPosition):
                         newest = msg
+                    elif isinstance(msg, ExtendedSysState):
+                        landed_changed |= msg.landed_state != last_landed
+                        last_landed = msg.landed_state
                     elif isinstance(msg, StatusText):
                         self._note(msg)
                 if self.halt.is_set():
                     break
+                if newest is None and landed_changed:
+                    # A new landed state is acted on at once, with the latest position: the
+                    # lift-off is steered from the moment its take-off leaves the line.
+                    newest = link.latest(LocalPosition)
                 if newest is not None:
                     t = newest.time_boot_ms / 1000.0
                     if at != (cyc.index, cyc.phase):
@@ -1147,7 +1169,12 @@ class _CycleRunner:
                     hb = link.latest(Heartbeat)
                     landed = c.MAV_LANDED_STATE_UNDEFINED if ext is None else ext.landed_state
                     out = cyc.on_state(
-                        t, newest.pos_ned_m, att.yaw_rad, landed, hb is not None and hb.armed
+                        t,
+                        newest.pos_ned_m,
+                        newest.vel_ned_m_s,
+                        (att.roll_rad, att.pitch_rad, att.yaw_rad),
+                        landed,
+                        hb is not None and hb.armed,
                     )
                     self._publish_state(newest, hb, att)
                     self._progress(newest)
@@ -1160,6 +1187,10 @@ class _CycleRunner:
                     ):
                         self._send(out.setpoint, t)
                         last_sp, last_sent = out.setpoint, time.monotonic()
+                        if cyc.phase not in _LINE_PHASES:
+                            # The step's last setpoint (a lift-off's stop at the hover height):
+                            # the next flight's own stream takes over.
+                            last_sp, self._last_sp_t = None, None
                     else:
                         last_sp, self._last_sp_t = None, None
                 elif last_sp is not None and time.monotonic() - last_sent >= period_s:
@@ -1201,11 +1232,10 @@ class _CycleRunner:
             return False
         return True
 
-    def _send(self, sp: tuple[Vec3, float], t: float) -> None:
-        """A velocity setpoint of the cycle, counted with the vehicle time it went out at."""
-        vel, yaw = sp
+    def _send(self, sp: CycleSetpoint, t: float) -> None:
+        """A setpoint of the cycle, counted with the vehicle time it went out at."""
         try:
-            self.link.send_setpoint(vel, yaw)
+            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
         except ValueError as exc:  # non-finite: never reaches the autopilot
             log.error("setpoint refused: %s", exc)
             return

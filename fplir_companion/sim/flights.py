@@ -59,6 +59,14 @@ if TYPE_CHECKING:
     from fplir_companion.mavlink.groundstation import GroundStation
 
 
+def wind_args(wind_ned_m_s: Vec3) -> tuple[str, ...]:
+    """``fplir-sitl``'s ``--wind`` for a steady wind (N, E, D m/s); none for calm air. One
+    argument with ``=``, so a negative first component is not read as an option."""
+    if not any(wind_ned_m_s):
+        return ()
+    return ("--wind=" + ",".join(repr(float(v)) for v in wind_ned_m_s),)
+
+
 def flight_budget_s(path: WaypointPath, params: GuidanceParams, speedup: float) -> float:
     """Wall-time bound of one flight: three times the cruise time, plus take-off margin (s)."""
     return 3.0 * (path.length_m / params.speed_m_s) / speedup + 60.0
@@ -168,9 +176,11 @@ async def fly_cycle_in_sitl(
     stop: asyncio.Event | None = None,
     telemetry: TelemetrySink | None = None,
     progress: Callable[[str], None] | None = None,
+    wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
 ) -> CycleReport:
     """Start a SITL with the line (``--conductors``), the robot on the ground below
-    ``start_ned_m``; fly the planned work cycle with ``run_cycle``; stop the SITL; report.
+    ``start_ned_m`` and a steady wind of ``wind_ned_m_s`` (N, E, D m/s: the air's velocity);
+    fly the planned work cycle with ``run_cycle``; stop the SITL; report.
 
     Each flight has the wall-time bound of ``flight_budget_s`` (the longest of them), the whole
     cycle ``cycle_budget_s``. A stop brakes and requests the hold mode once without waiting
@@ -192,7 +202,12 @@ async def fly_cycle_in_sitl(
         default=60.0,
     )
     budget_s = cycle_budget_s(cfg, plan, speedup)
-    sitl = start_sitl(speedup=speedup, start_ned_m=start_ned_m, conductors=conductors_file)
+    sitl = start_sitl(
+        speedup=speedup,
+        start_ned_m=start_ned_m,
+        conductors=conductors_file,
+        extra_args=wind_args(wind_ned_m_s),
+    )
     try:
         cycle = run_cycle(
             cfg,

@@ -1,9 +1,10 @@
 """The whole work cycle over loopback MAVLink against the real SITL with the line.
 
 ``demo --mission`` as a user runs it (two-spans: two flights, two landings, two walks, two
-lift-offs; its last-line JSON), and ``run_cycle`` on a short mission whose landing point is
-moved 10 cm off the conductor: the wheels meet the wire off their groove, the SITL reports the
-collision, and nothing after it flies.
+lift-offs; its last-line JSON), a short mission in 5 m/s of wind along the line and (through
+``demo --mission --wind``) across it, and ``run_cycle`` on the short mission with its landing
+point moved 10 cm off the conductor: the wheels meet the wire off their groove, the SITL
+reports the collision, and nothing after it flies.
 """
 
 from __future__ import annotations
@@ -96,12 +97,23 @@ def _plan(mission_file: Path) -> tuple[Any, Any, tuple[PlannedStep, ...]]:
     return cfg, mission, plan_mission(mission, limits)
 
 
-def _fly(cfg: Any, mission: Any, plan: tuple[PlannedStep, ...]) -> CycleReport:
+def _fly(
+    cfg: Any,
+    mission: Any,
+    plan: tuple[PlannedStep, ...],
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> CycleReport:
     obstacles = (*mission.obstacles.conductors, *mission.obstacles.towers)
     conductors_file = SHORT.parent / mission.conductors_file
     return asyncio.run(
         fly_cycle_in_sitl(
-            cfg, plan, obstacles, conductors_file, mission.start_ned_m, speedup=SPEEDUP
+            cfg,
+            plan,
+            obstacles,
+            conductors_file,
+            mission.start_ned_m,
+            speedup=SPEEDUP,
+            wind_ned_m_s=wind_ned_m_s,
         )
     )
 
@@ -121,6 +133,54 @@ def test_short_cycle_over_run_cycle_meets_every_goal() -> None:
     phases = [e["detail"].split(":")[0] for e in report.events if e["event"] == "phase"]
     assert phases == ["FLY", "LAND", "ON_LINE", "WALK", "LIFT_OFF", "DONE"]
     assert report.setpoint_rate_hz >= 10.0 and report.longest_gap_s <= 0.5
+
+
+@pytest.mark.timeout(180)
+def test_short_cycle_meets_every_goal_in_5_m_s_along_the_line() -> None:
+    # A1 runs north: a wind from the south blows along it.
+    cfg, mission, plan = _plan(SHORT)
+    report = _fly(cfg, mission, plan, wind_ned_m_s=(5.0, 0.0, 0.0))
+    assert report.completed and report.phase == "DONE", report.failure
+    assert (report.failure, report.collision, report.failsafes) == ("", "", [])
+    got = {r.name: r.value for r in report.results}
+    assert set(got) == {"lateral_error_m", "yaw_error_deg", "walk_end_error_m", "lift_off_drift_m"}
+    assert got["lateral_error_m"] <= 0.05
+    assert got["yaw_error_deg"] <= 3.0
+    assert got["lift_off_drift_m"] <= 0.05
+    assert report.setpoint_rate_hz >= 10.0 and report.longest_gap_s <= 0.5
+
+
+@pytest.mark.timeout(180)
+def test_demo_mission_meets_every_goal_in_5_m_s_across_the_line() -> None:
+    # A wind from the west blows across A1: ``demo --mission --wind`` as a user runs it.
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fplir_companion",
+            "demo",
+            "--mission",
+            str(SHORT),
+            "--speedup",
+            f"{SPEEDUP:g}",
+            "--wind",
+            "0,5,0",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=170,
+    )
+    assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-2000:])
+    assert "wind N 0 E 5 D 0 m/s" in proc.stdout
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (r["ok"], r["completed"], r["phase"]) == (True, True, "DONE")
+    assert (r["failure"], r["collision"], r["failsafes"], r["failed"]) == ("", "", [], [])
+    legs = {x["name"]: x["value"] for x in r["legs"]}
+    assert set(legs) == {"lateral_error_m", "yaw_error_deg", "walk_end_error_m", "lift_off_drift_m"}
+    assert legs["lateral_error_m"] <= 0.05
+    assert legs["yaw_error_deg"] <= 3.0
+    assert legs["lift_off_drift_m"] <= 0.05
 
 
 @pytest.mark.timeout(180)

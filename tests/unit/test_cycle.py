@@ -1,12 +1,16 @@
-"""The work cycle's phases (mission/cycle.py) flown in closed loop against the SITL's physics.
+"""The work cycle's phases (mission/cycle.py): its pure pieces, and the cycle flown in closed
+loop against the SITL's physics.
 
-The cycle's setpoints and commands go straight to ``sitl.sim``'s autopilot (no MAVLink), on
-the two-spans mission: from the hover point above A1 at 10 m, land, walk to 45 m, lift off.
+In closed loop the cycle's setpoints and commands go straight to ``sitl.sim``'s autopilot (no
+MAVLink): on the two-spans mission from the hover point above A1 at 10 m, land, walk to 45 m,
+lift off; and on the short mission (land on A1 at 20 m, walk 3 m, lift off) in 5 m/s of wind
+across and along the line.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -14,21 +18,39 @@ from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.files.config import load_config
 from fplir_companion.files.missionfile import load_mission
 from fplir_companion.guidance.conductors import Conductor, Tower
-from fplir_companion.mission.cycle import CyclePhase, WorkCycle
-from fplir_companion.mission.plan import PlannedLanding, plan_mission
+from fplir_companion.mavlink.constants import (
+    MAV_LANDED_STATE_IN_AIR,
+    MAV_LANDED_STATE_ON_GROUND,
+    MAV_LANDED_STATE_TAKEOFF,
+)
+from fplir_companion.mission.cycle import (
+    GRAVITY_M_S2,
+    CycleParams,
+    CyclePhase,
+    PositionGains,
+    WindReference,
+    WorkCycle,
+    measured_hover_accel_ne_m_s2,
+    on_axis_ne_m,
+    upwind_offset_ne_m,
+    wheel_point_ned_m,
+    wind_reference_step,
+)
+from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff, plan_mission
 from fplir_companion.service.runner import plan_limits
 from sitl.autopilot import GuidedTarget, Mode
-from sitl.dynamics import RigidBodyState, euler_from_quat, quat_from_yaw
+from sitl.dynamics import RigidBodyState, Wind, euler_from_quat, quat_from_yaw
 from sitl.line import LineModel
 from sitl.sim import SimConfig, Simulation
 
 MISSION = "config/missions/two-spans.toml"
+SHORT = str(Path(__file__).parents[1] / "integration" / "data" / "short-cycle.toml")
 
 
-def _plan() -> tuple[WorkCycle, LineModel]:
+def _plan(mission_file: str = MISSION) -> tuple[WorkCycle, LineModel]:
     cfg = load_config("config/companion.toml")
     s = cfg.safety
-    mission = load_mission(MISSION, tower_stop_m=s.min_clearance_m)
+    mission = load_mission(mission_file, tower_stop_m=s.min_clearance_m)
     limits = plan_limits(cfg)
     steps = plan_mission(mission, limits)
     conductors = {c.name: c for c in mission.obstacles.conductors}
@@ -61,8 +83,10 @@ def _fly(cycle: WorkCycle, sim: Simulation, until: CyclePhase, max_s: float) -> 
     while cycle.phase != until and sim.time_s < end_s:
         assert not sim.collision, sim.collision
         st = sim.state
-        yaw = euler_from_quat(st.quat_wxyz)[2]
-        out = cycle.on_state(sim.time_s, st.pos_ned_m, yaw, int(ap.landed_state), ap.armed)
+        att = euler_from_quat(st.quat_wxyz)
+        out = cycle.on_state(
+            sim.time_s, st.pos_ned_m, st.vel_ned_m_s, att, int(ap.landed_state), ap.armed
+        )
         for c in out.commands:
             if c.kind == "disarm":
                 assert ap.disarm(sim.time_s).accepted
@@ -73,8 +97,14 @@ def _fly(cycle: WorkCycle, sim: Simulation, until: CyclePhase, max_s: float) -> 
             else:
                 sim.walk_cmd = c.value
         if out.setpoint is not None:
-            vel, yaw_sp = out.setpoint
-            ap.set_position_target(GuidedTarget("vel", vel_ned_m_s=vel, yaw_rad=yaw_sp), sim.time_s)
+            sp = out.setpoint
+            target = GuidedTarget(
+                "vel",
+                vel_ned_m_s=sp.vel_ned_m_s,
+                acc_ned_m_s2=sp.accel_ned_m_s2,
+                yaw_rad=sp.yaw_rad,
+            )
+            ap.set_position_target(target, sim.time_s)
         sim.run_for(0.05)
     assert cycle.phase == until, f"{cycle.phase} after {max_s} s"
 
@@ -113,4 +143,243 @@ def test_a_collision_fails_the_cycle() -> None:
     cycle.fail(3.0, "collision with A1 at N10.00 E1.30 D-11.00")
     assert cycle.phase == CyclePhase.FAILED
     assert cycle.failure.startswith("collision with A1")
-    assert cycle.on_state(4.0, (0.0, 0.0, 0.0), 0.0, 1, False).setpoint is None
+    assert (
+        cycle.on_state(4.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1, False).setpoint
+        is None
+    )
+
+
+# --- wind: the pure pieces ------------------------------------------------------------------
+
+G = 9.80665  # standard gravity, m/s²
+#: 5 m/s of wind on the SITL's airframe: drag (2.0 + 1.5 × 5) N·s/m × 5 m/s = 47.5 N on 38 kg.
+PUSH_5_M_S = 47.5 / 38.0  # 1.25 m/s²
+
+
+def test_gravity_is_standard() -> None:
+    assert GRAVITY_M_S2 == G
+
+
+def test_the_hover_acceleration_is_the_thrust_s_lean_less_the_vehicle_s_own() -> None:
+    assert measured_hover_accel_ne_m_s2((0.0, 0.0, 0.0)) == pytest.approx((0.0, 0.0))
+    tilt = math.radians(7.3)
+    # Facing north and rolled right, the thrust leans east: g·tan(roll) to the east.
+    assert measured_hover_accel_ne_m_s2((tilt, 0.0, 0.0)) == pytest.approx(
+        (0.0, G * math.tan(tilt)), abs=1e-12
+    )
+    # Facing east with the nose down, it leans east as well.
+    assert measured_hover_accel_ne_m_s2((0.0, -tilt, math.pi / 2)) == pytest.approx(
+        (0.0, G * math.tan(tilt)), abs=1e-12
+    )
+    # Level but accelerating: that acceleration is not the wind's.
+    assert measured_hover_accel_ne_m_s2((0.0, 0.0, 0.0), (0.5, -0.2, 0.0)) == pytest.approx(
+        (-0.5, 0.2)
+    )
+    # Accelerating upward at 1 m/s², the thrust carries g + 1 per kilogram.
+    assert measured_hover_accel_ne_m_s2((tilt, 0.0, 0.0), (0.0, 0.0, -1.0)) == pytest.approx(
+        (0.0, (G + 1.0) * math.tan(tilt)), abs=1e-12
+    )
+
+
+def test_the_wheels_are_up_the_tilted_body_axis() -> None:
+    assert wheel_point_ned_m((1.0, 2.0, -3.0), (0.0, 0.0, 0.0), 0.35) == pytest.approx(
+        (1.0, 2.0, -3.35)
+    )
+    tilt = math.radians(7.3)
+    assert wheel_point_ned_m((1.0, 2.0, -3.0), (tilt, 0.0, 0.0), 0.35) == pytest.approx(
+        (1.0, 2.0 + 0.35 * math.sin(tilt), -3.0 - 0.35 * math.cos(tilt))
+    )
+
+
+def test_the_cg_on_the_axis_through_the_landing_point() -> None:
+    wire = (10.0, 1.0, -11.0)
+    across = (0.0, -PUSH_5_M_S)  # the air blowing east: the thrust holds it toward the west
+    # 2 m above the wire the CG is upwind of it: its axis slants down toward the east.
+    assert on_axis_ne_m(wire, -13.0, across) == pytest.approx((10.0, 1.0 - 2.0 * PUSH_5_M_S / G))
+    # At touchdown, the wheels on the wire 0.35 m above the CG, the CG hangs downwind of it.
+    assert on_axis_ne_m(wire, -10.65, across) == pytest.approx((10.0, 1.0 + 0.35 * PUSH_5_M_S / G))
+    assert on_axis_ne_m(wire, -13.0, (0.0, 0.0)) == pytest.approx((10.0, 1.0))
+    # The CG there, leaning as the hover needs, has its wheels on the wire.
+    tilt = math.atan(PUSH_5_M_S / G)
+    cg_down_m = -11.0 + 0.35 * math.cos(tilt)
+    n, e = on_axis_ne_m(wire, cg_down_m, across)
+    assert wheel_point_ned_m((n, e, cg_down_m), (-tilt, 0.0, 0.0), 0.35) == pytest.approx(wire)
+
+
+def test_the_lift_off_holds_a_point_upwind_of_its_start_across_the_line() -> None:
+    north = 0.0
+    assert upwind_offset_ne_m((0.0, 0.0), north, 0.016, 0.02) == pytest.approx((0.0, 0.0))
+    # Facing north: a push along the line moves nothing, one across it moves the point west.
+    assert upwind_offset_ne_m((0.5, 0.0), north, 0.016, 0.02) == pytest.approx((0.0, 0.0))
+    assert upwind_offset_ne_m((0.0, -0.5), north, 0.016, 0.02) == pytest.approx((0.0, -0.008))
+    assert upwind_offset_ne_m((1.0, -PUSH_5_M_S), north, 0.016, 0.02) == pytest.approx((0.0, -0.02))
+    # Facing east, the push from the south is across the line.
+    assert upwind_offset_ne_m((0.5, 0.0), math.pi / 2, 0.016, 0.02) == pytest.approx((0.008, 0.0))
+
+
+def _hover_in_calm(sim: Simulation) -> None:
+    _hovering_at(sim, (0.0, 0.0, -10.0), 0.0)
+    ap = sim.autopilot
+    for _ in range(40):
+        ap.set_position_target(GuidedTarget("vel", yaw_rad=0.0), sim.time_s)
+        sim.run_for(0.05)
+
+
+def _wind_step(use_reference: bool) -> float:
+    """Hovering in calm air, 5 m/s of wind comes on at once, as the wire lets go at a lift-off
+    (the autopilot holding none of it): the largest horizontal displacement in 10 s (m)."""
+    sim = Simulation(SimConfig())
+    _hover_in_calm(sim)
+    ap = sim.autopilot
+    start = sim.state.pos_ned_m
+    sim.wind = Wind((0.0, 5.0, 0.0))
+    push = (0.0, -PUSH_5_M_S)
+    ref = WindReference()
+    worst_m = 0.0
+    for _ in range(200):
+        vel = (ref.vel_s * push[0], ref.vel_s * push[1], 0.0) if use_reference else (0.0,) * 3
+        acc = (ref.accel * push[0], ref.accel * push[1], 0.0) if use_reference else (0.0,) * 3
+        target = GuidedTarget("vel", vel_ned_m_s=vel, acc_ned_m_s2=acc, yaw_rad=0.0)
+        ap.set_position_target(target, sim.time_s)
+        sim.run_for(0.05)
+        ref = wind_reference_step(ref, 0.05, PositionGains(), PUSH_5_M_S)
+        p = sim.state.pos_ned_m
+        worst_m = max(worst_m, math.hypot(p[0] - start[0], p[1] - start[1]))
+    return worst_m
+
+
+@pytest.mark.slow
+def test_the_wind_reference_makes_the_autopilot_take_a_wind_step_at_once() -> None:
+    # Alone, the autopilot is blown away until its integrator charges.
+    blown_m = _wind_step(use_reference=False)
+    assert blown_m > 0.3
+    # Moved by the reference, its target makes it lean into the wind at once: what is left is
+    # the push before the lean has risen at the jerk limit (a step in free air; the wire lets
+    # go of the robot more gently).
+    held_m = _wind_step(use_reference=True)
+    assert held_m < 0.15 and held_m < 0.4 * blown_m
+
+
+def test_the_wind_reference_leans_at_the_jerk_limit_then_hands_the_push_to_the_integrator() -> None:
+    gains = PositionGains()
+    ref = WindReference()
+    peak = 0.0
+    for k in range(1, 601):
+        ref = wind_reference_step(ref, 0.05, gains, PUSH_5_M_S)
+        assert ref.t_s == pytest.approx(0.05 * k)
+        # The target's acceleration rises no faster than the autopilot's jerk limit allows.
+        assert abs(ref.accel) * PUSH_5_M_S <= gains.jerk_m_s3 * ref.t_s + 1e-9
+        peak = max(peak, ref.offset_s2)
+    # A repeated time advances nothing.
+    assert wind_reference_step(ref, 0.0, gains, PUSH_5_M_S).t_s == ref.t_s
+    # The target goes upwind and comes back; the integrator ends holding the whole push.
+    assert 0.1 < peak < 0.5
+    assert ref.offset_s2 == pytest.approx(0.0, abs=1e-3)
+    assert ref.vel_s == pytest.approx(0.0, abs=1e-3)
+    assert ref.integrator == pytest.approx(1.0, abs=1e-3)
+
+
+# --- wind: the cycle's phases without physics ---------------------------------------------------
+
+
+def _only(step_type: type) -> tuple[WorkCycle, PlannedLanding | PlannedLiftOff]:
+    cycle, _ = _plan(SHORT)
+    step = next(s for s in cycle.steps if isinstance(s, step_type))
+    assert isinstance(step, PlannedLanding | PlannedLiftOff)
+    return WorkCycle((step,), cycle.conductors), step
+
+
+def test_a_touchdown_is_measured_at_the_wheels() -> None:
+    cycle, landing = _only(PlannedLanding)
+    assert isinstance(landing, PlannedLanding) and cycle.phase == CyclePhase.LAND
+    wire = landing.landing_ned_m
+    tilt = math.atan(PUSH_5_M_S / G)
+    att = (-tilt, 0.0, landing.heading_rad)  # leaning west against a wind from the west
+    above = (*on_axis_ne_m(wire, wire[2] - 1.0, (0.0, -PUSH_5_M_S)), wire[2] - 1.0)
+    still = (0.0, 0.0, 0.0)
+    out = cycle.on_state(10.0, above, still, att, MAV_LANDED_STATE_IN_AIR, True)
+    assert cycle.hover_accel_ne_m_s2 == pytest.approx((0.0, -PUSH_5_M_S))
+    assert out.setpoint is not None
+    vn, ve, vd = out.setpoint.vel_ned_m_s
+    # On the axis the CG descends along it: downwind at tan(lean) of the descent rate.
+    assert (vn, ve, vd) == pytest.approx((0.0, 0.2 * PUSH_5_M_S / G, 0.2), abs=1e-9)
+    cg_down_m = wire[2] + 0.35 * math.cos(tilt)
+    at_wire = (*on_axis_ne_m(wire, cg_down_m, (0.0, -PUSH_5_M_S)), cg_down_m)
+    cycle.on_state(10.05, at_wire, still, att, MAV_LANDED_STATE_IN_AIR, True)
+    got = {r.name: r.value for r in cycle.results}
+    assert got["lateral_error_m"] == pytest.approx(0.0, abs=1e-6)
+    touchdown = next(e.detail for e in cycle.take_events() if e.event == "touchdown")
+    assert "wheels lateral 0.0 cm" in touchdown and "CG 4.4 cm lateral" in touchdown
+
+
+def test_the_lift_off_steers_once_the_take_off_is_under_way() -> None:
+    cycle, lift = _only(PlannedLiftOff)
+    assert isinstance(lift, PlannedLiftOff) and cycle.phase == CyclePhase.LIFT_OFF
+    cycle.hover_accel_ne_m_s2 = (0.0, -PUSH_5_M_S)
+    p = CycleParams()
+    start = (lift.from_ned_m[0], lift.from_ned_m[1] + 0.044, lift.from_ned_m[2] + 0.35)
+    att = (-math.atan(PUSH_5_M_S / G), 0.0, 0.0)
+    still = (0.0, 0.0, 0.0)
+    out = cycle.on_state(50.0, start, still, att, MAV_LANDED_STATE_ON_GROUND, False)
+    assert [(c.kind, c.value) for c in out.commands] == [
+        ("arm", 0.0),
+        ("takeoff", pytest.approx(-lift.to_ned_m[2])),
+    ]
+    assert out.setpoint is None
+    # Armed (the heartbeat does not say so yet) but still on the wire: nothing to steer.
+    out = cycle.on_state(50.05, start, still, att, MAV_LANDED_STATE_ON_GROUND, False)
+    assert out.setpoint is None and out.commands == ()
+    # The take-off under way: climb, hold 2 cm upwind (west) of the start, heading kept.
+    out = cycle.on_state(50.10, start, still, att, MAV_LANDED_STATE_TAKEOFF, False)
+    assert out.setpoint is not None
+    assert out.setpoint.vel_ned_m_s == pytest.approx((0.0, -0.02 * p.lateral_gain_1_s, -0.3))
+    assert out.setpoint.yaw_rad == 0.0
+    assert out.setpoint.accel_ned_m_s2 == pytest.approx((0.0, 0.0, 0.0))
+    # 50 ms later the target accelerates upwind, at most at the autopilot's jerk limit.
+    out = cycle.on_state(50.15, start, still, att, MAV_LANDED_STATE_TAKEOFF, False)
+    assert out.setpoint is not None
+    an, ae, ad = out.setpoint.accel_ned_m_s2
+    assert an == 0.0 and ad == 0.0 and -5.0 * 0.05 <= ae < 0.0
+    # Clear of the line and at the hover height: stopped there, and the next step.
+    top = (start[0], start[1], lift.to_ned_m[2] + 0.01)
+    out = cycle.on_state(60.0, top, still, att, MAV_LANDED_STATE_IN_AIR, True)
+    assert out.setpoint is not None and out.setpoint.vel_ned_m_s == (0.0, 0.0, 0.0)
+    assert cycle.phase == CyclePhase.DONE
+    assert [(r.name, r.value) for r in cycle.results] == [("lift_off_drift_m", 0.0)]
+
+
+# --- wind: the cycle in closed loop ------------------------------------------------------------
+
+
+def _hold(sim: Simulation, yaw_rad: float, duration_s: float) -> None:
+    """The end of a flight: holding the hover point, the autopilot's integrator taking the wind."""
+    ap = sim.autopilot
+    for _ in range(round(duration_s / 0.05)):
+        ap.set_position_target(GuidedTarget("vel", yaw_rad=yaw_rad), sim.time_s)
+        sim.run_for(0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "wind_ned_m_s", [(0.0, 5.0, 0.0), (5.0, 0.0, 0.0)], ids=["across", "along"]
+)
+def test_the_short_cycle_meets_its_goals_in_5_m_s_of_wind(
+    wind_ned_m_s: tuple[float, float, float],
+) -> None:
+    cycle, line = _plan(SHORT)
+    sim = Simulation(SimConfig(line=line, wind=Wind(wind_ned_m_s)))
+    cycle.flight_done(0.0)
+    landing = cycle.step
+    assert isinstance(landing, PlannedLanding)
+    _hovering_at(sim, landing.hover_ned_m, landing.heading_rad)
+    _hold(sim, landing.heading_rad, 10.0)
+    _fly(cycle, sim, CyclePhase.WALK, 60.0)
+    _fly(cycle, sim, CyclePhase.LIFT_OFF, 60.0)
+    _fly(cycle, sim, CyclePhase.DONE, 60.0)
+    got = {r.name: r.value for r in cycle.results}
+    assert set(got) == {"lateral_error_m", "yaw_error_deg", "walk_end_error_m", "lift_off_drift_m"}
+    assert got["lateral_error_m"] <= 0.05
+    assert got["yaw_error_deg"] <= 3.0
+    assert got["walk_end_error_m"] <= 0.05
+    assert got["lift_off_drift_m"] <= 0.05
+    assert not sim.collision
