@@ -147,8 +147,8 @@ class ServiceOptions:
     end_on_hold:
         Also return, with the report (not completed, its failsafes), once a failsafe holds the
         vehicle (phase HOLD), instead of holding until the pilot takes the mode away: for a
-        simulated vehicle nobody will take over (the fleet). The vehicle is handed over as at
-        a stop.
+        simulated vehicle nobody will take over (``demo``, the fleet). The vehicle is handed
+        over as at a stop.
     stop_handover:
         At a stop while flying: ``confirm`` (``run``) requests the hold mode and waits, at
         most ``HANDOVER_TIMEOUT_S``, for the autopilot's acknowledgement with the link's

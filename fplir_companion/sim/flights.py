@@ -136,6 +136,9 @@ async def _bounded_flight(
             progress=progress,
             heartbeat_timeout_s=30.0,
             model=model,
+            # Nobody takes a simulated vehicle over: a failsafe's hold ends the flight with its
+            # report (not completed, the failsafes) instead of waiting for the timeout.
+            end_on_hold=True,
             # The simulator is stopped right after this flight (a Ctrl-C reaches it as well):
             # a stop requests the hold mode once and does not wait for its acknowledgement.
             stop_handover="request",

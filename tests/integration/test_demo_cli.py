@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -77,3 +78,33 @@ def test_ctrl_c_mid_flight_exits_and_leaves_no_sitl_behind() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+
+
+@pytest.mark.timeout(120)
+def test_a_failsafe_hold_ends_the_demo_with_exit_1_and_its_summary(tmp_path: Path) -> None:
+    # The robot starts 5 m behind the path, beyond a 2 m max_join_distance_m: the join is
+    # refused and the vehicle holds. Nobody takes a simulated vehicle over, so the demo ends
+    # there with its summary and exit 1 (not after its time budget, with exit 2).
+    path = tmp_path / "behind.toml"
+    path.write_text(
+        'name = "behind"\nframe = "local_ned"\nspeed_m_s = 0.5\n'
+        "start_ned_m = [-5.0, 0.0, 0.0]\n"
+        "[[waypoint]]\nnorth_m = 0.0\neast_m = 0.0\ndown_m = -1.0\n"
+        "[[waypoint]]\nnorth_m = 6.0\neast_m = 0.0\ndown_m = -1.0\n"
+    )
+    cfg = tmp_path / "companion.toml"
+    cfg.write_text("[safety]\nmax_join_distance_m = 2.0\n[zenoh]\nenabled = false\n")
+    proc = subprocess.run(
+        [
+            *(sys.executable, "-m", "fplir_companion", "demo", "--json", "--speedup", "20"),
+            *("--path", str(path), "--config", str(cfg)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=110,
+    )
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    s = json.loads(lines[-1])
+    assert s["path"] == "behind" and s["completed"] is False
+    assert "failsafes: join_refused" in lines
