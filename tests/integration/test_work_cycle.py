@@ -36,24 +36,22 @@ SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
 TWO_SPANS = config_dir() / "missions" / "two-spans.toml"
 
 
-@pytest.mark.timeout(300)
-def test_demo_mission_two_spans_meets_every_goal() -> None:
-    proc = subprocess.run(
+def _demo_mission(mission: Path, *extra: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
+    """``fplir-companion demo --mission MISSION --speedup SPEEDUP --json`` as a user runs it."""
+    return subprocess.run(
         [
-            sys.executable,
-            "-m",
-            "fplir_companion",
-            "demo",
-            "--mission",
-            str(TWO_SPANS),
-            "--speedup",
-            f"{SPEEDUP:g}",
-            "--json",
+            *(sys.executable, "-m", "fplir_companion", "demo", "--mission", str(mission)),
+            *("--speedup", f"{SPEEDUP:g}", *extra, "--json"),
         ],
         capture_output=True,
         text=True,
-        timeout=290,
+        timeout=timeout_s,
     )
+
+
+@pytest.mark.timeout(300)
+def test_demo_mission_two_spans_meets_every_goal() -> None:
+    proc = _demo_mission(TWO_SPANS, timeout_s=290.0)
     assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-2000:])
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     assert (r["mission"], r["ok"], r["completed"], r["phase"]) == ("two-spans", True, True, "DONE")
@@ -153,24 +151,7 @@ def test_short_cycle_meets_every_goal_in_5_m_s_along_the_line() -> None:
 @pytest.mark.timeout(180)
 def test_demo_mission_meets_every_goal_in_5_m_s_across_the_line() -> None:
     # A wind from the west blows across A1: ``demo --mission --wind`` as a user runs it.
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fplir_companion",
-            "demo",
-            "--mission",
-            str(SHORT),
-            "--speedup",
-            f"{SPEEDUP:g}",
-            "--wind",
-            "0,5,0",
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=170,
-    )
+    proc = _demo_mission(SHORT, "--wind", "0,5,0", timeout_s=170.0)
     assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-2000:])
     assert "wind N 0 E 5 D 0 m/s" in proc.stdout
     r = json.loads(proc.stdout.strip().splitlines()[-1])

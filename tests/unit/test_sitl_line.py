@@ -9,6 +9,7 @@ import pytest
 
 from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.guidance.conductors import Conductor, Tower, point_along
+from fplir_companion.guidance.vec import Vec3
 from sitl.autopilot import GuidedTarget, LandedState, Mode
 from sitl.dynamics import RigidBodyState, quat_from_yaw
 from sitl.line import LineModel, hanging_state
@@ -30,6 +31,18 @@ def _on_line(line: LineModel, at_m: float = 10.0) -> Simulation:
     sim = Simulation(SimConfig(line=line))
     sim.state = hanging_state(line, "A1", at_m)
     return sim
+
+
+def _taking_off(line: LineModel) -> tuple[Simulation, Vec3]:
+    """Hanging on A1 for 1 s, then GUIDED, armed and a 2 m take-off accepted; and where it hung."""
+    sim = _on_line(line)
+    sim.run_for(1.0)
+    before = sim.state.pos_ned_m
+    ap = sim.autopilot
+    assert ap.set_mode(int(Mode.GUIDED), sim.time_s).accepted
+    assert ap.arm(sim.time_s).accepted
+    assert ap.takeoff(-before[2] + 2.0, sim.time_s).accepted
+    return sim, before
 
 
 @pytest.mark.slow
@@ -67,13 +80,7 @@ def test_walks_at_the_commanded_speed_along_the_slope(line: LineModel) -> None:
 
 @pytest.mark.slow
 def test_lifts_off_straight_up_when_thrust_exceeds_weight(line: LineModel) -> None:
-    sim = _on_line(line)
-    sim.run_for(1.0)
-    before = sim.state.pos_ned_m
-    ap = sim.autopilot
-    assert ap.set_mode(int(Mode.GUIDED), sim.time_s).accepted
-    assert ap.arm(sim.time_s).accepted
-    assert ap.takeoff(-before[2] + 2.0, sim.time_s).accepted
+    sim, before = _taking_off(line)
     sim.run_for(6.0)
     after = sim.state.pos_ned_m
     assert not sim.contact.on_line
@@ -181,13 +188,8 @@ def test_the_wheels_pull_along_the_wire_only_as_hard_as_their_friction(line: Lin
 
 @pytest.mark.slow
 def test_a_climb_commanded_during_the_take_off_is_not_a_landing(line: LineModel) -> None:
-    sim = _on_line(line)
-    sim.run_for(1.0)
-    before = sim.state.pos_ned_m
+    sim, before = _taking_off(line)
     ap = sim.autopilot
-    assert ap.set_mode(int(Mode.GUIDED), sim.time_s).accepted
-    assert ap.arm(sim.time_s).accepted
-    assert ap.takeoff(-before[2] + 2.0, sim.time_s).accepted
     # The work cycle's lift-off takes over at once, while the wheels still carry the robot.
     climb = GuidedTarget("vel", vel_ned_m_s=(0.0, 0.0, -0.3), yaw_rad=0.0)
     for _ in range(40):
