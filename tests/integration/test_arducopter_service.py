@@ -36,7 +36,7 @@ import sys
 import time
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import TypeVar
 
 import pytest
@@ -59,7 +59,7 @@ from tests.integration.sitl_helpers import free_udp_port, write_path
 from tests.integration.test_service_safety import service_task
 from tests.integration.waits import wait_until, wait_until_blocking
 
-FOUND: tuple[FsPath, list[FsPath]] | None = None
+FOUND: tuple[Path, list[Path]] | None = None
 FOUND_ERROR: ConfigError | None = None
 try:
     FOUND = arducopter_from_env()
@@ -105,7 +105,7 @@ LEG: tuple[tuple[float, float, float], ...] = (
 )
 
 
-def _found() -> tuple[FsPath, list[FsPath]]:
+def _found() -> tuple[Path, list[Path]]:
     if FOUND_ERROR is not None:
         pytest.fail(str(FOUND_ERROR), pytrace=False)
     assert FOUND is not None
@@ -292,7 +292,7 @@ def wait_for(
     timeout_s: float,
     what: str,
     proc: subprocess.Popen[bytes] | None = None,
-    log: FsPath | None = None,
+    log: Path | None = None,
 ) -> T:
     """``wait_until_blocking`` that also fails at once if ``proc`` exits (quoting its ``log``)."""
 
@@ -307,8 +307,8 @@ def wait_for(
 
 @contextlib.contextmanager
 def service_process(
-    tmp_path: FsPath, url: str, path_file: FsPath
-) -> Iterator[tuple[subprocess.Popen[bytes], FsPath]]:
+    tmp_path: Path, url: str, path_file: Path
+) -> Iterator[tuple[subprocess.Popen[bytes], Path]]:
     """``fplir-companion run`` on ``url`` (pilot hand-over, hold at the end); killed on exit."""
     cfg_file = tmp_path / "companion.toml"
     cfg_file.write_text(
@@ -352,7 +352,7 @@ def event_detail(report: ServiceReport, name: str) -> str:
 
 
 async def test_a_gcs_hands_over_and_the_service_flies_the_lifted_paper_path(
-    rig: Rig, tmp_path: FsPath
+    rig: Rig, tmp_path: Path
 ) -> None:
     path = load_path(write_path(tmp_path, PAPER_LIFTED, SPEED_M_S, "paper-lifted"))
     last_wp = PAPER_LIFTED[-1]
@@ -433,7 +433,7 @@ async def test_a_gcs_hands_over_and_the_service_flies_the_lifted_paper_path(
 
 
 async def test_b_pilot_switches_to_loiter_mid_path_and_the_stream_stops(
-    rig: Rig, tmp_path: FsPath
+    rig: Rig, tmp_path: Path
 ) -> None:
     path = load_path(write_path(tmp_path, LEG, SPEED_M_S, "leg"))
     async with (
@@ -488,7 +488,7 @@ async def test_b_pilot_switches_to_loiter_mid_path_and_the_stream_stops(
 
 
 async def test_c_traffic_cut_brakes_after_the_timeout_and_following_resumes(
-    rig: Rig, tmp_path: FsPath
+    rig: Rig, tmp_path: Path
 ) -> None:
     path = load_path(write_path(tmp_path, LEG, SPEED_M_S, "leg"))
     cfg = service_config(rig.svc_url)
@@ -562,7 +562,7 @@ async def test_c_traffic_cut_brakes_after_the_timeout_and_following_resumes(
 # --- d. SIGTERM to `fplir-companion run` mid-path --------------------------------------------
 
 
-def test_d_sigterm_mid_path_hands_over_to_loiter_and_exits_0(rig: Rig, tmp_path: FsPath) -> None:
+def test_d_sigterm_mid_path_hands_over_to_loiter_and_exits_0(rig: Rig, tmp_path: Path) -> None:
     path_file = write_path(tmp_path, LEG, SPEED_M_S, "leg")
     with (
         service_process(tmp_path, rig.svc_url, path_file) as (proc, log_path),
@@ -622,7 +622,7 @@ def test_d_sigterm_mid_path_hands_over_to_loiter_and_exits_0(rig: Rig, tmp_path:
 
 
 @pytest.mark.timeout(180)
-def test_e_service_started_60_s_before_the_autopilot_joins_and_flies(tmp_path: FsPath) -> None:
+def test_e_service_started_60_s_before_the_autopilot_joins_and_flies(tmp_path: Path) -> None:
     _found()
     path_file = write_path(tmp_path, LEG, SPEED_M_S, "leg")
     port = free_udp_port()

@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -93,7 +93,7 @@ STATUS_FIELDS = {"t_s", "vehicle_id", "phase", "segment", "d_e_m", "h_e_m", "lin
 # --- helpers ---------------------------------------------------------------------------------
 
 
-def write_path(tmp_path: FsPath, waypoints: Sequence[Sequence[float]]) -> FsPath:
+def write_path(tmp_path: Path, waypoints: Sequence[Sequence[float]]) -> Path:
     return sitl_helpers.write_path(tmp_path, waypoints, SPEED_M_S, "zenoh-test")
 
 
@@ -206,7 +206,7 @@ def corner_errors(report: ServiceReport) -> list[float]:
 
 
 async def test_outside_client_sees_state_guidance_events_alive_status(
-    tmp_path: FsPath,
+    tmp_path: Path,
 ) -> None:
     vid = "fplir7"
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -313,7 +313,7 @@ async def test_outside_client_sees_state_guidance_events_alive_status(
 # --- b. dead endpoint ------------------------------------------------------------------------
 
 
-async def test_dead_endpoint_flies_like_zenoh_disabled(tmp_path: FsPath) -> None:
+async def test_dead_endpoint_flies_like_zenoh_disabled(tmp_path: Path) -> None:
     path = load_path(write_path(tmp_path, SHORT_PATH))
     off = ZenohConfig(enabled=False)
     base = await fly(service_config(free_udp_port(), "fplir1", off), path, NullTelemetry())
@@ -346,14 +346,14 @@ async def test_dead_endpoint_flies_like_zenoh_disabled(tmp_path: FsPath) -> None
 
 
 @contextlib.contextmanager
-def notify_socket(tmp_path: FsPath) -> Iterator[tuple[socket.socket, str]]:
+def notify_socket(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
     """A bound unix datagram socket in ``tmp_path`` (in a short temp dir if that path is too
     long for AF_UNIX)."""
     path = tmp_path / "notify.sock"
     short_dir: str | None = None
     if len(str(path)) > 100:
         short_dir = tempfile.mkdtemp(prefix="fplir-notify-")
-        path = FsPath(short_dir) / "notify.sock"
+        path = Path(short_dir) / "notify.sock"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     try:
         sock.bind(str(path))
@@ -383,7 +383,7 @@ def receive(
     return True
 
 
-def test_notify_socket_ready_watchdog_status_stopping(tmp_path: FsPath) -> None:
+def test_notify_socket_ready_watchdog_status_stopping(tmp_path: Path) -> None:
     path_file = write_path(tmp_path, SHORT_PATH)
     port = free_udp_port()
     cfg_file = tmp_path / "companion.toml"
@@ -472,7 +472,7 @@ def test_notify_socket_ready_watchdog_status_stopping(tmp_path: FsPath) -> None:
 # --- d. fleet --------------------------------------------------------------------------------
 
 
-async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: FsPath) -> None:
+async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: Path) -> None:
     path = load_path(write_path(tmp_path, FLEET_PATH))
     cfg = parse_config({"mission": {"takeoff_altitude_m": HEIGHT_M}}, source="test")
     params = service_params(cfg, None, path.speed_m_s)
@@ -559,8 +559,8 @@ def sitl_children() -> list[int]:
         if not entry.isdigit():
             continue
         try:
-            stat = FsPath(f"/proc/{entry}/stat").read_text()
-            cmdline = FsPath(f"/proc/{entry}/cmdline").read_bytes()
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
         except OSError:
             continue
         # ppid is the 2nd field after the parenthesised command name.
@@ -572,7 +572,7 @@ def sitl_children() -> list[int]:
 
 @pytest.mark.parametrize("how", ["stop", "cancel"])
 async def test_fleet_leaves_nothing_running_when_stopped_or_cancelled(
-    tmp_path: FsPath, how: str
+    tmp_path: Path, how: str
 ) -> None:
     path = load_path(write_path(tmp_path, FLEET_PATH))
     cfg = parse_config({"mission": {"takeoff_altitude_m": HEIGHT_M}}, source="test")

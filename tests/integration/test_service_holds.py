@@ -12,7 +12,7 @@ import itertools
 import math
 import re
 from dataclasses import replace
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -66,7 +66,7 @@ def _vehicle_time(detail: str) -> float:
 
 
 @pytest.mark.timeout(180)
-def test_a_3_s_hold_is_held_at_the_waypoint(tmp_path: FsPath) -> None:
+def test_a_3_s_hold_is_held_at_the_waypoint(tmp_path: Path) -> None:
     f = tmp_path / "held-l.toml"
     f.write_text(HELD_L, encoding="utf-8")
     path = load_path(f)

@@ -12,7 +12,7 @@ import contextlib
 import math
 import re
 from collections.abc import AsyncIterator, Sequence
-from pathlib import Path as FsPath
+from pathlib import Path
 
 import pytest
 
@@ -53,7 +53,7 @@ def lifted_l(east_m: float, down_m: float) -> WaypointPath:
 
 @contextlib.asynccontextmanager
 async def handed_over(
-    tmp_path: FsPath,
+    tmp_path: Path,
     path: WaypointPath,
     safety: dict[str, float],
     conductors: Sequence[Conductor] = (),
@@ -102,7 +102,7 @@ async def handed_over(
     ids=["1m-above", "5m-beside"],
 )
 async def test_a_handover_off_the_path_is_joined_and_flown(
-    tmp_path: FsPath, path: WaypointPath, offset_m: float
+    tmp_path: Path, path: WaypointPath, offset_m: float
 ) -> None:
     async with handed_over(tmp_path, path, {}) as (task, _pilot, relay):
         report = await asyncio.wait_for(asyncio.shield(task), 90.0)
@@ -134,7 +134,7 @@ async def test_a_handover_off_the_path_is_joined_and_flown(
     assert math.dist((last.x, last.y, last.z), end) < 0.2
 
 
-async def test_a_join_beyond_the_limit_is_refused_and_held(tmp_path: FsPath) -> None:
+async def test_a_join_beyond_the_limit_is_refused_and_held(tmp_path: Path) -> None:
     path = lifted_l(5.0, -3.0)
     async with handed_over(tmp_path, path, {"max_join_distance_m": 3.0}) as (task, _p, relay):
 
@@ -162,7 +162,7 @@ async def test_a_join_beyond_the_limit_is_refused_and_held(tmp_path: FsPath) -> 
     assert "beyond safety.max_join_distance_m = 3 m" in why
 
 
-async def test_a_join_through_a_conductor_is_refused(tmp_path: FsPath) -> None:
+async def test_a_join_through_a_conductor_is_refused(tmp_path: Path) -> None:
     path = lifted_l(5.0, -3.0)
     # A conductor between the take-off point and the path, at the path's height.
     wire = Conductor("A1", ((-10.0, 2.5, -3.0), (10.0, 2.5, -3.0)))

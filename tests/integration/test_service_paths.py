@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import replace
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -26,7 +26,7 @@ AUTO_WORST_CORNER_M = {0.2: 0.041, 0.5: 0.062}
 pytestmark = pytest.mark.integration
 
 
-def _fly(path_file: FsPath, method: str, speed: float | None = None) -> dict[str, Any]:
+def _fly(path_file: Path, method: str, speed: float | None = None) -> dict[str, Any]:
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     path = load_path(path_file)
@@ -44,7 +44,7 @@ def _worst(s: dict[str, Any]) -> float:
 
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("path_file", PATHS, ids=[p.stem for p in PATHS])
-def test_every_path_flown_with_improved_and_traditional(path_file: FsPath) -> None:
+def test_every_path_flown_with_improved_and_traditional(path_file: Path) -> None:
     imp = _fly(path_file, "improved")
     trad = _fly(path_file, "traditional")
     for s in (imp, trad):
@@ -68,7 +68,7 @@ def test_paper_abc_tighter_than_autopilot_auto(speed: float) -> None:
 
 
 @pytest.mark.timeout(120)
-def test_a_flight_at_speedup_10_matches_the_same_flight_at_1x(tmp_path: FsPath) -> None:
+def test_a_flight_at_speedup_10_matches_the_same_flight_at_1x(tmp_path: Path) -> None:
     # Guidance steps on the autopilot's time_boot_ms, so wall-clock speed must not matter.
     f = tmp_path / "l.toml"
     f.write_text(

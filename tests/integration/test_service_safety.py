@@ -30,7 +30,7 @@ import threading
 import time
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import replace
-from pathlib import Path as FsPath
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -76,7 +76,7 @@ SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"
 # --- helpers ---------------------------------------------------------------------------------
 
 
-def write_path(tmp_path: FsPath, waypoints: Sequence[Sequence[float]]) -> FsPath:
+def write_path(tmp_path: Path, waypoints: Sequence[Sequence[float]]) -> Path:
     return sitl_helpers.write_path(tmp_path, waypoints, SPEED_M_S, "safety-test")
 
 
@@ -182,7 +182,7 @@ class Pilot:
 
 
 @contextlib.contextmanager
-def sitl_via_relay(tmp_path: FsPath, speedup: float) -> Iterator[tuple[UdpRelay, SitlHandle, int]]:
+def sitl_via_relay(tmp_path: Path, speedup: float) -> Iterator[tuple[UdpRelay, SitlHandle, int]]:
     """A relay in front of a free service port, and a SITL sending to the relay."""
     svc_port = free_udp_port()
     with UdpRelay(svc_port) as relay:
@@ -196,7 +196,7 @@ def sitl_via_relay(tmp_path: FsPath, speedup: float) -> Iterator[tuple[UdpRelay,
 # --- a. pilot hand-over ----------------------------------------------------------------------
 
 
-async def test_pilot_hands_over_and_takes_back_with_loiter(tmp_path: FsPath) -> None:
+async def test_pilot_hands_over_and_takes_back_with_loiter(tmp_path: Path) -> None:
     path = load_path(write_path(tmp_path, Z_PATH))
     with sitl_via_relay(tmp_path, speedup=5) as (relay, sitl, port):
         cfg = service_config(port, auto_start=False)
@@ -265,7 +265,7 @@ async def test_pilot_hands_over_and_takes_back_with_loiter(tmp_path: FsPath) -> 
 # --- b. traffic cut --------------------------------------------------------------------------
 
 
-async def test_traffic_cut_brakes_after_the_timeout_and_resumes(tmp_path: FsPath) -> None:
+async def test_traffic_cut_brakes_after_the_timeout_and_resumes(tmp_path: Path) -> None:
     path = load_path(write_path(tmp_path, L_PATH))
     with sitl_via_relay(tmp_path, speedup=5) as (relay, _sitl, port):
         cfg = service_config(port, auto_start=True)
@@ -331,8 +331,8 @@ async def test_traffic_cut_brakes_after_the_timeout_and_resumes(tmp_path: FsPath
 
 @contextlib.contextmanager
 def service_process(
-    tmp_path: FsPath, path_file: FsPath, speedup: float
-) -> Iterator[tuple[subprocess.Popen[bytes], Pilot, FsPath]]:
+    tmp_path: Path, path_file: Path, speedup: float
+) -> Iterator[tuple[subprocess.Popen[bytes], Pilot, Path]]:
     """``fplir-companion run`` as a real process (auto_start) against a SITL, and a watcher.
 
     The watcher connects before the service starts, so no part of its flight can be missed;
@@ -368,7 +368,7 @@ def service_process(
         sitl.stop()
 
 
-def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: FsPath) -> None:
+def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: Path) -> None:
     path_file = write_path(tmp_path, L_PATH)
     with service_process(tmp_path, path_file, speedup=5) as (proc, pilot, log_path):
         pilot.wait("HEARTBEAT", lambda m: m.custom_mode == GUIDED, 20.0)
@@ -393,7 +393,7 @@ def test_sigterm_mid_path_brakes_loiters_and_exits_0(tmp_path: FsPath) -> None:
 
 
 async def test_stop_during_a_link_loss_still_brakes_hands_over_and_returns(
-    tmp_path: FsPath,
+    tmp_path: Path,
 ) -> None:
     """SIGTERM while no ACK can come back: brake, ask for LOITER anyway, end cleanly."""
     path = load_path(write_path(tmp_path, L_PATH))
@@ -524,7 +524,7 @@ class GarbageSender:
             self._stop.wait(max(0.0, next_t - time.monotonic()))
 
 
-async def test_garbage_on_the_service_port_changes_nothing(tmp_path: FsPath) -> None:
+async def test_garbage_on_the_service_port_changes_nothing(tmp_path: Path) -> None:
     path = load_path(write_path(tmp_path, Z_PATH))
     with sitl_via_relay(tmp_path, speedup=5) as (relay, _sitl, port):
         cfg = service_config(port, auto_start=True)
@@ -658,7 +658,7 @@ class FakePx4:
                     )
 
 
-async def test_px4_streams_setpoints_before_asking_for_offboard(tmp_path: FsPath) -> None:
+async def test_px4_streams_setpoints_before_asking_for_offboard(tmp_path: Path) -> None:
     path = load_path(write_path(tmp_path, Z_PATH))
     port = free_udp_port()
     cfg = service_config(port, auto_start=True)
@@ -700,7 +700,7 @@ async def test_px4_streams_setpoints_before_asking_for_offboard(tmp_path: FsPath
         assert all(math.isfinite(v) for v in (m.vx, m.vy, m.vz, m.yaw))
 
 
-def test_sigterm_during_its_own_take_off_hands_over_to_loiter(tmp_path: FsPath) -> None:
+def test_sigterm_during_its_own_take_off_hands_over_to_loiter(tmp_path: Path) -> None:
     path_file = write_path(tmp_path, [(0.0, 0.0, -4.0), (3.0, 0.0, -4.0)])
     with service_process(tmp_path, path_file, speedup=2) as (proc, pilot, log_path):
         # Climbing to the path's 4 m in its own take-off: not yet following the path.

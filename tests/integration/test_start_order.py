@@ -15,7 +15,7 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path as FsPath
+from pathlib import Path
 
 import pytest
 
@@ -57,7 +57,7 @@ class RecordingNotifier:
 
 
 async def test_the_service_waits_for_a_late_autopilot_and_is_ready_only_then(
-    tmp_path: FsPath, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     monkeypatch.setattr(service_mod, "HEARTBEAT_LOG_PERIOD_S", 0.5)
     caplog.set_level(logging.INFO, logger="fplir_companion.service.runner")
@@ -142,7 +142,7 @@ async def test_a_udpin_port_held_by_another_socket_is_refused() -> None:
         late.close()
 
 
-def run_cli(tmp_path: FsPath, *args: str) -> tuple[subprocess.Popen[str], FsPath]:
+def run_cli(tmp_path: Path, *args: str) -> tuple[subprocess.Popen[str], Path]:
     """``fplir-companion run`` as a process; its stderr (the log) goes to a file."""
     path_file = write_path(tmp_path, PATH.waypoints_ned_m, 0.5)
     cfg_file = tmp_path / "companion.toml"
@@ -169,7 +169,7 @@ def finish(proc: subprocess.Popen[str], timeout_s: float) -> int:
             proc.wait(10.0)
 
 
-def test_run_on_a_taken_port_exits_2_with_one_line(tmp_path: FsPath) -> None:
+def test_run_on_a_taken_port_exits_2_with_one_line(tmp_path: Path) -> None:
     holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     holder.bind((LOOPBACK, 0))
     port = holder.getsockname()[1]
@@ -186,7 +186,7 @@ def test_run_on_a_taken_port_exits_2_with_one_line(tmp_path: FsPath) -> None:
     assert "already bound by another process" in lines[0]
 
 
-def test_run_waiting_for_the_autopilot_exits_0_on_sigterm(tmp_path: FsPath) -> None:
+def test_run_waiting_for_the_autopilot_exits_0_on_sigterm(tmp_path: Path) -> None:
     url = f"udpin:{LOOPBACK}:{free_udp_port()}"
     proc, err_path = run_cli(tmp_path, "--connection", url)
     try:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
-from pathlib import Path as FsPath
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -242,7 +242,7 @@ points_ned_m = [[0.0, 0.0, -9.0], [15, 0.0, -8.5], [30.0, 0.0, -9.0]]
 """
 
 
-def test_good_file(tmp_path: FsPath) -> None:
+def test_good_file(tmp_path: Path) -> None:
     f = tmp_path / "c.toml"
     f.write_text(GOOD)
     a, earth = load_conductors(f)
@@ -297,7 +297,7 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-def test_bad_file(case: str, tmp_path: FsPath) -> None:
+def test_bad_file(case: str, tmp_path: Path) -> None:
     text, expected = BAD[case]
     f = tmp_path / "c.toml"
     f.write_text(text)
@@ -305,7 +305,7 @@ def test_bad_file(case: str, tmp_path: FsPath) -> None:
         load_conductors(f)
 
 
-def test_unreadable(tmp_path: FsPath) -> None:
+def test_unreadable(tmp_path: Path) -> None:
     f = tmp_path / "missing.toml"
     with pytest.raises(ConfigError, match=re.escape(f"{f}: cannot read")):
         load_conductors(f)
@@ -336,14 +336,14 @@ def test_check_report_too_close() -> None:
 
 
 def test_check_report_without_conductors_reads_any_format() -> None:
-    plan = FsPath(__file__).resolve().parents[1] / "data" / "line-approach.plan"
+    plan = Path(__file__).resolve().parents[1] / "data" / "line-approach.plan"
     ok, line = check_report(str(plan), None, 1.5)
     assert ok
     # The TAKEOFF is the take-off height and the LAND on_done: 3 waypoints of the 5 items.
     assert line.startswith(f"{plan}: ok: line-approach, 3 waypoints, ")
 
 
-def test_check_report_bad_input(tmp_path: FsPath) -> None:
+def test_check_report_bad_input(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="min_clearance_m: must be a finite number >= 0"):
         check_report(str(LINE_APPROACH), None, math.nan)
     with pytest.raises(PathFileError, match="cannot read"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import re
-from pathlib import Path as FsPath
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -476,7 +476,7 @@ size_m = [2.0, 2.0, 14.0]
 """
 
 
-def test_good_file(tmp_path: FsPath) -> None:
+def test_good_file(tmp_path: Path) -> None:
     f = tmp_path / "c.toml"
     f.write_text(GOOD)
     a1, earth, t0, t1 = load_conductors(f)
@@ -553,7 +553,7 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-def test_bad_file(case: str, tmp_path: FsPath) -> None:
+def test_bad_file(case: str, tmp_path: Path) -> None:
     text, expected = BAD[case]
     f = tmp_path / "c.toml"
     f.write_text(text)
@@ -561,7 +561,7 @@ def test_bad_file(case: str, tmp_path: FsPath) -> None:
         load_conductors(f)
 
 
-def test_towers_not_an_array_of_tables(tmp_path: FsPath) -> None:
+def test_towers_not_an_array_of_tables(tmp_path: Path) -> None:
     f = tmp_path / "c.toml"
     f.write_text("tower = 3\n" + GOOD.split("[[tower]]")[0])
     with pytest.raises(ConfigError, match=re.escape(f"{f}: tower: must be an array of tables")):
@@ -588,7 +588,7 @@ def test_two_spans_is_consistent() -> None:
 
 
 def test_check_refuses_a_path_crossing_a1_too_close(
-    tmp_path: FsPath, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     # East-west across the first span, 0.5 m above its lowest point (30, 1, -10.5).
     f = tmp_path / "cross.toml"
@@ -606,7 +606,7 @@ def test_check_refuses_a_path_crossing_a1_too_close(
     )
 
 
-def test_check_names_a_tower(tmp_path: FsPath, capsys: pytest.CaptureFixture[str]) -> None:
+def test_check_names_a_tower(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # Up past T1 (north face at 61), 1 m north of it, under the wires: T1 is nearest.
     f = tmp_path / "climb.toml"
     f.write_text(
