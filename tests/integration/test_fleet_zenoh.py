@@ -73,6 +73,10 @@ FLEET_PATH: tuple[tuple[float, float, float], ...] = (
 )
 SPEEDUP = 5.0
 FLEET_SPEEDUP = 4.0
+#: Five SITLs and five services share two cores with the ``watch`` the test starts meanwhile: at
+#: 2x a 0.5 s gap of vehicle time is 250 ms of wall time without a step, which that load never
+#: comes near (at 4x, 125 ms, the start of ``watch`` alone once made one).
+FIVE_SPEEDUP = 2.0
 #: Fields of each payload (telemetry.ground).
 STATE_FIELDS = {"t_s", "vehicle_id", "pos_ned_m", "vel_ned_m_s", "attitude_rad", "mode", "armed"}
 GUIDANCE_FIELDS = {
@@ -485,7 +489,7 @@ async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: Path) -> None
             path,
             params,
             vehicles=5,
-            speedup=FLEET_SPEEDUP,
+            speedup=FIVE_SPEEDUP,
             router_endpoint=endpoint,
             progress=lines.append,
         )
@@ -528,7 +532,7 @@ async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: Path) -> None
     assert sorted(snapshot["vehicles"]) == ids
     assert all(v["alive"] and v["samples"]["state"] > 0 for v in snapshot["vehicles"].values())
 
-    print(f"fleet of 5 at speed-up {FLEET_SPEEDUP:g}: {wall_s:.1f} s wall")
+    print(f"fleet of 5 at speed-up {FIVE_SPEEDUP:g}: {wall_s:.1f} s wall")
     for r in rows:
         print(
             f"  {r['vehicle_id']}: {r['setpoint_rate_hz']:.1f} Hz of vehicle time "
