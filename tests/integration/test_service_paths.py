@@ -18,7 +18,10 @@ from fplir_companion.files.pathfile import config_dir, load_path
 from fplir_companion.service.runner import service_params
 from fplir_companion.sim.flights import fly_in_sitl
 
-SPEEDUP = 25.0
+#: The SITL runs about 40x free here, so at 25x it alone takes most of a core and a scheduling
+#: hiccup on two cores shows as corner error (one flight measured 10.5 cm at 25x); at 10x both
+#: the SITL and the service keep half their time spare.
+SPEEDUP = 10.0
 PATHS = sorted((config_dir() / "paths").glob("*.toml"))
 #: ArduCopter AUTO's corner errors on a path like paper-abc (WPNAV_RADIUS 0.5 m): the bar.
 AUTO_WORST_CORNER_M = {0.2: 0.041, 0.5: 0.062}
