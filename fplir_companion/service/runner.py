@@ -53,6 +53,7 @@ from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
+from fplir_companion.mavlink.flavour import Flavour
 from fplir_companion.mavlink.messages import (
     Attitude,
     ExtendedSysState,
@@ -192,6 +193,16 @@ def service_params(
         params,
         keep=frozenset(cfg.guidance.overrides),
         autopilot=cfg.guidance.profile,  # type: ignore[arg-type]  # checked by the schema
+    )
+
+
+def _request_mode(link: MavlinkLink, fl: Flavour, mode: str) -> None:
+    """Send MAV_CMD_DO_SET_MODE for ``mode`` once, without waiting for its acknowledgement (a
+    stop's hand-over to a simulator that is torn down with the service)."""
+    link.send_message(
+        codec.command_long_message(
+            link.target_sysid, link.target_compid, c.MAV_CMD_DO_SET_MODE, fl.set_mode_params(mode)
+        )
     )
 
 
@@ -760,14 +771,7 @@ class _Service:
         if self.opts.stop_handover == "request":
             self._event("shutdown", f"braked; {fl.hold_mode} requested (the simulator stops too)")
             with contextlib.suppress(LinkError, ValueError):
-                self.link.send_message(
-                    codec.command_long_message(
-                        self.link.target_sysid,
-                        self.link.target_compid,
-                        c.MAV_CMD_DO_SET_MODE,
-                        fl.set_mode_params(fl.hold_mode),
-                    )
-                )
+                _request_mode(self.link, fl, fl.hold_mode)
             return
         self._event("shutdown", f"braked; handing over to {fl.hold_mode}")
         try:
@@ -1286,14 +1290,7 @@ class _CycleRunner:
         self._event("shutdown", f"braked; {fl.hold_mode} requested: {cyc.failure}")
         if self.opts.stop_handover == "request":
             with contextlib.suppress(LinkError, ValueError):
-                self.link.send_message(
-                    codec.command_long_message(
-                        self.link.target_sysid,
-                        self.link.target_compid,
-                        c.MAV_CMD_DO_SET_MODE,
-                        fl.set_mode_params(fl.hold_mode),
-                    )
-                )
+                _request_mode(self.link, fl, fl.hold_mode)
             return
         try:
             await asyncio.wait_for(self.link.set_mode(fl.hold_mode), timeout=HANDOVER_TIMEOUT_S)
