@@ -17,11 +17,9 @@ from pathlib import Path
 
 from fplir_companion.cli.argtypes import wind_ned_m_s
 from fplir_companion.files.config import load_config
-from fplir_companion.files.missionfile import load_mission
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.guidance.conductors import Obstacle
-from fplir_companion.mission.plan import plan_mission
-from fplir_companion.service.runner import plan_limits
+from fplir_companion.service.runner import plan_mission_file
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 MISSION = Path(__file__).resolve().parents[1] / "config" / "missions" / "two-spans.toml"
@@ -31,10 +29,7 @@ def main(wind_text: str) -> None:
     wind = wind_ned_m_s(wind_text, "wind")
     cfg = load_config(config_dir() / "companion.toml")
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
-    s = cfg.safety
-    mission = load_mission(MISSION, tower_stop_m=s.min_clearance_m)
-    limits = plan_limits(cfg)
-    plan = plan_mission(mission, limits)
+    mission, plan = plan_mission_file(cfg, MISSION)
     obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
     report = asyncio.run(
         fly_cycle_in_sitl(

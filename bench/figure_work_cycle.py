@@ -19,7 +19,6 @@ from typing import Any
 
 from fplir_companion.cli.figures import pyplot
 from fplir_companion.files.config import load_config
-from fplir_companion.files.missionfile import load_mission
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.guidance.conductors import Tower, point_along
 from fplir_companion.mission.plan import (
@@ -27,9 +26,8 @@ from fplir_companion.mission.plan import (
     PlannedLanding,
     PlannedLiftOff,
     PlannedWalk,
-    plan_mission,
 )
-from fplir_companion.service.runner import plan_limits
+from fplir_companion.service.runner import plan_mission_file
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,10 +58,7 @@ class StateRecorder:
 def main(out: Path) -> None:
     cfg = load_config(config_dir() / "companion.toml")
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
-    s = cfg.safety
-    mission = load_mission(MISSION, tower_stop_m=s.min_clearance_m)
-    limits = plan_limits(cfg)
-    plan = plan_mission(mission, limits)
+    mission, plan = plan_mission_file(cfg, MISSION)
     conductors = mission.obstacles.conductors
     towers = mission.obstacles.towers
     rec = StateRecorder()

@@ -39,10 +39,8 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     """Plan, fly and judge the mission of ``--mission``; the exit code."""
     from fplir_companion.cli.argtypes import wind_ned_m_s
     from fplir_companion.files.config import load_config
-    from fplir_companion.files.missionfile import load_mission
     from fplir_companion.files.pathfile import config_dir
-    from fplir_companion.mission.plan import plan_mission
-    from fplir_companion.service.runner import plan_limits
+    from fplir_companion.service.runner import plan_mission_file
     from fplir_companion.sim.flights import fly_cycle_in_sitl
     from fplir_companion.telemetry.publisher import open_telemetry
 
@@ -59,10 +57,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     if args.config is None:
         # The built-in demo needs no zenoh router and must not collide with a running service.
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
-    safety = cfg.safety
-    mission = load_mission(args.mission, tower_stop_m=safety.min_clearance_m)
-    limits = plan_limits(cfg)
-    plan = plan_mission(mission, limits)
+    mission, plan = plan_mission_file(cfg, args.mission)
     conductors_file = Path(args.mission).parent / mission.conductors_file
     obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
 

@@ -42,10 +42,12 @@ import math
 import time
 from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.files.config import CompanionConfig
+from fplir_companion.files.missionfile import Mission, load_mission
 from fplir_companion.guidance.conductors import Conductor, Obstacle
 from fplir_companion.guidance.metrics import run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams, for_vehicle
@@ -71,7 +73,13 @@ from fplir_companion.mission.cycle import (
     WorkCycle,
 )
 from fplir_companion.mission.logic import Event, MissionLogic, Phase, Sample, Setpoint
-from fplir_companion.mission.plan import PlanLimits, PlannedFlight, PlannedStep, PlannedWalk
+from fplir_companion.mission.plan import (
+    PlanLimits,
+    PlannedFlight,
+    PlannedStep,
+    PlannedWalk,
+    plan_mission,
+)
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.telemetry.publisher import NullTelemetry, OutageLog
 
@@ -194,6 +202,15 @@ def service_params(
         keep=frozenset(cfg.guidance.overrides),
         autopilot=cfg.guidance.profile,  # type: ignore[arg-type]  # checked by the schema
     )
+
+
+def plan_mission_file(
+    cfg: CompanionConfig, mission_file: str | Path
+) -> tuple[Mission, tuple[PlannedStep, ...]]:
+    """A mission file, loaded with walks stopping ``safety.min_clearance_m`` short of towers,
+    and its plan to ``plan_limits(cfg)``: what ``plan`` and ``demo --mission`` fly."""
+    mission = load_mission(mission_file, tower_stop_m=cfg.safety.min_clearance_m)
+    return mission, plan_mission(mission, plan_limits(cfg))
 
 
 def _request_mode(link: MavlinkLink, fl: Flavour, mode: str) -> None:

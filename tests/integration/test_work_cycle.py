@@ -22,10 +22,9 @@ import pytest
 
 from fplir_companion.cli.mission_demo import verdict
 from fplir_companion.files.config import load_config
-from fplir_companion.files.missionfile import load_mission
 from fplir_companion.files.pathfile import config_dir
-from fplir_companion.mission.plan import PlannedLanding, PlannedStep, plan_mission
-from fplir_companion.service.runner import CycleReport, plan_limits
+from fplir_companion.mission.plan import PlannedLanding, PlannedStep
+from fplir_companion.service.runner import CycleReport, plan_mission_file
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 pytestmark = pytest.mark.integration
@@ -89,10 +88,8 @@ def test_demo_mission_two_spans_meets_every_goal() -> None:
 def _plan(mission_file: Path) -> tuple[Any, Any, tuple[PlannedStep, ...]]:
     cfg = load_config(config_dir() / "companion.toml")
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
-    s = cfg.safety
-    mission = load_mission(mission_file, tower_stop_m=s.min_clearance_m)
-    limits = plan_limits(cfg)
-    return cfg, mission, plan_mission(mission, limits)
+    mission, plan = plan_mission_file(cfg, mission_file)
+    return cfg, mission, plan
 
 
 def _fly(

@@ -16,7 +16,6 @@ import pytest
 
 from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.files.config import load_config
-from fplir_companion.files.missionfile import load_mission
 from fplir_companion.guidance.conductors import Conductor, Tower
 from fplir_companion.mavlink.constants import (
     MAV_LANDED_STATE_IN_AIR,
@@ -36,8 +35,8 @@ from fplir_companion.mission.cycle import (
     wheel_point_ned_m,
     wind_reference_step,
 )
-from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff, plan_mission
-from fplir_companion.service.runner import plan_limits
+from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff
+from fplir_companion.service.runner import plan_mission_file
 from sitl.autopilot import GuidedTarget, Mode
 from sitl.dynamics import RigidBodyState, Wind, euler_from_quat, quat_from_yaw
 from sitl.line import LineModel
@@ -49,10 +48,7 @@ SHORT = str(Path(__file__).parents[1] / "integration" / "data" / "short-cycle.to
 
 def _plan(mission_file: str = MISSION) -> tuple[WorkCycle, LineModel]:
     cfg = load_config("config/companion.toml")
-    s = cfg.safety
-    mission = load_mission(mission_file, tower_stop_m=s.min_clearance_m)
-    limits = plan_limits(cfg)
-    steps = plan_mission(mission, limits)
+    mission, steps = plan_mission_file(cfg, mission_file)
     conductors = {c.name: c for c in mission.obstacles.conductors}
     cycle = WorkCycle(steps, conductors)
     obstacles = load_conductors("config/conductors/two-spans.toml")
