@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import math
 import os
 import select
@@ -1100,6 +1101,7 @@ def run_ardupilot(config: ServerConfig) -> int:
         serve = "none"
         if config.serve is not None and proc.serve_port is not None:
             serve = f"tcpin:{config.serve[0]}:{proc.serve_port}"
+        _freeze_startup_objects()
         print(
             f"fplir-sitl ready sysid={config.sysid} serve={serve} out={outs} "
             f"speedup={config.speedup:g} autopilot=ardupilot netns={proc.netns}",
@@ -1146,6 +1148,14 @@ def run_ardupilot(config: ServerConfig) -> int:
             print("fplir-sitl stopped", flush=True)
 
 
+def _freeze_startup_objects() -> None:
+    """Collect once and freeze what is alive (``gc.freeze``) before simulating: later full
+    collections walk only what the simulation allocates, a pause of a millisecond or so instead
+    of one that stalls the simulated vehicle and then makes it catch up in a burst."""
+    gc.collect()
+    gc.freeze()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``fplir-sitl``; returns the exit code."""
     try:
@@ -1173,6 +1183,7 @@ def main(argv: list[str] | None = None) -> int:
     serve = f"tcpin:127.0.0.1:{server.tcp_port}" if server.tcp_port is not None else "none"
     if config.serve is not None:
         serve = f"tcpin:{config.serve[0]}:{server.tcp_port}"
+    _freeze_startup_objects()
     print(
         f"fplir-sitl ready sysid={config.sysid} serve={serve} out={outs} "
         f"speedup={config.speedup:g}",

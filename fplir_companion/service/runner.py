@@ -27,9 +27,11 @@ Segments are counted from 0 inside (guidance, the mission logic) and shown and p
 1 (segment k joins waypoints k and k + 1): the progress line, the ``guidance`` payload's and the
 status queryable's ``segment``, the events' texts.
 
-Receiving runs on the link's own thread and sending is one non-blocking ``sendto``, so
-receive, guidance and send never wait on each other; telemetry goes through the publisher's
-bounded queue and never waits on zenoh.
+Receiving is a reader on the event loop and sending is one non-blocking ``sendto``, so
+nothing on the control path waits on a socket; telemetry goes through the publisher's bounded
+queue and never waits on zenoh. While the tasks run, the garbage collector walks only what the
+flight allocates (``service.collector``): a full collection is a pause of a millisecond or so,
+not tens of milliseconds spent on the start-up objects.
 """
 
 from __future__ import annotations
@@ -80,6 +82,7 @@ from fplir_companion.mission.plan import (
     PlannedWalk,
     plan_mission,
 )
+from fplir_companion.service.collector import steady_collector
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.telemetry.publisher import NullTelemetry, OutageLog
 
@@ -350,10 +353,11 @@ class _Service:
         self.ntf.ready()
         self._flush_events()
         try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._control(), name="control")
-                tg.create_task(self._actions(), name="actions")
-                tg.create_task(self._telemetry(), name="telemetry")
+            with steady_collector():
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(self._control(), name="control")
+                    tg.create_task(self._actions(), name="actions")
+                    tg.create_task(self._telemetry(), name="telemetry")
         except BaseExceptionGroup as eg:
             # One task failed and the group cancelled the others: raise that failure itself.
             first = next(
@@ -1021,9 +1025,10 @@ class _CycleRunner:
         self._flush()
         q = self.link.subscribe(maxsize=1024)
         try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._watch(q), name="cycle-watch")
-                tg.create_task(self._steps(), name="cycle-steps")
+            with steady_collector():
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(self._watch(q), name="cycle-watch")
+                    tg.create_task(self._steps(), name="cycle-steps")
         except BaseExceptionGroup as eg:
             first = next(
                 (e for e in eg.exceptions if not isinstance(e, asyncio.CancelledError)),
