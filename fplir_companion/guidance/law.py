@@ -709,7 +709,8 @@ def _track(g: Guidance, segment: int, pos_ned_m: Vec3, speed_m_s: float) -> _Tra
     length = leg.length_m
     rx, ry, rz = px - sx, py - sy, pz - sz
     t = rx * ux + ry * uy + rz * uz
-    d_wp = _sqrt((px - ex) ** 2 + (py - ey) ** 2 + (pz - ez) ** 2)
+    dx, dy, dz = px - ex, py - ey, pz - ez
+    d_wp = _sqrt(dx * dx + dy * dy + dz * dz)  # x * x: pow(x, 2) to the bit, without the call
     radius = leg.end_radius_m
     if radius is None:
         # Eq. 5 (``switching.adaptive_radius_m``), written out: R0 + k sig(a V + b θ_it),
