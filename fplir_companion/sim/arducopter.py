@@ -27,7 +27,9 @@ TCP base ports 5760 + 10·I) were free; those are then reachable from outside fo
 runs.
 
 ArduCopter writes ``eeprom.bin``, logs and ``terrain/`` into its working directory: each start
-gets a fresh temporary one, removed by :meth:`ArduCopterProcess.stop`. Every wait is bounded, and
+gets a fresh temporary one named after this process (``sitl_process.make_workdir``), removed
+by :meth:`ArduCopterProcess.stop`; one left by a process killed with SIGKILL is removed by the
+next start, or by ``SitlProcess.stop`` of the killed ``fplir-sitl``. Every wait is bounded, and
 ``stop`` leaves no process, namespace or directory behind, also after a start that failed half
 way. The child gets SIGTERM when this process dies (``PR_SET_PDEATHSIG``; ``ip netns exec`` execs
 the binary, so the hook reaches ArduCopter itself).
@@ -48,7 +50,6 @@ import select
 import shutil
 import socket
 import subprocess
-import tempfile
 import threading
 import time
 import weakref
@@ -64,6 +65,7 @@ from fplir_companion.sim.sitl_process import (
     can_use_netns,
     delete_netns,
     free_udp_port,
+    make_workdir,
     netns_names,
     remove_stale_netns,
     run_ip,
@@ -1108,7 +1110,7 @@ def start_arducopter(
     with contextlib.ExitStack() as cleanup:
         if serve is not None:
             cleanup.callback(serve.close)
-        workdir = pathlib.Path(tempfile.mkdtemp(prefix="fplir-arducopter-"))
+        workdir = make_workdir()
         cleanup.callback(shutil.rmtree, workdir, ignore_errors=True)
         if extra_text:
             extra = workdir / EXTRA_PARM_NAME

@@ -8,7 +8,10 @@ inside ``fplir-sitl --autopilot ardupilot``). Each is named ``fplir-ac-<pid>-<n>
 process that made it, which deletes it when it stops. A process killed with SIGKILL cannot, so:
 ``stop`` deletes the namespaces of a child it had to kill (anything still running in them is
 killed first), and making a namespace first deletes every one whose maker is gone
-(:func:`remove_stale_netns`).
+(:func:`remove_stale_netns`). ArduCopter's working directories (``eeprom.bin``, logs) are kept
+the same way: named ``fplir-arducopter-<pid>-*`` in the temporary directory after the process
+that made them, removed by ``stop`` for a child it had to kill, and swept when a new one is
+made (:func:`remove_stale_workdirs`).
 """
 
 from __future__ import annotations
@@ -42,6 +45,9 @@ FAILED_START_STOP_S = 15.0
 NETNS_PREFIX = "fplir-ac"
 _NETNS_NAME_RE = re.compile(rf"^{re.escape(NETNS_PREFIX)}-(\d+)-\d+$")
 _IP_TIMEOUT_S = 5.0
+#: ArduCopter's working directories are ``<tempdir>/WORKDIR_PREFIX-<pid of their maker>-*``.
+WORKDIR_PREFIX = "fplir-arducopter"
+_WORKDIR_NAME_RE = re.compile(rf"^{re.escape(WORKDIR_PREFIX)}-(\d+)-[^/]+$")
 
 log = logging.getLogger(__name__)
 
@@ -185,6 +191,58 @@ def remove_stale_netns() -> list[str]:
     return removed
 
 
+def make_workdir() -> Path:
+    """A new working directory for ArduCopter, named after this process (module doc); the
+    ones whose maker is gone are removed first (:func:`remove_stale_workdirs`)."""
+    remove_stale_workdirs()
+    return Path(tempfile.mkdtemp(prefix=f"{WORKDIR_PREFIX}-{os.getpid()}-"))
+
+
+def _workdirs() -> list[tuple[Path, int]]:
+    """Our working directories in the temporary directory, with the pid of their maker."""
+    root = Path(tempfile.gettempdir())
+    try:
+        names = [e.name for e in os.scandir(root) if e.is_dir(follow_symlinks=False)]
+    except OSError:
+        return []
+    out = []
+    for name in names:
+        m = _WORKDIR_NAME_RE.match(name)
+        if m:
+            out.append((root / name, int(m.group(1))))
+    return out
+
+
+def remove_workdirs_of(pid: int) -> list[Path]:
+    """Remove the working directories process ``pid`` made (it must have ended); which."""
+    removed = []
+    for path, maker in _workdirs():
+        if maker == pid:
+            shutil.rmtree(path, ignore_errors=True)
+            log.warning("removed ArduCopter working directory %s left by process %d", path, pid)
+            removed.append(path)
+    return removed
+
+
+def remove_stale_workdirs() -> list[Path]:
+    """Remove our working directories whose maker is gone (killed before it could); which.
+
+    One log line (WARNING) per directory, as :func:`remove_stale_netns`.
+    """
+    removed = []
+    for path, pid in _workdirs():
+        if pid == os.getpid() or not _pid_gone(pid):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        log.warning(
+            "removed stale ArduCopter working directory %s (process %d that made it is gone)",
+            path,
+            pid,
+        )
+        removed.append(path)
+    return removed
+
+
 def sitl_command() -> list[str]:
     """The command that runs the SITL with this interpreter."""
     return [sys.executable, "-m", "sitl.server"]
@@ -234,11 +292,13 @@ class SitlProcess:
 
         When it ended by a signal it could not handle (SIGKILL after ``timeout_s``, or killed
         by someone else), the network namespace it may have made for ArduCopter is deleted
-        here, and whatever still runs in it killed (:func:`remove_netns_of`).
+        here, and whatever still runs in it killed (:func:`remove_netns_of`), and so is
+        ArduCopter's working directory (:func:`remove_workdirs_of`).
         """
         rc = stop_process(self.process, timeout_s)
         if rc is not None and rc < 0:
             remove_netns_of(self.process.pid)
+            remove_workdirs_of(self.process.pid)
         if self.process.stdout is not None:
             self.process.stdout.close()
         if self.stderr_file is not None:

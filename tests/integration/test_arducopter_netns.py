@@ -10,6 +10,7 @@ import logging
 import os
 import signal
 import subprocess
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import pytest
 from fplir_companion.errors import LinkError
 from fplir_companion.sim.arducopter import NETNS_PREFIX, _create_netns, _delete_netns
 from fplir_companion.sim.sitl_process import (
+    WORKDIR_PREFIX,
     SitlProcess,
     can_use_netns,
     free_udp_port,
@@ -42,6 +44,11 @@ def _dead_pid() -> int:
     p = subprocess.Popen(["true"])
     p.wait(10)
     return p.pid
+
+
+def _workdirs_of(pid: int) -> list[Path]:
+    """ArduCopter working directories made by process ``pid``."""
+    return sorted(Path(tempfile.gettempdir()).glob(f"{WORKDIR_PREFIX}-{pid}-*"))
 
 
 def _gone(pid: int) -> bool:
@@ -143,6 +150,7 @@ def test_a_sitl_killed_by_stop_leaves_no_namespace_and_no_arducopter(tmp_path: P
         wait_until_blocking(marker.exists, WAIT_S, "the fake ArduCopter to run")
         pid, netns = _pid_and_netns(marker)
         assert netns == f"{NETNS_PREFIX}-{proc.pid}-0"
+        assert _workdirs_of(proc.pid), "the SITL made no ArduCopter working directory"
         # Too short for the SITL to stop the fake itself (5 s): it is killed, and stop()
         # deletes its namespace and what runs there.
         code = sitl.stop(0.5)
@@ -152,4 +160,5 @@ def test_a_sitl_killed_by_stop_leaves_no_namespace_and_no_arducopter(tmp_path: P
             proc.wait(10)
     assert code == -signal.SIGKILL
     assert netns not in netns_names()
+    assert _workdirs_of(proc.pid) == []
     wait_until_blocking(lambda: _gone(pid), WAIT_S, "the fake ArduCopter to end")
