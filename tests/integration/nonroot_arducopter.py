@@ -16,6 +16,7 @@ import time
 
 from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.sim.arducopter import arducopter_from_env, start_arducopter
+from tests.integration.processes import alive
 
 HEARTBEAT_WAIT_S = 30.0
 
@@ -40,14 +41,6 @@ def _served_heartbeat(port: int) -> bool:
     return False
 
 
-def _running(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
 def main() -> None:
     found = arducopter_from_env()
     assert found is not None, "ARDUCOPTER_BIN is not set"
@@ -65,7 +58,7 @@ def main() -> None:
         pid = proc.process.pid
         workdir = proc.workdir
         seen["exit_code"] = proc.stop()
-    seen["arducopter_running"] = _running(pid)
+    seen["arducopter_running"] = alive(pid)
     seen["workdir_left"] = workdir.exists()
     print(json.dumps(seen), flush=True)
 
