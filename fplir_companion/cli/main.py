@@ -310,6 +310,11 @@ def _install_stop(stop: asyncio.Event) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.mission is not None:
+        from fplir_companion.cli.mission_demo import cmd_mission_run
+
+        return cmd_mission_run(args)
+
     from fplir_companion.service.notify import SystemdNotifier
     from fplir_companion.service.runner import ServiceOptions, run_service
 
@@ -496,6 +501,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="the companion service")
     p.add_argument("--config", required=True, help="companion config file (TOML)")
     p.add_argument("--path", help="path file (default: the config's mission.path)")
+    p.add_argument(
+        "--mission",
+        help="mission file: fly its whole work cycle (needs mission.auto_start = true)",
+    )
     p.add_argument("--connection", help="pymavlink URL (default: the config's)")
     p.set_defaults(func=cmd_run)
 

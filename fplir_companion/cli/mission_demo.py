@@ -9,6 +9,14 @@ walk end error ≤ 5 cm, lift-off drift ≤ 5 cm) and every flight's following e
 when the cycle completed with every goal met, no collision, no failsafe and the cycle's own
 setpoints at ≥ 10 Hz of vehicle time; otherwise 1, with one line per reason. ``--json`` prints
 the report as the last line.
+
+``fplir-companion run --config FILE --mission FILE`` flies the same planned cycle on the robot,
+over the config's connection (``cmd_mission_run``). The cycle arms, takes off and, after each
+landing on the line (disarmed there), arms and lifts off again by itself, so it flies only when
+the config says the service may do that: ``[mission] auto_start = true``; otherwise one line
+naming the config file and that key, exit 2, nothing sent. It ends at DONE (exit 0), at a stop
+(SIGTERM/SIGINT: braked, hold mode, exit 0) or at a failure (collision, failsafe, a goal missed:
+one line per reason, exit 1).
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import math
 import signal
 from dataclasses import replace
@@ -103,6 +112,67 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
         print("work cycle complete: every goal met")
     if args.json:
         print(json.dumps(as_json(mission.name, report, failed)))
+    return 0 if not failed else 1
+
+
+def cmd_mission_run(args: argparse.Namespace) -> int:
+    """``run --mission``: plan the mission and fly its cycle on the robot (module doc)."""
+    from fplir_companion.files.config import load_config
+    from fplir_companion.service.notify import SystemdNotifier
+    from fplir_companion.service.runner import ServiceOptions, plan_mission_file, run_cycle
+    from fplir_companion.telemetry.publisher import open_telemetry
+
+    if args.path is not None:
+        raise ConfigError("--path", "", "not with --mission: the mission file sets the legs")
+    cfg = load_config(args.config)
+    if not cfg.mission.auto_start:
+        raise ConfigError(
+            str(args.config),
+            "mission.auto_start",
+            "must be true to fly a mission: the work cycle arms, takes off and lifts off the "
+            "line by itself",
+        )
+    mission, plan = plan_mission_file(cfg, args.mission)
+    obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    stop = asyncio.Event()
+
+    async def main() -> CycleReport:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        print(
+            f"flying the work cycle of {mission.name} ({len(mission.legs)} legs, "
+            f"{len(plan)} steps) on {mission.conductors_file}",
+            flush=True,
+        )
+        tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
+        try:
+            return await run_cycle(
+                cfg,
+                plan,
+                obstacles,
+                stop=stop,
+                telemetry=tel,
+                notifier=SystemdNotifier.from_env(),
+                connection=args.connection,
+                # A mission is bounded: its flights keep their steps, so the table below shows
+                # each one's measured following error (``run`` of a path keeps none).
+                options=ServiceOptions(record=True),
+            )
+        finally:
+            tel.close()
+
+    report = asyncio.run(main())
+    print(_table(report))
+    if stop.is_set() and not report.completed:
+        print(f"stopped in phase {report.phase}")
+        return 0
+    failed = verdict(report, plan)
+    for line in failed:
+        print(f"failed: {line}")
+    if not failed:
+        print("work cycle complete: every goal met")
     return 0 if not failed else 1
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from fplir_companion.cli.main import main
+from fplir_companion.files.pathfile import config_dir
 from tests.contract import CORNER_KEYS, SUMMARY_KEYS
 
 GOOD = """name = "t"
@@ -159,6 +160,41 @@ def test_run_without_a_path_is_refused_before_any_link(
     assert main(["run", "--config", str(cfg)]) == 2
     line = _one_line(capsys.readouterr().err)
     assert f"{cfg}: mission.path: no path to fly" in line
+
+
+def test_run_mission_is_refused_unless_the_config_lets_the_service_arm(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "companion.toml"
+    cfg.write_text('[mavlink]\nconnection = "udpin:127.0.0.1:9"\n[zenoh]\nenabled = false\n')
+    mission = config_dir() / "missions" / "two-spans.toml"
+    assert main(["run", "--config", str(cfg), "--mission", str(mission)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"{cfg}: mission.auto_start: must be true to fly a mission" in line
+
+
+def test_run_mission_with_a_path_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "companion.toml"
+    cfg.write_text("[mission]\nauto_start = true\n[zenoh]\nenabled = false\n")
+    mission = config_dir() / "missions" / "two-spans.toml"
+    path = config_dir() / "paths" / "paper-abc.toml"
+    assert main(["run", "--config", str(cfg), "--mission", str(mission), "--path", str(path)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "--path: not with --mission" in line
+
+
+def test_run_mission_with_a_bad_mission_names_its_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "companion.toml"
+    cfg.write_text("[mission]\nauto_start = true\n[zenoh]\nenabled = false\n")
+    mission = tmp_path / "m.toml"
+    mission.write_text('name = "m"\nconductors = "nowhere.toml"\n[[leg]]\nkind = "lift_off"\n')
+    assert main(["run", "--config", str(cfg), "--mission", str(mission)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "nowhere.toml" in line
 
 
 def test_run_with_a_bad_config_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
