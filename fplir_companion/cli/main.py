@@ -12,7 +12,6 @@ import contextlib
 import json
 import logging
 import os
-import signal
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -21,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from fplir_companion.cli.argtypes import positive, wind_ned_m_s
 from fplir_companion.cli.format import fmt, format_table
+from fplir_companion.cli.signals import install_stop
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import WaypointPath
@@ -176,7 +176,7 @@ def _compare_sitl(path: WaypointPath, flown_params: Sequence[Any], speedup: floa
 
     async def fly(params: Any) -> Any:
         stop = asyncio.Event()
-        _install_stop(stop)
+        install_stop(stop)
         return await fly_in_sitl(cfg, path, params, speedup=speedup, stop=stop)
 
     return [report_to_run(asyncio.run(fly(p)), path, p) for p in flown_params]
@@ -226,7 +226,7 @@ def _compare_ardupilot(
 
     async def fly(method: str, params: Any) -> Any:
         stop = asyncio.Event()
-        _install_stop(stop)
+        install_stop(stop)
         if method == AUTO_METHOD:
             return await fly_auto_in_ardupilot(path, speed_m_s, sitl, stop=stop)
         report = await fly_in_ardupilot(cfg, path, params, sitl, stop=stop)
@@ -303,12 +303,6 @@ def _clearance(cfg: Any, path: WaypointPath) -> Any:
     return tuple(wires)
 
 
-def _install_stop(stop: asyncio.Event) -> None:
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     if args.mission is not None:
         from fplir_companion.cli.mission_demo import cmd_mission_run
@@ -326,7 +320,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     async def main() -> int:
         stop = asyncio.Event()
-        _install_stop(stop)
+        install_stop(stop)
         with _telemetry(cfg) as tel:
             await run_service(
                 cfg,
@@ -388,7 +382,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     async def main() -> Any:
         stop = asyncio.Event()
-        _install_stop(stop)
+        install_stop(stop)
         print(
             f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})", flush=True
         )

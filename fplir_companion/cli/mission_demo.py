@@ -26,18 +26,21 @@ import asyncio
 import json
 import logging
 import math
-import signal
+from collections.abc import Awaitable, Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from fplir_companion.cli.signals import install_stop
 from fplir_companion.errors import ConfigError
 
 if TYPE_CHECKING:
+    from fplir_companion.files.config import CompanionConfig
+    from fplir_companion.files.missionfile import Mission
     from fplir_companion.guidance.conductors import Obstacle
     from fplir_companion.mission.cycle import LegResult
     from fplir_companion.mission.plan import PlannedStep
-    from fplir_companion.service.runner import CycleReport
+    from fplir_companion.service.runner import CycleReport, TelemetrySink
 
 #: The cycle's setpoints while in control: at least this rate, no longer gap (vehicle time).
 MIN_SETPOINT_RATE_HZ = 10.0
@@ -51,7 +54,6 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     from fplir_companion.files.pathfile import config_dir
     from fplir_companion.service.runner import plan_mission_file
     from fplir_companion.sim.flights import fly_cycle_in_sitl
-    from fplir_companion.telemetry.publisher import open_telemetry
 
     wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
     for flag, given in (
@@ -74,42 +76,27 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
         if not args.json:
             print(line, flush=True)
 
-    async def main() -> CycleReport:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        calm = "" if not any(wind) else f", wind N {wind[0]:g} E {wind[1]:g} D {wind[2]:g} m/s"
-        print(
-            f"flying the work cycle of {mission.name} ({len(mission.legs)} legs, "
-            f"{len(plan)} steps) in the SITL (x{args.speedup:g}{calm}) on "
-            f"{mission.conductors_file}",
-            flush=True,
-        )
-        tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
-        try:
-            return await fly_cycle_in_sitl(
-                cfg,
-                plan,
-                obstacles,
-                conductors_file,
-                mission.start_ned_m,
-                speedup=args.speedup,
-                stop=stop,
-                telemetry=tel,
-                progress=progress,
-                wind_ned_m_s=wind,
-            )
-        finally:
-            tel.close()
+    calm = "" if not any(wind) else f", wind N {wind[0]:g} E {wind[1]:g} D {wind[2]:g} m/s"
 
-    report = asyncio.run(main())
+    async def fly(stop: asyncio.Event, tel: TelemetrySink) -> CycleReport:
+        return await fly_cycle_in_sitl(
+            cfg,
+            plan,
+            obstacles,
+            conductors_file,
+            mission.start_ned_m,
+            speedup=args.speedup,
+            stop=stop,
+            telemetry=tel,
+            progress=progress,
+            wind_ned_m_s=wind,
+        )
+
+    stop = asyncio.Event()
+    where = f"in the SITL (x{args.speedup:g}{calm}) "
+    report = asyncio.run(_fly(cfg, mission, plan, where, stop, fly))
     print(_table(report))
-    failed = verdict(report, plan)
-    for line in failed:
-        print(f"failed: {line}")
-    if not failed:
-        print("work cycle complete: every goal met")
+    failed = _judged(report, plan)
     if args.json:
         print(json.dumps(as_json(mission.name, report, failed)))
     return 0 if not failed else 1
@@ -120,7 +107,6 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
     from fplir_companion.files.config import load_config
     from fplir_companion.service.notify import SystemdNotifier
     from fplir_companion.service.runner import ServiceOptions, plan_mission_file, run_cycle
-    from fplir_companion.telemetry.publisher import open_telemetry
 
     if args.path is not None:
         raise ConfigError("--path", "", "not with --mission: the mission file sets the legs")
@@ -135,45 +121,62 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
     mission, plan = plan_mission_file(cfg, args.mission)
     obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    stop = asyncio.Event()
 
-    async def main() -> CycleReport:
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        print(
-            f"flying the work cycle of {mission.name} ({len(mission.legs)} legs, "
-            f"{len(plan)} steps) on {mission.conductors_file}",
-            flush=True,
+    async def fly(stop: asyncio.Event, tel: TelemetrySink) -> CycleReport:
+        return await run_cycle(
+            cfg,
+            plan,
+            obstacles,
+            stop=stop,
+            telemetry=tel,
+            notifier=SystemdNotifier.from_env(),
+            connection=args.connection,
+            # A mission is bounded: its flights keep their steps, so the table below shows
+            # each one's measured following error (``run`` of a path keeps none).
+            options=ServiceOptions(record=True),
         )
-        tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
-        try:
-            return await run_cycle(
-                cfg,
-                plan,
-                obstacles,
-                stop=stop,
-                telemetry=tel,
-                notifier=SystemdNotifier.from_env(),
-                connection=args.connection,
-                # A mission is bounded: its flights keep their steps, so the table below shows
-                # each one's measured following error (``run`` of a path keeps none).
-                options=ServiceOptions(record=True),
-            )
-        finally:
-            tel.close()
 
-    report = asyncio.run(main())
+    stop = asyncio.Event()
+    report = asyncio.run(_fly(cfg, mission, plan, "", stop, fly))
     print(_table(report))
     if stop.is_set() and not report.completed:
         print(f"stopped in phase {report.phase}")
         return 0
+    return 0 if not _judged(report, plan) else 1
+
+
+async def _fly(
+    cfg: CompanionConfig,
+    mission: Mission,
+    plan: tuple[PlannedStep, ...],
+    where: str,
+    stop: asyncio.Event,
+    fly: Callable[[asyncio.Event, TelemetrySink], Awaitable[CycleReport]],
+) -> CycleReport:
+    """Announce the cycle, stop on SIGINT/SIGTERM, and ``fly`` it with zenoh telemetry open."""
+    from fplir_companion.telemetry.publisher import open_telemetry
+
+    install_stop(stop)
+    print(
+        f"flying the work cycle of {mission.name} ({len(mission.legs)} legs, "
+        f"{len(plan)} steps) {where}on {mission.conductors_file}",
+        flush=True,
+    )
+    tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
+    try:
+        return await fly(stop, tel)
+    finally:
+        tel.close()
+
+
+def _judged(report: CycleReport, plan: tuple[PlannedStep, ...]) -> list[str]:
+    """Print why the cycle failed, one line each, or that it is complete; the reasons."""
     failed = verdict(report, plan)
     for line in failed:
         print(f"failed: {line}")
     if not failed:
         print("work cycle complete: every goal met")
-    return 0 if not failed else 1
+    return failed
 
 
 def _expected(plan: tuple[PlannedStep, ...] | list[PlannedStep]) -> list[tuple[str, str]]:
