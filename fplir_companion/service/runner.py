@@ -211,7 +211,8 @@ def plan_mission_file(
     cfg: CompanionConfig, mission_file: str | Path
 ) -> tuple[Mission, tuple[PlannedStep, ...]]:
     """A mission file, loaded with walks stopping ``safety.min_clearance_m`` short of towers,
-    and its plan to ``plan_limits(cfg)``: what ``plan`` and ``demo --mission`` fly."""
+    and its plan to ``plan_limits(cfg)``: what ``plan``, ``demo --mission`` and ``run --mission``
+    fly."""
     mission = load_mission(mission_file, tower_stop_m=cfg.safety.min_clearance_m)
     return mission, plan_mission(mission, plan_limits(cfg))
 

@@ -55,10 +55,18 @@ def start_sitl(
 
 
 def write_path(
-    tmp_path: Path, waypoints: Sequence[Sequence[float]], speed_m_s: float, name: str = "test"
+    tmp_path: Path,
+    waypoints: Sequence[Sequence[float]],
+    speed_m_s: float,
+    name: str = "test",
+    start_ned_m: Sequence[float] | None = None,
 ) -> Path:
-    """A TOML path file of ``waypoints`` (NED m) at ``speed_m_s`` in ``tmp_path``."""
-    lines = [f'name = "{name}"', 'frame = "local_ned"', f"speed_m_s = {speed_m_s}", ""]
+    """A TOML path file of ``waypoints`` (NED m) at ``speed_m_s`` in ``tmp_path``, the robot
+    starting at ``start_ned_m`` when given."""
+    lines = [f'name = "{name}"', 'frame = "local_ned"', f"speed_m_s = {speed_m_s}"]
+    if start_ned_m is not None:
+        lines.append(f"start_ned_m = [{', '.join(str(float(x)) for x in start_ned_m)}]")
+    lines.append("")
     for n, e, d in waypoints:
         lines += ["[[waypoint]]", f"north_m = {n}", f"east_m = {e}", f"down_m = {d}", ""]
     file = tmp_path / "path.toml"

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from tests.integration.processes import alive, children
+from tests.integration.sitl_helpers import write_path
 
 pytestmark = pytest.mark.integration
 
@@ -85,12 +86,8 @@ def test_a_failsafe_hold_ends_the_demo_with_exit_1_and_its_summary(tmp_path: Pat
     # The robot starts 5 m behind the path, beyond a 2 m max_join_distance_m: the join is
     # refused and the vehicle holds. Nobody takes a simulated vehicle over, so the demo ends
     # there with its summary and exit 1 (not after its time budget, with exit 2).
-    path = tmp_path / "behind.toml"
-    path.write_text(
-        'name = "behind"\nframe = "local_ned"\nspeed_m_s = 0.5\n'
-        "start_ned_m = [-5.0, 0.0, 0.0]\n"
-        "[[waypoint]]\nnorth_m = 0.0\neast_m = 0.0\ndown_m = -1.0\n"
-        "[[waypoint]]\nnorth_m = 6.0\neast_m = 0.0\ndown_m = -1.0\n"
+    path = write_path(
+        tmp_path, [(0.0, 0.0, -1.0), (6.0, 0.0, -1.0)], 0.5, "behind", (-5.0, 0.0, 0.0)
     )
     cfg = tmp_path / "companion.toml"
     cfg.write_text("[safety]\nmax_join_distance_m = 2.0\n[zenoh]\nenabled = false\n")

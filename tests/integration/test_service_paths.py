@@ -17,6 +17,7 @@ from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.pathfile import config_dir, load_path
 from fplir_companion.service.runner import service_params
 from fplir_companion.sim.flights import fly_in_sitl
+from tests.integration.sitl_helpers import write_path
 
 #: The SITL runs about 40x free here, so at 25x it alone takes most of a core and a scheduling
 #: hiccup on two cores shows as corner error (one flight measured 10.5 cm at 25x); at 10x both
@@ -73,14 +74,7 @@ def test_paper_abc_tighter_than_autopilot_auto(speed: float) -> None:
 @pytest.mark.timeout(120)
 def test_a_flight_at_speedup_10_matches_the_same_flight_at_1x(tmp_path: Path) -> None:
     # Guidance steps on the autopilot's time_boot_ms, so wall-clock speed must not matter.
-    f = tmp_path / "l.toml"
-    f.write_text(
-        'name = "l"\nspeed_m_s = 0.5\n'
-        "[[waypoint]]\nnorth_m = 0.0\neast_m = 0.0\ndown_m = -1.0\n"
-        "[[waypoint]]\nnorth_m = 3.0\neast_m = 0.0\ndown_m = -1.0\n"
-        "[[waypoint]]\nnorth_m = 3.0\neast_m = 3.0\ndown_m = -1.0\n",
-        encoding="utf-8",
-    )
+    f = write_path(tmp_path, [(0.0, 0.0, -1.0), (3.0, 0.0, -1.0), (3.0, 3.0, -1.0)], 0.5, "l")
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     path = load_path(f)

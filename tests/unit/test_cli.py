@@ -162,39 +162,46 @@ def test_run_without_a_path_is_refused_before_any_link(
     assert f"{cfg}: mission.path: no path to fly" in line
 
 
-def test_run_mission_is_refused_unless_the_config_lets_the_service_arm(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+#: ``run --mission`` refusals: config text, the mission (a shipped one, or a bad one written
+#: to ``m.toml``), extra arguments, and what the one line must say ({cfg}: the config file).
+TWO_SPANS = "two-spans"
+RUN_MISSION_REFUSALS = {
+    "no_auto_start": (
+        '[mavlink]\nconnection = "udpin:127.0.0.1:9"\n[zenoh]\nenabled = false\n',
+        TWO_SPANS,
+        (),
+        "{cfg}: mission.auto_start: must be true to fly a mission",
+    ),
+    "with_a_path": (
+        "[mission]\nauto_start = true\n[zenoh]\nenabled = false\n",
+        TWO_SPANS,
+        ("--path", str(config_dir() / "paths" / "paper-abc.toml")),
+        "--path: not with --mission",
+    ),
+    "bad_mission": (
+        "[mission]\nauto_start = true\n[zenoh]\nenabled = false\n",
+        'name = "m"\nconductors = "nowhere.toml"\n[[leg]]\nkind = "lift_off"\n',
+        (),
+        "nowhere.toml",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(RUN_MISSION_REFUSALS))
+def test_run_mission_refusals_are_one_line_and_exit_2(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    config_text, mission_text, extra, expected = RUN_MISSION_REFUSALS[case]
     cfg = tmp_path / "companion.toml"
-    cfg.write_text('[mavlink]\nconnection = "udpin:127.0.0.1:9"\n[zenoh]\nenabled = false\n')
-    mission = config_dir() / "missions" / "two-spans.toml"
-    assert main(["run", "--config", str(cfg), "--mission", str(mission)]) == 2
+    cfg.write_text(config_text)
+    if mission_text == TWO_SPANS:
+        mission = config_dir() / "missions" / "two-spans.toml"
+    else:
+        mission = tmp_path / "m.toml"
+        mission.write_text(mission_text)
+    assert main(["run", "--config", str(cfg), "--mission", str(mission), *extra]) == 2
     line = _one_line(capsys.readouterr().err)
-    assert f"{cfg}: mission.auto_start: must be true to fly a mission" in line
-
-
-def test_run_mission_with_a_path_is_refused(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    cfg = tmp_path / "companion.toml"
-    cfg.write_text("[mission]\nauto_start = true\n[zenoh]\nenabled = false\n")
-    mission = config_dir() / "missions" / "two-spans.toml"
-    path = config_dir() / "paths" / "paper-abc.toml"
-    assert main(["run", "--config", str(cfg), "--mission", str(mission), "--path", str(path)]) == 2
-    line = _one_line(capsys.readouterr().err)
-    assert "--path: not with --mission" in line
-
-
-def test_run_mission_with_a_bad_mission_names_its_file(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    cfg = tmp_path / "companion.toml"
-    cfg.write_text("[mission]\nauto_start = true\n[zenoh]\nenabled = false\n")
-    mission = tmp_path / "m.toml"
-    mission.write_text('name = "m"\nconductors = "nowhere.toml"\n[[leg]]\nkind = "lift_off"\n')
-    assert main(["run", "--config", str(cfg), "--mission", str(mission)]) == 2
-    line = _one_line(capsys.readouterr().err)
-    assert "nowhere.toml" in line
+    assert expected.format(cfg=cfg) in line
 
 
 def test_run_with_a_bad_config_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
