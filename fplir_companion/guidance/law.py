@@ -17,8 +17,8 @@ The law works in the path frame of the current segment (u along, l lateral, w no
   blended with the LOS angle by ``heading_blend``.
 - Law (Eq. 14, signs corrected, see ``gains``): ω = k1 d_e + k2 ψ_e, written as
   ω = k2 (ψ_des - ψ) with ψ_des = atan(tan ψ_ref + (k1/k2) d_e) (linearised: ψ_ref + (k1/k2)
-  d_e, the placed law; far off, the reference dominates, see ``_with_cross_track``), and the
-  two planes' turns applied as one rotation of the direction. ψ_des is bounded to
+  d_e, the placed law; far off, the reference dominates, see ``_desired_slope``), and the
+  two planes' turns applied as one rotation of the direction (``_turn``). ψ_des is bounded to
   ±``max_approach_angle_rad`` (< 90°) and ω to ±``max_turn_rate_rad_s``. Literally, once
   |k1 d_e| > k2 π no heading zeroes ω and the robot circles in place; bounded, it always closes
   on the path while moving forward, from any offset. Near the path (the linear region) the law
@@ -38,7 +38,7 @@ How ``step`` is laid out, stage by stage (each with its equations in its docstri
 2. The path frame: the segment's own (built once, ``_Leg.frame``), or on a corner arc
    ``_arc_frame``.
 3. ``_law``: the errors from the reference point, ``_los_point`` (Eq. 2), the heading reference
-   (LOS, Eq. 6), the state-feedback law (Eq. 14: ``_with_cross_track``, ``_turn_rate``), the
+   (LOS, Eq. 6), the state-feedback law (Eq. 14: ``_desired_slope``, ``_turn``), the
    speed (``_profile_speed_m_s``) and the setpoint.
 
 Everything fixed for a path is derived once, when the ``Guidance`` is built: the gains and
@@ -64,8 +64,6 @@ from fplir_companion.guidance.path import Segment, WaypointPath, nearest_segment
 from fplir_companion.guidance.switching import adaptive_radius_m
 from fplir_companion.guidance.vec import Vec3
 
-_HALF_PI = 0.5 * math.pi - 1e-9
-_TWO_PI = 2.0 * math.pi
 #: Below this speed (m/s) the velocity has no usable direction; the law then aligns at once.
 _MIN_DIRECTION_SPEED_M_S = 1e-3
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -79,9 +77,8 @@ _atan2 = math.atan2
 _hypot = math.hypot
 _cos = math.cos
 _sin = math.sin
-_tan = math.tan
-_atan = math.atan
 _exp = math.exp
+_isfinite = math.isfinite
 
 
 class GuidanceState(NamedTuple):
@@ -125,7 +122,7 @@ class GuidanceOutput(NamedTuple):
     h_e_m: float
     """Signed normal error, robot to P' along w (m); w = down on a level segment."""
     psi_e_rad: float
-    """ψ_e = ψ_ref - ψ in the path frame (rad)."""
+    """ψ_e = ψ_ref - ψ in the path frame, wrapped to (-π, π] (rad)."""
     gamma_e_rad: float
     """γ_e = γ_ref - γ in the path frame (rad)."""
     acceptance_radius_m: float
@@ -286,7 +283,7 @@ class _Limits:
     eq6_heading: bool
     """``heading = "adaptive"``: Eq. 6 is blended into the LOS angle."""
     eq6_alone: bool
-    """Eq. 6 with b = 1: the LOS angle weighs 0 in the blend (``_law``)."""
+    """Eq. 6 with b = 1: the LOS angle weighs 0 in the blend, so none is formed (``_law``)."""
     m_1_m: float
     """m of Eq. 6 (1/m)."""
     heading_blend: float
@@ -299,8 +296,8 @@ class _Limits:
     """k1/k2 of the normal plane, per metre of h_e (rad/m)."""
     turn_gain_1_s: float
     """k2: turn rate per radian from the direction to the desired one (1/s)."""
-    max_approach_angle_rad: float
-    """Bound on ψ_des and γ_des (rad), < 90°."""
+    max_approach_slope: float
+    """Bound on tan ψ_des and tan γ_des: the tangent of ``max_approach_angle_rad`` (< 90°)."""
     max_turn_rate_rad_s: float
     """Bound on the turn rate ω (rad/s)."""
     corner_speed: bool
@@ -330,7 +327,7 @@ def _limits(p: GuidanceParams, horizontal: PlaneGains, vertical: PlaneGains) -> 
         lateral_cross_track_rad_m=horizontal.k_d_rad_s_m / horizontal.k_angle_1_s,
         normal_cross_track_rad_m=vertical.k_d_rad_s_m / vertical.k_angle_1_s,
         turn_gain_1_s=horizontal.k_angle_1_s,
-        max_approach_angle_rad=p.max_approach_angle_rad,
+        max_approach_slope=math.tan(p.max_approach_angle_rad),
         max_turn_rate_rad_s=p.max_turn_rate_rad_s,
         corner_speed=p.corner_speed,
         max_accel_m_s2=p.max_accel_m_s2,
@@ -591,7 +588,8 @@ def step(
     Raises
     ------
     GuidanceError
-        Non-finite position or velocity, or a non-positive ``dt_s``.
+        Non-finite position or velocity (or components that sum beyond the float range), or
+        a non-positive ``dt_s``.
 
     References
     ----------
@@ -599,9 +597,12 @@ def step(
     """
     px, py, pz = pos_ned_m
     vx, vy, vz = vel_ned_m_s
-    # x·0 is 0 for a finite x and NaN for ±inf or NaN: one test covers all six.
-    if not math.isfinite(px * 0.0 + py * 0.0 + pz * 0.0 + vx * 0.0 + vy * 0.0 + vz * 0.0):
-        raise GuidanceError(f"guidance input is not finite: pos {pos_ned_m}, vel {vel_ned_m_s}")
+    # The sum is NaN or ±inf if any of the six is: one test covers all (it also refuses
+    # values that add up beyond the float range, 1.8e308, which no vehicle's are).
+    if not _isfinite(px + py + pz + vx + vy + vz):
+        raise GuidanceError(
+            f"guidance input is not finite (or beyond 1e308): pos {pos_ned_m}, vel {vel_ned_m_s}"
+        )
     if not dt_s > 0.0:
         raise GuidanceError(f"guidance dt_s must be > 0, got {dt_s}")
     if state.done:
@@ -813,7 +814,15 @@ def _law(
     dt_s: float,
     switched_at: int,
 ) -> GuidanceOutput:
-    """The heading reference and the state-feedback law, in the frame (u, l, w)."""
+    """The heading reference and the state-feedback law, in the frame (u, l, w).
+
+    Each plane's reference angle is carried as a direction in that plane, (cos, sin) up to a
+    positive factor: ψ_ref = atan2(a_l, a_u) and γ_ref = atan2(b_w, b_h) with b_h >= 0. The law
+    needs only the reference's slope (``_desired_slope``), the direction n_des only the cosine
+    and sine of ψ_des and γ_des, and ψ_e, γ_e are the angles between the reference and the
+    robot's direction: so no angle is formed and turned back into a tangent, a cosine or a
+    sine. The values are the angle formulation's to rounding.
+    """
     px, py, pz = pos_ned_m
     ux, uy, uz = frame.u
     lx, ly, lz = frame.l
@@ -829,44 +838,39 @@ def _law(
     h_e = dx * wx + dy * wy + dz * wz
     los_ned_m = _los_point(k, track, frame, ref_ned_m, pos_ned_m, dx * dx + dy * dy + dz * dz)
 
-    # --- reference angles: Eq. 6, the LOS vector's, or a blend ---
-    psi_ref = gam_ref = 0.0
-    if k.eq6_heading:
-        m = k.m_1_m
-        md_e = m * d_e
-        # Eq. 6: n ∝ m·(P' - P) + u (P' - P is perpendicular to u), so its angles are:
-        psi_ref = _atan2(md_e, 1.0)
-        gam_ref = _atan2(m * h_e, _hypot(1.0, md_e))
-    # With b = 1 (``eq6_alone``) the blend b·ψ_6 + (1 - b)·ψ_LOS is ψ_6 + 0·ψ_LOS, and 0·ψ_LOS
-    # is a zero (ψ_LOS is finite: ``_track`` squares the offsets from P_i, so a position that
-    # gets here is within about 1e154 m of it). A zero leaves a non-zero ψ_6 as it is, so the
-    # LOS angles are computed only where ψ_6 or γ_6 is zero, for the sign of the sum: the
-    # blend's value to the bit, without two atan2 and a hypot (the same for γ).
-    if not (k.eq6_alone and psi_ref != 0.0 and gam_ref != 0.0):
+    # --- reference directions: Eq. 6, the LOS vector's, or a blend of their angles ---
+    if k.eq6_alone:
+        # Eq. 6: n ∝ m·(P' - P) + u (P' - P is perpendicular to u), so in the two planes:
+        md_e = k.m_1_m * d_e
+        a_u, a_l = 1.0, md_e
+        b_h, b_w = _hypot(1.0, md_e), k.m_1_m * h_e
+    else:
         lpx, lpy, lpz = los_ned_m
         # LOS vector in the path frame.
         lvx, lvy, lvz = lpx - px, lpy - py, lpz - pz
-        r_u = lvx * ux + lvy * uy + lvz * uz
-        r_l = lvx * lx + lvy * ly + lvz * lz
-        r_w = lvx * wx + lvy * wy + lvz * wz
-        psi_los = _atan2(r_l, r_u)
-        gam_los = _atan2(r_w, _hypot(r_u, r_l))
+        a_u = lvx * ux + lvy * uy + lvz * uz
+        a_l = lvx * lx + lvy * ly + lvz * lz
+        b_w = lvx * wx + lvy * wy + lvz * wz
+        b_h = _hypot(a_u, a_l)
         if k.eq6_heading:
+            # b·ψ_6 + (1 - b)·ψ_LOS, and the same for γ: a blend of angles.
+            m = k.m_1_m
+            md_e = m * d_e
             b = k.heading_blend
             b_los = k.los_blend
-            psi_ref = b * psi_ref + b_los * psi_los
-            gam_ref = b * gam_ref + b_los * gam_los
-        else:
-            psi_ref, gam_ref = psi_los, gam_los
+            psi_ref = b * _atan2(md_e, 1.0) + b_los * _atan2(a_l, a_u)
+            gam_ref = b * _atan2(m * h_e, _hypot(1.0, md_e)) + b_los * _atan2(b_w, b_h)
+            a_u, a_l = _cos(psi_ref), _sin(psi_ref)
+            b_h, b_w = _cos(gam_ref), _sin(gam_ref)
 
-    # --- state-feedback law (Eq. 14, corrected and bounded) ---
-    amax = k.max_approach_angle_rad
-    psi_des = _with_cross_track(psi_ref, k.lateral_cross_track_rad_m * d_e, d_e, amax)
-    gam_des = _with_cross_track(gam_ref, k.normal_cross_track_rad_m * h_e, h_e, amax)
-    cgd = _cos(gam_des)
-    sgd = _sin(gam_des)
-    cpd = cgd * _cos(psi_des)
-    spd = cgd * _sin(psi_des)
+    # --- state-feedback law (Eq. 14, corrected and bounded): n_des ---
+    smax = k.max_approach_slope
+    tan_psi = _desired_slope(a_u, a_l, k.lateral_cross_track_rad_m * d_e, d_e, smax)
+    tan_gam = _desired_slope(b_h, b_w, k.normal_cross_track_rad_m * h_e, h_e, smax)
+    cgd = 1.0 / _sqrt(1.0 + tan_gam * tan_gam)
+    sgd = tan_gam * cgd
+    cpd = cgd / _sqrt(1.0 + tan_psi * tan_psi)
+    spd = tan_psi * cpd
     # n_des: the desired direction; n: the current one (n_des while the robot has none).
     dnx = cpd * ux + spd * lx + sgd * wx
     dny = cpd * uy + spd * ly + sgd * wy
@@ -879,34 +883,22 @@ def _law(
     n_u = nx * ux + ny * uy + nz * uz
     n_l = nx * lx + ny * ly + nz * lz
     n_w = nx * wx + ny * wy + nz * wz
-    ox, oy, oz = _turn_rate(k, frame, nx, ny, nz, dnx, dny, dnz)
 
-    # --- speed (optional corner profile) and outputs ---
+    # --- speed (optional corner profile), the turn, and outputs ---
     v = _profile_speed_m_s(k, track, frame) if k.corner_speed else k.speed_m_s
-    # Acceleration of V·n turning at Ω: V (Ω × n); the new direction is n turned by Ω·dt.
-    ax, ay, az = v * (oy * nz - oz * ny), v * (oz * nx - ox * nz), v * (ox * ny - oy * nx)
-    om = _sqrt(ox * ox + oy * oy + oz * oz)
-    if om > 0.0:
-        # n turned by |Ω|·dt about Ω/|Ω|: Rodrigues' formula (``fillet.rotate``, written out).
-        turn = om * dt_s
-        c = _cos(turn)
-        s_ = _sin(turn)
-        kx, ky, kz = ox / om, oy / om, oz / om
-        k1 = (kx * nx + ky * ny + kz * nz) * (1.0 - c)
-        nx, ny, nz = (
-            nx * c + (ky * nz - kz * ny) * s_ + kx * k1,
-            ny * c + (kz * nx - kx * nz) * s_ + ky * k1,
-            nz * c + (kx * ny - ky * nx) * s_ + kz * k1,
-        )
+    nx, ny, nz, ax, ay, az = _turn(k, frame, v, dt_s, nx, ny, nz, dnx, dny, dnz)
     if speed_now_m_s > _MIN_DIRECTION_SPEED_M_S and v != speed_now_m_s:
         # Along-track acceleration towards the commanded speed (the speed profile's a_x),
         # over at least 0.2 s, bounded to ±a_max.
         a_x = (v - speed_now_m_s) / (0.2 if dt_s < 0.2 else dt_s)
         amx = k.max_accel_m_s2
         a_x = amx if a_x > amx else (-amx if a_x < -amx else a_x)
-        nv = speed_now_m_s
+        a_n = a_x / speed_now_m_s  # a_x along the current direction n = v / |v|
         vx, vy, vz = vel_ned_m_s
-        ax, ay, az = ax + a_x * vx / nv, ay + a_x * vy / nv, az + a_x * vz / nv
+        ax, ay, az = ax + a_n * vx, ay + a_n * vy, az + a_n * vz
+    # ψ_e = ψ_ref - ψ, wrapped to (-π, π], and γ_e = γ_ref - γ: the angles from the robot's
+    # direction (n_u, n_l) and (|n_u, n_l|, n_w) to the references.
+    n_h = _hypot(n_u, n_l)
     return _new_output(
         vel_ned_m_s=(v * nx, v * ny, v * nz),
         accel_ned_m_s2=(ax, ay, az),
@@ -919,9 +911,12 @@ def _law(
         los_ned_m=los_ned_m,
         d_e_m=d_e,
         h_e_m=h_e,
-        # Wrapped to [-π, π) as ``vec.wrap_pi`` does; written out, as a call costs 1 % of a step.
-        psi_e_rad=(psi_ref - _atan2(n_l, n_u) + math.pi) % _TWO_PI - math.pi,
-        gamma_e_rad=gam_ref - _atan2(n_w, _hypot(n_u, n_l)),
+        psi_e_rad=(
+            _atan2(a_l * n_u - a_u * n_l, a_u * n_u + a_l * n_l)
+            if n_h > 0.0
+            else _atan2(a_l, a_u)  # flying along w: ψ is 0
+        ),
+        gamma_e_rad=_atan2(b_w * n_h - b_h * n_w, b_h * n_h + b_w * n_w),
         acceptance_radius_m=track.acceptance_radius_m,
         dist_to_wp_m=track.dist_to_wp_m,
     )
@@ -966,65 +961,92 @@ def _los_point(
     return leg.end_ned_m
 
 
-def _with_cross_track(ref_rad: float, term_rad: float, dist_m: float, max_rad: float) -> float:
-    """ψ_des = atan(tan ψ_ref + (k1/k2) d_e): the law's cross-track term, bounded.
+def _desired_slope(
+    ref_along: float, ref_side: float, term_rad: float, dist_m: float, max_slope: float
+) -> float:
+    """tan ψ_des = tan ψ_ref + (k1/k2) d_e: the law's cross-track term, bounded.
 
-    Its linearisation is ψ_ref + (k1/k2) d_e, the placed law. Far from the path tan ψ_ref grows
-    without bound (the reference points at the path), so the cross-track term can never turn
-    the robot away from the path nor make it circle in place. k1 is negative for slow poles at
-    high speed; then the sum is kept on the path's side (``dist_m``'s sign): near the path the
-    placed design already is (1/Δ + k1/k2 > 0), far off this stops the term from steering away.
-    The result is bounded to ±``max_rad`` (``max_approach_angle_rad``). The same serves γ_des
-    with (h_e, γ_ref).
+    ψ_ref = atan2(``ref_side``, ``ref_along``). The linearisation of ψ_des is ψ_ref + (k1/k2)
+    d_e, the placed law. Far from the path tan ψ_ref grows without bound (the reference points
+    at the path), so the cross-track term can never turn the robot away from the path nor make
+    it circle in place; a reference at or beyond ±90° (behind the robot) is the bound itself.
+    k1 is negative for slow poles at high speed; then the sum is kept on the path's side
+    (``dist_m``'s sign): near the path the placed design already is (1/Δ + k1/k2 > 0), far off
+    this stops the term from steering away. The slope is bounded to ±``max_slope``, the tangent
+    of ``max_approach_angle_rad``. The same serves γ_des with (h_e, γ_ref).
     """
-    if ref_rad >= _HALF_PI or ref_rad <= -_HALF_PI:
-        a = ref_rad
-    else:
-        x = _tan(ref_rad) + term_rad
-        if x * dist_m < 0.0:
-            x = 0.0
-        a = _atan(x)
-    return max_rad if a > max_rad else (-max_rad if a < -max_rad else a)
+    if ref_along <= 0.0:
+        return max_slope if ref_side >= 0.0 else -max_slope
+    x = ref_side / ref_along + term_rad
+    if x * dist_m < 0.0:
+        return 0.0
+    return max_slope if x > max_slope else (-max_slope if x < -max_slope else x)
 
 
-def _turn_rate(
+def _turn(
     k: _Limits,
     frame: _Frame,
+    v: float,
+    dt_s: float,
     nx: float,
     ny: float,
     nz: float,
     dnx: float,
     dny: float,
     dnz: float,
-) -> Vec3:
-    """Ω: the two planes' laws as one rotation of the direction n towards n_des.
+) -> tuple[float, float, float, float, float, float]:
+    """The two planes' laws as one turn of the direction n towards n_des: the new direction
+    after ``dt_s`` and the acceleration of the velocity V·n, V (Ω × n).
 
-    At k2 times the angle between them (about n × n_des), bounded to ``max_turn_rate_rad_s``.
-    Near the path this is exactly ω = k2 (ψ_des - ψ) in the lateral plane and k3 (γ_des - γ)
-    in the normal one; far from it, it has no pole (no singularity when the robot flies along
-    ±w) and always turns the short way. On an arc the frame's own rate is added.
+    The rate is k2 times the angle between them, bounded to ``max_turn_rate_rad_s``, about
+    n × n_des. Near the path this is exactly ω = k2 (ψ_des - ψ) in the lateral plane and
+    k3 (γ_des - γ) in the normal one; far from it, it has no pole (no singularity when the
+    robot flies along ±w) and always turns the short way. On a segment the turn is in the plane
+    of n and n_des: with e the unit vector of that plane normal to n (n_des less its part along
+    n), Ω × n = rate·e and n turns to n cos(rate·dt) + e sin(rate·dt). On an arc the frame's
+    own rate is added about the arc's axis, and n is turned by Rodrigues' formula.
     """
-    crx, cry, crz = ny * dnz - nz * dny, nz * dnx - nx * dnz, nx * dny - ny * dnx
-    sin_a = _sqrt(crx * crx + cry * cry + crz * crz)
     cos_a = nx * dnx + ny * dny + nz * dnz
-    ang = _atan2(sin_a, cos_a)
-    if sin_a > 1e-9:
-        ox, oy, oz = crx / sin_a, cry / sin_a, crz / sin_a
-    elif cos_a < 0.0:
-        # Exactly backwards: turn about the frame's normal axis.
-        ox, oy, oz = frame.w
-    else:
-        ox = oy = oz = 0.0
-    rate = k.turn_gain_1_s * ang
+    ex, ey, ez = dnx - cos_a * nx, dny - cos_a * ny, dnz - cos_a * nz
+    sin_a = _sqrt(ex * ex + ey * ey + ez * ez)
+    rate = k.turn_gain_1_s * _atan2(sin_a, cos_a)
     wmax = k.max_turn_rate_rad_s
     rate = wmax if rate > wmax else rate
-    ox, oy, oz = rate * ox, rate * oy, rate * oz
     fr = frame.rate_rad_s
-    if fr != 0.0:
-        # On an arc the frame turns about its axis; the direction turns with it (feed-forward).
-        fx, fy, fz = frame.axis
-        ox, oy, oz = ox + fr * fx, oy + fr * fy, oz + fr * fz
-    return (ox, oy, oz)
+    if sin_a > 1e-9:
+        ex, ey, ez = ex / sin_a, ey / sin_a, ez / sin_a
+        if fr == 0.0:
+            turn = rate * dt_s
+            c = _cos(turn)
+            s_ = _sin(turn)
+            vr = v * rate
+            return (nx * c + ex * s_, ny * c + ey * s_, nz * c + ez * s_, vr * ex, vr * ey, vr * ez)
+        # The turn's unit axis, n × e (= n × n_des / sin a).
+        kx, ky, kz = ny * ez - nz * ey, nz * ex - nx * ez, nx * ey - ny * ex
+    elif cos_a < 0.0:
+        # Exactly backwards: turn about the frame's normal axis.
+        kx, ky, kz = frame.w
+    else:
+        kx = ky = kz = 0.0
+    # Ω = rate·k; on an arc the frame turns about its axis too, and the direction with it
+    # (feed-forward; the axis is zero on a segment).
+    fx, fy, fz = frame.axis
+    ox, oy, oz = rate * kx + fr * fx, rate * ky + fr * fy, rate * kz + fr * fz
+    ax, ay, az = v * (oy * nz - oz * ny), v * (oz * nx - ox * nz), v * (ox * ny - oy * nx)
+    om = _sqrt(ox * ox + oy * oy + oz * oz)
+    if om > 0.0:
+        # n turned by |Ω|·dt about Ω/|Ω|: Rodrigues' formula (``fillet.rotate``, written out).
+        turn = om * dt_s
+        c = _cos(turn)
+        s_ = _sin(turn)
+        kx, ky, kz = ox / om, oy / om, oz / om
+        k1 = (kx * nx + ky * ny + kz * nz) * (1.0 - c)
+        nx, ny, nz = (
+            nx * c + (ky * nz - kz * ny) * s_ + kx * k1,
+            ny * c + (kz * nx - kx * nz) * s_ + ky * k1,
+            nz * c + (kx * ny - ky * nx) * s_ + kz * k1,
+        )
+    return (nx, ny, nz, ax, ay, az)
 
 
 def _profile_speed_m_s(k: _Limits, track: _Track, frame: _Frame) -> float:

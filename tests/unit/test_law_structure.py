@@ -144,15 +144,10 @@ def test_arc_frame_fills_in_every_field_and_turns_the_fillet_frame() -> None:
         assert values["rate_rad_s"] > 0.0
 
 
-def _bits(out: GuidanceOutput) -> list[str]:
-    flat: list[object] = []
-    for v in out:
-        flat.extend(v if isinstance(v, tuple) else (v,))
-    return [x.hex() if isinstance(x, float) else repr(x) for x in flat]
-
-
 @pytest.mark.parametrize("method", ["adaptive-heading", "paper", "improved"])
-def test_eq6_alone_skips_the_los_angles_to_the_bit(method: str) -> None:
+def test_eq6_alone_is_the_blend_of_angles_at_b_1(method: str) -> None:
+    # With b = 1 the law takes Eq. 6's directions as they are, forming no angle; the general
+    # path blends the angles b·ψ_6 + (1 - b)·ψ_LOS and turns them back into directions.
     g = make_guidance(ZIGZAG, method_params(method, 0.3))
     assert g._limits.eq6_alone
     full = make_guidance(ZIGZAG, method_params(method, 0.3))
@@ -167,7 +162,14 @@ def test_eq6_alone_skips_the_los_angles_to_the_bit(method: str) -> None:
         for vel in ((0.3, 0.0, 0.0), (0.0, 0.0, 0.0), (-0.3, 0.0, -0.0), (0.1, -0.2, 0.05)):
             a = step(g, initial_state(g), pos, vel, 0.1)[1]
             b = step(full, initial_state(full), pos, vel, 0.1)[1]
-            assert _bits(a) == _bits(b), (pos, vel)
+            assert _floats(a) == pytest.approx(_floats(b), rel=0.0, abs=1e-12), (pos, vel)
+
+
+def _floats(out: GuidanceOutput) -> list[float]:
+    flat: list[float] = []
+    for v in out:
+        flat.extend(v if isinstance(v, tuple) else (float(v),))
+    return flat
 
 
 def test_state_is_kept_until_a_switch() -> None:
