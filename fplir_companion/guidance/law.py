@@ -969,15 +969,19 @@ def _desired_slope(
     ψ_ref = atan2(``ref_side``, ``ref_along``). The linearisation of ψ_des is ψ_ref + (k1/k2)
     d_e, the placed law. Far from the path tan ψ_ref grows without bound (the reference points
     at the path), so the cross-track term can never turn the robot away from the path nor make
-    it circle in place; a reference at or beyond ±90° (behind the robot) is the bound itself.
+    it circle in place; a reference at or beyond ±90° (pointing back along the path) is the
+    bound itself.
     k1 is negative for slow poles at high speed; then the sum is kept on the path's side
     (``dist_m``'s sign): near the path the placed design already is (1/Δ + k1/k2 > 0), far off
     this stops the term from steering away. The slope is bounded to ±``max_slope``, the tangent
     of ``max_approach_angle_rad``. The same serves γ_des with (h_e, γ_ref).
     """
-    if ref_along <= 0.0:
+    if ref_along > 0.0:
+        x = ref_side / ref_along + term_rad
+    elif ref_along < 0.0 or ref_side != 0.0:
         return max_slope if ref_side >= 0.0 else -max_slope
-    x = ref_side / ref_along + term_rad
+    else:
+        x = term_rad  # no reference direction (the robot at P_LOS): its angle is 0
     if x * dist_m < 0.0:
         return 0.0
     return max_slope if x > max_slope else (-max_slope if x < -max_slope else x)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+from collections.abc import Sequence
 
 import pytest
 
@@ -207,3 +208,83 @@ def test_extreme_finite_inputs_are_not_refused(
     g = make_guidance(ZIGZAG, method_params("traditional", 0.2))
     _, out = step(g, initial_state(g), pos, vel, 0.1)
     assert all(math.isfinite(c) for c in out.vel_ned_m_s)
+
+
+def _angle_law(along: float, side: float, term: float, dist: float, max_rad: float) -> float:
+    """The cross-track law written with angles: ψ_des = atan(tan ψ_ref + term), kept on the
+    path's side, with a reference at or beyond ±90° taken as it is, bounded to ±max_rad."""
+    ref = math.atan2(side, along)
+    if abs(ref) >= 0.5 * math.pi:
+        a = ref
+    else:
+        x = math.tan(ref) + term
+        a = 0.0 if x * dist < 0.0 else math.atan(x)
+    return max(-max_rad, min(max_rad, a))
+
+
+@pytest.mark.parametrize("along", [1.0, 0.3, 1e-6, 0.0, -0.5])
+@pytest.mark.parametrize("side", [0.0, 0.2, -0.7, 5.0])
+@pytest.mark.parametrize(("term", "dist"), [(0.0, 0.0), (0.4, 0.5), (-0.4, -0.5), (-0.9, 0.3)])
+def test_desired_slope_is_the_tangent_of_the_angle_law(
+    along: float, side: float, term: float, dist: float
+) -> None:
+    max_rad = math.radians(80.0)
+    got = law._desired_slope(along, side, term, dist, math.tan(max_rad))
+    assert math.atan(got) == pytest.approx(_angle_law(along, side, term, dist, max_rad), abs=1e-12)
+
+
+def _unit(x: float, y: float, z: float) -> tuple[float, float, float]:
+    n = math.sqrt(x * x + y * y + z * z)
+    return (x / n, y / n, z / n)
+
+
+def _cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@pytest.mark.parametrize("arc_rate_rad_s", [0.0, 0.15])
+@pytest.mark.parametrize(
+    ("n", "n_des"),
+    [
+        ((1.0, 0.0, 0.0), (0.8, 0.6, 0.0)),
+        ((0.6, -0.3, 0.2), (0.1, 0.9, -0.4)),
+        ((0.0, 0.0, -1.0), (1.0, 0.0, 0.0)),
+        ((1.0, 0.0, 0.0), (-0.9, 0.1, 0.3)),  # past 90°: the rate is bounded
+        ((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)),  # straight back: about the frame's w
+        ((0.3, 0.4, 0.5), (0.3, 0.4, 0.5)),  # aligned: no turn
+    ],
+)
+def test_turn_is_rodrigues_about_n_cross_n_des(
+    n: tuple[float, float, float], n_des: tuple[float, float, float], arc_rate_rad_s: float
+) -> None:
+    # Ω = k2·angle(n, n_des) (bounded) about n × n_des, plus the arc's rate about its axis;
+    # n turns by |Ω|·dt about Ω (fillet.rotate) and the acceleration is V (Ω × n).
+    g = make_guidance(ZIGZAG, method_params("improved", 0.3))
+    k = g._limits
+    frame = dataclasses.replace(
+        g._legs[1].frame, axis=_unit(0.2, -0.1, 1.0), rate_rad_s=arc_rate_rad_s
+    )
+    n, n_des = _unit(*n), _unit(*n_des)
+    v, dt = 0.3, 0.1
+    cross = _cross(n, n_des)
+    sin_a = math.sqrt(sum(c * c for c in cross))
+    cos_a = sum(a * b for a, b in zip(n, n_des, strict=True))
+    rate = min(k.turn_gain_1_s * math.atan2(sin_a, cos_a), k.max_turn_rate_rad_s)
+    if sin_a > 1e-9:
+        axis = tuple(c / sin_a for c in cross)
+    elif cos_a < 0.0:
+        axis = frame.w
+    else:
+        axis = (0.0, 0.0, 0.0)
+    omega = tuple(rate * a + arc_rate_rad_s * f for a, f in zip(axis, frame.axis, strict=True))
+    om = math.sqrt(sum(c * c for c in omega))
+    want_n = n
+    if om > 0.0:
+        unit = (omega[0] / om, omega[1] / om, omega[2] / om)
+        want_n = rotate(n, unit, math.cos(om * dt), math.sin(om * dt))
+    want_a = tuple(v * c for c in _cross(omega, n))
+    got = law._turn(k, frame, v, dt, *n, *n_des)
+    assert got[:3] == pytest.approx(want_n, abs=1e-12)
+    assert got[3:] == pytest.approx(want_a, abs=1e-12)
+    if om > 0.0:
+        assert math.dist(got[:3], n) > 1e-4  # it did turn
