@@ -45,9 +45,9 @@ Everything fixed for a path is derived once, when the ``Guidance`` is built: the
 bounds (``_Limits``), each waypoint's switching circle and corner speed (``_Corner``), and per
 segment one record of all a step reads of it and of the corners at its ends (``_Leg``, with
 its frame and its arc, ``_Arc``), so a step looks its segment up once. Each derived value is
-computed as the step computed it before, so the step's floats do not change. The records read
-in every step are slots dataclasses: their fields read about three times faster than a
-NamedTuple's in CPython 3.11.
+computed with the operations a step used for it before it was derived, so deriving it changed no
+float. The records read in every step are slots dataclasses: their fields read about three
+times faster than a NamedTuple's in CPython 3.11.
 """
 
 from __future__ import annotations
