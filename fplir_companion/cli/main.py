@@ -10,17 +10,16 @@ import argparse
 import asyncio
 import contextlib
 import json
-import logging
 import os
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fplir_companion.cli.argtypes import positive, wind_ned_m_s
 from fplir_companion.cli.format import fmt, format_table
-from fplir_companion.cli.signals import install_stop
+from fplir_companion.cli.session import install_stop, service_logging, telemetry
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import WaypointPath
@@ -316,12 +315,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     path, path_file = _service_path(args, cfg, default=False)
     params = _limited_params(cfg, path, path_file, None, None)
     conductors = _clearance(cfg, path)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    service_logging()
 
     async def main() -> int:
         stop = asyncio.Event()
         install_stop(stop)
-        with _telemetry(cfg) as tel:
+        with telemetry(cfg) as tel:
             await run_service(
                 cfg,
                 path,
@@ -336,17 +335,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 0
 
     return asyncio.run(main())
-
-
-@contextlib.contextmanager
-def _telemetry(cfg: Any) -> Iterator[Any]:
-    from fplir_companion.telemetry.publisher import open_telemetry
-
-    tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
-    try:
-        yield tel
-    finally:
-        tel.close()
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -386,7 +374,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(
             f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})", flush=True
         )
-        with _telemetry(cfg) as tel:
+        with telemetry(cfg) as tel:
             return await fly_in_sitl(
                 cfg,
                 path,

@@ -24,14 +24,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import logging
 import math
 from collections.abc import Awaitable, Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.cli.signals import install_stop
+from fplir_companion.cli.session import install_stop, service_logging, telemetry
 from fplir_companion.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -120,7 +119,7 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
         )
     mission, plan = plan_mission_file(cfg, args.mission)
     obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    service_logging()
 
     async def fly(stop: asyncio.Event, tel: TelemetrySink) -> CycleReport:
         return await run_cycle(
@@ -154,19 +153,14 @@ async def _fly(
     fly: Callable[[asyncio.Event, TelemetrySink], Awaitable[CycleReport]],
 ) -> CycleReport:
     """Announce the cycle, stop on SIGINT/SIGTERM, and ``fly`` it with zenoh telemetry open."""
-    from fplir_companion.telemetry.publisher import open_telemetry
-
     install_stop(stop)
     print(
         f"flying the work cycle of {mission.name} ({len(mission.legs)} legs, "
         f"{len(plan)} steps) {where}on {mission.conductors_file}",
         flush=True,
     )
-    tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
-    try:
+    with telemetry(cfg) as tel:
         return await fly(stop, tel)
-    finally:
-        tel.close()
 
 
 def _judged(report: CycleReport, plan: tuple[PlannedStep, ...]) -> list[str]:
