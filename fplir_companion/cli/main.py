@@ -410,41 +410,58 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-#: ``bench`` times the guidance step in this many batches and prints the best and the median:
-#: on a shared machine the best batch is the one the scheduler left alone.
-BENCH_BATCHES = 7
+#: ``bench`` times the reference and each method's guidance step in this many rounds, one batch
+#: of each per round, and prints the best and the median batch. A shared machine's pace swings
+#: from second to second: interleaved, every figure has had the same chances at a quiet moment,
+#: and the best of each is taken under the same conditions as the others'.
+BENCH_ROUNDS = 100
+
+
+def _interpreter() -> str:
+    """Which Python runs the figures: builds of one version differ by a fifth or more in pace
+    (link-time and profile-guided optimisation, a static or a shared libpython)."""
+    import platform
+
+    return f"{platform.python_implementation()} {platform.python_version()}, {sys.executable}"
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from fplir_companion.guidance.law import initial_state, make_guidance, step
 
     path = _load(args.path)
-    # The interpreter's own pace on this machine, to scale the figures below by: one
-    # ``sum(range(100))``, best of as many batches (about 0.5 µs on a quiet modern laptop).
-    ref_n = 20000
-    ref_us = []
-    for _ in range(BENCH_BATCHES):
-        t0 = time.perf_counter()
-        for _ in range(ref_n):
-            sum(range(100))
-        ref_us.append((time.perf_counter() - t0) / ref_n * 1e6)
-    print(f"interpreter reference: sum(range(100)) {min(ref_us):.2f} µs, best of {BENCH_BATCHES}")
+    pos = (0.3, 5.2, -0.1)
+    vel = (0.19, 0.05, -0.02)
+    guidances = {}
     for name in METHODS:
         g = make_guidance(path, method_params(name, path.speed_m_s or 0.2))
-        st = initial_state(g)
-        pos = (0.3, 5.2, -0.1)
-        vel = (0.19, 0.05, -0.02)
-        n = max(1, args.steps // BENCH_BATCHES)
-        batches_us: list[float] = []
-        for _ in range(BENCH_BATCHES):
+        guidances[name] = (g, initial_state(g))
+    n = max(1, args.steps // BENCH_ROUNDS)
+    ref_us: list[float] = []
+    step_us: dict[str, list[float]] = {name: [] for name in guidances}
+    for _ in range(BENCH_ROUNDS):
+        # The interpreter's own pace on this machine, to scale the figures below by: one
+        # ``sum(range(100))`` (about 0.5 µs on a quiet modern laptop).
+        t0 = time.perf_counter()
+        for _ in range(n):
+            sum(range(100))
+        ref_us.append((time.perf_counter() - t0) / n * 1e6)
+        for name, (g, st) in guidances.items():
             t0 = time.perf_counter()
             for _ in range(n):
                 step(g, st, pos, vel, 0.1)
-            batches_us.append((time.perf_counter() - t0) / n * 1e6)
-        batches_us.sort()
+            step_us[name].append((time.perf_counter() - t0) / n * 1e6)
+    mid = BENCH_ROUNDS // 2
+    ref_us.sort()
+    print(f"interpreter: {_interpreter()}")
+    print(
+        f"interpreter reference: sum(range(100)) {ref_us[0]:.2f} µs best of {BENCH_ROUNDS}, "
+        f"median {ref_us[mid]:.2f}"
+    )
+    for name, b in step_us.items():
+        b.sort()
         print(
-            f"guidance step {name:<17} {batches_us[0]:6.2f} µs/step best of {BENCH_BATCHES}, "
-            f"median {batches_us[BENCH_BATCHES // 2]:.2f} (target <= 5)"
+            f"guidance step {name:<17} {b[0]:6.2f} µs/step best of {BENCH_ROUNDS}, "
+            f"median {b[mid]:.2f}; best {b[0] / ref_us[0]:.1f} x the reference (target <= 5 µs)"
         )
     t0 = time.perf_counter()
     _compare(path, None, METHODS)
@@ -537,7 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="print guidance speed figures")
     p.add_argument("--path")
-    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--steps", type=int, default=50000, help="guidance steps per method")
     p.set_defaults(func=cmd_bench)
     return ap
 

@@ -228,3 +228,23 @@ def test_the_command_line_of_run_loads_no_simulator_nor_plotting() -> None:
     loaded = [m for m in out if m.split(".")[0] in ("sitl", "matplotlib", "control", "scipy")]
     loaded += [m for m in out if m.startswith("fplir_companion.sim")]
     assert loaded == []
+
+
+def test_bench_prints_each_method_best_and_median(capsys: pytest.CaptureFixture[str]) -> None:
+    """``bench`` names the interpreter and gives, per method, a best no slower than its median
+    (the figures themselves are printed, never asserted)."""
+    import re
+
+    from fplir_companion.guidance.params import METHODS
+
+    assert main(["bench", "--steps", "400"]) == 0
+    out = capsys.readouterr().out
+    assert f"interpreter: CPython {sys.version.split()[0]}, {sys.executable}" in out
+    assert re.search(r"interpreter reference: sum\(range\(100\)\) \d+\.\d\d µs best of 100", out)
+    for name in METHODS:
+        m = re.search(
+            rf"guidance step {name} +(\d+\.\d\d) µs/step best of 100, median (\d+\.\d\d)", out
+        )
+        assert m, f"no line for {name} in:\n{out}"
+        best, median = float(m.group(1)), float(m.group(2))
+        assert 0.0 < best <= median
