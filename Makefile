@@ -1,5 +1,9 @@
 # Two commands from a fresh clone: `make demo` and `make test`.
-PYTHON ?= python3
+# The venv's interpreter: the distribution's own Python when it is 3.11 or newer and can make a
+# venv, the one a robot's onboard computer runs the service on (docs/deploy.md); else the first
+# python3 on PATH. `make PYTHON=...` chooses another; an existing .venv keeps the one it has.
+PYTHON ?= $(shell /usr/bin/python3 -c 'import sys, ensurepip, venv; sys.exit(sys.version_info < (3, 11))' \
+	2>/dev/null && echo /usr/bin/python3 || echo python3)
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
