@@ -29,6 +29,17 @@ def positive(unit: str = "") -> Callable[[str], float]:
     return parse
 
 
+def positive_int(text: str) -> int:
+    """An argparse ``type`` accepting a whole number > 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number > 0, got {text!r}")
+    return v
+
+
 def wind_ned_m_s(text: str, option: str = "--wind") -> tuple[float, float, float]:
     """``N,E,D`` (m/s) as a wind for the SITL; anything else is a ``ConfigError`` naming
     ``option`` (one line, exit 2): not three numbers, not finite, or outside the SITL's range

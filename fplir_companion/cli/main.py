@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.cli.argtypes import positive, wind_ned_m_s
+from fplir_companion.cli.argtypes import positive, positive_int, wind_ned_m_s
 from fplir_companion.cli.format import fmt, format_table
 from fplir_companion.cli.session import install_stop, service_logging, telemetry
 from fplir_companion.errors import FplirError
@@ -25,6 +25,7 @@ from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import WaypointPath
 
 if TYPE_CHECKING:
+    from fplir_companion.guidance.law import Guidance, GuidanceState
     from fplir_companion.sim.flights import ArduPilotSitl
 
 EXIT_USAGE = 2
@@ -431,7 +432,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     path = _load(args.path)
     pos = (0.3, 5.2, -0.1)
     vel = (0.19, 0.05, -0.02)
-    guidances = {}
+    guidances: dict[str, tuple[Guidance, GuidanceState]] = {}
     for name in METHODS:
         g = make_guidance(path, method_params(name, path.speed_m_s or 0.2))
         guidances[name] = (g, initial_state(g))
@@ -554,7 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="print guidance speed figures")
     p.add_argument("--path")
-    p.add_argument("--steps", type=int, default=50000, help="guidance steps per method")
+    p.add_argument("--steps", type=positive_int, default=50000, help="guidance steps per method")
     p.set_defaults(func=cmd_bench)
     return ap
 

@@ -248,3 +248,14 @@ def test_bench_prints_each_method_best_and_median(capsys: pytest.CaptureFixture[
         assert m, f"no line for {name} in:\n{out}"
         best, median = float(m.group(1)), float(m.group(2))
         assert 0.0 < best <= median
+
+
+@pytest.mark.parametrize("steps", ["0", "-5", "many"])
+def test_bench_refuses_a_step_count_that_is_not_a_whole_number_above_zero(
+    steps: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--steps", steps])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--steps" in err[-1] and repr(steps) in err[-1]
