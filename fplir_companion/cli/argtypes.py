@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
+from typing import TypeVar
 
 from fplir_companion.errors import ConfigError
 
@@ -12,16 +13,23 @@ from fplir_companion.errors import ConfigError
 MAX_WIND_NE_M_S = 30.0
 MAX_WIND_D_M_S = 10.0
 
+_N = TypeVar("_N", int, float)
+
+
+def _converted(text: str, convert: Callable[[str], _N], kind: str) -> _N:
+    """``convert(text)``, or the argparse error ``not <kind>: 'text'``."""
+    try:
+        return convert(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not {kind}: {text!r}") from None
+
 
 def positive(unit: str = "") -> Callable[[str], float]:
     """An argparse ``type`` accepting a finite number > 0; ``unit`` goes in the error text."""
     suffix = f" {unit}" if unit else ""
 
     def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        v = _converted(text, float, "a number")
         if not math.isfinite(v) or v <= 0.0:
             raise argparse.ArgumentTypeError(f"must be a finite number > 0{suffix}, got {text!r}")
         return v
@@ -29,15 +37,19 @@ def positive(unit: str = "") -> Callable[[str], float]:
     return parse
 
 
-def positive_int(text: str) -> int:
-    """An argparse ``type`` accepting a whole number > 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number > 0, got {text!r}")
-    return v
+def whole_number(low: int = 1, high: int | None = None, why: str = "") -> Callable[[str], int]:
+    """An argparse ``type`` accepting a whole number from ``low`` to ``high`` (no upper bound
+    when None); ``why`` says in the error text where the bounds come from."""
+    bounds = f"{low}..{high}" if high is not None else f"a whole number >= {low}"
+    note = f" ({why})" if why else ""
+
+    def parse(text: str) -> int:
+        n = _converted(text, int, "a whole number")
+        if n < low or (high is not None and n > high):
+            raise argparse.ArgumentTypeError(f"must be {bounds}{note}, got {text!r}")
+        return n
+
+    return parse
 
 
 def wind_ned_m_s(text: str, option: str = "--wind") -> tuple[float, float, float]:

@@ -10,6 +10,7 @@ import signal
 import time
 from typing import Any
 
+from fplir_companion.cli.argtypes import whole_number
 from fplir_companion.cli.format import fmt, format_fleet_table
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.params import GuidanceParams
@@ -19,17 +20,8 @@ from fplir_companion.guidance.path import WaypointPath
 MAX_VEHICLES = 255
 
 
-def vehicle_count(text: str) -> int:
-    """An argparse ``type`` for ``--vehicles``: a whole number 1..255 (one MAVLink sysid each)."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 1 <= n <= MAX_VEHICLES:
-        raise argparse.ArgumentTypeError(
-            f"must be 1..{MAX_VEHICLES} (one MAVLink sysid each), got {text!r}"
-        )
-    return n
+vehicle_count = whole_number(1, MAX_VEHICLES, "one MAVLink sysid each")
+"""An argparse ``type`` for ``--vehicles``: a whole number 1..255."""
 
 
 def add_fleet_args(parser: argparse.ArgumentParser) -> None:

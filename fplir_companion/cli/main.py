@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.cli.argtypes import positive, positive_int, wind_ned_m_s
+from fplir_companion.cli.argtypes import positive, whole_number, wind_ned_m_s
 from fplir_companion.cli.format import fmt, format_table
 from fplir_companion.cli.session import install_stop, service_logging, telemetry
 from fplir_companion.errors import FplirError
@@ -555,7 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="print guidance speed figures")
     p.add_argument("--path")
-    p.add_argument("--steps", type=positive_int, default=50000, help="guidance steps per method")
+    p.add_argument("--steps", type=whole_number(1), default=50000, help="guidance steps per method")
     p.set_defaults(func=cmd_bench)
     return ap
 
