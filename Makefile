@@ -11,18 +11,39 @@ STAMP := $(VENV)/.installed
 # bytecode (and pytest its rewritten test modules) even where the environment turns that off.
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest
 
-.PHONY: demo test check lint bench clean
+.PHONY: demo test check lint bench clean lock lockcheck
 
-$(STAMP): pyproject.toml
+# What a fresh machine installs is the lock (tools/lock.py says which file holds what), never
+# the newest release of anything: the same commit installs the same packages today and in a month.
+LOCK := requirements.lock
+DEV_LOCK := requirements-dev.lock
+LOCK_TOOLS := pip-tools==7.7.0
+COMPILE = $(VENV)/bin/pip-compile --quiet --allow-unsafe --generate-hashes --all-build-deps \
+	--strip-extras --no-emit-index-url --no-emit-find-links --no-emit-trusted-host
+
+$(STAMP): pyproject.toml $(LOCK) $(DEV_LOCK)
+	@$(PYTHON) tools/lock.py check
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,plot]'
+	$(PY) -m pip install --quiet --require-hashes -r $(DEV_LOCK)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
-demo: $(STAMP)
+# Both locks again from pyproject.toml, on purpose: newer releases within its ranges.
+lock:
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet $(LOCK_TOOLS)
+	$(COMPILE) --upgrade --output-file $(LOCK) pyproject.toml
+	$(COMPILE) --upgrade --extra test --extra plot --constraint $(LOCK) --output-file $(DEV_LOCK) pyproject.toml
+	$(PYTHON) tools/lock.py stamp
+
+# Refuses, with one line, a lock that pyproject.toml no longer matches (even over a built venv).
+lockcheck:
+	@$(PYTHON) tools/lock.py check
+
+demo: lockcheck $(STAMP)
 	$(VENV)/bin/fplir-companion demo
 
-test: $(STAMP)
+test: lockcheck $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
@@ -30,7 +51,7 @@ test: $(STAMP)
 
 # The fast loop while editing: lint, types, layers and the unit tests (no sockets, no SITL),
 # without the ones marked slow (closed-loop simulations, property tests, figures).
-check: $(STAMP)
+check: lockcheck $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports

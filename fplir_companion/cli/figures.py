@@ -542,7 +542,9 @@ def zoom_half_width_m(corner: Corner) -> float:
     return max(ZOOM_HALF_WIDTH_M, 4.0 * (corner.max_error_m or 0.0))
 
 
-def _bounds(x: Array, y: Array, keep: Array, fallback: tuple[float, float]) -> Array:
+def _bounds(
+    x: Array, y: Array, keep: npt.NDArray[np.bool_], fallback: tuple[float, float]
+) -> Array:
     if not keep.any():
         return np.array([fallback[0], fallback[0], fallback[1], fallback[1]])
     return np.array([x[keep].min(), x[keep].max(), y[keep].min(), y[keep].max()])

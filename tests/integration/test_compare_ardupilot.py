@@ -124,3 +124,44 @@ def test_improved_and_auto_fly_the_same_path(
     for r in runs:
         times = [c["switch_time_s"] for c in r["corners"]]
         assert times == sorted(times)
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("speed", [0.2, 0.5])
+def test_improved_follows_paper_abc_tighter_than_auto_in_no_more_time(
+    capsys: pytest.CaptureFixture[str], speed: float
+) -> None:
+    # The bar the service is flown against: ArduCopter's own AUTO on the same path, the same
+    # physics and the same air, flown in this test, not a figure measured once.
+    if FOUND_ERROR is not None:
+        pytest.fail(str(FOUND_ERROR), pytrace=False)
+    rc = main(
+        [
+            "compare",
+            "--model",
+            "ardupilot",
+            "--physics",
+            "fplir",
+            "--methods",
+            "improved,auto",
+            "--path",
+            str(Path(__file__).resolve().parents[2] / "config" / "paths" / "paper-abc.toml"),
+            "--speed",
+            str(speed),
+            "--speedup",
+            "10",
+            "--json",
+        ]
+    )
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    imp, auto = json.loads(out.strip().splitlines()[-1])["runs"]
+    assert (imp["method"], auto["method"]) == ("improved", "auto")
+    for r in (imp, auto):
+        assert r["completed"] is True and r["speed_m_s"] == speed
+        assert [c["index"] for c in r["corners"]] == [1, 2, 3]
+    worst_imp = max(c["max_error_m"] for c in imp["corners"])
+    worst_auto = max(c["max_error_m"] for c in auto["corners"])
+    assert worst_imp < worst_auto, (imp["corners"], auto["corners"])
+    # In no more time: the path's duration within one position period per corner of AUTO's.
+    assert imp["duration_s"] <= auto["duration_s"] + 0.15, (imp["duration_s"], auto["duration_s"])

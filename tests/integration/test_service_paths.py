@@ -24,8 +24,6 @@ from tests.integration.sitl_helpers import write_path
 #: the SITL and the service keep half their time spare.
 SPEEDUP = 10.0
 PATHS = sorted((config_dir() / "paths").glob("*.toml"))
-#: ArduCopter AUTO's corner errors on a path like paper-abc (WPNAV_RADIUS 0.5 m): the bar.
-AUTO_WORST_CORNER_M = {0.2: 0.041, 0.5: 0.062}
 
 pytestmark = pytest.mark.integration
 
@@ -60,15 +58,6 @@ def test_every_path_flown_with_improved_and_traditional(path_file: Path) -> None
         assert s["setpoints"] >= 10.0 * s["duration_s"]
     assert _worst(imp) < _worst(trad)
     assert _worst(imp) < 0.05
-
-
-@pytest.mark.timeout(240)
-@pytest.mark.parametrize("speed", [0.2, 0.5])
-def test_paper_abc_tighter_than_autopilot_auto(speed: float) -> None:
-    s = _fly(config_dir() / "paths" / "paper-abc.toml", "improved", speed)
-    assert s["completed"] and s["failsafes"] == []
-    assert s["speed_m_s"] == speed
-    assert _worst(s) < AUTO_WORST_CORNER_M[speed]
 
 
 @pytest.mark.timeout(120)
