@@ -6,13 +6,14 @@ publishes (the flights and the landing, walk and lift-off between them) and draw
 (catenaries), the towers, the planned flights, the landing and lift-off points and the flown
 track. Vehicle time only; nothing is asserted.
 
-Run: ``.venv/bin/python bench/figure_work_cycle.py [OUT.png]`` (default docs/work-cycle.png).
+Run: ``.venv/bin/python bench/figure_work_cycle.py [OUT.png]`` (default docs/work-cycle.png);
+``--help`` prints the usage and writes nothing.
 """
 
 from __future__ import annotations
 
+import argparse
 import asyncio
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "config" / "missions" / "two-spans.toml"
+DEFAULT_OUT = ROOT / "docs" / "work-cycle.png"
 
 
 class StateRecorder:
@@ -162,5 +164,25 @@ def _tower(side: Any, top: Any, t: Tower, label: str | None) -> None:
     top.fill_between([n0, n1], [e0, e0], [e1, e1], color="0.8", label=label)
 
 
+def parse_args(argv: list[str] | None = None) -> Path:
+    """The figure's file from the command line; ``--help`` prints the usage and exits 0 before
+    anything is planned, flown or written."""
+    ap = argparse.ArgumentParser(
+        prog="figure_work_cycle.py",
+        description="Plan config/missions/two-spans.toml, fly it in the built-in SITL with the "
+        "line (tens of seconds of wall time) and draw the planned and flown work cycle.",
+    )
+    ap.add_argument(
+        "out",
+        nargs="?",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="OUT.png",
+        help="the figure to write (default docs/work-cycle.png)",
+    )
+    out: Path = ap.parse_args(argv).out
+    return out
+
+
 if __name__ == "__main__":
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "docs" / "work-cycle.png")
+    main(parse_args())

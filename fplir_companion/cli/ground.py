@@ -127,7 +127,12 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
         help=f"zenoh endpoint of a vehicle or router, repeatable (default {DEFAULT_ENDPOINT})",
     )
     p.add_argument("--vehicle", metavar="ID", help="show this vehicle only")
-    p.add_argument("--mode", choices=("client", "peer"), default="client")
+    p.add_argument(
+        "--mode",
+        choices=("client", "peer"),
+        default="client",
+        help="zenoh session mode (default client)",
+    )
     p.add_argument("--record", metavar="FILE.jsonl", help="append every sample as a JSON line")
     p.add_argument("--once", action="store_true", help="print one snapshot and exit")
     p.add_argument("--json", action="store_true", help="snapshots as JSON")
@@ -135,9 +140,11 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--timeout",
         type=_positive,
         default=5.0,
-        help="--once: longest wait for data, connection included, s",
+        help="--once: longest wait for data, connection included, s (default 5)",
     )
-    p.add_argument("--refresh-hz", type=_positive, default=2.0, help="table refresh rate")
+    p.add_argument(
+        "--refresh-hz", type=_positive, default=2.0, help="redraws per second (default 2)"
+    )
     p.add_argument("--duration", type=_positive, help="stop after this many seconds")
     p.set_defaults(func=cmd_watch)
     return p
@@ -201,7 +208,7 @@ def add_plot_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
         "plot", help="figures of a flight recorded by watch --record"
     )
-    p.add_argument("file", metavar="FILE.jsonl")
+    p.add_argument("file", metavar="FILE.jsonl", help="a recording written by watch --record")
     p.add_argument("--out", metavar="DIR", help="folder for PNGs (default: the file's)")
     p.set_defaults(func=cmd_plot)
     return p

@@ -1,7 +1,8 @@
-"""Command line: ``fplir-companion run|demo|compare|check|watch|plot|bench``.
+"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan and bench.
 
 User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
-stderr naming the file and key, and exit code 2, never a traceback.
+stderr naming the file and key, and exit code 2, never a traceback. The module docstring is the
+description of the top-level --help, so it is plain text.
 """
 
 from __future__ import annotations
@@ -483,9 +484,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated (default: all four; with --model ardupilot also auto, "
         "ArduCopter's own AUTO mode)",
     )
-    p.add_argument("--model", choices=("kinematic", "sitl", "ardupilot"), default="kinematic")
     p.add_argument(
-        "--speedup", type=_factor, default=10.0, help="SITL speed-up (--model sitl, ardupilot)"
+        "--model",
+        choices=("kinematic", "sitl", "ardupilot"),
+        default="kinematic",
+        help="kinematic: the paper's Eq. 1 model (default); sitl: the service against "
+        "fplir-sitl; ardupilot: the service against the ArduCopter SITL named by "
+        "ARDUCOPTER_BIN",
+    )
+    p.add_argument(
+        "--speedup",
+        type=_factor,
+        default=10.0,
+        help="SITL speed-up (--model sitl, ardupilot; default 10)",
     )
     p.add_argument(
         "--physics",
@@ -514,8 +525,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--mission", help="mission file: fly its whole work cycle (land, walk, lift off)"
     )
-    p.add_argument("--speed", type=_speed)
-    p.add_argument("--method", choices=METHODS, default="improved")
+    p.add_argument(
+        "--speed",
+        type=_speed,
+        help="cruise speed, m/s (default: the path's, else the config's guidance.speed_m_s)",
+    )
+    p.add_argument(
+        "--method", choices=METHODS, default="improved", help="guidance method (default improved)"
+    )
     p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (default 10)")
     p.add_argument(
         "--wind",
@@ -554,7 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_plan_parser(sub)
 
     p = sub.add_parser("bench", help="print guidance speed figures")
-    p.add_argument("--path")
+    p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
     p.add_argument("--steps", type=whole_number(1), default=50000, help="guidance steps per method")
     p.set_defaults(func=cmd_bench)
     return ap
