@@ -210,7 +210,7 @@ VEHICLE_PROFILE: dict[str, float | bool] = {
 }
 
 #: ``improved`` behind ArduCopter's GUIDED: tuned on the FPLIR model under ArduCopter SITL
-#: (``--physics fplir``, 2026-12-17; the measurements are in ``for_vehicle`` and docs/sitl.md).
+#: (``--physics fplir``, 2026-12-17; the measurements are in docs/tuning.md and docs/sitl.md).
 #: paper-abc: 2.0-2.1 / 2.3-2.5 / 2.4-2.8 cm in 134.5-134.6 s at 0.2 m/s (AUTO 3.2-3.6 /
 #: 4.9-5.0 / 5.4-5.5 cm, 134.8 s), 5.7-5.8 / 5.8 / 4.4-4.7 cm in 55.4 s at 0.5 m/s (AUTO
 #: 6.2-6.6 / 8.1 / 8.0-8.2 cm, 55.6 s).
@@ -239,80 +239,14 @@ def for_vehicle(
 
     The kinematic model follows its commands at once; a multicopter behind its autopilot
     answers a velocity setpoint after a few tenths of a second, so the refinements that are off
-    in the paper comparison are on here. ``autopilot`` picks the profile measured against it:
+    in the paper comparison are on here: a corner speed profile, corner arcs that last several
+    of the autopilot's time constants, guidance evaluated ahead on the measured velocity
+    (latency compensation) and a faster settling time. ``autopilot`` picks the profile measured
+    against it: ``builtin`` (``VEHICLE_PROFILE``, fplir-sitl's ArduCopter-like autopilot) or
+    ``ardupilot`` (``ARDUPILOT_PROFILE``, ArduCopter's GUIDED, tuned on the FPLIR model under
+    ArduCopter SITL). Fields named in ``keep`` stay as the user set them.
 
-    ``builtin`` (``fplir-sitl``'s ArduCopter-like autopilot):
-
-    - a corner speed profile (down to 30 % of cruise at a hairpin, 0.25 m/s² in and out);
-    - arcs that last at least 1 s, several of the autopilot's time constants, so the vehicle
-      can enter the turn the feed-forward asks for;
-    - guidance evaluated 0.1 s ahead on the measured velocity (latency compensation);
-    - settling 1.5 s: the lag compensation leaves margin for a faster loop.
-
-    ``ardupilot`` (the real ArduCopter 4.7.0-dev behind its GUIDED mode, measured on its SITL
-    with ``compare --model ardupilot`` and ``bench/bench_ardupilot.py``). ArduCopter answers a
-    0.5 m/s velocity step (SET_POSITION_TARGET_LOCAL_NED at 20 Hz, hovering at 3 m) with 5 %
-    after 0.24 s, 50 % after 0.56 s, 90 % after 1.24 s (10-90 % rise 0.96 s) and no overshoot
-    (timed from the first position after the first setpoint, at ``--speedup 10``; from the
-    triggering message at ×2: dead time 0.19 s, rise 0.84 s, ``docs/sitl.md``). Its GUIDED
-    shapes every setpoint (2.5 m/s², jerk 5 m/s³, a 0.5 s velocity time constant), feeds the
-    acceleration forward, and tracks the *integrated* position of the setpoints, so the lag of
-    a turn comes back as an overshoot after it. On the FPLIR model (``--physics fplir``,
-    ``fplir-hexa.parm``) it answers later still: dead time 0.36 s, rise 0.80 s.
-
-    Tuned on the FPLIR model under ArduCopter SITL (2026-12-17; flights of ``improved``
-    alone, ``sim.flights.fly_in_ardupilot`` at ``--speedup 10``, two per value, against AUTO's 6.1-6.6 / 8.0-8.2 / 8.0-8.2 cm in 55.6 s
-    on paper-abc at 0.5 m/s; one knob at a time from the previous profile, tuned on ArduPilot's
-    light hexa, which gave 5.6-5.9 / 6.4-6.7 / 13.1-13.6 cm in 56.5-56.6 s):
-
-    - ``fillet_min_arc_s`` 1.4 s, the one knob that mattered: the heavy FPLIR needs longer arcs
-      to follow the turn without overshooting into the corner after it (0.8 s:
-      4.0-4.2 / 5.1-7.6 / 7.1-7.3 cm; 1.2 s: 3.5-3.7 / 5.7-5.8 / 3.4 cm in 55.9-56.0 s; 1.6 s:
-      5.7 / 6.4 / 5.7 cm; 2.0 s: 8.1-8.5 / 8.9 / 6.7-8.1 cm);
-    - ``corner_speed_min_ratio`` 0.2, which buys the path time (corner a of paper-abc at
-      0.5 × cruise): with 1.2-1.4 s arcs and a 0.2 s lead, 0.05-0.1 gave 3-4 / 5-6 / 3.5 cm but
-      55.7-56.2 s, 0.15 5.2-5.3 / 5.5-5.8 / 4.5-4.6 cm in 55.55-55.6 s (AUTO's time, not
-      below), 0.2 5.8-5.9 / 6.0-6.1 / 4.4-4.5 cm in 55.35-55.4 s, 0.3 (1.2 s arcs)
-      6.3-6.4 / 7.4-8.1 / 4.6 cm in 55.35 s;
-    - ``lead_time_s`` 0.2 s kept: shorter leads are tighter and slower (1.2 s arcs: 0.1 s
-      4.7-4.9 / 3.9-4.6 / 4.1-4.4 cm in 56.4-56.5 s, 0.15 s 3.0-3.2 / 4.2-4.4 / 3.7-3.8 cm in
-      56.1 s), longer ones worse in both (previous profile: 0.3 s 7.8-8.7 / 8.7-14.3 / 12-13 cm
-      in 57.6 s, 0.5 s 10-17 cm in 60.2 s);
-    - ``corner_deviation_m`` 3 cm (was 1.5 cm): at 0.2 m/s the longer arcs would slow every
-      corner (paper-abc 134.85 s against AUTO's 134.8 s with 1.5 cm, 134.4-134.6 s with 3 cm,
-      corners 2.0-2.1 / 2.3-2.5 / 2.4-2.8 cm against AUTO's 3.2-3.7 / 4.9-5.1 / 5.4-5.6 cm); at
-      0.5 m/s the linear profile is the faster one everywhere and stays;
-    - ``max_accel_m_s2`` 0.5 m/s², ``fillet_lateral_accel_m_s2`` 1 m/s² and settling 1.5 s kept:
-      0.35 / 0.7 m/s² were slower / no tighter (1.2 s arcs, 0.15 s lead: 2.6-2.9 / 4.1-4.6 /
-      3.5-3.7 cm in 56.35 s, 3.4 / 4.4-5.2 / 3.8-4.0 cm in 56.1 s); with the arc set by
-      ``fillet_min_arc_s`` the lateral acceleration hardly sets a radius (0.6 and 2 m/s² from
-      the previous profile: corner c 12-13.5 cm either way); settling 1.2 s rings
-      (5.6-10.9 / 10.2-11.7 / 11.4-12.2 cm in 57.4-58.7 s), 2.0 and 2.5 s are looser
-      (3.9-4.7 / 4.2-5.0 / 4.0-4.8 cm).
-
-    Final (``bench/bench_ardupilot.py --physics fplir``, two runs; the README and
-    ``docs/sitl.md`` have the tables): paper-abc 2.0-2.1 / 2.3-2.5 / 2.4-2.8 cm in 134.5-134.6 s
-    at 0.2 m/s (AUTO 3.2-3.6 / 4.9-5.0 / 5.4-5.5 cm, 134.8 s) and 5.7-5.8 / 5.8 / 4.4-4.7 cm in
-    55.4 s at 0.5 m/s (AUTO 6.2-6.6 / 8.1 / 8.0-8.2 cm, 55.6 s): tighter than AUTO at every
-    corner (44-93 % of it) and faster; the 60 % goal only at 0.2 m/s, in one run of two (corner
-    a, which AUTO flies well, is 86-93 % of AUTO's at 0.5 m/s: every tighter row above is
-    slower than AUTO). Faster than AUTO on zigzag-sharp and gentle-turns too (by 1.2-3.1 s),
-    tighter at every corner at 0.2 m/s; at 0.5 m/s zigzag-sharp's first hairpin
-    (5.3-5.5 cm, AUTO 2.9-3.1 cm) and gentle-turns' 163° corner (3.1 cm, AUTO 2.4-2.5 cm) are
-    not (nor with the previous values: 4.7 and 5.2 cm). On ArduPilot's light hexa these values
-    are looser than AUTO at 0.5 m/s (paper-abc 7.6 / 8.2 / 6.0 cm against 5.1 / 5.7 / 6.0 cm):
-    one profile per autopilot cannot suit both airframes.
-
-    The previous values (tuned on ArduPilot's light built-in hexa: ``fillet_min_arc_s``
-    0.5 s, ``corner_speed_min_ratio`` 0.05, ``corner_deviation_m`` 1.5 cm) gave 1.9 / 2.0 /
-    1.8 cm there at 0.5 m/s against AUTO's 5.1 / 5.9 / 6.0 cm; what the new ones cost on the
-    hexa is in ``docs/sitl.md``.
-
-    Tried and not kept: the full speed-profile acceleration as along-track feed-forward (exact
-    braking into hairpins: zigzag-sharp at 0.5 m/s 1.2-1.8 cm instead of 2.4-3.6 cm, but
-    paper-abc's 81° corner 4-8 cm, from the overshoot ArduCopter's position tracking adds), and
-    ``GUID_OPTIONS`` = 16 (GUIDED without that position tracking: 3.4 / 3.1 / 2.2 cm). The
-    measured tables are in ``docs/sitl.md`` and the README.
+    How each value was measured and chosen, and what was tried and not kept: docs/tuning.md.
 
     Parameters
     ----------
@@ -339,7 +273,7 @@ def for_vehicle(
     return out
 
 
-#: Every change of ``improved`` from ``paper``, and why (also in the README).
+#: Every change of ``improved`` from ``paper``, and why (also in docs/guidance.md).
 IMPROVED_CHANGES: tuple[str, ...] = (
     "Corner fillets replace the acceptance circle (``fillet``): the robot switches at the entry "
     "tangent point of the arc of radius r = V²/a_lat (a_lat = 2 m/s²) tangent to both segments "
