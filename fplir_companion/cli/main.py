@@ -1,8 +1,7 @@
 """Command line of fplir-companion: run, demo, compare, check, watch, plot, plan and bench.
 
 User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
-stderr naming the file and key, and exit code 2, never a traceback. The module docstring is the
-description of the top-level --help, so it is plain text.
+stderr naming the file and key, and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -472,6 +471,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # The module docstring is the top-level --help: plain text, no reST markup.
     ap = argparse.ArgumentParser(prog="fplir-companion", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
 
