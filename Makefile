@@ -43,11 +43,15 @@ lockcheck:
 demo: lockcheck $(STAMP)
 	$(VENV)/bin/fplir-companion demo
 
+# The unit tests are pure (no sockets, no clocks, no SITL): they run on both cores at once. The
+# integration tests fly simulators in vehicle time against the wall clock's pace, so they run
+# one at a time, each with a core to spare for its SITL.
 test: lockcheck $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
-	$(PYTEST)
+	$(PYTEST) -n 2 tests/unit
+	$(PYTEST) tests/integration
 
 # The fast loop while editing: lint, types, layers and the unit tests (no sockets, no SITL),
 # without the ones marked slow (closed-loop simulations, property tests, figures).
@@ -55,7 +59,7 @@ check: lockcheck $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
-	$(PYTEST) -q -m "not integration and not slow" tests/unit
+	$(PYTEST) -q -n 2 -m "not integration and not slow" tests/unit
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -618,18 +618,19 @@ def test_d_sigterm_mid_path_hands_over_to_loiter_and_exits_0(rig: Rig, tmp_path:
     )
 
 
-# --- e. the service started 60 s before the autopilot -------------------------------------------
+# --- e. the service started 20 s before the autopilot -------------------------------------------
 
 
 @pytest.mark.timeout(180)
-def test_e_service_started_60_s_before_the_autopilot_joins_and_flies(tmp_path: Path) -> None:
+def test_e_service_started_before_the_autopilot_joins_and_flies(tmp_path: Path) -> None:
     _found()
     path_file = write_path(tmp_path, LEG, SPEED_M_S, "leg")
     port = free_udp_port()
     url = f"udpin:{LOOPBACK}:{port}"
     with service_process(tmp_path, url, path_file) as (proc, log_path):
-        waiting = f"waiting for the autopilot heartbeat on {url}, 60 s"
-        wait_for(lambda: waiting in log_path.read_text(), 90.0, repr(waiting), proc, log_path)
+        # Its second reminder (one every 10 s): it keeps waiting, alive, however long it takes.
+        waiting = f"waiting for the autopilot heartbeat on {url}, 20 s"
+        wait_for(lambda: waiting in log_path.read_text(), 40.0, repr(waiting), proc, log_path)
         with arducopter_rig(service_port=port) as rig, ground_station(rig.gcs_url) as gcs:
             t0 = time.monotonic()
             hand_over(gcs)
