@@ -139,11 +139,17 @@ def _compare_params(
     models fly the service, whose setpoints are clipped, and are checked for corners and join.
     """
     from fplir_companion.files.config import CompanionConfig
-    from fplir_companion.files.limits import check_accel, check_speed, flight_speed
+    from fplir_companion.files.limits import (
+        check_accel,
+        check_heights,
+        check_speed,
+        flight_speed,
+    )
     from fplir_companion.guidance.params import for_vehicle
     from fplir_companion.service.runner import service_params
 
     cfg = CompanionConfig()
+    check_heights(path, path_file, cfg.safety, cfg.source)
     origin = flight_speed(speed, path, path_file, cfg.guidance.speed_m_s, cfg.source)
     check_speed(origin, cfg.safety, cfg.source)
     v = origin.speed_m_s
@@ -264,10 +270,17 @@ def _limited_params(
     cfg: Any, path: WaypointPath, path_file: str, speed: float | None, method: str | None
 ) -> Any:
     """The parameters the service flies ``path`` with, refused (``ConfigError``, nothing
-    started) when its speed, a corner arc or the join exceeds the config's safety limits."""
-    from fplir_companion.files.limits import check_accel, check_speed, flight_speed
+    started) when a waypoint is too low, or its speed, a corner arc or the join exceeds the
+    config's safety limits."""
+    from fplir_companion.files.limits import (
+        check_accel,
+        check_heights,
+        check_speed,
+        flight_speed,
+    )
     from fplir_companion.service.runner import service_params
 
+    check_heights(path, path_file, cfg.safety, cfg.source)
     origin = flight_speed(speed, path, path_file, cfg.guidance.speed_m_s, cfg.source)
     check_speed(origin, cfg.safety, cfg.source)
     params = service_params(cfg, method, origin.speed_m_s)

@@ -212,6 +212,12 @@ class SafetyConfig:
     join_divergence_m:
         While joining, the error may exceed its minimum since the hand-over by this much
         before the service brakes and holds (m).
+    min_height_m:
+        Lowest height above the ground (m, up) of a waypoint the robot flies through: every
+        waypoint after the first. The ground is the local origin's height (down = 0: the
+        autopilot's home, the take-off point, on the ground; there is no terrain model). A
+        path with such a waypoint lower is refused before it starts (``files.limits``); the
+        first waypoint, where a path climbs from the take-off point, may be lower.
     """
 
     telemetry_timeout_s: Annotated[float, Meta(ge=0.05, le=5.0)] = 0.5
@@ -221,6 +227,7 @@ class SafetyConfig:
     max_accel_m_s2: Annotated[float, Meta(gt=0.01, le=20.0)] = 1.0
     max_join_distance_m: Annotated[float, Meta(ge=0.0, le=1000.0)] = 30.0
     join_divergence_m: Annotated[float, Meta(ge=0.05, le=50.0)] = 1.0
+    min_height_m: Annotated[float, Meta(ge=0.0, le=120.0)] = 0.3
 
 
 @dataclass(frozen=True, slots=True)

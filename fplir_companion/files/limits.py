@@ -1,4 +1,5 @@
-"""The pre-flight refusal of what the vehicle may not fly: speeds and corner accelerations.
+"""The pre-flight refusal of what the vehicle may not fly: heights, speeds and corner
+accelerations.
 
 The service clips every setpoint to ``safety.max_speed_m_s`` and ``safety.max_accel_m_s2``
 (``mission.logic``). A flight that needs more would not be flown as planned: its corner
@@ -11,7 +12,9 @@ and where each came from (exit code 2 in the command line):
   ``guidance.speed_m_s``, above ``safety.max_speed_m_s``;
 - a corner arc whose v²/R (``guidance.limits.corner_demands``) is above
   ``safety.max_accel_m_s2``; the worst corner is named by its waypoint;
-- the join's 45° merge onto the path (``guidance.limits.join_demand``) likewise.
+- the join's 45° merge onto the path (``guidance.limits.join_demand``) likewise;
+- a waypoint below the ground, or one flown through below ``safety.min_height_m``
+  (``check_heights``: the rule is there).
 
 A demand equal to the limit is accepted (within rounding): ``improved``'s ``ardupilot`` profile
 sizes its arcs for exactly 1 m/s², the shipped limit.
@@ -30,6 +33,10 @@ from fplir_companion.guidance.path import WaypointPath
 
 #: Relative margin within which a demand counts as equal to its limit (float rounding of v²/R).
 _ROUNDING = 1e-9
+
+#: Height (m) within which a waypoint counts as at ``safety.min_height_m`` (float rounding
+#: of an imported altitude).
+_HEIGHT_ROUNDING_M = 1e-9
 
 #: The ``source`` of a ``CompanionConfig`` built from defaults, and how the messages name it.
 _DEFAULTS_SOURCE = "<defaults>"
@@ -161,3 +168,52 @@ def check_accel(
             f"the join's 45° merge onto the path at {params.speed_m_s} m/s "
             f"{_needs(merge, params.method)}, {where}",
         )
+
+
+def check_heights(
+    path: WaypointPath, path_file: str, safety: SafetyConfig, config_source: str
+) -> None:
+    """Refuse a path that would fly the robot into, or too near, the ground.
+
+    The ground is the local origin's height, down = 0: the origin is the autopilot's home (its
+    EKF origin), set where the robot stands on the ground before it takes off, and the
+    service has no terrain model. Heights are -down. The rule:
+
+    - no waypoint is below the ground (down > 0), the first included (path files refuse it
+      at load already, naming the key; this holds for any path);
+    - every waypoint after the first is at least ``safety.min_height_m`` above the ground:
+      the robot flies through each of them, holds at them, or ends at the last one (a path
+      that ends with ``on_done = "land"`` is landed from its last waypoint by the autopilot's
+      LAND, so that one is flown at height too);
+    - the first waypoint may be lower, down to the ground: it is where a path starts from the
+      take-off point (``paper-abc``, ``climb-then-level``, ``line-approach`` and the
+      approaches ``plan`` writes start at down 0). The robot takes off first (to the take-off
+      height) and joins the path ahead of where it stands; the segments after the second
+      waypoint are straight lines between waypoints at height, so they are at height too.
+
+    Raises
+    ------
+    ConfigError
+        ``FILE: waypoint[N]: H m above the ground (down_m = D), below safety.min_height_m =
+        M m (CONFIG); ...`` for the first waypoint too low (N from 1), or
+        ``FILE: waypoint[N]: D m below the ground ...``.
+    """
+    limit = safety.min_height_m
+    for k, (_, _, down_m) in enumerate(path.waypoints_ned_m):
+        key = f"waypoint[{k + 1}]"
+        if down_m > 0.0:
+            raise ConfigError(
+                path_file,
+                key,
+                f"{down_m:g} m below the ground (down_m = {down_m:g}; down > 0 is below the "
+                "local origin, the take-off point on the ground)",
+            )
+        height_m = -down_m + 0.0
+        if k > 0 and height_m < limit - _HEIGHT_ROUNDING_M:
+            raise ConfigError(
+                path_file,
+                key,
+                f"{height_m:g} m above the ground (down_m = {down_m + 0.0:g}), below "
+                f"safety.min_height_m = {limit:g} m ({config_name(config_source)}): every "
+                "waypoint after the first is flown through at height",
+            )

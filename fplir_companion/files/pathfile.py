@@ -18,6 +18,12 @@
 ``[mission]`` keys of the same names (``service.runner``); a waypoint with ``hold_s`` > 0 is
 reached exactly and held (``mission.logic``).
 
+No waypoint, and no ``start_ned_m``, may be below the ground: down is positive downwards
+from the local origin, the autopilot's home on the ground where the robot takes off, so
+``down_m > 0`` is underground (a sign slip: a height of 3 m is ``down_m = -3``). Refused at
+load by every command, as the configuration's ``safety.min_height_m`` is refused for the
+waypoints flown through (``files.limits.check_heights``).
+
 Every mistake raises ``PathFileError`` naming the file and the key (``waypoint[3].east_m``).
 """
 
@@ -53,6 +59,18 @@ class _Waypoint:
 TAKEOFF_ALTITUDE_MIN_M = 0.5
 TAKEOFF_ALTITUDE_MAX_M = 120.0
 
+#: The ground's down coordinate (m): the local origin is the home, on the ground, and no
+#: terrain model says otherwise, so anything deeper is underground.
+GROUND_DOWN_M = 0.0
+
+
+def below_ground(down_m: float) -> str:
+    """Why a local NED ``down_m`` > 0 is refused, in the words of a path file's key."""
+    return (
+        f"{down_m:g} m is below the ground: down_m > 0 is below the local origin (the "
+        f"take-off point, on the ground); {down_m:g} m up is down_m = {-down_m:g}"
+    )
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class _PathFile:
@@ -86,6 +104,11 @@ def parse_path(data: dict[str, Any], src: str) -> WaypointPath:
         Where it came from (a file name), used in error messages.
     """
     f = convert(data, _PathFile, src, error=PathFileError)
+    for i, w in enumerate(f.waypoint, start=1):
+        if w.down_m > GROUND_DOWN_M:
+            raise PathFileError(src, f"waypoint[{i}].down_m", below_ground(w.down_m))
+    if f.start_ned_m is not None and f.start_ned_m[2] > GROUND_DOWN_M:
+        raise PathFileError(src, "start_ned_m", below_ground(f.start_ned_m[2]))
     wps = [(w.north_m, w.east_m, w.down_m) for w in f.waypoint]
     keys = [f"waypoint[{i}]" for i in range(1, len(wps) + 1)]
     name = Path(src).stem if f.name is None else f.name

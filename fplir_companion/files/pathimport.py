@@ -57,7 +57,14 @@ waypoints (82), DO_JUMP (177), DO_SET_HOME (179), DO_LAND_START (189) (``ROUTE_C
 QGroundControl ComplexItems (surveys, corridor and structure scans: convert them to waypoints
 in the planner first); a NAV_LAND before the last flying item; a NAV_TAKEOFF after the first
 waypoint; NAV_DELAY until a time of day. Unknown commands are refused too, and frames other
-than global AMSL (0, 5) and global relative-altitude (3, 6).
+than global AMSL (0, 5) and global relative-altitude (3, 6): the terrain frames (10, 11,
+altitude above the terrain) by name, since without a terrain model there is no local down
+to give them.
+
+No position may be below the ground, the home's height (``pathfile.GROUND_DOWN_M``): an
+altitude that converts to down > 0 is refused at its item's altitude, with its frame. A
+waypoint at 3 m in frame 0 (AMSL) over a home at 584 m AMSL is 581 m below the home, a
+mistake for frame 3 (above the home), not a path.
 
 Global -> local NED
 -------------------
@@ -73,7 +80,8 @@ N at the home latitude φ0::
     north = M(φ0)·Δφ,   east = N(φ0)·cos φ0·Δλ,   down = -(alt - alt_home)
 
 with ``alt`` above the home for relative-altitude frames (so down = -alt) and AMSL for the
-global frame (minus the home's AMSL). Against the exact WGS-84 local tangent plane the
+global frames (minus the home's AMSL: ``plannedHomePosition[2]`` of a plan, row 0's altitude
+of a WPL file). Against the exact WGS-84 local tangent plane the
 horizontal error is at most d²·tan(φ0)/R_E for a point d metres from home (numerically
 ≈ 0.6 of that): 1.0 mm at 100 m and 0.1 m at 1 km at 47° N. Points farther than
 ``MAX_RANGE_M`` from home are refused. The vertical is the height difference, as the
@@ -96,6 +104,7 @@ from typing import Any
 
 from fplir_companion.errors import PathFileError
 from fplir_companion.files.pathfile import (
+    GROUND_DOWN_M,
     TAKEOFF_ALTITUDE_MAX_M,
     TAKEOFF_ALTITUDE_MIN_M,
     build_path,
@@ -176,6 +185,8 @@ _FLYING_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LAND, NAV_TAKEOFF, NAV_DE
 #: MAV_FRAME values: altitude above mean sea level, and above the home.
 AMSL_FRAMES = {0: "GLOBAL", 5: "GLOBAL_INT"}
 RELATIVE_FRAMES = {3: "GLOBAL_RELATIVE_ALT", 6: "GLOBAL_RELATIVE_ALT_INT"}
+#: MAV_FRAME values with the altitude above the terrain: refused (no terrain model).
+TERRAIN_FRAMES = {10: "GLOBAL_TERRAIN_ALT", 11: "GLOBAL_TERRAIN_ALT_INT"}
 
 WPL_HEADER = "QGC WPL 110"
 _WPL_COLUMNS = "INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE"
@@ -566,6 +577,14 @@ class _Builder:
         return hold_s
 
     def _frame(self, it: _Item) -> None:
+        if it.frame in TERRAIN_FRAMES:
+            raise PathFileError(
+                self.src,
+                it.frame_key,
+                f"frame {it.frame} {TERRAIN_FRAMES[it.frame]} (altitude above the terrain) is "
+                "not supported: without a terrain model it has no local down; use frame 3 "
+                "GLOBAL_RELATIVE_ALT (above the home) or 0 GLOBAL (above mean sea level)",
+            )
         if it.frame not in RELATIVE_FRAMES and it.frame not in AMSL_FRAMES:
             raise PathFileError(
                 self.src,
@@ -581,8 +600,26 @@ class _Builder:
             raise PathFileError(self.src, it.param_key(6), f"altitude must be finite, got {alt}")
         self._frame(it)
         if it.frame in RELATIVE_FRAMES:
-            return -alt + 0.0  # + 0.0: a ground-level 0 prints as 0.0, not -0.0
-        return self.home[2] - alt + 0.0
+            down_m = -alt + 0.0  # + 0.0: a ground-level 0 prints as 0.0, not -0.0
+            if down_m > GROUND_DOWN_M:
+                raise PathFileError(
+                    self.src,
+                    it.param_key(6),
+                    f"altitude {alt:g} m above the home (frame {it.frame} "
+                    f"{RELATIVE_FRAMES[it.frame]}) is below the ground",
+                )
+            return down_m
+        down_m = self.home[2] - alt + 0.0
+        if down_m > GROUND_DOWN_M:
+            raise PathFileError(
+                self.src,
+                it.param_key(6),
+                f"altitude {alt:g} m above mean sea level (frame {it.frame} "
+                f"{AMSL_FRAMES[it.frame]}) is {down_m:.2f} m below the home at "
+                f"{self.home[2]:g} m AMSL: below the ground (a height above the home is "
+                "frame 3 GLOBAL_RELATIVE_ALT)",
+            )
+        return down_m
 
     def _horizontal(self, it: _Item) -> tuple[float, float] | None:
         """North and east (m) of an item that may say "here" (None when it does)."""

@@ -41,6 +41,7 @@ def test_shipped_file_loads_with_safe_defaults() -> None:
     assert cfg.safety.max_join_distance_m == pytest.approx(30.0)
     assert cfg.guidance.profile == "ardupilot"  # the shipped file is for a real ArduCopter
     assert cfg.safety.join_divergence_m == pytest.approx(1.0)
+    assert cfg.safety.min_height_m == pytest.approx(0.3)
     assert cfg.guidance.method == "improved"
     assert cfg.guidance.params.method == "improved"
     assert cfg.guidance.params.lookahead_m == pytest.approx(0.5)
@@ -169,6 +170,10 @@ BAD: list[tuple[str, str]] = [
     ("[safety]\nmax_join_distance_m = -1", "safety.max_join_distance_m"),
     ("[safety]\nmax_join_distance_m = nan", "safety.max_join_distance_m"),
     ("[safety]\njoin_divergence_m = 0", "safety.join_divergence_m"),
+    ("[safety]\nmin_height_m = -0.1", "safety.min_height_m"),
+    ("[safety]\nmin_height_m = 121", "safety.min_height_m"),
+    ("[safety]\nmin_height_m = nan", "safety.min_height_m"),
+    ("[safety]\nmin_height_m = '1 m'", "safety.min_height_m"),
     ("[guidance]\nspeed_m_s = 0", "guidance.speed_m_s"),
     ("[guidance]\nspeed_m_s = 2.0", "guidance.speed_m_s"),  # above safety.max_speed_m_s
     ("[mission]\ntakeoff_altitude_m = 0", "mission.takeoff_altitude_m"),

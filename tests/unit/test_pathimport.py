@@ -230,7 +230,26 @@ PLAN_BAD: dict[str, tuple[Any, str]] = {
     ),
     "terrain_frame": (
         lambda p: _set(_items(p), 2, "frame", 10),
-        "mission.items[2].frame: frame 10 is not supported",
+        "mission.items[2].frame: frame 10 GLOBAL_TERRAIN_ALT (altitude above the terrain) is "
+        "not supported: without a terrain model it has no local down; use frame 3 "
+        "GLOBAL_RELATIVE_ALT (above the home) or 0 GLOBAL (above mean sea level)",
+    ),
+    "amsl_below_home": (
+        # 3 m in frame 0 is 3 m above sea level: 584 - 3 = 581 m below a home at 584 m AMSL,
+        # not 3 m above it (the slip of a relative altitude written in the AMSL frame).
+        lambda p: (
+            _set(p, "mission", "plannedHomePosition", 2, 584.0),
+            _set(_items(p), 2, "frame", 0),
+            _set(_items(p), 2, "params", 6, 3),
+        ),
+        "mission.items[2].params[6]: altitude 3 m above mean sea level (frame 0 GLOBAL) is "
+        "581.00 m below the home at 584 m AMSL: below the ground (a height above the home is "
+        "frame 3 GLOBAL_RELATIVE_ALT)",
+    ),
+    "relative_below_home": (
+        lambda p: _set(_items(p), 3, "params", 6, -3),
+        "mission.items[3].params[6]: altitude -3 m above the home (frame 3 "
+        "GLOBAL_RELATIVE_ALT) is below the ground",
     ),
     "latitude_range": (
         lambda p: _set(_items(p), 2, "params", 4, 91.0),
@@ -307,7 +326,29 @@ WPL_BAD: dict[str, tuple[Any, str]] = {
         lambda ls: _cell(ls, 9, 4, "20"),
         "line 9: MAV_CMD_NAV_RETURN_TO_LAUNCH would fly another route; not supported",
     ),
-    "frame": (lambda ls: _cell(ls, 5, 3, "11"), "line 5: column 3: frame 11 is not supported"),
+    "frame": (
+        lambda ls: _cell(ls, 5, 3, "11"),
+        "line 5: column 3: frame 11 GLOBAL_TERRAIN_ALT_INT (altitude above the terrain) is not "
+        "supported: without a terrain model it has no local down; use frame 3 "
+        "GLOBAL_RELATIVE_ALT (above the home) or 0 GLOBAL (above mean sea level)",
+    ),
+    "unknown_frame": (
+        lambda ls: _cell(ls, 5, 3, "2"),
+        "line 5: column 3: frame 2 is not supported (supported: 0 GLOBAL, 5 GLOBAL_INT, "
+        "3 GLOBAL_RELATIVE_ALT, 6 GLOBAL_RELATIVE_ALT_INT)",
+    ),
+    "amsl_below_home": (
+        # Row 0 is the home at 488 m AMSL: 3 m AMSL (frame 0) is 485 m below it.
+        lambda ls: _cell(_cell(ls, 5, 3, "0"), 5, 11, "3.0"),
+        "line 5: column 11: altitude 3 m above mean sea level (frame 0 GLOBAL) is 485.00 m "
+        "below the home at 488 m AMSL: below the ground (a height above the home is frame 3 "
+        "GLOBAL_RELATIVE_ALT)",
+    ),
+    "amsl_int_below_home": (
+        lambda ls: _cell(_cell(ls, 7, 3, "5"), 7, 11, "487.5"),
+        "line 7: column 11: altitude 487.5 m above mean sea level (frame 5 GLOBAL_INT) is "
+        "0.50 m below the home at 488 m AMSL: below the ground",
+    ),
     "home_frame": (
         lambda ls: _cell(ls, 2, 3, "3"),
         "line 2: column 3: the home row must be in frame 0",
@@ -323,6 +364,22 @@ def test_bad_wpl(case: str, tmp_path: Path) -> None:
     edit, expected = WPL_BAD[case]
     with pytest.raises(PathFileError, match=re.escape(f"{tmp_path / 'bad.waypoints'}: {expected}")):
         _load_wpl(tmp_path, edit(_wpl_lines()))
+
+
+def test_amsl_altitudes_are_about_the_home_of_the_file(tmp_path: Path) -> None:
+    # Frame 0 is above mean sea level, converted with the file's own home altitude: the
+    # sample's last waypoint, 494.5 m AMSL over a home at 488 m, is 6.5 m up, whichever
+    # format; with the home at 490 m (the plan's plannedHomePosition, the WPL's row 0) it is
+    # 4.5 m up, and the relative altitudes keep their down.
+    plan = _plan()
+    _set(plan, "mission", "plannedHomePosition", 2, 490.0)
+    lines = _cell(_wpl_lines(), 2, 11, "490.0")
+    for path in (_load_plan(tmp_path, plan), _load_wpl(tmp_path, lines)):
+        _assert_waypoints(path.waypoints_ned_m, [*SAMPLE_NED_M[:2], (N4, E3, -4.5)])
+    # An AMSL waypoint at the home's own altitude is on the ground: accepted by the import
+    # (the height rule of ``check`` judges it, ``files.limits.check_heights``).
+    _set(plan, "mission", "plannedHomePosition", 2, 494.5)
+    assert _load_plan(tmp_path, plan).waypoints_ned_m[-1][2] == 0.0
 
 
 def test_bad_home_argument() -> None:

@@ -162,6 +162,6 @@ def test_path_start_point_is_checked_item_by_item() -> None:
     with pytest.raises(PathFileError) as info:
         parse_path({"start_ned_m": [0, float("nan"), 0], "waypoint": wps}, "p.toml")
     assert str(info.value) == "p.toml: start_ned_m[1]: must be finite, got nan"
-    path = parse_path({"start_ned_m": [0, 1, 2], "waypoint": wps}, "p.toml")
-    assert path.start_ned_m == (0.0, 1.0, 2.0)
+    path = parse_path({"start_ned_m": [0, 1, -2], "waypoint": wps}, "p.toml")
+    assert path.start_ned_m == (0.0, 1.0, -2.0)
     assert path.name == "p"
