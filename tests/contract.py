@@ -10,6 +10,7 @@ SUMMARY_KEYS = frozenset(
         "model",
         "completed",
         "duration_s",
+        "hold_s",
         "rms_error_m",
         "max_error_m",
         "corners",

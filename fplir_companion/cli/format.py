@@ -42,14 +42,20 @@ def corner_table(rows: Sequence[Mapping[str, Any]], label: str, width: int) -> l
 
 
 def format_table(summaries: Sequence[Mapping[str, Any]]) -> str:
-    """The runs of ``compare``/``demo``: one line per run, then one per corner."""
+    """The runs of ``compare``/``demo``: one line per run, then one per corner.
+
+    ``time s`` is the summary's ``duration_s``, the time flying; ``hold s`` its ``hold_s``,
+    the time held at waypoints besides (``guidance.metrics``).
+    """
     lines = [
-        f"{'method':<17} {'speed':>6} {'done':>5} {'time s':>7} {'rms m':>7} {'max m':>7}",
+        f"{'method':<17} {'speed':>6} {'done':>5} {'time s':>7} {'hold s':>6} {'rms m':>7} "
+        f"{'max m':>7}",
     ]
     for s in summaries:
         lines.append(
             f"{s['method']:<17} {s['speed_m_s']:>6.2f} {('yes' if s['completed'] else 'NO'):>5} "
-            f"{fmt(s['duration_s'], 1):>7} {fmt(s['rms_error_m'], 4):>7} {fmt(s['max_error_m']):>7}"
+            f"{fmt(s['duration_s'], 1):>7} {fmt(s['hold_s'], 1):>6} "
+            f"{fmt(s['rms_error_m'], 4):>7} {fmt(s['max_error_m']):>7}"
         )
     return "\n".join([*lines, "", *corner_table(summaries, "method", 17)])
 

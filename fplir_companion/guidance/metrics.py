@@ -6,13 +6,16 @@
 - Per corner: ``max_error_m`` in the window; ``convergence_time_s`` = time from the switch until
   e(t) enters and stays within a band for the rest of the window: 5 % of the window's peak
   (``convergence_time_5pct_s``) and 0.05 m (``convergence_time_5cm_s``); None if never.
-- Whole run: ``rms_error_m``, ``max_error_m``, ``duration_s``, ``completed``.
+- Whole run: ``rms_error_m``, ``max_error_m``, ``duration_s``, ``hold_s``, ``completed``.
 - Timed holds at waypoints (``WaypointPath.hold_s``) are not following: the samples inside a
   hold are left out of every error figure, and the metrics run on *flight time*, vehicle time
-  with the holds taken out. So ``duration_s`` is the time spent flying (``hold_s``, beside it,
-  the time spent holding), and a corner window at a hold waypoint starts flying when the hold
-  ends: its convergence is not lengthened by the wait. ``switch_time_s`` stays the vehicle
-  time of the switch. A run without holds is measured exactly as before.
+  with the holds taken out. So ``duration_s`` is the time spent flying, holds excluded, and
+  ``hold_s`` beside it the time spent stopped at hold waypoints, from reaching each one to the
+  end of its hold (the timed hold, plus in a SITL the settling onto the waypoint before its
+  clock starts): the run took ``duration_s + hold_s`` of vehicle time from the first sample
+  to the last. A corner window at a hold waypoint starts flying when the hold ends: its
+  convergence is not lengthened by the wait. ``switch_time_s`` stays the vehicle time of the
+  switch. A run without holds is measured exactly as before, with ``hold_s`` 0.
 """
 
 from __future__ import annotations
@@ -196,6 +199,7 @@ def summary_of(
         "model": model,
         "completed": m.completed,
         "duration_s": _rounded(m.duration_s, 2),
+        "hold_s": _rounded(m.hold_s, 2),
         "rms_error_m": _rounded(m.rms_error_m),
         "max_error_m": _rounded(m.max_error_m),
         "corners": [

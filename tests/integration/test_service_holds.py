@@ -96,11 +96,15 @@ def test_a_3_s_hold_is_held_at_the_waypoint(tmp_path: Path) -> None:
     stopped = [s for s in report.samples if s.holding]
     assert max(math.dist(s.pos_ned_m, wp2) for s in stopped) < 0.1
     # The run summary's time is flight time: the hold (and the approach before its clock)
-    # is taken out of the vehicle time from the first sample to the last.
+    # is taken out of the vehicle time from the first sample to the last, and given beside
+    # it as hold_s, so the two add up to the run.
     samples = report.samples
     span_s = samples[-1].t_s - samples[0].t_s
     reached_s = report.summary["corners"][0]["switch_time_s"]
-    assert report.summary["duration_s"] == pytest.approx(span_s - (t1 - reached_s), abs=0.02)
+    hold_s = report.summary["hold_s"]
+    assert hold_s == pytest.approx(t1 - reached_s, abs=0.02)
+    assert HOLD_S <= hold_s < HOLD_S + 0.5
+    assert report.summary["duration_s"] == pytest.approx(span_s - hold_s, abs=0.02)
 
 
 @pytest.mark.timeout(180)
@@ -117,6 +121,12 @@ def test_the_shipped_loiter_plan_takes_off_holds_and_lands() -> None:
     (done,) = _events(report, "hold_done")
     t0, t1 = _vehicle_time(started["detail"]), _vehicle_time(done["detail"])
     assert 5.0 <= round(t1 - t0, 3) < 5.5
+    # The summary says the 5 s were held (from reaching the waypoint, a few centimetres out,
+    # to the hold's end), and its duration_s is the flying besides.
+    s = report.summary
+    assert 5.0 <= s["hold_s"] < 5.5 and s["hold_s"] >= round(t1 - t0, 2) - 0.01
+    span_s = report.samples[-1].t_s - report.samples[0].t_s
+    assert s["duration_s"] + s["hold_s"] == pytest.approx(span_s, abs=0.02)
     assert any(
         e["detail"] == "path complete: switching to LAND" for e in _events(report, "mission")
     )

@@ -2,8 +2,8 @@
 
 The mission logic is flown with a perfect vehicle (each setpoint's velocity flown exactly for
 one 0.05 s position period, as in test_mission.py), fed positions over vehicle time; the
-kinematic comparison (``sim.experiments.simulate_kinematic``) steps the law alone, without the
-mission logic, so it is not where holds are flown.
+kinematic comparison (``sim.experiments.simulate_kinematic``) flies the same pieces with the
+law alone and stops for each hold as the service does.
 """
 
 from __future__ import annotations
@@ -29,10 +29,13 @@ from fplir_companion.mavlink.flavour import ARDUPILOT
 from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
 from fplir_companion.mission.logic import (
     HOLD_ARRIVAL_M,
+    HOLD_GAIN_1_S,
     Event,
     MissionLogic,
     Phase,
 )
+from fplir_companion.sim.experiments import simulate_kinematic, summary
+from tests.contract import SUMMARY_KEYS
 
 HEIGHT_M = 2.0
 DT_S = 0.05
@@ -412,3 +415,65 @@ def test_the_simulated_flights_keep_what_the_path_says_besides_its_geometry() ->
         assert p.on_done == "land"
     # The second fleet vehicle flies the lane 5 m east; the geometry really moved.
     assert moved[2].waypoints_ned_m[1] == (4.0, 5.0, -2.0)
+
+
+# ---------------------------------------------------------------- the kinematic model
+
+
+@pytest.mark.parametrize(
+    ("method", "settle_s"),
+    # improved reaches a path end within its 5 cm end radius: the clock starts at once.
+    # traditional's end radius is R0 = 0.5 m: settling to 5 cm at 1/s takes ln(10) = 2.3 s.
+    [("improved", 0.0), ("traditional", 2.3)],
+)
+def test_the_kinematic_model_stops_for_a_hold(method: str, settle_s: float) -> None:
+    params = method_params(method, SPEED_M_S)
+    plain = simulate_kinematic(z_path(), params)
+    run = simulate_kinematic(z_path((0.0, 3.0, 0.0, 0.0)), params)
+    assert plain.metrics.completed and run.metrics.completed
+    s = summary(run)
+    assert set(s) == SUMMARY_KEYS
+    assert summary(plain)["hold_s"] == 0.0
+    # From the step that reached waypoint 2 to the one that flies on: the settling, then
+    # 3 s at the 0.1 s control period (30 periods exactly).
+    assert s["hold_s"] == pytest.approx(settle_s + 3.0, abs=0.1 + 1e-9)
+    reached_s = run.switch_times_s[1]
+    end_s = reached_s + s["hold_s"]
+    held = [k for k, t in enumerate(run.times_s) if reached_s < t < end_s - 1e-6]
+    assert len(held) == round(s["hold_s"] / 0.1) - 1
+    # The clock's 3 s: on waypoint 2, still (settled within HOLD_ARRIVAL_M).
+    clock = [k for k in held if run.times_s[k] > end_s - 3.0 + 1e-6]
+    assert len(clock) == 29
+    assert all(math.dist(run.pos_ned_m[k], Z_WPS[1]) <= HOLD_ARRIVAL_M for k in clock)
+    assert max(run.outputs[k].speed_m_s for k in clock) <= HOLD_GAIN_1_S * HOLD_ARRIVAL_M + 1e-9
+    # Flies on after it and ends at the last waypoint: the run's vehicle time is its flight
+    # time (duration_s) plus the hold.
+    assert run.times_s[-1] - run.times_s[0] == pytest.approx(s["duration_s"] + s["hold_s"])
+    assert math.dist(run.pos_ned_m[held[-1] + 2], Z_WPS[1]) > HOLD_ARRIVAL_M
+    assert math.dist(run.pos_ned_m[-1], Z_WPS[-1]) < 0.6
+
+
+def test_the_kinematic_model_holds_at_the_last_and_first_waypoints() -> None:
+    params = method_params("improved", SPEED_M_S)
+    last = simulate_kinematic(z_path((0.0, 0.0, 0.0, 2.0)), params)
+    assert last.metrics.completed and last.metrics.hold_s == pytest.approx(2.0)
+    # Completed after the hold, not when the waypoint was reached.
+    assert last.times_s[-1] == pytest.approx(last.switch_times_s[3] + 2.0)
+    assert last.outputs[-1].done and not any(o.done for o in last.outputs[:-1])
+    # Starting on waypoint 1 with a hold there: held first, then the path as without it.
+    first = simulate_kinematic(z_path((1.5, 0.0, 0.0, 0.0)), params)
+    plain = simulate_kinematic(z_path(), params)
+    assert first.metrics.hold_s == pytest.approx(1.5)
+    assert first.pos_ned_m[:15] == (Z_WPS[0],) * 15
+    assert first.metrics.duration_s == pytest.approx(plain.metrics.duration_s, abs=0.2)
+    # Started off the first waypoint, the model joins ahead of it: that hold is not flown.
+    off = simulate_kinematic(z_path((1.5, 0.0, 0.0, 0.0)), params, start_ned_m=(0.0, 0.5, -2.0))
+    assert off.metrics.hold_s == 0.0 and off.metrics.completed
+
+
+def test_compare_reports_the_kinematic_hold(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["compare", "--path", str(LOITER_PLAN), "--methods", "improved", "--json"]
+    assert main(argv) == 0
+    (run,) = json.loads(capsys.readouterr().out.splitlines()[-1])["runs"]
+    assert run["model"] == "kinematic" and run["completed"]
+    assert run["hold_s"] == 5.0
