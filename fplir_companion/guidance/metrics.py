@@ -148,7 +148,11 @@ def run_metrics(
     rms = math.sqrt(sum(e * e for e in es_all) / m) if m else 0.0
     peak = max(es_all) if m else 0.0
     duration = ts_all[-1] - ts_all[0] if m else 0.0
-    held = sum((b if math.isfinite(b) else max(times_s[-1], a)) - a for a, b in holds) if n else 0.0
+    held = (
+        math.fsum((b if math.isfinite(b) else max(times_s[-1], a)) - a for a, b in holds)
+        if n
+        else 0.0
+    )
     corners = []
     last_wp = len(path.waypoints_ned_m) - 1
     for wp in range(1, last_wp):

@@ -165,25 +165,25 @@ def test_a_benign_path_has_no_warnings(capsys: pytest.CaptureFixture[str]) -> No
 
 def test_the_clearance_is_reported(capsys: pytest.CaptureFixture[str]) -> None:
     path = config_dir() / "paths" / "line-approach.toml"
-    wires = config_dir() / "conductors" / "paper-abc.toml"
-    argv = ["check", "--path", str(path), "--conductors", str(wires), "--min-clearance", "0.5"]
+    wires = config_dir() / "conductors" / "line-approach.toml"
+    argv = ["check", "--path", str(path), "--conductors", str(wires)]
     assert main(argv) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].endswith(
-        "clearance 0.70 m to 'phase-B' at (1.00, 0.00, -4.50) NED m (minimum 0.50 m)"
+        "clearance 1.60 m to 'phase-B' at (1.00, 0.00, -4.50) NED m (minimum 1.50 m)"
     )
-    assert "clearance: 0.70 m to 'phase-B' at (1.00, 0.00, -4.50) NED m, minimum 0.50 m" in lines
+    assert "clearance: 1.60 m to 'phase-B' at (1.00, 0.00, -4.50) NED m, minimum 1.50 m" in lines
 
 
 def test_too_close_still_reports_and_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
     path = config_dir() / "paths" / "line-approach.toml"
-    wires = config_dir() / "conductors" / "paper-abc.toml"
-    argv = ["check", "--path", str(path), "--conductors", str(wires), "--min-clearance", "0.75"]
+    wires = config_dir() / "conductors" / "line-approach.toml"
+    argv = ["check", "--path", str(path), "--conductors", str(wires), "--min-clearance", "1.75"]
     assert main(argv) == 1
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == (
-        f"{path}: too close: 0.70 m to 'phase-B' at (1.00, 0.00, -4.50) NED m, "
-        "below the minimum clearance 0.75 m"
+        f"{path}: too close: 1.60 m to 'phase-B' at (1.00, 0.00, -4.50) NED m, "
+        "below the minimum clearance 1.75 m"
     )
     assert lines[1].startswith("length: 16.92 m in 6 legs")
 

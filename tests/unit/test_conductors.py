@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from fplir_companion.errors import ConfigError, GuidanceError, PathFileError
 from fplir_companion.files.checks import check_report
 from fplir_companion.files.conductorfile import load_conductors
+from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.pathfile import config_dir, load_path
 from fplir_companion.guidance.conductors import (
     Conductor,
@@ -209,25 +210,28 @@ def test_path_clearance_hand_case() -> None:
 
 # ---------------------------------------------------------------- the shipped conductors
 
-SHIPPED = config_dir() / "conductors" / "paper-abc.toml"
+SHIPPED = config_dir() / "conductors" / "line-approach.toml"
 LINE_APPROACH = config_dir() / "paths" / "line-approach.toml"
 
 
-def test_line_approach_passes_between_the_shipped_conductors() -> None:
+def test_line_approach_passes_between_its_conductors() -> None:
     conds = load_conductors(SHIPPED)
     assert [c.name for c in conds] == ["phase-A", "phase-B", "phase-C"]
     # The climb (0, 0, -3) -> (2, 0, -6) stays at east 0 and reaches the wires' height
-    # (down -4.5) halfway, at (1, 0, -4.5): 0.8 m from phase-A (east -0.8) on one side and
-    # 0.7 m from phase-B (east 0.7) on the other. Elsewhere it is farther: over phase-B at
-    # ≥ 1.6 m, and 0.8 m above phase-C (down -5.0) on the last leg (down -5.8).
+    # (down -4.5) halfway, at (1, 0, -4.5): 1.8 m from phase-A (east -1.8) on one side and
+    # 1.6 m from phase-B (east 1.6) on the other. Elsewhere it is farther: over phase-B at
+    # ≥ 1.73 m (the descent 1.15 m east of it, 1.3 m above), and 1.7 m above phase-C
+    # (down -4.1) on the last leg (down -5.8).
     d, name, where = path_clearance(load_path(LINE_APPROACH), conds)
-    assert d == pytest.approx(0.7)
+    assert d == pytest.approx(1.6)
     assert name == "phase-B"
     assert where == pytest.approx((1.0, 0.0, -4.5))
-    assert d > 0.5
+    assert d >= CompanionConfig().safety.min_clearance_m
     a_east, b_east = conds[0].points_ned_m[0][1], conds[1].points_ned_m[0][1]
     assert a_east < where[1] < b_east
-    assert clearance_m([conds[0]], where)[0] == pytest.approx(0.8)
+    assert clearance_m([conds[0]], where)[0] == pytest.approx(1.8)
+    last = load_path(LINE_APPROACH).waypoints_ned_m[-1]
+    assert clearance_m([conds[2]], last)[0] == pytest.approx(1.7)
 
 
 # ---------------------------------------------------------------- the file loader
@@ -317,21 +321,21 @@ def test_unreadable(tmp_path: Path) -> None:
 def test_check_report_clear() -> None:
     # Length: 3 + √13 + √4.25 + √4.5625 + √4.49 + 4 = 3 + 3.6056 + 2.0616 + 2.1360 + 2.1190 + 4
     # = 16.92 m.
-    ok, line = check_report(str(LINE_APPROACH), str(SHIPPED), 0.5)
+    ok, line = check_report(str(LINE_APPROACH), str(SHIPPED), 1.5)
     assert ok
     assert line == (
         f"{LINE_APPROACH}: ok: line-approach, 7 waypoints, 16.92 m, corner angles "
-        "[146.3, 101.6, 109.9, 152.1, 160.7] deg, clearance 0.70 m to 'phase-B' at "
-        "(1.00, 0.00, -4.50) NED m (minimum 0.50 m)"
+        "[146.3, 101.6, 109.9, 152.1, 160.7] deg, clearance 1.60 m to 'phase-B' at "
+        "(1.00, 0.00, -4.50) NED m (minimum 1.50 m)"
     )
 
 
 def test_check_report_too_close() -> None:
-    ok, line = check_report(str(LINE_APPROACH), str(SHIPPED), 0.75)
+    ok, line = check_report(str(LINE_APPROACH), str(SHIPPED), 1.75)
     assert not ok
     assert line == (
-        f"{LINE_APPROACH}: too close: 0.70 m to 'phase-B' at (1.00, 0.00, -4.50) NED m, "
-        "below the minimum clearance 0.75 m"
+        f"{LINE_APPROACH}: too close: 1.60 m to 'phase-B' at (1.00, 0.00, -4.50) NED m, "
+        "below the minimum clearance 1.75 m"
     )
 
 

@@ -433,7 +433,7 @@ def test_the_kinematic_model_stops_for_a_hold(method: str, settle_s: float) -> N
     assert plain.metrics.completed and run.metrics.completed
     s = summary(run)
     assert set(s) == SUMMARY_KEYS
-    assert summary(plain)["hold_s"] == 0.0
+    assert summary(plain)["hold_s"] == 0.0 and isinstance(summary(plain)["hold_s"], float)
     # From the step that reached waypoint 2 to the one that flies on: the settling, then
     # 3 s at the 0.1 s control period (30 periods exactly).
     assert s["hold_s"] == pytest.approx(settle_s + 3.0, abs=0.1 + 1e-9)

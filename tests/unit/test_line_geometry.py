@@ -30,7 +30,7 @@ from fplir_companion.guidance.vec import Vec3, cross
 from tests.unit.geometry_helpers import on_segment, sampled_distance_m, segment_samples
 
 TWO_SPANS = config_dir() / "conductors" / "two-spans.toml"
-PAPER_ABC = config_dir() / "conductors" / "paper-abc.toml"
+LINE_APPROACH = config_dir() / "conductors" / "line-approach.toml"
 
 #: A1 of the shipped line: 60 m north at 12 m up, 1.5 m sag.
 A1 = Conductor("A1", ((0.0, 1.0, -12.0), (60.0, 1.0, -12.0)), sag_m=1.5)
@@ -487,11 +487,11 @@ def test_good_file(tmp_path: Path) -> None:
 
 
 def test_old_polyline_files_load_unchanged() -> None:
-    conds = load_conductors(PAPER_ABC)
+    conds = load_conductors(LINE_APPROACH)
     assert conds == (
-        Conductor("phase-A", ((-10.0, -0.8, -4.5), (20.0, -0.8, -4.5))),
-        Conductor("phase-B", ((-10.0, 0.7, -4.5), (20.0, 0.7, -4.5))),
-        Conductor("phase-C", ((-10.0, 2.75, -5.0), (20.0, 2.75, -5.0))),
+        Conductor("phase-A", ((-10.0, -1.8, -4.5), (20.0, -1.8, -4.5))),
+        Conductor("phase-B", ((-10.0, 1.6, -4.5), (20.0, 1.6, -4.5))),
+        Conductor("phase-C", ((-10.0, 2.75, -4.1), (20.0, 2.75, -4.1))),
     )
     assert all(isinstance(c, Conductor) and not c.is_catenary for c in conds)
 
