@@ -19,7 +19,7 @@ from fplir_companion.cli.argtypes import wind_ned_m_s
 from fplir_companion.files.config import load_config
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.guidance.conductors import Obstacle
-from fplir_companion.service.runner import plan_mission_file
+from fplir_companion.service.planning import plan_mission_file
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 MISSION = Path(__file__).resolve().parents[1] / "config" / "missions" / "two-spans.toml"

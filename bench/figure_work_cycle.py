@@ -27,7 +27,7 @@ from fplir_companion.mission.plan import (
     PlannedLiftOff,
     PlannedWalk,
 )
-from fplir_companion.service.runner import plan_mission_file
+from fplir_companion.service.planning import plan_mission_file
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -141,7 +141,7 @@ def _compare_params(
     from fplir_companion.files.config import CompanionConfig
     from fplir_companion.files.limits import check_accel, check_speed, flight_speed
     from fplir_companion.guidance.params import for_vehicle
-    from fplir_companion.service.runner import service_params
+    from fplir_companion.service.planning import service_params
 
     cfg = CompanionConfig()
     origin = flight_speed(speed, path, path_file, cfg.guidance.speed_m_s, cfg.source)
@@ -266,7 +266,7 @@ def _limited_params(
     """The parameters the service flies ``path`` with, refused (``ConfigError``, nothing
     started) when its speed, a corner arc or the join exceeds the config's safety limits."""
     from fplir_companion.files.limits import check_accel, check_speed, flight_speed
-    from fplir_companion.service.runner import service_params
+    from fplir_companion.service.planning import service_params
 
     origin = flight_speed(speed, path, path_file, cfg.guidance.speed_m_s, cfg.source)
     check_speed(origin, cfg.safety, cfg.source)
@@ -309,8 +309,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         return cmd_mission_run(args)
 
+    from fplir_companion.service.contracts import ServiceOptions
     from fplir_companion.service.notify import SystemdNotifier
-    from fplir_companion.service.runner import ServiceOptions, run_service
+    from fplir_companion.service.path_service import run_service
 
     cfg = _load_config(args.config)
     path, path_file = _service_path(args, cfg, default=False)

@@ -3,7 +3,7 @@
 Plans the mission as ``plan`` does (same config, same one-line errors, exit 2), starts
 ``fplir-sitl`` with the mission's conductors, the robot on the ground at its ``start_ned_m``
 and the steady wind of ``--wind`` (N,E,D m/s; a bad value is one line, exit 2), flies the cycle
-with ``service.runner.run_cycle`` over loopback, and prints every landing's, walk's and
+with ``service.cycle_runner.run_cycle`` over loopback, and prints every landing's, walk's and
 lift-off's measured value against its goal (touchdown lateral error ≤ 5 cm, yaw error ≤ 3°,
 walk end error ≤ 5 cm, lift-off drift ≤ 5 cm) and every flight's following error. Exit 0 only
 when the cycle completed with every goal met, no collision, no failsafe and the cycle's own
@@ -39,7 +39,7 @@ if TYPE_CHECKING:
     from fplir_companion.guidance.conductors import Obstacle
     from fplir_companion.mission.cycle import LegResult
     from fplir_companion.mission.plan import PlannedStep
-    from fplir_companion.service.runner import CycleReport, TelemetrySink
+    from fplir_companion.service.contracts import CycleReport, TelemetrySink
 
 #: The cycle's setpoints while in control: at least this rate, no longer gap (vehicle time).
 MIN_SETPOINT_RATE_HZ = 10.0
@@ -51,7 +51,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     from fplir_companion.cli.argtypes import wind_ned_m_s
     from fplir_companion.files.config import load_config
     from fplir_companion.files.pathfile import config_dir
-    from fplir_companion.service.runner import plan_mission_file
+    from fplir_companion.service.planning import plan_mission_file
     from fplir_companion.sim.flights import fly_cycle_in_sitl
 
     wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
@@ -104,8 +104,10 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
 def cmd_mission_run(args: argparse.Namespace) -> int:
     """``run --mission``: plan the mission and fly its cycle on the robot (module doc)."""
     from fplir_companion.files.config import load_config
+    from fplir_companion.service.contracts import ServiceOptions
+    from fplir_companion.service.cycle_runner import run_cycle
     from fplir_companion.service.notify import SystemdNotifier
-    from fplir_companion.service.runner import ServiceOptions, plan_mission_file, run_cycle
+    from fplir_companion.service.planning import plan_mission_file
 
     if args.path is not None:
         raise ConfigError("--path", "", "not with --mission: the mission file sets the legs")

@@ -37,7 +37,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from fplir_companion.files.missionfile import load_mission
     from fplir_companion.files.pathfile import config_dir
     from fplir_companion.mission.plan import PlannedFlight, flight_stem, plan_mission
-    from fplir_companion.service.runner import plan_limits
+    from fplir_companion.service.planning import plan_limits
 
     cfg = load_config(args.config if args.config is not None else config_dir() / "companion.toml")
     safety = cfg.safety

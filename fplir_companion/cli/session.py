@@ -1,5 +1,5 @@
 """What the flying commands share: the stop (SIGINT and SIGTERM set one ``asyncio.Event``, on
-which the service brakes, hands over to the hold mode and returns, ``service.runner``), the
+which the service brakes, hands over to the hold mode and returns, ``service.path_service``), the
 service's log format, and zenoh telemetry open for the length of a flight."""
 
 from __future__ import annotations

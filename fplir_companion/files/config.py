@@ -236,7 +236,7 @@ class MissionConfig:
         Take-off height above the take-off point (m, up), used by ``auto_start``. A path's
         own ``takeoff_altitude_m`` (a path file's key, an imported mission's NAV_TAKEOFF) wins
         over it; without one, a vehicle standing below the path's first waypoint takes off to
-        that waypoint's height (``service.runner``).
+        that waypoint's height (``service.path_service``).
     on_done:
         At the end of the path: ``hold`` (loiter) or ``land``. A path's own ``on_done`` (a
         path file's key, an imported mission's last NAV_LAND) wins over it.

@@ -69,7 +69,7 @@ def flight_speed(
     config_source: str,
 ) -> SpeedOrigin:
     """The speed a flight flies at, with its origin: ``--speed``, else the path's, else the
-    config's ``guidance.speed_m_s`` (the order of ``service.runner.service_params``)."""
+    config's ``guidance.speed_m_s`` (the order of ``service.planning.service_params``)."""
     if cli_speed_m_s is not None:
         return SpeedOrigin(cli_speed_m_s, "--speed", "")
     if path.speed_m_s is not None:

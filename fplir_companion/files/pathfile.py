@@ -15,7 +15,7 @@
     hold_s = 5.0                   # optional: hold here this long (s, >= 0; default 0)
 
 ``takeoff_altitude_m`` and ``on_done``, when present, win over the configuration's
-``[mission]`` keys of the same names (``service.runner``); a waypoint with ``hold_s`` > 0 is
+``[mission]`` keys of the same names (``service.path_service``); a waypoint with ``hold_s`` > 0 is
 reached exactly and held (``mission.logic``).
 
 Every mistake raises ``PathFileError`` naming the file and the key (``waypoint[3].east_m``).

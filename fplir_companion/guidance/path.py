@@ -83,7 +83,7 @@ class WaypointPath:
         becomes all zeros, so a path without holds compares equal however it was built.
     takeoff_altitude_m:
         Take-off height the mission asks for (m above the take-off point), or None (the
-        service decides; ``service.runner``).
+        service decides; ``service.path_service``).
     on_done:
         ``hold`` or ``land`` once the path is complete, or None (the configuration decides).
     segments:

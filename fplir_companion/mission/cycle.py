@@ -77,7 +77,7 @@ wind on the wire).
   every 50 ms of vehicle time between the wheels letting go and the first setpoint costs
   centimetres, so the runner acts on a new landed state at once.
 
-Everything is a function of the decoded messages and the time: the caller (``service.runner``)
+Everything is a function of the decoded messages and the time: the caller (``service.cycle_runner``)
 sends the setpoints and commands and publishes the events.
 """
 

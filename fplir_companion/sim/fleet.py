@@ -45,7 +45,8 @@ from fplir_companion.files.config import CompanionConfig, MavlinkConfig, ZenohCo
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.service.runner import ServiceOptions, ServiceReport, run_service
+from fplir_companion.service.contracts import ServiceOptions, ServiceReport
+from fplir_companion.service.path_service import run_service
 from fplir_companion.sim.sitl_process import SitlProcess, free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import ZenohTelemetry
 

@@ -39,19 +39,21 @@ from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as mav
 from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
-from fplir_companion.service.runner import (
-    LAND_BUDGET_S,
-    LIFT_OFF_BUDGET_S,
-    ON_LINE_BUDGET_S,
-    WALK_MARGIN_S,
+from fplir_companion.service.contracts import (
     CycleReport,
     ServiceOptions,
     ServiceReport,
     TelemetrySink,
-    run_cycle,
-    run_service,
-    service_params,
 )
+from fplir_companion.service.cycle_runner import (
+    LAND_BUDGET_S,
+    LIFT_OFF_BUDGET_S,
+    ON_LINE_BUDGET_S,
+    WALK_MARGIN_S,
+    run_cycle,
+)
+from fplir_companion.service.path_service import run_service
+from fplir_companion.service.planning import service_params
 from fplir_companion.sim.experiments import Run
 from fplir_companion.sim.sitl_process import SitlProcess, free_udp_port, start_sitl
 

@@ -47,7 +47,7 @@ from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.groundstation import GroundStation
-from fplir_companion.service.runner import ServiceOptions, ServiceReport
+from fplir_companion.service.contracts import ServiceOptions, ServiceReport
 from fplir_companion.sim.arducopter import (
     ARDUCOPTER_BIN_ENV,
     ArduCopterProcess,

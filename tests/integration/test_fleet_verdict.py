@@ -34,7 +34,7 @@ import pytest
 from fplir_companion.cli import fleet as cli_fleet
 from fplir_companion.files.config import parse_config
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.service.runner import service_params
+from fplir_companion.service.planning import service_params
 from fplir_companion.sim import fleet as sim_fleet
 from fplir_companion.sim.fleet import MAX_STEP_GAP_S
 

@@ -43,12 +43,9 @@ import zenoh
 from fplir_companion.files.config import CompanionConfig, ZenohConfig, parse_config
 from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.service.runner import (
-    ServiceOptions,
-    ServiceReport,
-    run_service,
-    service_params,
-)
+from fplir_companion.service.contracts import ServiceOptions, ServiceReport
+from fplir_companion.service.path_service import run_service
+from fplir_companion.service.planning import service_params
 from fplir_companion.sim.fleet import MAX_STEP_GAP_S, MIN_SETPOINT_RATE_HZ, run_fleet
 from fplir_companion.sim.sitl_process import free_tcp_port, free_udp_port, start_sitl
 from fplir_companion.telemetry.publisher import NullTelemetry, Telemetry, ZenohTelemetry

@@ -678,7 +678,7 @@ async def test_serial_link_over_a_pseudo_terminal() -> None:
 def test_the_service_path_loads_no_mavutil() -> None:
     # mavutil (pymavlink's connections) imports numpy: ~0.25 s and ~15 MB of start-up.
     code = (
-        "import sys, fplir_companion.service.runner, fplir_companion.cli.main\n"
+        "import sys, fplir_companion.service.cycle_runner, fplir_companion.cli.main\n"
         "print(sorted(m for m in ('pymavlink.mavutil', 'serial') if m in sys.modules))\n"
     )
     out = subprocess.run(

@@ -21,7 +21,8 @@ from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.pathfile import config_dir, load_path
 from fplir_companion.files.pathimport import import_path
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.service.runner import ServiceReport, service_params
+from fplir_companion.service.contracts import ServiceReport
+from fplir_companion.service.planning import service_params
 from fplir_companion.sim.flights import fly_in_sitl
 
 pytestmark = pytest.mark.integration

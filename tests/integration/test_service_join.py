@@ -20,12 +20,9 @@ from fplir_companion.files.config import parse_config
 from fplir_companion.guidance.conductors import Conductor
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.path import WaypointPath
-from fplir_companion.service.runner import (
-    ServiceOptions,
-    ServiceReport,
-    run_service,
-    service_params,
-)
+from fplir_companion.service.contracts import ServiceOptions, ServiceReport
+from fplir_companion.service.path_service import run_service
+from fplir_companion.service.planning import service_params
 from tests.integration.relay import UdpRelay
 from tests.integration.test_service_safety import (
     GUIDED,

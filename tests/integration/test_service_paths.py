@@ -15,7 +15,7 @@ import pytest
 
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.pathfile import config_dir, load_path
-from fplir_companion.service.runner import service_params
+from fplir_companion.service.planning import service_params
 from fplir_companion.sim.flights import fly_in_sitl
 from tests.integration.sitl_helpers import write_path
 

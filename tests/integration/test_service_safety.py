@@ -40,12 +40,9 @@ from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
-from fplir_companion.service.runner import (
-    ServiceOptions,
-    ServiceReport,
-    run_service,
-    service_params,
-)
+from fplir_companion.service.contracts import ServiceOptions, ServiceReport
+from fplir_companion.service.path_service import run_service
+from fplir_companion.service.planning import service_params
 from tests.integration import sitl_helpers
 from tests.integration.relay import LOOPBACK, Record, UdpRelay
 from tests.integration.sitl_helpers import SitlHandle, free_udp_port, start_sitl

@@ -23,8 +23,10 @@ from fplir_companion.errors import LinkError
 from fplir_companion.files.config import parse_config
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink.connection import open_link
-from fplir_companion.service import runner as service_mod
-from fplir_companion.service.runner import ServiceOptions, run_service, service_params
+from fplir_companion.service import path_service as service_mod
+from fplir_companion.service.contracts import ServiceOptions
+from fplir_companion.service.path_service import run_service
+from fplir_companion.service.planning import service_params
 from tests.integration.relay import LOOPBACK
 from tests.integration.sitl_helpers import free_udp_port, start_sitl, write_path
 from tests.integration.waits import wait_until
@@ -60,7 +62,7 @@ async def test_the_service_waits_for_a_late_autopilot_and_is_ready_only_then(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     monkeypatch.setattr(service_mod, "HEARTBEAT_LOG_PERIOD_S", 0.5)
-    caplog.set_level(logging.INFO, logger="fplir_companion.service.runner")
+    caplog.set_level(logging.INFO, logger="fplir_companion.service.path_service")
     port = free_udp_port()
     url = f"udpin:{LOOPBACK}:{port}"
     cfg = parse_config({"mavlink": {"connection": url}, "zenoh": {"enabled": False}}, source="test")

@@ -24,7 +24,8 @@ from fplir_companion.cli.mission_demo import verdict
 from fplir_companion.files.config import load_config
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.mission.plan import PlannedLanding, PlannedStep
-from fplir_companion.service.runner import CycleReport, plan_mission_file
+from fplir_companion.service.contracts import CycleReport
+from fplir_companion.service.planning import plan_mission_file
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 pytestmark = pytest.mark.integration

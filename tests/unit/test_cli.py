@@ -219,7 +219,7 @@ def test_the_command_line_of_run_loads_no_simulator_nor_plotting() -> None:
         "import sys\n"
         "import fplir_companion.cli.main as m\n"
         "m.build_parser()\n"
-        "import fplir_companion.service.runner\n"
+        "import fplir_companion.service.cycle_runner\n"
         "print(' '.join(sorted(sys.modules)))\n"
     )
     out = subprocess.run(

@@ -232,7 +232,7 @@ def test_parse_config_uses_base_dir(tmp_path: Path) -> None:
 
 def test_the_profile_picks_improveds_vehicle_profile(tmp_path: Path) -> None:
     from fplir_companion.guidance.params import ARDUPILOT_PROFILE, VEHICLE_PROFILE
-    from fplir_companion.service.runner import service_params
+    from fplir_companion.service.planning import service_params
 
     for name, profile in (("ardupilot", ARDUPILOT_PROFILE), ("builtin", VEHICLE_PROFILE)):
         cfg = load_config(write(tmp_path, f"[guidance]\nprofile = '{name}'\n"))

@@ -36,7 +36,7 @@ from fplir_companion.mission.cycle import (
     wind_reference_step,
 )
 from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff
-from fplir_companion.service.runner import plan_mission_file
+from fplir_companion.service.planning import plan_mission_file
 from sitl.autopilot import GuidedTarget, Mode
 from sitl.dynamics import RigidBodyState, Wind, euler_from_quat, quat_from_yaw
 from sitl.line import LineModel

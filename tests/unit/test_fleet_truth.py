@@ -20,7 +20,7 @@ from fplir_companion.cli.format import format_fleet_table
 from fplir_companion.cli.main import main
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mission.logic import Sample
-from fplir_companion.service.runner import ServiceReport
+from fplir_companion.service.contracts import ServiceReport
 from fplir_companion.sim import fleet as sim_fleet
 from fplir_companion.sim.fleet import (
     MAX_STEP_GAP_S,

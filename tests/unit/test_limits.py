@@ -96,12 +96,12 @@ def nothing_starts(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*_: Any, **__: Any) -> Any:
         raise AssertionError("started something before refusing")
 
-    import fplir_companion.service.runner as runner
+    import fplir_companion.service.path_service as path_service
     import fplir_companion.sim.flights as flights
     import fplir_companion.telemetry.publisher as publisher
 
     monkeypatch.setattr(socket, "socket", refuse)
-    monkeypatch.setattr(runner, "run_service", refuse)
+    monkeypatch.setattr(path_service, "run_service", refuse)
     monkeypatch.setattr(flights, "fly_in_sitl", refuse)
     monkeypatch.setattr(flights, "fly_in_ardupilot", refuse)
     monkeypatch.setattr(publisher, "open_telemetry", refuse)

@@ -30,7 +30,7 @@ from fplir_companion.mavlink.messages import (
     Message,
 )
 from fplir_companion.mission.logic import MissionLogic, Phase
-from fplir_companion.service import runner
+from fplir_companion.service import contracts, path_service
 from fplir_companion.telemetry import ground
 from fplir_companion.telemetry.publisher import (
     NullTelemetry,
@@ -44,7 +44,7 @@ from tests.unit.autopilot_messages import heartbeat
 pytestmark = pytest.mark.timeout(30)
 
 PUBLISHER_LOG = "fplir_companion.telemetry.publisher"
-RUNNER_LOG = "fplir_companion.service.runner"
+RUNNER_LOG = "fplir_companion.service.path_service"
 HEIGHT_M = 2.0
 #: Three 3 m level segments at 2 m height: north, east, north.
 PATH = WaypointPath(
@@ -285,7 +285,7 @@ def service(
 ) -> Any:
     cfg = cfg or CompanionConfig()
     params = for_vehicle(method_params("improved", 0.5))
-    svc = runner._Service(
+    svc = path_service.PathService(
         cfg,
         path,
         params,
@@ -293,7 +293,7 @@ def service(
         asyncio.Event(),
         tel or NullTelemetry(),
         ntf or CountingNotifier(),
-        runner.ServiceOptions(),
+        contracts.ServiceOptions(),
         (),
     )
     svc.logic = MissionLogic(path, params, cfg.safety, ARDUPILOT.in_control)
@@ -339,7 +339,7 @@ async def test_a_lost_heartbeat_is_logged_every_10_s_while_it_lasts(
     caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     caplog.set_level(logging.INFO, logger=RUNNER_LOG)
-    monkeypatch.setattr(runner, "TELEMETRY_TASK_PERIOD_S", 0.001)
+    monkeypatch.setattr(path_service, "TELEMETRY_TASK_PERIOD_S", 0.001)
     link = FakeLink()
     link.ages_s = {Heartbeat: 5.0, LocalPosition: 4.9}
 
@@ -356,7 +356,7 @@ async def test_a_lost_heartbeat_is_logged_every_10_s_while_it_lasts(
         logging.getLogger(RUNNER_LOG),
         f"autopilot HEARTBEAT on {link.url}",
         "missing",
-        runner.HEARTBEAT_LOG_PERIOD_S,
+        path_service.HEARTBEAT_LOG_PERIOD_S,
         clock=SteppingClock(1.0),
     )
     await asyncio.wait_for(svc._telemetry(), 10.0)

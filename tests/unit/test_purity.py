@@ -62,8 +62,8 @@ def test_every_contract_is_kept() -> None:
         # A file reader reaching up into the service layer.
         (
             "fplir_companion/files/_probe.py",
-            "from fplir_companion.service import runner\n",
-            "fplir_companion.files._probe -> fplir_companion.service.runner",
+            "from fplir_companion.service import path_service\n",
+            "fplir_companion.files._probe -> fplir_companion.service.path_service",
         ),
         # The service on the robot importing a simulation flow.
         (

@@ -1,0 +1,73 @@
+"""The service's side of the MAVLink link: opening it from the config, and handing the vehicle
+over to the hold mode at a stop (the path service's and the work cycle's).
+
+On the robot the hand-over waits (bounded, ``HANDOVER_TIMEOUT_S``) for the autopilot's
+acknowledgement, with the link's retries; a simulated flight whose simulator is torn down with
+the service (``stop_handover="request"``) sends the request once and does not wait.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from typing import Literal
+
+from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.files.config import CompanionConfig
+from fplir_companion.mavlink import codec
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink.connection import MavlinkLink, open_link
+from fplir_companion.mavlink.flavour import Flavour
+from fplir_companion.service.contracts import HANDOVER_TIMEOUT_S
+
+log = logging.getLogger("fplir_companion.service.link")
+
+
+def open_service_link(
+    cfg: CompanionConfig, url: str
+) -> contextlib.AbstractAsyncContextManager[MavlinkLink]:
+    """The MAVLink link of ``cfg.mavlink`` on ``url`` (an async context manager)."""
+    m = cfg.mavlink
+    return open_link(
+        url,
+        sysid=m.sysid,
+        compid=m.compid,
+        target_sysid=m.target_sysid,
+        target_compid=m.target_compid,
+        flavour=m.flavour,
+        command_timeout_s=m.command_timeout_s,
+        command_retries=m.command_retries,
+        heartbeat_rate_hz=m.heartbeat_rate_hz,
+    )
+
+
+def request_mode(link: MavlinkLink, fl: Flavour, mode: str) -> None:
+    """Send MAV_CMD_DO_SET_MODE for ``mode`` once, without waiting for its acknowledgement (a
+    stop's hand-over to a simulator that is torn down with the service)."""
+    link.send_message(
+        codec.command_long_message(
+            link.target_sysid, link.target_compid, c.MAV_CMD_DO_SET_MODE, fl.set_mode_params(mode)
+        )
+    )
+
+
+async def hand_over(link: MavlinkLink, fl: Flavour, how: Literal["confirm", "request"]) -> None:
+    """Hand the braked vehicle over to ``fl.hold_mode`` at a stop, as ``how`` says
+    (``ServiceOptions.stop_handover``); never raises for a link that is down or an autopilot
+    that does not answer.
+
+    ``request``: the request is sent once. ``confirm``: it is sent with the link's retries and
+    waited for, at most ``HANDOVER_TIMEOUT_S``; no acknowledgement is logged as an error.
+    """
+    if how == "request":
+        with contextlib.suppress(LinkError, ValueError):
+            request_mode(link, fl, fl.hold_mode)
+        return
+    try:
+        await asyncio.wait_for(link.set_mode(fl.hold_mode), timeout=HANDOVER_TIMEOUT_S)
+    except (MissionError, LinkError, ValueError, TimeoutError) as exc:
+        # The brake is out and the request was sent; an unacknowledged hand-over (the link
+        # is down, a SIGTERM during a failsafe) must not turn a stop into a crash.
+        reason = str(exc) or f"no COMMAND_ACK within {HANDOVER_TIMEOUT_S:g} s"
+        log.error("hand-over to %s not confirmed: %s", fl.hold_mode, reason)
