@@ -146,7 +146,7 @@ def _compare_params(
         flight_speed,
     )
     from fplir_companion.guidance.params import for_vehicle
-    from fplir_companion.service.runner import service_params
+    from fplir_companion.service.planning import service_params
 
     cfg = CompanionConfig()
     check_heights(path, path_file, cfg.safety, cfg.source)
@@ -278,7 +278,7 @@ def _limited_params(
         check_speed,
         flight_speed,
     )
-    from fplir_companion.service.runner import service_params
+    from fplir_companion.service.planning import service_params
 
     check_heights(path, path_file, cfg.safety, cfg.source)
     origin = flight_speed(speed, path, path_file, cfg.guidance.speed_m_s, cfg.source)
@@ -322,8 +322,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         return cmd_mission_run(args)
 
+    from fplir_companion.service.contracts import ServiceOptions
     from fplir_companion.service.notify import SystemdNotifier
-    from fplir_companion.service.runner import ServiceOptions, run_service
+    from fplir_companion.service.path_service import run_service
 
     cfg = _load_config(args.config)
     path, path_file = _service_path(args, cfg, default=False)
