@@ -8,8 +8,8 @@
         pos = await link.wait_for(LocalPosition, timeout_s=0.5)
         link.send_setpoint((0.2, 0.0, 0.0), yaw_rad=0.0)
 
-The link owns its transport (``transport.open_transport``: UDP, TCP or serial) and uses
-pymavlink only as the codec: the ``ardupilotmega`` dialect's parser, encoder and message classes.
+The link owns its transport (``transport``: UDP, TCP or serial) and uses pymavlink only as the
+codec: the ``ardupilotmega`` dialect's parser, encoder and message classes.
 
 Receiving runs on the event loop: a reader on the transport's descriptor (``add_reader``; no
 timeout, so an idle link costs nothing) reads what is there, at most ``_RX_MAX_READS`` reads per
@@ -19,33 +19,72 @@ non-finite ones) and delivers the batch at once: latest-value slots, waiters and
 bounded queues (oldest dropped first, so a slow consumer still sees the newest state). The
 kernel's receive buffer (``transport.RX_SOCKET_BUFFER_BYTES``) holds what arrives while the loop
 is busy. One thread does everything: no hand-over between threads per message, which at 20 Hz
-is a measurable part of the service's CPU. A failure while receiving fails every pending wait
-and every later call with ``LinkError``.
+is a measurable part of the service's CPU.
 
-Sending happens on the same thread (one non-blocking send of the encoded frame); the parser and
-the encoder are separate ``MAVLink`` objects, so neither touches the other's state.
+Sending happens on the same thread (one non-blocking send of the encoded frame; a stream's
+rest waits in the transport's bounded frame queue, drained when the descriptor is writable);
+the parser and the encoder are separate ``MAVLink`` objects, so neither touches the other's
+state.
 
-Errors: an unopenable URL raises ``LinkError`` (one line); no HEARTBEAT in time raises
-``LinkError``; a refused command, or one never acknowledged, raises ``MissionError``.
+Faults, each handled here so the service never sees it as an exception:
+
+- **A send fails** (EAGAIN, ENOBUFS, ENETUNREACH, ECONNREFUSED on UDP, a broken TCP peer, a
+  serial write error, a full frame queue): counted (``stats.send_errors``; a setpoint also in
+  ``stats.setpoints_unsent``), logged at most every ``SEND_ERROR_LOG_PERIOD_S`` with the count
+  and the last error, and the send returns ``False``. A frame with nobody to hear it (udpin
+  before the autopilot, a device not open) is counted in ``stats.unsent``.
+- **Nothing to open yet** (a serial device not plugged in, a TCP peer refusing), or **the peer
+  gone** (TCP closed, a USB autopilot that re-enumerates): the link tries again every
+  ``reopen_period_s``, logs every ``WAIT_LOG_PERIOD_S``, and uses the transport once it opens.
+  To the service it is a missing HEARTBEAT; ``wait_heartbeat``'s error names the reason.
+- **An autopilot reboot** (``time_boot_ms`` of LOCAL_POSITION_NED or ATTITUDE going back by
+  more than ``boots.REBOOT_TOLERANCE_MS``, or a HEARTBEAT after a silence longer than
+  ``heartbeat_timeout_s``): an ``AutopilotReboot`` is delivered before the message that showed
+  it, ``boot_count`` grows, and every message interval the link was asked for is asked again.
+  A position or attitude older than the last delivered one of the same boot is dropped
+  (``stats.late``).
+- **udpin/udpbcast**: the first address that sent the target's HEARTBEAT is the autopilot;
+  datagrams from any other address are dropped unread (``stats.strangers``; one log line per
+  address) and never answered, unless the autopilot has been silent for
+  ``heartbeat_timeout_s`` and the other address sends the target's HEARTBEAT (a restarted
+  autopilot on a new port): it then takes over, with a log line.
+
+Errors that still raise: a malformed URL, or one that cannot be opened for a reason worth
+telling (a UDP port held by another process, a serial device locked by one), raises
+``LinkError`` (one line) from the constructor; a failure of the receive path that is none of
+the above fails every pending wait and every later call with ``LinkError``; a refused command,
+or one never acknowledged, raises ``MissionError``; a non-finite setpoint raises ``ValueError``
+and nothing is sent.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
+from fplir_companion.mavlink.boots import BootWatch, Verdict
 from fplir_companion.mavlink.flavour import FLAVOURS, Flavour, flavour_of_autopilot
-from fplir_companion.mavlink.messages import CommandAck, Heartbeat, Message
-from fplir_companion.mavlink.transport import Transport, open_transport
+from fplir_companion.mavlink.messages import (
+    Attitude,
+    AutopilotReboot,
+    CommandAck,
+    Heartbeat,
+    LocalPosition,
+    Message,
+)
+from fplir_companion.mavlink.transport import PeerLost, Transport, Unavailable, parse_url
+
+log = logging.getLogger("fplir_companion.mavlink.connection")
 
 M = TypeVar("M", bound=Message)
 
@@ -53,18 +92,43 @@ M = TypeVar("M", bound=Message)
 _RX_MAX_READS = 64
 #: The first HEARTBEAT's retry period while a udpin/tcpin link has nobody to answer yet (s).
 _AWAITING_PEER_PERIOD_S = 0.05
+#: Send errors are logged at most this often (s), with their count and the last one.
+SEND_ERROR_LOG_PERIOD_S = 10.0
+#: While the connection cannot be opened, a log line this often (s).
+WAIT_LOG_PERIOD_S = 10.0
+#: How often a connection that cannot be opened is tried again (s).
+REOPEN_PERIOD_S = 0.5
+#: Foreign udpin senders named in the log, at most (a flood of addresses costs no memory).
+_STRANGERS_NAMED = 32
+
+
+class Opener(Protocol):
+    """What the link opens its transport with (``transport.Endpoint``; a test's fake)."""
+
+    @property
+    def url(self) -> str:
+        """The URL it opens."""
+        ...
+
+    def open(self) -> Transport:
+        """Open now; ``Unavailable`` when worth trying again, ``LinkError`` otherwise."""
+        ...
+
+    def open_async(self) -> Awaitable[Transport]:
+        """Open without blocking the running loop (the same errors)."""
+        ...
 
 
 @dataclass(slots=True)
 class LinkStats:
-    """Counters of the receive path (read on the event loop thread).
+    """Counters of the link (read on the event loop thread).
 
     Attributes
     ----------
     received:
         MAVLink frames parsed (any sender).
     accepted:
-        Frames from the target decoded into a dataclass.
+        Frames from the target decoded into a dataclass and delivered.
     foreign:
         Frames from another sysid/compid, ignored.
     rejected:
@@ -73,6 +137,19 @@ class LinkStats:
         Byte runs the parser rejected (garbage, bad CRC).
     dropped:
         Messages a full subscriber queue lost (oldest first).
+    late:
+        Positions and attitudes older than the last delivered of the same boot, dropped.
+    strangers:
+        udpin/udpbcast datagrams from an address other than the autopilot's, dropped unread.
+    sent:
+        Frames handed to the transport (written, or queued whole behind a stream's backlog).
+    send_errors:
+        Sends that failed (the transport raised; a full frame queue included).
+    unsent:
+        Frames not sent for want of a peer (no connection open, udpin before the autopilot).
+    setpoints_sent, setpoints_unsent:
+        Of those, the SET_POSITION_TARGET_LOCAL_NED frames that went out, and that did not
+        (send errors and want of a peer together).
     """
 
     received: int = 0
@@ -81,6 +158,13 @@ class LinkStats:
     rejected: int = 0
     bad_data: int = 0
     dropped: int = 0
+    late: int = 0
+    strangers: int = 0
+    sent: int = 0
+    send_errors: int = 0
+    unsent: int = 0
+    setpoints_sent: int = 0
+    setpoints_unsent: int = 0
 
 
 class _Waiter:
@@ -97,8 +181,9 @@ class _Waiter:
 class MavlinkLink:
     """A MAVLink 2 link to one autopilot, used from one asyncio event loop.
 
-    Use ``open_link`` (an async context manager that also runs the heartbeat); construct this
-    directly only to drive ``start``/``run_heartbeat``/``close`` yourself.
+    Use ``open_link`` (an async context manager that also runs the heartbeat and the upkeep);
+    construct this directly only to drive ``start``/``run_heartbeat``/``run_upkeep``/``close``
+    yourself.
 
     Parameters
     ----------
@@ -115,11 +200,21 @@ class MavlinkLink:
         Defaults for ``command_long``: wait per attempt (s), extra attempts.
     heartbeat_rate_hz:
         Rate of the service's own HEARTBEAT (Hz).
+    heartbeat_timeout_s:
+        A HEARTBEAT after a longer silence (s) is taken for a reboot; a udpin autopilot silent
+        this long may be replaced by another address sending its HEARTBEAT.
+    reopen_period_s:
+        How often a connection that cannot be opened (or was lost) is tried again (s).
+    opener:
+        What opens the transport; by default ``transport.parse_url(url)`` (tests pass a fake).
+    clock:
+        Monotonic seconds: message ages, the heartbeat silence, the log periods.
 
     Raises
     ------
     LinkError
-        If the URL cannot be opened (one line naming it and the reason).
+        If the URL is malformed or cannot be opened for a reason other than its device or
+        peer not being there yet (one line naming it and the reason).
     """
 
     def __init__(
@@ -134,6 +229,10 @@ class MavlinkLink:
         command_timeout_s: float = 1.0,
         command_retries: int = 3,
         heartbeat_rate_hz: float = 1.0,
+        heartbeat_timeout_s: float = 3.0,
+        reopen_period_s: float = REOPEN_PERIOD_S,
+        opener: Opener | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if flavour != "auto" and flavour not in FLAVOURS:
             raise ValueError(f"flavour must be auto, ardupilot or px4, got {flavour!r}")
@@ -145,9 +244,13 @@ class MavlinkLink:
         self.command_timeout_s = command_timeout_s
         self.command_retries = command_retries
         self.heartbeat_rate_hz = heartbeat_rate_hz
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.reopen_period_s = reopen_period_s
         self.stats = LinkStats()
+        self._clock = clock
         self._flavour: Flavour | None = FLAVOURS[flavour] if flavour != "auto" else None  # type: ignore[index]
-        self._rx_fd = -1  # the descriptor the event loop watches for this link, -1 when none
+        self._rx_fd = -1  # the descriptor the event loop watches for reading, -1 when none
+        self._tx_fd = -1  # ... for writing (a stream's queued frames), -1 when none
         self._loop: asyncio.AbstractEventLoop | None = None
         self._parser = _new_parser()
         self._encoder = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
@@ -156,10 +259,32 @@ class MavlinkLink:
         self._listeners: list[Callable[[Message], None]] = []
         self._queues: list[asyncio.Queue[Message]] = []
         self._command_lock: asyncio.Lock | None = None
-        self._t0_s = time.monotonic()
+        self._upkeep_due: asyncio.Event | None = None
+        self._t0_s = clock()
         self._rx_error: BaseException | None = None
         self._closed = False
-        self._transport: Transport = open_transport(url)  # last: nothing to undo if it fails
+        self._boots = BootWatch(heartbeat_timeout_s)
+        #: Every interval asked for, by message id (the last rate asked), replayed on a reboot.
+        self._intervals: dict[int, float] = {}
+        self._replay_due = False
+        # send errors: the count at the last log line, when the next may be
+        self._send_errors_logged = 0
+        self._next_send_log_s = -math.inf
+        self._last_send_error = ""
+        # waiting for the connection: since when, why, when the next log line may be
+        self._waiting_since_s: float | None = None
+        self._waiting_reason: str | None = None
+        self._next_wait_log_s = -math.inf
+        # udpin: when the autopilot's address was last heard; strangers already named
+        self._peer_heard_s = -math.inf
+        self._strangers_named: set[object] = set()
+        self._opener: Opener = opener if opener is not None else parse_url(url)
+        self._transport: Transport | None = None
+        try:
+            self._transport = self._opener.open()  # last: nothing to undo if it fails
+        except Unavailable as exc:
+            self._waiting_since_s = clock()
+            self._waiting_reason = str(exc)
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -170,7 +295,11 @@ class MavlinkLink:
         self._check_alive()
         self._loop = asyncio.get_running_loop()
         self._command_lock = asyncio.Lock()
-        self._watch(self._transport.fileno())
+        self._upkeep_due = asyncio.Event()
+        if self._transport is not None:
+            self._watch(self._transport.fileno())
+        elif self._waiting_reason is not None:
+            self._log_waiting(self._waiting_reason)
 
     def close(self) -> None:
         """Release everything the link holds; idempotent, and safe after a failed ``start``.
@@ -182,8 +311,12 @@ class MavlinkLink:
             return
         self._closed = True
         self._unwatch()
-        with contextlib.suppress(OSError):
-            self._transport.close()
+        t, self._transport = self._transport, None
+        if t is not None:
+            with contextlib.suppress(OSError):
+                t.close()
+        if self._upkeep_due is not None:
+            self._upkeep_due.set()
         self._fail_waiters(LinkError(f"MAVLink link {self.url} closed"))
 
     async def run_heartbeat(self) -> None:
@@ -193,8 +326,30 @@ class MavlinkLink:
             self.send_message(codec.heartbeat_message())
             # udpin (tcpin) can answer only once the autopilot has been heard (has connected):
             # until then, try again soon, so the first HEARTBEAT follows by a moment, not a period.
-            awaiting = self._transport.awaiting_peer
+            t = self._transport
+            awaiting = t is None or t.awaiting_peer
             await asyncio.sleep(min(period_s, _AWAITING_PEER_PERIOD_S) if awaiting else period_s)
+
+    async def run_upkeep(self) -> None:
+        """Until cancelled: open the connection again while it is not open, and ask again for
+        the message intervals after a reboot. Never raises for a fault of the link."""
+        due = self._upkeep_due
+        if due is None:
+            raise RuntimeError("link not started")
+        while not self._closed:
+            due.clear()
+            if self._transport is None:
+                await self._reopen()
+            if self._replay_due and self._transport is not None:
+                self._replay_due = False
+                await self._replay_intervals()
+                continue
+            if self._transport is None:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(self.reopen_period_s):
+                        await due.wait()
+            else:
+                await due.wait()
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -202,6 +357,26 @@ class MavlinkLink:
     def flavour(self) -> Flavour | None:
         """The autopilot's flavour (from config, or learnt by ``wait_heartbeat``)."""
         return self._flavour
+
+    @property
+    def connected(self) -> bool:
+        """Whether the transport is open (a serial device present, a TCP peer connected)."""
+        return self._transport is not None
+
+    @property
+    def waiting_reason(self) -> str | None:
+        """Why the connection is not open (one line naming the URL), or None when it is."""
+        return None if self._transport is not None else self._waiting_reason
+
+    @property
+    def boot_count(self) -> int:
+        """Autopilot reboots seen so far (each delivered as an ``AutopilotReboot``)."""
+        return self._boots.boots
+
+    @property
+    def send_errors(self) -> int:
+        """Sends that failed so far (``stats.send_errors``)."""
+        return self.stats.send_errors
 
     def latest(self, kind: type[M]) -> M | None:
         """The newest accepted message of a kind, or ``None`` if none yet."""
@@ -211,7 +386,7 @@ class MavlinkLink:
     def latest_age_s(self, kind: type[Message]) -> float:
         """Seconds (monotonic) since the newest message of a kind arrived; inf if never."""
         slot = self._latest.get(kind)
-        return math.inf if slot is None else time.monotonic() - slot[1]
+        return math.inf if slot is None else self._clock() - slot[1]
 
     def subscribe(self, maxsize: int = 1024) -> asyncio.Queue[Message]:
         """A queue receiving every accepted message from now on (oldest dropped when full)."""
@@ -259,7 +434,8 @@ class MavlinkLink:
         Raises
         ------
         NoHeartbeat
-            If no autopilot HEARTBEAT arrives in time.
+            If no autopilot HEARTBEAT arrives in time (naming why, when the connection is not
+            open).
         LinkError
             If the autopilot is neither ArduPilot nor PX4 while the flavour is ``auto``.
         """
@@ -268,9 +444,10 @@ class MavlinkLink:
                 Heartbeat, lambda h: h.autopilot != c.MAV_AUTOPILOT_INVALID, timeout_s
             )
         except TimeoutError:
+            why = self.waiting_reason
             raise NoHeartbeat(
                 f"no HEARTBEAT from sysid {self.target_sysid} compid {self.target_compid} "
-                f"on {self.url} within {timeout_s:g} s"
+                f"on {self.url} within {timeout_s:g} s" + (f" ({why})" if why else "")
             ) from None
         learnt = flavour_of_autopilot(hb.autopilot)
         if self._flavour is None:
@@ -284,26 +461,26 @@ class MavlinkLink:
 
     # --- sending -------------------------------------------------------------------------------
 
-    def send_message(self, msg: Any) -> None:
+    def send_message(self, msg: Any) -> bool:
         """Encode and send one pymavlink message as this service (MAVLink 2).
+
+        Returns
+        -------
+        bool
+            Whether the frame went out (or waits whole in a stream's queue). A send error or
+            the want of a peer is counted (``stats``) and logged, never raised.
 
         Raises
         ------
         LinkError
-            If the link is closed or failed, or the transport refuses the frame.
+            If the link is closed or its receive path failed.
         """
         self._check_alive()
-        enc = self._encoder
-        buf = msg.pack(enc)
-        enc.seq = (enc.seq + 1) & 0xFF
-        try:
-            self._transport.send(buf)
-        except OSError as exc:
-            raise LinkError(f"cannot send on {self.url}: {exc}") from exc
+        return self._send_frame(self._pack(msg), setpoint=False)
 
     def time_boot_ms(self) -> int:
         """Milliseconds since this link was opened (the service's own clock in messages)."""
-        return int((time.monotonic() - self._t0_s) * 1000.0) & 0xFFFFFFFF
+        return int((self._clock() - self._t0_s) * 1000.0) & 0xFFFFFFFF
 
     def send_setpoint(
         self,
@@ -313,13 +490,20 @@ class MavlinkLink:
     ) -> codec.PositionTarget:
         """Send one SET_POSITION_TARGET_LOCAL_NED (velocity [+ accel] + yaw, LOCAL_NED).
 
+        Whether it went out is counted in ``stats.setpoints_sent`` / ``stats.setpoints_unsent``
+        (a send error never raises).
+
         Raises
         ------
         ValueError
-            If a value is non-finite (nothing is sent).
+            If a value is non-finite (nothing is sent, nothing counted).
+        LinkError
+            If the link is closed or its receive path failed.
         """
         sp = codec.setpoint(vel_ned_m_s, yaw_rad, accel_ned_m_s2, self.time_boot_ms())
-        self.send_message(codec.setpoint_message(sp, self.target_sysid, self.target_compid))
+        self._check_alive()
+        msg = codec.setpoint_message(sp, self.target_sysid, self.target_compid)
+        self._send_frame(self._pack(msg), setpoint=True)
         return sp
 
     async def command_long(
@@ -412,13 +596,31 @@ class MavlinkLink:
     async def request_message_interval(self, msg_id: int, rate_hz: float) -> CommandAck:
         """Ask the autopilot to stream a message at ``rate_hz`` (0 stops it).
 
-        Uses MAV_CMD_SET_MESSAGE_INTERVAL (param1 message id, param2 interval in µs).
+        Uses MAV_CMD_SET_MESSAGE_INTERVAL (param1 message id, param2 interval in µs). The link
+        remembers the last rate asked for each message, refused or not, and asks again after
+        an autopilot reboot (a rebooted autopilot streams its defaults).
         """
+        interval_us = codec.message_interval_us(rate_hz)  # refuses a bad rate before it is kept
+        self._intervals[msg_id] = rate_hz
         return await self.command_long(
             c.MAV_CMD_SET_MESSAGE_INTERVAL,
-            (float(msg_id), codec.message_interval_us(rate_hz)),
+            (float(msg_id), interval_us),
             name=f"SET_MESSAGE_INTERVAL({msg_id}, {rate_hz:g} Hz)",
         )
+
+    async def _replay_intervals(self) -> None:
+        """Ask again for every interval asked so far (after a reboot); refusals are logged."""
+        for msg_id, rate_hz in list(self._intervals.items()):
+            try:
+                await self.command_long(
+                    c.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    (float(msg_id), codec.message_interval_us(rate_hz)),
+                    name=f"SET_MESSAGE_INTERVAL({msg_id}, {rate_hz:g} Hz) after a reboot",
+                )
+            except MissionError as exc:
+                log.warning("%s", exc)
+            except LinkError:
+                return  # closed meanwhile
 
     async def set_mode(self, mode: str) -> CommandAck:
         """Request a flight mode by name (``GUIDED``, ``LOITER``, ``OFFBOARD``, ``AUTO_LOITER``).
@@ -467,7 +669,116 @@ class MavlinkLink:
             name=f"takeoff to {altitude_m:g} m",
         )
 
-    # --- internals -----------------------------------------------------------------------------
+    # --- internals: sending --------------------------------------------------------------------
+
+    def _pack(self, msg: Any) -> bytes:
+        enc = self._encoder
+        buf: bytes = msg.pack(enc)
+        enc.seq = (enc.seq + 1) & 0xFF
+        return buf
+
+    def _send_frame(self, buf: bytes, *, setpoint: bool) -> bool:
+        st = self.stats
+        t = self._transport
+        if t is None or t.awaiting_peer:
+            st.unsent += 1
+            st.setpoints_unsent += setpoint
+            return False
+        try:
+            t.send(buf)
+        except OSError as exc:
+            st.setpoints_unsent += setpoint
+            self._send_failed(exc)
+            return False
+        st.sent += 1
+        st.setpoints_sent += setpoint
+        if t.wants_write and self._tx_fd < 0 and self._loop is not None:
+            self._tx_fd = t.fileno()
+            self._loop.add_writer(self._tx_fd, self._on_writable)
+        return True
+
+    def _send_failed(self, exc: OSError) -> None:
+        """Count a failed send; log the count and the last error at most every period."""
+        st = self.stats
+        st.send_errors += 1
+        self._last_send_error = " ".join(str(exc).split()) or type(exc).__name__
+        now_s = self._clock()
+        if now_s < self._next_send_log_s:
+            return
+        self._next_send_log_s = now_s + SEND_ERROR_LOG_PERIOD_S
+        log.warning(
+            "MAVLink send on %s failed: %d send errors (%d since the last report), last: %s",
+            self.url,
+            st.send_errors,
+            st.send_errors - self._send_errors_logged,
+            self._last_send_error,
+        )
+        self._send_errors_logged = st.send_errors
+
+    def _on_writable(self) -> None:
+        """Event loop: the stream can take more of its queued frames."""
+        t = self._transport
+        try:
+            if t is not None:
+                t.flush()
+        except OSError as exc:  # a broken peer: its reader hears of it and reopens
+            self._send_failed(exc)
+            self._unwatch_writer()
+            return
+        if t is None or not t.wants_write:
+            self._unwatch_writer()
+
+    # --- internals: the connection -------------------------------------------------------------
+
+    def _log_waiting(self, reason: str) -> None:
+        now_s = self._clock()
+        if self._waiting_since_s is None:
+            self._waiting_since_s = now_s
+        self._waiting_reason = reason
+        if now_s < self._next_wait_log_s:
+            return
+        self._next_wait_log_s = now_s + WAIT_LOG_PERIOD_S
+        log.warning(
+            "%s; waiting for it (%.0f s so far, trying every %g s)",
+            reason,
+            now_s - self._waiting_since_s,
+            self.reopen_period_s,
+        )
+
+    async def _reopen(self) -> None:
+        try:
+            t = await self._opener.open_async()
+        except LinkError as exc:
+            # After the start every failure is waited for: a device that came back locked by
+            # a modem prober, a peer that refuses for a while.
+            self._log_waiting(str(exc))
+            return
+        if self._closed:
+            t.close()
+            return
+        waited_s = self._clock() - (self._waiting_since_s or self._clock())
+        self._transport = t
+        self._parser = _new_parser()  # nothing of the old connection's bytes
+        self._waiting_since_s = None
+        self._waiting_reason = None
+        self._next_wait_log_s = -math.inf  # the next outage is logged at once
+        self._watch(t.fileno())
+        log.info("MAVLink connection %s open (after %.1f s)", self.url, waited_s)
+
+    def _lost(self, exc: PeerLost) -> None:
+        """The transport's peer went away: close it and have the upkeep open it again."""
+        self._unwatch()
+        t, self._transport = self._transport, None
+        if t is not None:
+            with contextlib.suppress(OSError):
+                t.close()
+        log.warning("MAVLink connection %s lost: %s; opening it again", self.url, exc)
+        now_s = self._clock()
+        self._waiting_since_s = now_s
+        self._waiting_reason = f"MAVLink connection {self.url!r} lost: {exc}"
+        self._next_wait_log_s = now_s + WAIT_LOG_PERIOD_S
+        if self._upkeep_due is not None:
+            self._upkeep_due.set()
 
     def _require_flavour(self) -> Flavour:
         if self._flavour is None:
@@ -488,24 +799,39 @@ class MavlinkLink:
         self._rx_fd = fd
 
     def _unwatch(self) -> None:
+        self._unwatch_writer()
         if self._rx_fd >= 0 and self._loop is not None:
             # A descriptor the transport already closed (a tcpin peer that left) is forgotten
             # by the selector all the same.
-            self._loop.remove_reader(self._rx_fd)
+            with contextlib.suppress(OSError):
+                self._loop.remove_reader(self._rx_fd)
         self._rx_fd = -1
+
+    def _unwatch_writer(self) -> None:
+        if self._tx_fd >= 0 and self._loop is not None:
+            # epoll refuses to modify a descriptor already closed; the selector then forgets
+            # it whole, which is what is wanted.
+            with contextlib.suppress(OSError):
+                self._loop.remove_writer(self._tx_fd)
+        self._tx_fd = -1
+
+    # --- internals: receiving ------------------------------------------------------------------
 
     def _on_readable(self) -> None:
         """Event loop: read what is there (bounded), parse, filter, decode, deliver."""
         t = self._transport
+        if t is None:
+            return
         batch: list[Message] = []
-        counts = [0, 0, 0, 0]  # received, foreign, rejected, bad_data
         try:
             for _ in range(_RX_MAX_READS):
                 data = t.recv()
                 if not data:
                     break
-                if self._parse(data, batch, counts):
-                    t.heard_autopilot()
+                if t.learns_peer:
+                    self._datagram(t, data, batch)
+                else:
+                    self._accept(self._parse(data)[0], batch)
                 # A MAVLink frame never spans UDP datagrams: forgetting a partial frame at the
                 # end of each one stops a garbage datagram with a false header from swallowing
                 # the next one.
@@ -514,47 +840,131 @@ class MavlinkLink:
             fd = t.fileno()  # tcpin: the listener until a peer connects, then the peer
             if fd != self._rx_fd:
                 self._watch(fd)
+        except PeerLost as exc:
+            self._deliver(batch)
+            self._lost(exc)
+            return
         except Exception as exc:  # the link is broken: every wait and later call hears of it
             self._unwatch()
-            if batch or any(counts):
-                self._deliver(batch, counts)
+            self._deliver(batch)
             self._rx_failed(exc)
             return
-        if batch or any(counts):
-            self._deliver(batch, counts)
+        self._deliver(batch)
 
-    def _parse(self, data: bytes, batch: list[Message], counts: list[int]) -> bool:
-        """Parse one read into ``batch``; whether any frame came from the target."""
+    def _datagram(self, t: Transport, data: bytes, batch: list[Message]) -> None:
+        """One udpin/udpbcast datagram: the autopilot's, a stranger's, or the first HEARTBEAT."""
+        sender, peer = t.sender, t.peer
+        now_s = self._clock()
+        if peer is not None and sender == peer:
+            self._peer_heard_s = now_s
+            self._accept(self._parse(data)[0], batch)
+            return
+        silent_s = now_s - self._peer_heard_s
+        if peer is not None and silent_s <= self.heartbeat_timeout_s:
+            self.stats.strangers += 1
+            self._name_stranger(sender, peer)
+            return
+        msgs, heartbeat = self._parse(data)
+        if heartbeat:
+            t.heard_autopilot()
+            self._peer_heard_s = now_s
+            if peer is None:
+                log.info("MAVLink %s: the autopilot is at %s", self.url, _address(sender))
+            else:
+                log.warning(
+                    "MAVLink %s: the autopilot now answers from %s (%s silent for %.1f s)",
+                    self.url,
+                    _address(sender),
+                    _address(peer),
+                    silent_s,
+                )
+        elif peer is not None:
+            self.stats.strangers += 1
+            self._name_stranger(sender, peer)
+            return
+        self._accept(msgs, batch)
+
+    def _name_stranger(self, sender: object, peer: object) -> None:
+        named = self._strangers_named
+        if sender in named or len(named) > _STRANGERS_NAMED:
+            return
+        named.add(sender)
+        if len(named) > _STRANGERS_NAMED:
+            log.warning("MAVLink %s: more foreign senders, no longer named", self.url)
+            return
+        log.warning(
+            "MAVLink %s: ignoring datagrams from %s, not the autopilot (at %s); never answered",
+            self.url,
+            _address(sender),
+            _address(peer),
+        )
+
+    def _parse(self, data: bytes) -> tuple[list[Message], bool]:
+        """The target's messages in one read, decoded; whether one is its autopilot HEARTBEAT."""
         msgs = self._parser.parse_buffer(data)
         if not msgs:
-            return False
-        from_target = False
+            return [], False
+        st = self.stats
+        out: list[Message] = []
+        heartbeat = False
         sysid, compid = self.target_sysid, self.target_compid
         for m in msgs:
             if m.get_type() == "BAD_DATA":
-                counts[3] += 1
+                st.bad_data += 1
                 continue
-            counts[0] += 1
+            st.received += 1
             if m.get_srcSystem() != sysid or m.get_srcComponent() != compid:
-                counts[1] += 1
+                st.foreign += 1
                 continue
-            from_target = True
             decoded = codec.decode(m)
             if decoded is None:
-                counts[2] += 1
-            else:
-                batch.append(decoded)
-        return from_target
+                st.rejected += 1
+                continue
+            if isinstance(decoded, Heartbeat) and decoded.autopilot != c.MAV_AUTOPILOT_INVALID:
+                heartbeat = True
+            out.append(decoded)
+        return out, heartbeat
 
-    def _deliver(self, batch: list[Message], counts: list[int]) -> None:
+    def _accept(self, msgs: list[Message], batch: list[Message]) -> None:
+        """Judge decoded messages by the autopilot's clock (late ones, reboots) into ``batch``."""
+        boots = self._boots
+        for msg in msgs:
+            if isinstance(msg, (LocalPosition, Attitude)):
+                verdict = boots.on_stamped(type(msg).__name__, msg.time_boot_ms)
+                if verdict is Verdict.LATE:
+                    self.stats.late += 1
+                    continue
+                if verdict is Verdict.REBOOT:
+                    batch.append(self._rebooted(msg.time_boot_ms))
+            elif (
+                isinstance(msg, Heartbeat)
+                and msg.autopilot != c.MAV_AUTOPILOT_INVALID
+                and boots.on_heartbeat(self._clock())
+            ):
+                batch.append(self._rebooted(None))
+            self.stats.accepted += 1
+            batch.append(msg)
+
+    def _rebooted(self, time_boot_ms: int | None) -> AutopilotReboot:
+        reason = self._boots.reason
+        log.warning(
+            "autopilot on %s rebooted (%s): asking again for %d message intervals",
+            self.url,
+            reason,
+            len(self._intervals),
+        )
+        if self._intervals:
+            self._replay_due = True
+            if self._upkeep_due is not None:
+                self._upkeep_due.set()
+        return AutopilotReboot(self._boots.boots, reason, time_boot_ms)
+
+    def _deliver(self, batch: list[Message]) -> None:
         """Update slots, wake waiters, feed subscriber queues."""
+        if not batch:
+            return
         st = self.stats
-        st.received += counts[0]
-        st.foreign += counts[1]
-        st.rejected += counts[2]
-        st.bad_data += counts[3]
-        st.accepted += len(batch)
-        now_s = time.monotonic()
+        now_s = self._clock()
         for msg in batch:
             kind = type(msg)
             self._latest[kind] = (msg, now_s)
@@ -580,6 +990,13 @@ class MavlinkLink:
                 w.future.set_exception(err)
 
 
+def _address(addr: object) -> str:
+    """``HOST:PORT`` of a socket address."""
+    if isinstance(addr, tuple) and len(addr) >= 2:
+        return f"{addr[0]}:{addr[1]}"
+    return str(addr)
+
+
 def _new_parser() -> Any:
     """A MAVLink 2 parser (it reads MAVLink 1 too) that reports bad data instead of raising."""
     parser = mavlink2.MAVLink(None)
@@ -589,12 +1006,15 @@ def _new_parser() -> Any:
 
 @contextlib.asynccontextmanager
 async def open_link(url: str, **kwargs: Any) -> AsyncIterator[MavlinkLink]:
-    """Open a link, start receiving and sending HEARTBEATs; close everything on exit.
+    """Open a link, start receiving, sending HEARTBEATs and its upkeep; close all on exit.
 
-    The heartbeat task is supervised like a TaskGroup member, without wrapping the body's own
-    exceptions in an ExceptionGroup: if it fails (e.g. the link broke), the body is cancelled
-    and the heartbeat's error is raised in its place, so no task dies silently. On exit the
-    task is cancelled and awaited.
+    A connection whose device or peer is not there yet does not fail here: the link opens it
+    when it can (``MavlinkLink``), and waiting for the autopilot's HEARTBEAT is the caller's.
+
+    The heartbeat and upkeep tasks are supervised like TaskGroup members, without wrapping the
+    body's own exceptions in an ExceptionGroup: if one fails, the body is cancelled and that
+    task's error is raised in its place, so no task dies silently. On exit both are cancelled
+    and awaited.
 
     Parameters
     ----------
@@ -606,11 +1026,12 @@ async def open_link(url: str, **kwargs: Any) -> AsyncIterator[MavlinkLink]:
     Raises
     ------
     LinkError
-        If the URL cannot be opened, or the link fails while in use.
+        If the URL is malformed or cannot be opened for a reason worth telling (see
+        ``MavlinkLink``), or the link fails while in use.
     """
     link = MavlinkLink(url, **kwargs)
     body = asyncio.current_task()
-    hb_task: asyncio.Task[None] | None = None
+    tasks: list[asyncio.Task[None]] = []
     failed: list[BaseException] = []
 
     def supervise(t: asyncio.Task[None]) -> None:
@@ -620,8 +1041,13 @@ async def open_link(url: str, **kwargs: Any) -> AsyncIterator[MavlinkLink]:
 
     try:
         link.start()
-        hb_task = asyncio.create_task(link.run_heartbeat(), name="mavlink-heartbeat")
-        hb_task.add_done_callback(supervise)
+        for work, name in (
+            (link.run_heartbeat(), "mavlink-heartbeat"),
+            (link.run_upkeep(), "mavlink-upkeep"),
+        ):
+            task = asyncio.create_task(work, name=name)
+            task.add_done_callback(supervise)
+            tasks.append(task)
         try:
             yield link
         except asyncio.CancelledError:
@@ -630,12 +1056,21 @@ async def open_link(url: str, **kwargs: Any) -> AsyncIterator[MavlinkLink]:
                 raise failed[0] from None
             raise
     finally:
-        if hb_task is not None:
-            hb_task.remove_done_callback(supervise)
-            hb_task.cancel()
+        for task in tasks:
+            task.remove_done_callback(supervise)
+            task.cancel()
+        for task in tasks:
             with contextlib.suppress(asyncio.CancelledError, LinkError):
-                await hb_task
+                await task
         link.close()
 
 
-__all__ = ["LinkStats", "MavlinkLink", "open_link"]
+__all__ = [
+    "REOPEN_PERIOD_S",
+    "SEND_ERROR_LOG_PERIOD_S",
+    "WAIT_LOG_PERIOD_S",
+    "LinkStats",
+    "MavlinkLink",
+    "Opener",
+    "open_link",
+]

@@ -149,6 +149,30 @@ class StatusText:
     chunk_seq: int
 
 
+@dataclass(frozen=True, slots=True)
+class AutopilotReboot:
+    """The link saw the autopilot restart: not a MAVLink message, the link's own word.
+
+    Delivered, like the messages, to the latest-value slot, waiters and every subscriber
+    queue, just before the message that showed it, so a consumer restarts anything timed on
+    the autopilot's clock (the vehicle time, dt) before it meets the new boot's times. The link
+    has already asked again for every message interval it was asked for.
+
+    Attributes
+    ----------
+    boot:
+        How many reboots the link has seen, this one included (1 for the first).
+    reason:
+        What showed it, for the log (time_boot_ms going back, or a HEARTBEAT after a silence).
+    time_boot_ms:
+        The new boot's time of the message that showed it; None for a HEARTBEAT gap.
+    """
+
+    boot: int
+    reason: str
+    time_boot_ms: int | None
+
+
 Message = (
     Heartbeat
     | LocalPosition
@@ -158,11 +182,13 @@ Message = (
     | ExtendedSysState
     | CommandAck
     | StatusText
+    | AutopilotReboot
 )
 
 
 __all__ = [
     "Attitude",
+    "AutopilotReboot",
     "CommandAck",
     "ExtendedSysState",
     "GlobalPosition",

@@ -18,16 +18,23 @@ import threading
 import time
 import tty
 from collections.abc import AsyncIterator, Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
-from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.flavour import ARDUPILOT, PX4
-from fplir_companion.mavlink.messages import Heartbeat, LocalPosition, Message
+from fplir_companion.mavlink.messages import (
+    AutopilotReboot,
+    CommandAck,
+    Heartbeat,
+    LocalPosition,
+    Message,
+)
 from fplir_companion.sim.sitl_process import free_tcp_port, free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(20)]
@@ -517,16 +524,9 @@ async def test_closed_link_refuses_to_send(fake: FakeAutopilot) -> None:
 
 
 @pytest.mark.parametrize(
-    "url",
-    [
-        "tcp:127.0.0.1:{closed}",
-        "udpin:127.0.0.1:99999",
-        "udpin:127.0.0.1",
-        "/nonexistent/ttyACM9,921600",
-    ],
+    "url", ["udpin:127.0.0.1:99999", "udpin:127.0.0.1", "udpin:192.0.2.1:14550", "ws:x:1"]
 )
 async def test_unopenable_url_is_one_line_link_error(url: str) -> None:
-    url = url.format(closed=free_tcp_port())
     with pytest.raises(LinkError) as info:
         async with open_link(url):
             pass
@@ -544,16 +544,19 @@ def thread_ids() -> set[int | None]:
 
 
 async def test_a_failed_open_leaves_nothing_open() -> None:
-    before = open_fds()
-    threads = thread_ids()
-    url = f"tcp:{LOOPBACK}:{free_tcp_port()}"  # fails at connect, after making its socket
-    with pytest.raises(LinkError, match=rf"cannot open MAVLink connection '{url}': .*refused"):
-        MavlinkLink(url)
-    with pytest.raises(LinkError, match="cannot open MAVLink connection"):
-        async with open_link(url):
-            pass
-    assert open_fds() == before
-    assert thread_ids() == threads
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind((LOOPBACK, 0))
+    with holder:
+        before = open_fds()
+        threads = thread_ids()
+        url = f"udpin:{LOOPBACK}:{holder.getsockname()[1]}"  # fails at bind, after its socket
+        with pytest.raises(LinkError, match=rf"cannot open MAVLink connection '{url}': .*bound"):
+            MavlinkLink(url)
+        with pytest.raises(LinkError, match="cannot open MAVLink connection"):
+            async with open_link(url):
+                pass
+        assert open_fds() == before
+        assert thread_ids() == threads
 
 
 async def test_close_releases_everything_at_once_and_is_idempotent(fake: FakeAutopilot) -> None:
@@ -690,25 +693,221 @@ def test_the_service_path_loads_no_mavutil() -> None:
 # --- failures while in use -------------------------------------------------------------------
 
 
-async def test_tcp_link_and_peer_closing_fails_loudly() -> None:
+def mavlink_heartbeat(tx: Any, custom_mode: int = 5) -> bytes:
+    """An ArduCopter HEARTBEAT frame packed by ``tx``."""
+    return bytes(mavlink2.MAVLink_heartbeat_message(13, 3, 1, custom_mode, 4, 3).pack(tx))
+
+
+async def until(cond: Callable[[], bool], what: str, timeout_s: float = 3.0) -> None:
+    """Wait (bounded) for ``cond`` to hold."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, f"{what}: not within {timeout_s} s"
+        await asyncio.sleep(0.005)
+
+
+async def test_tcp_link_reconnects_when_its_peer_closes(caplog: pytest.LogCaptureFixture) -> None:
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.bind((LOOPBACK, 0))
     server.listen(1)
     server.settimeout(3.0)
     port = server.getsockname()[1]
     tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    hb = mavlink2.MAVLink_heartbeat_message(13, 3, 1, 5, 4, 3)
-    try:
-        with pytest.raises(
-            LinkError, match=r"(connection closed by the autopilot|Connection reset|Broken pipe)"
-        ):
-            async with open_link(f"tcp:{LOOPBACK}:{port}", heartbeat_rate_hz=20.0) as link:
+    with server:
+        async with open_link(
+            f"tcp:{LOOPBACK}:{port}", heartbeat_rate_hz=20.0, reopen_period_s=0.05
+        ) as link:
+            for mode, name in ((5, "LOITER"), (4, "GUIDED")):
                 conn, _ = await asyncio.to_thread(server.accept)
                 with conn:
-                    conn.sendall(bytes(hb.pack(tx)) * 2)
+                    conn.sendall(mavlink_heartbeat(tx, mode))
                     got = await link.wait_heartbeat(timeout_s=3.0)
-                    assert got.mode == "LOITER"
-                # the autopilot went away: the body must not outlive the link
-                await asyncio.wait_for(asyncio.Event().wait(), timeout=5.0)
+                    assert got.mode == name
+                    assert link.connected
+                # The autopilot went away: the link says so and connects again (the next
+                # accept), without ending the body.
+
+                def lost(n: int = 1 if name == "LOITER" else 2) -> bool:
+                    return sum("lost: connection" in r.getMessage() for r in caplog.records) == n
+
+                await until(lost, "the closed peer noticed")
+
+
+async def test_tcp_peer_that_refuses_is_waited_for_then_used(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    port = free_tcp_port()
+    url = f"tcp:{LOOPBACK}:{port}"
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    async with open_link(url, reopen_period_s=0.05) as link:
+        assert not link.connected
+        with pytest.raises(NoHeartbeat) as info:
+            await link.wait_heartbeat(timeout_s=0.2)
+        msg = str(info.value)
+        assert msg.startswith(f"no HEARTBEAT from sysid 1 compid 1 on {url} within 0.2 s (")
+        assert "refused" in msg and "\n" not in msg
+        waiting = [r.getMessage() for r in caplog.records if "waiting for it" in r.getMessage()]
+        assert len(waiting) == 1 and url in waiting[0] and "refused" in waiting[0]
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as server:
+            server.bind((LOOPBACK, port))
+            server.listen(1)
+            server.settimeout(3.0)
+            conn, _ = await asyncio.to_thread(server.accept)
+            with conn:
+                conn.sendall(mavlink_heartbeat(tx))
+                assert (await link.wait_heartbeat(timeout_s=3.0)).mode == "LOITER"
+                assert link.connected and link.waiting_reason is None
+
+
+async def test_tcp_peer_reading_slowly_receives_only_whole_frames() -> None:
+    # The autopilot's receive buffer and the link's send buffer are small, the burst is far
+    # larger than both and the peer reads a little at a time: the link queues what fits, drops
+    # whole frames beyond its bound, and the peer parses every byte it gets.
+    n = 3000
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    listener.bind((LOOPBACK, 0))
+    listener.listen(1)
+    listener.settimeout(3.0)
+    port = listener.getsockname()[1]
+    rx = mavlink2.MAVLink(None)
+    rx.robust_parsing = True
+    got: list[Any] = []
+    expected: list[int] = []
+    with listener:
+        async with open_link(f"tcp:{LOOPBACK}:{port}") as link:
+            conn, _ = await asyncio.to_thread(listener.accept)
+            link._transport._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # type: ignore[union-attr]
+            with conn:
+                conn.settimeout(0.5)
+                for i in range(n):
+                    link.send_setpoint((i * 1e-3, 0.0, 0.0), yaw_rad=0.0)  # never blocks
+                st = link.stats
+                assert st.setpoints_sent + st.setpoints_unsent == n
+                assert st.send_errors == st.setpoints_unsent > 0  # whole frames refused
+                expected.append(st.setpoints_sent)
+
+                def read_slowly() -> None:
+                    deadline = time.monotonic() + 10.0
+                    while time.monotonic() < deadline:
+                        sps = [m for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+                        if len(sps) >= expected[0]:
+                            return
+                        try:
+                            data = conn.recv(200)
+                        except TimeoutError:
+                            continue
+                        if not data:
+                            return
+                        got.extend(rx.parse_buffer(data) or [])
+                        time.sleep(0.0005)
+
+                await asyncio.to_thread(read_slowly)
+    assert not [m for m in got if m.get_type() == "BAD_DATA"]
+    sps = [m for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(sps) == expected[0]
+    steps = [round(m.vx * 1e3) for m in sps]
+    assert steps == sorted(set(steps))  # in order, none twice, none cut
+    assert steps[0] == 0
+
+
+async def test_udpin_second_sender_never_receives_a_setpoint(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    port = free_udp_port()
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind((LOOPBACK, 0))
+    stranger.settimeout(0.5)
+    stranger_at = "{}:{}".format(*stranger.getsockname())
+    fake = FakeAutopilot().start(peer=(LOOPBACK, port))
+    fake.heartbeat_rate_hz = 50.0
+    # The stranger claims the autopilot's ids: heartbeats, and a position far away.
+    spoof = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    try:
+        async with open_link(f"udpin:{LOOPBACK}:{port}", heartbeat_rate_hz=20.0) as link:
+            await link.wait_heartbeat(timeout_s=3.0)
+            for i in range(20):
+                stranger.sendto(mavlink_heartbeat(spoof, 4), (LOOPBACK, port))
+                stranger.sendto(bytes(local_position(i, -99.0).pack(spoof)), (LOOPBACK, port))
+            await until(lambda: link.stats.strangers >= 40, "the stranger's datagrams read")
+            for _ in range(5):
+                link.send_setpoint((0.1, 0.0, 0.0), 0.0)
+            await fake.await_until(lambda: len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED")) >= 5)
+            assert link.latest(LocalPosition) is None  # nothing of the stranger's taken
+        with pytest.raises(TimeoutError):
+            stranger.recv(65536)  # not a setpoint, not a heartbeat: nothing
     finally:
-        server.close()
+        fake.stop()
+        stranger.close()
+    named = [r.getMessage() for r in caplog.records if stranger_at in r.getMessage()]
+    assert len(named) == 1 and "not the autopilot" in named[0]
+
+
+async def test_time_boot_ms_going_back_asks_again_for_the_intervals(fake: FakeAutopilot) -> None:
+    def intervals() -> list[tuple[float, float]]:
+        return [
+            (m.param1, m.param2)
+            for m in fake.of_type("COMMAND_LONG")
+            if m.command == c.MAV_CMD_SET_MESSAGE_INTERVAL
+        ]
+
+    async with linked(fake) as link:
+        await link.request_message_interval(c.MSG_ID_LOCAL_POSITION_NED, 20.0)
+        await link.request_message_interval(c.MSG_ID_ATTITUDE, 10.0)
+        asked = [(32.0, 50_000.0), (30.0, 100_000.0)]
+        assert intervals() == asked
+        q = link.subscribe()
+        fake.send(local_position(600_000))
+        await wait_latest(link, lambda p: p.time_boot_ms == 600_000)
+        fake.send(local_position(1_500))  # the autopilot started again
+        await wait_latest(link, lambda p: p.time_boot_ms == 1_500)
+        await fake.await_until(lambda: len(intervals()) == 4)
+        assert intervals() == asked + asked
+        seen = [m for m in (q.get_nowait() for _ in range(q.qsize())) if type(m) is not CommandAck]
+        assert [type(m).__name__ for m in seen] == [
+            "LocalPosition",
+            "AutopilotReboot",
+            "LocalPosition",
+        ]
+        reboot = seen[1]
+        assert isinstance(reboot, AutopilotReboot)
+        assert (reboot.boot, reboot.time_boot_ms) == (1, 1_500)
+        assert "from 600000 to 1500 ms" in reboot.reason
+        assert link.boot_count == 1
+
+
+async def test_serial_device_missing_is_waited_for_then_used(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    device = tmp_path / "ttyACM0"
+    url = f"{device},921600"
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx = mavlink2.MAVLink(None)
+    async with open_link(url, heartbeat_rate_hz=20.0, reopen_period_s=0.05) as link:
+        with pytest.raises(NoHeartbeat, match="No such file or directory"):
+            await link.wait_heartbeat(timeout_s=0.2)
+        assert not link.connected
+        waiting = [r.getMessage() for r in caplog.records if "waiting for it" in r.getMessage()]
+        assert len(waiting) == 1 and str(device) in waiting[0]
+        master, slave = os.openpty()  # the device appears
+        tty.setraw(master)
+        os.symlink(os.ttyname(slave), device)
+        os.close(slave)
+        try:
+            await until(lambda: link.connected, "the device opened")
+            os.write(master, mavlink_heartbeat(tx))
+            await link.wait_heartbeat(timeout_s=3.0)
+            link.send_setpoint((0.3, 0.0, 0.0), yaw_rad=0.0)
+            got: list[Any] = []
+            os.set_blocking(master, False)
+
+            def setpoint_read() -> bool:
+                with contextlib.suppress(BlockingIOError):
+                    got.extend(rx.parse_buffer(os.read(master, 4096)) or [])
+                return any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in got)
+
+            await until(setpoint_read, "a setpoint on the device")
+        finally:
+            os.close(master)
+    sp = next(m for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+    assert sp.vx == pytest.approx(0.3)

@@ -18,13 +18,16 @@ import pytest
 
 from fplir_companion.errors import LinkError
 from fplir_companion.mavlink.transport import (
+    PeerLost,
     Serial,
     TcpClient,
     TcpServer,
     Transport,
     UdpClient,
     UdpServer,
+    Unavailable,
     open_transport,
+    parse_url,
 )
 from fplir_companion.sim.sitl_process import free_tcp_port, free_udp_port
 
@@ -96,6 +99,32 @@ def test_a_bad_url_is_one_line_naming_it(url: str, reason: str) -> None:
     assert msg.startswith(f"cannot open MAVLink connection {url!r}: ")
     assert reason in msg
     assert "\n" not in msg
+    assert open_fds() == before
+
+
+def test_what_is_worth_waiting_for_is_unavailable_and_mistakes_are_not() -> None:
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind((LOOPBACK, 0))
+    with holder:
+        waitable = [f"tcp:{LOOPBACK}:{free_tcp_port()}", "/nonexistent/ttyACM9,921600"]
+        mistakes = [f"udpin:{LOOPBACK}:{holder.getsockname()[1]}", "udpin:192.0.2.1:14550"]
+        for url in waitable:
+            with pytest.raises(Unavailable):
+                open_transport(url)
+        for url in mistakes:
+            with pytest.raises(LinkError) as info:
+                open_transport(url)
+            assert not isinstance(info.value, Unavailable), url
+
+
+def test_parsing_a_url_opens_nothing() -> None:
+    before = open_fds()
+    ep = parse_url(f"tcp:{LOOPBACK}:5760")
+    assert (ep.kind, ep.host, ep.port) == ("tcp", LOOPBACK, 5760)
+    assert parse_url("udp:0.0.0.0:14550").kind == "udpin"
+    assert (parse_url("/dev/ttyACM0").kind, parse_url("/dev/ttyACM0").port) == ("serial", 115200)
+    with pytest.raises(LinkError, match="cannot open MAVLink connection 'udpin:x': udpin needs"):
+        parse_url("udpin:x")
     assert open_fds() == before
 
 
@@ -213,11 +242,18 @@ def test_udpout_talks_to_its_address_only() -> None:
         assert t.recv() == b""
 
 
-def test_udpout_to_nobody_neither_raises_nor_spins() -> None:
+def test_udpout_to_nobody_refuses_with_an_oserror_and_never_spins() -> None:
+    # The kernel reports the ICMP "port unreachable" of one datagram on a later send: an
+    # OSError the link counts as a send error; reading clears it too.
     with opened(f"udpout:{LOOPBACK}:{free_udp_port()}") as t:
+        refused = 0
         for _ in range(3):
-            t.send(b"anyone?")  # the port unreachable reply is swallowed
+            try:
+                t.send(b"anyone?")
+            except ConnectionRefusedError:
+                refused += 1
             time.sleep(0.01)
+        assert refused >= 1
         assert t.recv() == b""
         readable, _, _ = select.select([t.fileno()], [], [], 0.0)
         if readable:  # a pending ICMP error: reading clears it
@@ -257,7 +293,7 @@ def test_tcp_client_reads_and_fails_when_the_autopilot_closes() -> None:
             conn.sendall(b"pong")
             assert recv_some(t) == b"pong"
         wait_readable(t.fileno())
-        with pytest.raises(LinkError, match="connection closed by the autopilot"):
+        with pytest.raises(PeerLost, match="connection closed by the autopilot"):
             t.recv()
 
 
