@@ -110,6 +110,11 @@ class Opener(Protocol):
         """The URL it opens."""
         ...
 
+    @property
+    def blocking_open(self) -> bool:
+        """Whether ``open`` may block (a TCP connect): the link then opens on its loop only."""
+        ...
+
     def open(self) -> Transport:
         """Open now; ``Unavailable`` when worth trying again, ``LinkError`` otherwise."""
         ...
@@ -207,6 +212,8 @@ class MavlinkLink:
         How often a connection that cannot be opened (or was lost) is tried again (s).
     opener:
         What opens the transport; by default ``transport.parse_url(url)`` (tests pass a fake).
+        The constructor opens it, except a TCP client's, which ``run_upkeep`` connects without
+        blocking the loop (so does it every later attempt).
     clock:
         Monotonic seconds: message ages, the heartbeat silence, the log periods.
 
@@ -280,6 +287,8 @@ class MavlinkLink:
         self._strangers_named: set[object] = set()
         self._opener: Opener = opener if opener is not None else parse_url(url)
         self._transport: Transport | None = None
+        if self._opener.blocking_open:
+            return  # a TCP connect: the upkeep makes it on the loop, which it never blocks
         try:
             self._transport = self._opener.open()  # last: nothing to undo if it fails
         except Unavailable as exc:
@@ -420,7 +429,10 @@ class MavlinkLink:
         waiter = _Waiter(kind, predicate or (lambda _m: True), fut)
         self._waiters.append(waiter)
         try:
-            return await asyncio.wait_for(fut, timeout_s)
+            # Not asyncio.wait_for: on Python 3.11 it swallows a cancellation that arrives as
+            # the message does, and the cancelled caller carries on.
+            async with asyncio.timeout(timeout_s):
+                return await fut
         finally:
             with contextlib.suppress(ValueError):
                 self._waiters.remove(waiter)
@@ -582,7 +594,8 @@ class MavlinkLink:
                 if remaining_s <= 0.0:
                     return None
                 try:
-                    ack = await asyncio.wait_for(acks.get(), remaining_s)
+                    async with asyncio.timeout(remaining_s):  # not wait_for (see wait_for)
+                        ack = await acks.get()
                 except TimeoutError:
                     return None
                 if ack.result == c.MAV_RESULT_IN_PROGRESS:
@@ -756,14 +769,17 @@ class MavlinkLink:
         if self._closed:
             t.close()
             return
-        waited_s = self._clock() - (self._waiting_since_s or self._clock())
+        since_s = self._waiting_since_s
         self._transport = t
         self._parser = _new_parser()  # nothing of the old connection's bytes
         self._waiting_since_s = None
         self._waiting_reason = None
         self._next_wait_log_s = -math.inf  # the next outage is logged at once
         self._watch(t.fileno())
-        log.info("MAVLink connection %s open (after %.1f s)", self.url, waited_s)
+        if since_s is None:
+            log.info("MAVLink connection %s open", self.url)
+        else:
+            log.info("MAVLink connection %s open after %.1f s", self.url, self._clock() - since_s)
 
     def _lost(self, exc: PeerLost) -> None:
         """The transport's peer went away: close it and have the upkeep open it again."""

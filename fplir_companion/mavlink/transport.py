@@ -535,6 +535,11 @@ class Endpoint:
     host: str
     port: int
 
+    @property
+    def blocking_open(self) -> bool:
+        """Whether ``open`` may block (a TCP connect): open it with ``open_async`` on a loop."""
+        return self.kind == "tcp"
+
     def open(self) -> Transport:
         """Open the transport now (a TCP connect blocks for at most ``TCP_CONNECT_TIMEOUT_S``).
 

@@ -777,6 +777,7 @@ async def test_tcp_peer_reading_slowly_receives_only_whole_frames() -> None:
     with listener:
         async with open_link(f"tcp:{LOOPBACK}:{port}") as link:
             conn, _ = await asyncio.to_thread(listener.accept)
+            await until(lambda: link.connected, "connected")
             link._transport._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)  # type: ignore[union-attr]
             with conn:
                 conn.settimeout(0.5)

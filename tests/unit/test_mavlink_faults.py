@@ -125,6 +125,7 @@ class Opener:
     """Opens the next of ``outcomes``: a wire, or an exception raised as the open's."""
 
     url = URL
+    blocking_open = False
 
     def __init__(self, *outcomes: Wire | Exception) -> None:
         self.outcomes = deque(outcomes)
