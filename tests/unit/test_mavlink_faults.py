@@ -32,7 +32,14 @@ from fplir_companion.mavlink.messages import (
     LocalPosition,
     Message,
 )
-from fplir_companion.mavlink.transport import PeerLost, Transport, Unavailable
+from fplir_companion.mavlink.transport import (
+    PeerLost,
+    SendBufferFull,
+    Transport,
+    TxQueue,
+    UdpClient,
+    Unavailable,
+)
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -405,3 +412,105 @@ def test_a_link_constructed_on_a_missing_device_holds_nothing() -> None:
     assert not link.connected
     assert link.waiting_reason is not None
     link.close()
+
+
+# --- whole frames on a stream -----------------------------------------------------------------
+
+
+class Trickle:
+    """A stream descriptor that takes at most ``per_call`` bytes a call, ``None`` = full."""
+
+    def __init__(self, per_call: int | None) -> None:
+        self.per_call = per_call
+        self.wire = bytearray()
+
+    def __call__(self, data: Any) -> int:
+        if self.per_call is None:
+            raise BlockingIOError(errno.EAGAIN, "full")
+        taken = bytes(data[: self.per_call])
+        self.wire += taken
+        return len(taken)
+
+
+def test_a_stream_gets_whole_frames_in_order_and_a_full_queue_refuses_whole_ones() -> None:
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
+    frames = [bytes(position(i, float(i)).pack(tx)) for i in range(200)]
+    size = len(frames[0])
+    q = TxQueue(limit_bytes=10 * size)
+    out = Trickle(per_call=7)  # every write is partial
+    refused = 0
+    for i, f in enumerate(frames):
+        if i % 3 == 0:
+            out.per_call = None  # the peer stops reading for a while
+        try:
+            q.write(f, out)
+        except SendBufferFull:
+            refused += 1
+        if i % 3 == 2:
+            out.per_call = 7
+            q.flush(out)
+    out.per_call = 10_000
+    q.flush(out)
+    assert not q and q.queued_bytes == 0
+    rx = mavlink2.MAVLink(None)
+    got = rx.parse_buffer(bytes(out.wire)) or []
+    assert [m.get_type() for m in got] == ["LOCAL_POSITION_NED"] * (200 - refused)
+    times = [m.time_boot_ms for m in got]
+    assert times == sorted(set(times))
+    assert len(out.wire) == (200 - refused) * size  # not one byte of a refused frame
+
+
+def test_a_full_queue_is_refused_before_anything_is_written() -> None:
+    q = TxQueue(limit_bytes=10)
+    out = Trickle(per_call=4)
+    q.write(b"0123456789", out)  # 4 written, 6 queued
+    assert q.queued_bytes == 6
+    with pytest.raises(SendBufferFull) as info:
+        q.write(b"abcde", out)
+    assert info.value.errno == errno.ENOBUFS
+    q.write(b"abcd", out)  # fits: 6 + 4
+    q.flush(Trickle(per_call=100))
+    assert q.queued_bytes == 0
+
+
+class RefusingSocket:
+    """A UDP socket whose every send fails with EAGAIN (its descriptor is a pipe)."""
+
+    def __init__(self) -> None:
+        self._r, self._w = os.pipe()
+        self.sends = 0
+
+    def setblocking(self, flag: bool) -> None:
+        pass
+
+    def setsockopt(self, *args: Any) -> None:
+        pass
+
+    def fileno(self) -> int:
+        return self._r
+
+    def send(self, buf: bytes) -> int:
+        self.sends += 1
+        raise BlockingIOError(errno.EAGAIN, "Resource temporarily unavailable")
+
+    def recvfrom(self, n: int) -> tuple[bytes, Any]:
+        raise BlockingIOError(errno.EAGAIN, "nothing")
+
+    def close(self) -> None:
+        if self._r >= 0:
+            os.close(self._r)
+            os.close(self._w)
+            self._r = -1
+
+
+async def test_a_udp_socket_refusing_1000_sends_leaves_the_link_alive() -> None:
+    sock = RefusingSocket()
+    wire = UdpClient(sock)
+    async with link_on(Opener(wire), FakeClock(), heartbeat_rate_hz=0.2) as link:  # type: ignore[arg-type]
+        for _ in range(1000):
+            link.send_setpoint((0.1, 0.0, 0.0), yaw_rad=0.0)
+        assert link.stats.setpoints_unsent == 1000
+        assert link.send_errors == sock.sends >= 1000  # every refusal counted (heartbeats too)
+        assert link.connected
+        await asyncio.sleep(0)  # the heartbeat task runs, and fails to send too
+        assert link.send_errors == sock.sends
