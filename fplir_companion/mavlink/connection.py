@@ -31,7 +31,7 @@ Faults, each handled here so the service never sees it as an exception:
 - **A send fails** (EAGAIN, ENOBUFS, ENETUNREACH, ECONNREFUSED on UDP, a broken TCP peer, a
   serial write error, a full frame queue): counted (``stats.send_errors``; a setpoint also in
   ``stats.setpoints_unsent``), logged at most every ``SEND_ERROR_LOG_PERIOD_S`` with the count
-  and the last error, and the send returns ``False``. A frame with nobody to hear it (udpin
+  and the last error, and the send returns normally (``send_message`` says ``False``). A frame with nobody to hear it (udpin
   before the autopilot, a device not open) is counted in ``stats.unsent``.
 - **Nothing to open yet** (a serial device not plugged in, a TCP peer refusing), or **the peer
   gone** (TCP closed, a USB autopilot that re-enumerates): the link tries again every
@@ -52,7 +52,8 @@ Faults, each handled here so the service never sees it as an exception:
 Errors that still raise: a malformed URL, or one that cannot be opened for a reason worth
 telling (a UDP port held by another process, a serial device locked by one), raises
 ``LinkError`` (one line) from the constructor; a failure of the receive path that is none of
-the above fails every pending wait and every later call with ``LinkError``; a refused command,
+the above fails every pending wait and every later call with ``LinkError``; no HEARTBEAT in
+time raises ``NoHeartbeat`` (a ``LinkError``); a refused command,
 or one never acknowledged, raises ``MissionError``; a non-finite setpoint raises ``ValueError``
 and nothing is sent.
 """
