@@ -514,3 +514,71 @@ async def test_a_udp_socket_refusing_1000_sends_leaves_the_link_alive() -> None:
         assert link.connected
         await asyncio.sleep(0)  # the heartbeat task runs, and fails to send too
         assert link.send_errors == sock.sends
+
+
+# --- udpin: who the autopilot is ----------------------------------------------------------------
+
+
+class PortWire(Wire):
+    """A udpin-like wire: each datagram has a sender; sends go to the learnt peer."""
+
+    learns_peer = True
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._senders: deque[object] = deque()
+        self.sender: object | None = None
+        self.peer: object | None = None
+        self.to: list[object] = []
+
+    @property
+    def awaiting_peer(self) -> bool:  # type: ignore[override]
+        return self.peer is None
+
+    def feed_from(self, sender: object, msg: Any) -> None:
+        self._senders.append(sender)
+        self.feed(msg)
+
+    def recv(self) -> bytes:
+        data = super().recv()
+        if data:
+            self.sender = self._senders.popleft()
+        return data
+
+    def send(self, buf: bytes) -> None:
+        self.to.append(self.peer)
+        super().send(buf)
+
+    def heard_autopilot(self) -> None:
+        self.peer = self.sender
+
+
+async def test_udpin_keeps_the_first_autopilot_until_it_falls_silent(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    wire = PortWire()
+    clock = FakeClock()
+    a, b = ("10.0.0.1", 14550), ("10.0.0.66", 40000)
+    async with link_on(Opener(wire), clock, heartbeat_timeout_s=3.0) as link:
+        wire.feed_from(a, heartbeat())
+        await link.wait_heartbeat(timeout_s=3.0)
+        assert wire.peer == a
+        for _ in range(3):
+            wire.feed_from(b, heartbeat())
+            wire.feed_from(b, position(5_000, north_m=-99.0))
+        wire.feed_from(a, position(1_000))
+        await until(lambda: link.latest(LocalPosition) is not None, "a's position")
+        assert link.stats.strangers == 6
+        assert link.latest(LocalPosition).pos_ned_m[0] == 0.0  # type: ignore[union-attr]
+        assert len(warnings_of(caplog, "10.0.0.66:40000, not the autopilot")) == 1
+        link.send_setpoint((0.1, 0.0, 0.0), yaw_rad=0.0)
+        assert wire.to[-1] == a
+        # a falls silent (a restarted autopilot on a new port): b's HEARTBEAT takes over.
+        clock.now_s += 3.5
+        wire.feed_from(b, heartbeat())
+        await until(lambda: wire.peer == b, "b taken for the autopilot")
+        assert warnings_of(caplog, "now answers from 10.0.0.66:40000 (10.0.0.1:14550 silent")
+        link.send_setpoint((0.1, 0.0, 0.0), yaw_rad=0.0)
+        assert wire.to[-1] == b
+        wire.feed_from(a, heartbeat())  # now a is the stranger
+        await until(lambda: link.stats.strangers == 7, "a dropped")
