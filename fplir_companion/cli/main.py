@@ -325,12 +325,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     from fplir_companion.service.contracts import ServiceOptions
     from fplir_companion.service.notify import SystemdNotifier
     from fplir_companion.service.path_service import run_service
+    from fplir_companion.service.progress import open_tracker
 
     cfg = _load_config(args.config)
     path, path_file = _service_path(args, cfg, default=False)
     params = _limited_params(cfg, path, path_file, None, None)
     conductors = _clearance(cfg, path)
     service_logging()
+    tracker = open_tracker(cfg, os.environ, "path", path.name, (path_file,))
 
     async def main() -> int:
         stop = asyncio.Event()
@@ -345,11 +347,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                 notifier=SystemdNotifier.from_env(),
                 connection=args.connection,
                 conductors=conductors,
-                options=ServiceOptions(record=False),
+                options=ServiceOptions(record=False, tracker=tracker),
             )
         return 0
 
-    return asyncio.run(main())
+    try:
+        return asyncio.run(main())
+    finally:
+        if tracker is not None:
+            tracker.close()
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -25,6 +25,7 @@ import argparse
 import asyncio
 import json
 import math
+import os
 from collections.abc import Awaitable, Callable
 from dataclasses import replace
 from pathlib import Path
@@ -108,6 +109,7 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
     from fplir_companion.service.cycle_runner import run_cycle
     from fplir_companion.service.notify import SystemdNotifier
     from fplir_companion.service.planning import plan_mission_file
+    from fplir_companion.service.progress import open_tracker
 
     if args.path is not None:
         raise ConfigError("--path", "", "not with --mission: the mission file sets the legs")
@@ -122,6 +124,9 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
     mission, plan = plan_mission_file(cfg, args.mission)
     obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
     service_logging()
+    # The plan is the mission file's and its conductor file's: the progress is of both.
+    files = (args.mission, Path(args.mission).parent / mission.conductors_file)
+    tracker = open_tracker(cfg, os.environ, "mission", mission.name, files)
 
     async def fly(stop: asyncio.Event, tel: TelemetrySink) -> CycleReport:
         return await run_cycle(
@@ -134,11 +139,15 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
             connection=args.connection,
             # A mission is bounded: its flights keep their steps, so the table below shows
             # each one's measured following error (``run`` of a path keeps none).
-            options=ServiceOptions(record=True),
+            options=ServiceOptions(record=True, tracker=tracker),
         )
 
     stop = asyncio.Event()
-    report = asyncio.run(_fly(cfg, mission, plan, "", stop, fly))
+    try:
+        report = asyncio.run(_fly(cfg, mission, plan, "", stop, fly))
+    finally:
+        if tracker is not None:
+            tracker.close()
     print(_table(report))
     if stop.is_set() and not report.completed:
         print(f"stopped in phase {report.phase}")

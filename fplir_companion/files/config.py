@@ -16,6 +16,7 @@ schema is the dataclasses below: each field's bounds are on its type, read by ``
     [safety]     telemetry_timeout_s, max_following_error_m, min_clearance_m,
                  max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m
     [mission]    auto_start, takeoff_altitude_m, on_done, path, conductors
+    [service]    state_directory
     [zenoh]      enabled, mode, listen, connect, multicast_scouting, [zenoh.tls]
 
 Degrees, centimetres and "altitude up" never appear here except where a name says so
@@ -262,6 +263,27 @@ class MissionConfig:
     conductors: Path | None = None
 
 
+def _absolute_dir(value: str) -> str | None:
+    if not value:
+        return "must not be empty"
+    return None if Path(value).is_absolute() else f"{value!r}: use an absolute path"
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceConfig:
+    """How the service keeps its own state on the computer.
+
+    Attributes
+    ----------
+    state_directory:
+        Where the service keeps its progress (``progress.json``), so that a restart resumes
+        (``service.progress``), an absolute path; systemd's ``$STATE_DIRECTORY`` (the unit's
+        ``StateDirectory=``) wins over it. Neither set: no progress is kept.
+    """
+
+    state_directory: Annotated[str, Check(_absolute_dir)] | None = None
+
+
 @dataclass(frozen=True, slots=True)
 class ZenohConfig:
     """The zenoh session (docs/architecture.md, Zenoh).
@@ -309,6 +331,7 @@ class CompanionConfig:
     rates: RatesConfig = field(default_factory=RatesConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     source: str = field(default="<defaults>", metadata=keys())
 

@@ -472,6 +472,28 @@ class WorkCycle:
             return self._lift(now_s, s, pos_ned_m, vel_ned_m_s, attitude_rad, landed_state, armed)
         return CycleOutput()
 
+    def resume(
+        self,
+        now_s: float,
+        index: int,
+        phase: CyclePhase,
+        results: tuple[LegResult, ...],
+        hover_accel_ne_m_s2: tuple[float, float] | None,
+    ) -> None:
+        """Pick up at step ``index`` in ``phase`` after a restart (``mission.resume``): the
+        steps before it are done (``results`` their measurements, kept), nothing of them is
+        flown again; the step itself starts afresh in ``phase`` from the vehicle's measured
+        state (a walk from the robot's position along the line, however far it has got)."""
+        self.index = index
+        self.results = list(results)
+        self.hover_accel_ne_m_s2 = hover_accel_ne_m_s2
+        self._enter(now_s)
+        if phase == CyclePhase.ON_LINE and isinstance(self.step, PlannedLanding):
+            # The landing's touchdown was measured before the restart: only the disarm and the
+            # landed state are waited for.
+            self._touched = True
+            self._set(now_s, CyclePhase.ON_LINE, f"{self.step.key}: resumed on the line")
+
     # --- phases -------------------------------------------------------------------------------
 
     def _land(
@@ -594,9 +616,14 @@ class WorkCycle:
         p = self.params
         if self._lift_start is None:
             self._lift_start, self._lift_yaw_rad = pos, att[2]
-        if not armed and not self._armed_sent:
+        if not self._armed_sent and (
+            not armed or landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR)
+        ):
+            # Disarmed on the line: arm and take off. Armed but not yet leaving it (a lift-off
+            # resumed after a restart, its arm done and its take-off not): the take-off only.
             self._armed_sent = True
-            return CycleOutput(commands=(Command("arm"), Command("takeoff", -s.to_ned_m[2])))
+            arm = () if armed else (Command("arm"),)
+            return CycleOutput(commands=(*arm, Command("takeoff", -s.to_ned_m[2])))
         st = self._lift_start
         if not self._drift_done:
             self._drift_m = max(self._drift_m, math.hypot(pos[0] - st[0], pos[1] - st[1]))

@@ -76,7 +76,14 @@ from fplir_companion.guidance.law import (
 )
 from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.params import GuidanceParams
-from fplir_companion.guidance.path import PathPiece, WaypointPath, closest_point, split_at_holds
+from fplir_companion.guidance.path import (
+    PathPiece,
+    PathPoint,
+    WaypointPath,
+    closest_point,
+    project,
+    split_at_holds,
+)
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
@@ -195,6 +202,11 @@ class MissionLogic:
     record:
         Keep every guidance step in ``samples`` (for a run summary); off in a service that
         runs for days, whose memory must not grow with time.
+    resume_segment:
+        A restart's saved segment (``mission.resume``): the next hand-over joins the nearest
+        point of *this* segment (event ``resumed``), not of the nearest segment; used once.
+        Farther than ``max_join_distance_m`` from it, the hand-over is today's (event
+        ``resume_skipped``).
     """
 
     path: WaypointPath
@@ -212,6 +224,7 @@ class MissionLogic:
     radii_m: dict[int, float] = field(default_factory=dict)
     holds: list[HoldRecord] = field(default_factory=list)
     completed: bool = False
+    resume_segment: int | None = None
 
     def __post_init__(self) -> None:
         # The path in pieces ending at its hold waypoints (one piece without holds), each with
@@ -335,6 +348,16 @@ class MissionLogic:
         return [(h.reached_s, math.inf if h.end_s is None else h.end_s) for h in self.holds]
 
     @property
+    def current_segment(self) -> int | None:
+        """The segment being flown (from 0): the one joined during JOIN, the latest guidance
+        output's in FOLLOW (a hold's: the segment arriving at its waypoint); None otherwise."""
+        if self.phase == Phase.JOIN:
+            return self._join_segment
+        if self.phase == Phase.FOLLOW and self._last_out is not None:
+            return self._last_out.segment
+        return None
+
+    @property
     def mode(self) -> str:
         """The autopilot's mode name, as last seen."""
         return self._mode
@@ -362,7 +385,7 @@ class MissionLogic:
     def _take_over(self, now_s: float, lp: LocalPosition) -> None:
         """Handed over: refuse, join the path, or follow it at once (see module doc)."""
         pos = lp.pos_ned_m
-        target = closest_point(self.path, pos)
+        target = self._resume_target(now_s, lp) or closest_point(self.path, pos)
         # No reference direction: the first setpoint points where guidance wants to go. A
         # multicopter has no heading of motion to turn; starting from its measured velocity
         # (the end of a take-off climb, say) would keep it moving away from the path while the
@@ -434,6 +457,36 @@ class MissionLogic:
             f"at {self.params.speed_m_s:g} m/s",
         )
         self._set_phase(now_s, Phase.JOIN, f"handed over {d_m:.2f} m from the path")
+
+    def _resume_target(self, now_s: float, lp: LocalPosition) -> PathPoint | None:
+        """The nearest point of the saved segment, for the first hand-over after a restart,
+        when within ``max_join_distance_m`` (see ``resume_segment``); else None."""
+        seg, self.resume_segment = self.resume_segment, None
+        if seg is None or seg >= len(self.path.segments):
+            return None
+        s = self.path.segments[seg]
+        pos = lp.pos_ned_m
+        t = min(max(project(s, pos), 0.0), s.length_m)
+        p, u = s.start_ned_m, s.u
+        q = (p[0] + t * u[0], p[1] + t * u[1], p[2] + t * u[2])
+        d_m = math.dist(pos, q)
+        t_s = lp.time_boot_ms / 1000.0
+        if d_m > self.safety.max_join_distance_m:
+            self._event(
+                now_s,
+                "resume_skipped",
+                f"{d_m:.2f} m from segment {seg + 1} of the saved progress, beyond "
+                f"safety.max_join_distance_m = {self.safety.max_join_distance_m:g} m: "
+                "joining the nearest segment",
+            )
+            return None
+        self._event(
+            now_s,
+            "resumed",
+            f"at segment {seg + 1} of the saved progress, {d_m:.2f} m from it, "
+            f"{t:.2f} m along it, at t = {t_s:.3f} s (vehicle time)",
+        )
+        return PathPoint(seg, t, q, d_m)
 
     def _hold_waypoint_at(self, q: Vec3, seg: int) -> int | None:
         """The waypoint with a hold that ``q`` (a point of segment ``seg``) is on, or None."""

@@ -11,10 +11,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from fplir_companion.mission.cycle import LegResult
 from fplir_companion.mission.logic import Sample
+
+if TYPE_CHECKING:
+    from fplir_companion.service.progress import ProgressTracker
 
 #: Bound on the wait for the hold mode's acknowledgement at a stop (s), retries included.
 HANDOVER_TIMEOUT_S = 3.0
@@ -86,6 +89,9 @@ class ServiceOptions:
         most ``HANDOVER_TIMEOUT_S``, for the autopilot's acknowledgement with the link's
         retries; ``request`` sends the request once and returns, for a simulator that is torn
         down with the service (a Ctrl-C reaches it too, and it would never answer).
+    tracker:
+        Where the run keeps its progress, so that a restart resumes (``service.progress``);
+        None keeps none (a demo, a test, no state directory).
     """
 
     exit_when_done: bool = False
@@ -97,6 +103,7 @@ class ServiceOptions:
     model: str = "vehicle"
     end_on_hold: bool = False
     stop_handover: Literal["confirm", "request"] = "confirm"
+    tracker: ProgressTracker | None = None
 
 
 @dataclass

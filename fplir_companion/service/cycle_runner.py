@@ -56,6 +56,7 @@ from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.path_service import PathService
 from fplir_companion.service.payloads import event_payload, state_due, state_payload
 from fplir_companion.service.planning import service_params
+from fplir_companion.service.progress import resume_cycle
 from fplir_companion.service.tasks import first_failure
 from fplir_companion.telemetry.publisher import NullTelemetry
 
@@ -243,6 +244,11 @@ class _CycleRunner:
     async def _steps(self) -> None:
         cyc = self.cycle
         try:
+            # --- progress (service.progress): a restart resumes the step it was in ---
+            if self.opts.tracker is not None:
+                resumed = await resume_cycle(self.opts.tracker, self.link, cyc, self.ntf)
+                if resumed is not None:
+                    self._event("resumed", resumed)
             while not self.halt.is_set() and cyc.phase not in (CyclePhase.DONE, CyclePhase.FAILED):
                 flight = cyc.current_flight
                 if flight is not None:
@@ -513,6 +519,10 @@ class _CycleRunner:
 
     def _flush(self) -> None:
         """Publish the cycle's events like the service's (vehicle time, service time)."""
+        # --- progress (service.progress): saved on a step or phase change ---
+        lp = self.link.latest(LocalPosition)
+        if self.opts.tracker is not None and lp is not None:
+            self.opts.tracker.on_cycle(self.cycle, lp.time_boot_ms)
         for ev in self.cycle.take_events():
             log.info("%s: %s", ev.event, ev.detail)
             payload = event_payload(ev.t_s, self._now(), ev.event, ev.detail)

@@ -186,6 +186,9 @@ class PathService:
             "autopilot %s (%s), mode %s", fl.name, hb.mode, "armed" if hb.armed else "disarmed"
         )
         await self._request_streams()
+        # --- progress (service.progress): a restart joins the segment it was flying ---
+        if self.opts.tracker is not None:
+            await self.opts.tracker.resume_flight(self.link, self.ntf, self.logic)
         self.ntf.ready()
         self._flush_events()
         try:
@@ -241,6 +244,9 @@ class PathService:
                 if newest is not None:
                     self.last_position = newest
                     sp = logic.on_position(now, newest)
+                    # --- progress (service.progress): saved on a segment change ---
+                    if self.opts.tracker is not None:
+                        self.opts.tracker.on_flight(logic, newest.time_boot_ms)
                     # Guidance diagnostics ride with the state, at telemetry_rate_hz of vehicle
                     # time: every step would double the telemetry's cost for a ground station
                     # that redraws at a few hertz.
