@@ -415,6 +415,7 @@ class WorkCycle:
     _drift_m: float = 0.0
     _drift_done: bool = False
     _armed_sent: bool = False
+    _resumed_walk: bool = False
 
     def __post_init__(self) -> None:
         self._enter(0.0)
@@ -488,6 +489,7 @@ class WorkCycle:
         self.results = list(results)
         self.hover_accel_ne_m_s2 = hover_accel_ne_m_s2
         self._enter(now_s)
+        self._resumed_walk = isinstance(self.step, PlannedWalk)
         if phase == CyclePhase.ON_LINE and isinstance(self.step, PlannedLanding):
             # The landing's touchdown was measured before the restart: only the disarm and the
             # landed state are waited for.
@@ -581,7 +583,11 @@ class WorkCycle:
         self._at_m = at
         togo = s.to_m - at
         sign = 1.0 if togo > 0.0 else -1.0
-        if abs(togo) <= p.walk_stop_m or (sign > 0) != (s.to_m > s.from_m):
+        past = (sign > 0) != (s.to_m > s.from_m)
+        if abs(togo) <= p.walk_stop_m or (past and not self._resumed_walk):
+            # Past ``to_m`` in a walk flown from its start: the brake's overshoot, measured as
+            # the walk's end error. A walk resumed after a restart may find the robot carried
+            # past ``to_m`` by wheels nobody stopped: it walks back (over line it has walked).
             cmd = 0.0
         else:
             speed = min(s.speed_m_s, 0.05 + abs(togo) * s.speed_m_s / p.walk_slow_m)
@@ -689,6 +695,7 @@ class WorkCycle:
         self._lift_start, self._drift_m, self._ref = None, 0.0, None
         self._last_vel, self._hover_t_s = None, math.nan
         self._at_m, self._walk_cmd = math.nan, math.nan
+        self._resumed_walk = False
         if s is None:
             self._set(now_s, CyclePhase.DONE, "work cycle complete")
         elif isinstance(s, PlannedFlight):

@@ -249,6 +249,7 @@ class _CycleRunner:
                 resumed = await resume_cycle(self.opts.tracker, self.link, cyc, self.ntf)
                 if resumed is not None:
                     self._event("resumed", resumed)
+                    self.ntf.ready()  # a resumed line phase has no flight to say it first
             while not self.halt.is_set() and cyc.phase not in (CyclePhase.DONE, CyclePhase.FAILED):
                 flight = cyc.current_flight
                 if flight is not None:

@@ -215,16 +215,19 @@ class ProgressTracker:
             return None
         self._resumed = saved
         self._current = replace(saved, boot_ms=lp.time_boot_ms, wall_s=time.time())
-        log.info(
-            "progress %s: resuming %s %s at step %d %s (%s), segment %s",
-            where,
-            self.kind,
-            self.name,
-            saved.step + 1,
-            saved.step_key or "-",
-            saved.phase,
-            "-" if saved.segment is None else saved.segment + 1,
-        )
+        seg = "-" if saved.segment is None else str(saved.segment + 1)
+        if self.kind == "path":
+            log.info("progress %s: path %s was at segment %s", where, self.name, seg)
+        else:
+            log.info(
+                "progress %s: mission %s was at step %d %s (%s), segment %s",
+                where,
+                self.name,
+                saved.step + 1,
+                saved.step_key,
+                saved.phase,
+                seg,
+            )
         return saved
 
     async def _autopilot_clock(self, link: MavlinkLink, ntf: _Watchdog) -> LocalPosition | None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import math
 import re
 import signal
@@ -74,8 +75,7 @@ def _progress(state: Path) -> dict[str, Any] | None:
 
 
 def _start(cmd: list[str], log_path: Path, state: Path) -> subprocess.Popen[bytes]:
-    import os
-
+    # As systemd sets it: possibly several paths, the first one the service's.
     env = {**os.environ, "STATE_DIRECTORY": f"{state}:{state.parent / 'unused'}"}
     with open(log_path, "wb") as log:
         return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
@@ -193,3 +193,69 @@ def test_sigkill_mid_path_resumes_at_the_segment_it_was_flying(tmp_path: Path) -
         assert math.hypot(end.x - 0.0, end.y - 0.6) < 0.3, (end.x, end.y)
         # Complete: the progress is gone.
         assert not (state / "progress.json").exists()
+
+
+@pytest.mark.timeout(300)
+def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Path) -> None:
+    from fplir_companion.sim.sitl_process import start_sitl as start_line_sitl
+
+    state = tmp_path / "state"
+    mission = load_mission(SHORT)
+    # 2x: the restart takes a second or so of wall time, in which the wheels carry the robot
+    # on, and a stall of the loaded machine counts twice in vehicle time, not five times.
+    sitl = start_line_sitl(
+        speedup=2.0,
+        start_ned_m=mission.start_ned_m,
+        conductors=SHORT.parent / mission.conductors_file,
+        serve_tcp=True,
+    )
+    first: subprocess.Popen[bytes] | None = None
+    second: subprocess.Popen[bytes] | None = None
+    pilot: Pilot | None = None
+    try:
+        pilot = Pilot(sitl.tcp_url)
+        cfg = tmp_path / "companion.toml"
+        cfg.write_text(
+            f'[mavlink]\nconnection = "{sitl.service_url}"\n'
+            "[mission]\nauto_start = true\n"
+            "[zenoh]\nenabled = false\n",
+            encoding="utf-8",
+        )
+        cmd = [
+            *(sys.executable, "-m", "fplir_companion", "run"),
+            *("--config", str(cfg), "--mission", str(SHORT)),
+        ]
+        first = _start(cmd, tmp_path / "first.log", state)
+        wait_until_blocking(
+            lambda: (_progress(state) or {}).get("phase") == "WALK", 150.0, "the walk saved"
+        )
+        # Walking: the robot moves along the line, disarmed.
+        pilot.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.vx, m.vy) > 0.2, 20.0)
+        first.send_signal(signal.SIGKILL)
+        first.wait(10.0)
+        saved = _progress(state)
+        assert saved is not None and saved["phase"] == "WALK", saved
+        assert len(saved["done"]) == 2 and saved["step"] == 2, saved
+        second = _start(cmd, tmp_path / "second.log", state)
+        rc = second.wait(150.0)
+    finally:
+        for p in (first, second):
+            if p is not None:
+                _kill(p)
+        if pilot is not None:
+            pilot.close()
+        sitl.stop()
+    one, two = (tmp_path / "first.log").read_text(), (tmp_path / "second.log").read_text()
+    assert rc == 0, two[-4000:]
+    assert "Traceback" not in one + two
+    assert "resumed: at step 3" in two, two[-4000:]
+    assert "work cycle complete: every goal met" in two, two[-4000:]
+    # One landing, one walk to its end, one lift-off, over both runs; nothing of the first
+    # steps flown again after the restart.
+    both = one + two
+    assert both.count("touchdown: ") == 1 and "touchdown: " in one
+    assert both.count("lift_off: clear of") == 1 and "lift_off: clear of" in two
+    assert two.count("walk: stopped at") == 1 and "walk: stopped at" not in one
+    assert "auto_start" not in two and "join_started" not in two and "LAND: " not in two
+    # Complete: the progress is gone.
+    assert not (state / "progress.json").exists()
