@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import math
+import os
 import re
 import signal
 import subprocess
