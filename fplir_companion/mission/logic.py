@@ -30,7 +30,9 @@ so every safety rule is a unit test:
   (diverging); once joined, the ``max_following_error_m`` check is armed as soon as the error is
   below it, and stays armed. (Arming it during the join would make a hand-over just inside the
   limit a hold on the first overshoot of the take-off.) A hand-over within ``JOIN_TOLERANCE_M``
-  of the path follows at once, the check armed.
+  of the path follows at once, the check armed. After a restart (``resume_segment``, from the
+  saved progress: ``mission.resume``) the first hand-over joins the saved segment's nearest
+  point instead of the nearest segment's: on a path passing near itself they differ.
 - **Mode taken away** (pilot, ground station): no further setpoint from that message on, an
   event, and back to WAIT_HANDOVER; it never switches the mode back itself.
 - **Stale telemetry**: no LOCAL_POSITION_NED for ``telemetry_timeout_s`` (the service's clock):
