@@ -9,9 +9,9 @@ resume"); the decisions themselves are ``mission.resume``'s.
   old one (``os.replace``), the directory synced. A crash at any moment leaves the old file
   or the new one, never a mix.
 - **When**: on every change of the segment flown and of the work cycle's step or phase; never
-  per guidance step (the file is on flash). The write (a few hundred bytes, fsync included:
-  about a millisecond on an SD card, tens at worst) runs on one writer thread, in order, so
-  guidance never waits for it. A completed path or cycle removes the file; a stop, a failsafe
+  per guidance step (the file is on flash). The write (about 1 kB; with its two fsyncs 7 ms
+  median and 20 ms worst of 50 on the development machine's disk, an SD card can take longer)
+  runs on one writer thread, in order, so guidance never waits for it. A completed path or cycle removes the file; a stop, a failsafe
   or a failure keeps it, so a restart picks up the step it stopped in.
 - **Reading back** (``ProgressTracker.begin``, once per process): a file that is unreadable,
   from a newer schema, of another path or mission, or older than the autopilot's boot is
