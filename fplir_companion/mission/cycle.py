@@ -415,6 +415,7 @@ class WorkCycle:
     _drift_m: float = 0.0
     _drift_done: bool = False
     _armed_sent: bool = False
+    _resumed_walk: bool = False
 
     def __post_init__(self) -> None:
         self._enter(0.0)
@@ -471,6 +472,29 @@ class WorkCycle:
         if isinstance(s, PlannedLiftOff) and self.phase == CyclePhase.LIFT_OFF:
             return self._lift(now_s, s, pos_ned_m, vel_ned_m_s, attitude_rad, landed_state, armed)
         return CycleOutput()
+
+    def resume(
+        self,
+        now_s: float,
+        index: int,
+        phase: CyclePhase,
+        results: tuple[LegResult, ...],
+        hover_accel_ne_m_s2: tuple[float, float] | None,
+    ) -> None:
+        """Pick up at step ``index`` in ``phase`` after a restart (``mission.resume``): the
+        steps before it are done (``results`` their measurements, kept), nothing of them is
+        flown again; the step itself starts afresh in ``phase`` from the vehicle's measured
+        state (a walk from the robot's position along the line, however far it has got)."""
+        self.index = index
+        self.results = list(results)
+        self.hover_accel_ne_m_s2 = hover_accel_ne_m_s2
+        self._enter(now_s)
+        self._resumed_walk = isinstance(self.step, PlannedWalk)
+        if phase == CyclePhase.ON_LINE and isinstance(self.step, PlannedLanding):
+            # The landing's touchdown was measured before the restart: only the disarm and the
+            # landed state are waited for.
+            self._touched = True
+            self._set(now_s, CyclePhase.ON_LINE, f"{self.step.key}: resumed on the line")
 
     # --- phases -------------------------------------------------------------------------------
 
@@ -559,7 +583,11 @@ class WorkCycle:
         self._at_m = at
         togo = s.to_m - at
         sign = 1.0 if togo > 0.0 else -1.0
-        if abs(togo) <= p.walk_stop_m or (sign > 0) != (s.to_m > s.from_m):
+        past = (sign > 0) != (s.to_m > s.from_m)
+        if abs(togo) <= p.walk_stop_m or (past and not self._resumed_walk):
+            # Past ``to_m`` in a walk flown from its start: the brake's overshoot, measured as
+            # the walk's end error. A walk resumed after a restart may find the robot carried
+            # past ``to_m`` by wheels nobody stopped: it walks back (over line it has walked).
             cmd = 0.0
         else:
             speed = min(s.speed_m_s, 0.05 + abs(togo) * s.speed_m_s / p.walk_slow_m)
@@ -594,9 +622,14 @@ class WorkCycle:
         p = self.params
         if self._lift_start is None:
             self._lift_start, self._lift_yaw_rad = pos, att[2]
-        if not armed and not self._armed_sent:
+        if not self._armed_sent and (
+            not armed or landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR)
+        ):
+            # Disarmed on the line: arm and take off. Armed but not yet leaving it (a lift-off
+            # resumed after a restart, its arm done and its take-off not): the take-off only.
             self._armed_sent = True
-            return CycleOutput(commands=(Command("arm"), Command("takeoff", -s.to_ned_m[2])))
+            arm = () if armed else (Command("arm"),)
+            return CycleOutput(commands=(*arm, Command("takeoff", -s.to_ned_m[2])))
         st = self._lift_start
         if not self._drift_done:
             self._drift_m = max(self._drift_m, math.hypot(pos[0] - st[0], pos[1] - st[1]))
@@ -662,6 +695,7 @@ class WorkCycle:
         self._lift_start, self._drift_m, self._ref = None, 0.0, None
         self._last_vel, self._hover_t_s = None, math.nan
         self._at_m, self._walk_cmd = math.nan, math.nan
+        self._resumed_walk = False
         if s is None:
             self._set(now_s, CyclePhase.DONE, "work cycle complete")
         elif isinstance(s, PlannedFlight):
