@@ -18,7 +18,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from fplir_companion.cli.figures import pyplot
 from fplir_companion.files.config import load_config
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.guidance.conductors import Tower, point_along
@@ -28,6 +27,7 @@ from fplir_companion.mission.plan import (
     PlannedLiftOff,
     PlannedWalk,
 )
+from fplir_companion.plotting.style import pyplot
 from fplir_companion.service.planning import plan_mission_file
 from fplir_companion.sim.flights import fly_cycle_in_sitl
 

@@ -17,6 +17,7 @@ from typing import IO, Any
 from fplir_companion.cli.argtypes import positive
 from fplir_companion.cli.format import format_vehicles
 from fplir_companion.errors import ConfigError
+from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.telemetry.ground import (
     DEFAULT_ENDPOINT,
     GroundStation,
@@ -150,55 +151,55 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def plot_recording(path: Path, out_dir: Path) -> list[Path]:
+def plot_recording(path: Path, out_dir: Path, path_file: Path | None = None) -> list[Path]:
     """Write per-vehicle PNGs (3-D view, plan, profile, errors vs time) of a recording.
 
-    Panels, axes and styles are those of ``compare --out`` (``cli.figures``); the reference is
-    the path as guidance saw it, its projections P', and the profile's along-track axis runs
-    along P' (along the flown track when the recording has no P').
+    Panels, axes and styles are those of ``compare --out`` (``plotting.figures``). The
+    recording holds no waypoints: with ``path_file`` (``plot --path``) the reference is that path
+    with its waypoints and corners a, b, c ...; without, it is the path as guidance saw it, its
+    projections P'.
     """
     tracks = load_recording(path)
-    from fplir_companion.cli.figures import (
-        AlongTrack,
-        Series,
-        Trace,
-        overview_figure,
-        save,
-        simplify,
-    )
+    from fplir_companion.plotting.figures import recording_figure, save
+    from fplir_companion.plotting.panels import Series
 
+    flown = _load_plot_path(path_file)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError("--out", "", f"cannot create {out_dir}: {exc}") from exc
     files: list[Path] = []
     for vehicle, tr in sorted(tracks.items()):
-        reference = tr.proj_ned_m or None
-        along = AlongTrack(
-            simplify(tr.proj_ned_m, 0.01) if tr.proj_ned_m else simplify(tr.pos_ned_m, 0.1)
-        )
-        fig = overview_figure(
+        fig = recording_figure(
             f"{vehicle}: {path.name}",
-            reference,
-            [Trace(vehicle, tr.pos_ned_m)],
+            vehicle,
+            tr.pos_ned_m,
             [
                 Series("cross-track d_e", tr.t_guid_s, tr.cross_track_m),
                 Series("vertical h_e", tr.t_guid_s, tr.vertical_m),
             ],
-            along,
-            error_label="error (m)",
-            error_title="cross-track and vertical error",
-            reference_label="path (P')",
+            tr.proj_ned_m,
+            flown,
         )
         files.append(save(fig, out_dir / f"{path.stem}-{vehicle}.png"))
     return files
 
 
+def _load_plot_path(path_file: Path | None) -> WaypointPath | None:
+    """The path ``plot --path`` names (TOML, QGroundControl .plan or QGC WPL 110), or None."""
+    if path_file is None:
+        return None
+    from fplir_companion.files.pathimport import load_any_path
+
+    return load_any_path(path_file)
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
-    """``plot FILE.jsonl [--out DIR]``: figures of a recorded flight."""
+    """``plot FILE.jsonl [--out DIR] [--path FILE]``: figures of a recorded flight."""
     path = Path(args.file)
     out_dir = Path(args.out) if args.out is not None else path.parent
-    files = plot_recording(path, out_dir)
+    path_file = Path(args.path) if args.path is not None else None
+    files = plot_recording(path, out_dir, path_file)
     print(f"wrote {len(files)} figure(s) to {out_dir}: {', '.join(f.name for f in files)}")
     return 0
 
@@ -210,5 +211,12 @@ def add_plot_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("file", metavar="FILE.jsonl", help="a recording written by watch --record")
     p.add_argument("--out", metavar="DIR", help="folder for PNGs (default: the file's)")
+    p.add_argument(
+        "--path",
+        metavar="FILE",
+        help="the path flown (TOML, QGroundControl .plan or QGC WPL 110): draws its waypoints "
+        "and corners a, b, c ...; a recording holds none, so without it the reference is the "
+        "projections P' guidance published",
+    )
     p.set_defaults(func=cmd_plot)
     return p

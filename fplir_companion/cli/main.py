@@ -119,7 +119,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         times = ", ".join(f"{r.params.method} {fmt(path_time_s(r), 1)} s" for r in runs)
         print(f"\npath time (first waypoint passed to last reached): {times}")
     if args.out is not None:
-        from fplir_companion.cli.figures import plot_runs
+        from fplir_companion.plotting.figures import plot_runs
 
         files = plot_runs(runs, Path(args.out))
         print(f"wrote {len(files)} figures to {args.out}")

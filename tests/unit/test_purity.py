@@ -71,6 +71,12 @@ def test_every_contract_is_kept() -> None:
             "from fplir_companion.sim import flights\n",
             "fplir_companion.service._probe -> fplir_companion.sim.flights",
         ),
+        # The service on the robot importing the figures.
+        (
+            "fplir_companion/service/_probe.py",
+            "from fplir_companion.plotting import geometry\n",
+            "fplir_companion.service._probe -> fplir_companion.plotting.geometry",
+        ),
         # Two guidance modules importing each other.
         (
             "fplir_companion/guidance/_probe.py",
@@ -84,6 +90,7 @@ def test_every_contract_is_kept() -> None:
         "socket-in-sitl-helper",
         "files-import-the-service",
         "service-imports-a-simulation",
+        "service-imports-the-figures",
         "cycle-inside-guidance",
     ],
 )

@@ -428,6 +428,39 @@ def test_plot_writes_pngs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert "wrote 1 figure" in capsys.readouterr().out
 
 
+@pytest.mark.slow
+def test_plot_with_the_path_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``plot --path`` draws the path flown (its waypoints, corners a, b ...) as the reference."""
+    rec = tmp_path / "flight.jsonl"
+    _write_recording(rec)
+    flown = tmp_path / "flown.toml"
+    flown.write_text(
+        'name = "flown"\nframe = "local_ned"\n'
+        + "".join(
+            f"[[waypoint]]\nnorth_m = {n}\neast_m = {e}\ndown_m = -1.0\n"
+            for n, e in ((0.0, 5.0), (0.3, 5.2), (0.6, 5.0))
+        ),
+        encoding="utf-8",
+    )
+    out = tmp_path / "figs"
+    assert cli_main(["plot", str(rec), "--out", str(out), "--path", str(flown)]) == 0
+    assert (out / "flight-a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "wrote 1 figure" in capsys.readouterr().out
+
+
+def test_plot_with_a_bad_path_file_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec = tmp_path / "flight.jsonl"
+    _write_recording(rec)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nframe = "local_ned"\n', encoding="utf-8")
+    assert cli_main(["plot", str(rec), "--out", str(tmp_path), "--path", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.toml" in err[0]
+    assert not list(tmp_path.glob("*.png"))
+
+
 @pytest.mark.parametrize(
     ("content", "match"),
     [
