@@ -16,6 +16,7 @@ A panel draws no legend: the figure has one (``style.figure_legend``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -73,10 +74,16 @@ class Reference:
     label: str = REFERENCE_LABEL
 
 
+#: Corners nearer than this share of the 3-D box's widest side share one label (``a, b``): the
+#: view is too small to tell their letters apart.
+LETTERS_APART_3D = 0.04
 #: Largest scale of the 3-D box in its panel (mplot3d's default, 1, fits any box in any view).
 MAX_BOX_ZOOM_3D = 3.0
 #: Share of the 3-D panel's width and height the fitted box may take (its labels need the rest).
 BOX_FILL_3D = 0.8
+#: Each try scales a box whose labels stand out of the panel by this much, at most this often.
+BOX_SHRINK_3D = 0.9
+BOX_SHRINK_TRIES_3D = 6
 
 Coords = Callable[[Sequence[Vec3]], tuple[Array, ...]]
 
@@ -103,24 +110,39 @@ def _draw_lines(
         ax.plot(*coords(ref.waypoints_ned_m), **waypoint_style())
 
 
+def _close_corners(corners: Sequence[Corner], apart_m: float) -> list[list[Corner]]:
+    """``corners`` in runs of consecutive ones less than ``apart_m`` from the run's first."""
+    groups: list[list[Corner]] = []
+    for c in corners:
+        if groups and math.dist(groups[-1][0].pos_ned_m, c.pos_ned_m) < apart_m:
+            groups[-1].append(c)
+        else:
+            groups.append([c])
+    return groups
+
+
 def draw_3d(ax: Any, ref: Reference, traces: Sequence[Trace], styles: LineStyles) -> None:
     """The 3-D view: east, north, up on one scale.
 
     ``ax`` must have been made with ``computed_zorder=False``, or mplot3d reorders the lines
-    by depth and ignores the styles' drawing order.
+    by depth and ignores the styles' drawing order. Corners too near one another for two
+    letters share one label.
     """
     _draw_lines(ax, ref, traces, styles, lambda p: tuple(enu(p).T))
-    for c in ref.corners:
-        e, n, u = enu([c.pos_ned_m])[0]
-        ax.text(e, n, u, f"  {c.letter}", fontweight="bold", zorder=MARK_ZORDER + 1)
+    everything = [enu(t.pos_ned_m) for t in traces]
+    if ref.line_ned_m:
+        everything.append(enu(ref.line_ned_m))
+    points = np.concatenate(everything) if everything else np.zeros((0, 3))
+    widest_m = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
+    for group in _close_corners(ref.corners, LETTERS_APART_3D * widest_m):
+        e, n, u = enu([group[0].pos_ned_m])[0]
+        letters = ", ".join(c.letter for c in group)
+        ax.text(e, n, u, f"  {letters}", fontweight="bold", zorder=MARK_ZORDER + 1)
     ax.set_xlabel(EAST_LABEL)
     ax.set_ylabel(NORTH_LABEL)
     ax.set_zlabel(UP_LABEL)
     ax.set_aspect("equal", adjustable="box")
-    everything = [enu(t.pos_ned_m) for t in traces]
-    if ref.line_ned_m:
-        everything.append(enu(ref.line_ned_m))
-    tidy_3d(ax, np.concatenate(everything) if everything else np.zeros((0, 3)))
+    tidy_3d(ax, points)
 
 
 def fill_panel_3d(fig: Any, ax: Any) -> float:
@@ -129,9 +151,10 @@ def fill_panel_3d(fig: Any, ax: Any) -> float:
     mplot3d draws into the largest square of its panel and sizes the box by its diagonal, so
     that any box fits in any view: the equal-scale box of a long, flat path (paper-abc: 18 x 6 x
     3 m) then takes a third of a wide panel. The zoom here scales the box (kept to one scale)
-    until its projection in this view takes ``BOX_FILL_3D`` of the panel's width or height, and
-    the lines and letters are drawn unclipped, past the square. Call it when every panel is
-    drawn (it lays out the figure to learn the panel's size).
+    until its projection in this view takes ``BOX_FILL_3D`` of the panel's width or height, then
+    down until its tick and axis labels are inside the panel, and the lines and letters are
+    drawn unclipped, past the square. Call it when every panel is drawn (it lays out the figure
+    to learn the panel's size).
     """
     fig.draw_without_rendering()
     panel = ax.get_position(original=True)
@@ -151,10 +174,44 @@ def fill_panel_3d(fig: Any, ax: Any) -> float:
         BOX_FILL_3D * height_in / max(used_h_in, 1e-9),
     )
     zoom = max(zoom, 1.0)
-    ax.set_box_aspect(ax.get_box_aspect(), zoom=zoom)
     for artist in (*ax.get_lines(), *ax.texts):
         artist.set_clip_on(False)
+    # The box alone is measured above; its tick and axis labels stand out of it by an amount
+    # that depends on the view. Shrink until they are inside the panel too.
+    box = ax.get_box_aspect()
+    for _ in range(BOX_SHRINK_TRIES_3D):
+        ax.set_box_aspect(box, zoom=zoom)
+        if zoom <= 1.0:
+            break
+        fig.draw_without_rendering()
+        if _labels_inside(fig, ax):
+            break
+        zoom = max(1.0, zoom * BOX_SHRINK_3D)
     return zoom
+
+
+def _labels_inside(fig: Any, ax: Any) -> bool:
+    """Whether the drawn tick labels and axis labels of the 3-D ``ax`` lie in its panel.
+
+    The corner letters are left out: they sit at waypoints, inside the box, and mplot3d keeps
+    their projected position only while drawing them.
+    """
+    panel = ax.get_position(original=True).transformed(fig.transFigure)
+    texts = []
+    for axis, (lo, hi) in zip(
+        (ax.xaxis, ax.yaxis, ax.zaxis),
+        (ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()),
+        strict=True,
+    ):
+        a, b = min(lo, hi), max(lo, hi)
+        texts += [t.label1 for t in axis.get_major_ticks() if a <= t.get_loc() <= b]
+        texts.append(axis.label)
+    for t in texts:
+        if t.get_visible() and t.get_text().strip():
+            e = t.get_window_extent()
+            if e.x0 < panel.x0 or e.x1 > panel.x1 or e.y0 < panel.y0 or e.y1 > panel.y1:
+                return False
+    return True
 
 
 def draw_plan(
@@ -184,7 +241,8 @@ def draw_plan(
         )
     ax.set_xlabel(EAST_LABEL)
     ax.set_ylabel(NORTH_LABEL)
-    ax.margins(0.1)
+    # Room for the letters outside the turns at the path's extremes.
+    ax.margins(x=0.1, y=0.15)
     ax.set_aspect("equal", adjustable="datalim")
     tidy(ax, bins)
 

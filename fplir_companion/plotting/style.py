@@ -60,7 +60,7 @@ _METHOD_COLOURS = {
     "auto": "#E69F00",
 }
 #: For any other label, in order (never the method of interest's vermillion).
-_SPARE_COLOURS = ("#56B4E9", "#0072B2", "#009E73", "#CC79A7", "#E69F00", "#882255", "#666666")
+_SPARE_COLOURS = ("#0072B2", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#882255", "#666666")
 _OTHER_LINESTYLES: tuple[Any, ...] = (
     (0, (6.0, 2.0)),
     (0, (1.2, 1.2)),
@@ -206,8 +206,9 @@ def tidy_3d(ax: Any, enu_m: Array) -> None:
             axis.set_major_locator(MaxNLocator(nbins=bins, steps=[1, 2, 2.5, 5, 10], min_n_ticks=2))
         axis.set_major_formatter(ScalarFormatter(useOffset=False))
     ax.tick_params(labelsize="small", pad=1)
-    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-        axis.labelpad = 10
+    for axis, span in zip((ax.xaxis, ax.yaxis, ax.zaxis), spans, strict=True):
+        # mplot3d pushes the label of an axis seen end-on far out of the box; keep it close.
+        axis.labelpad = 10 if float(span) / widest >= 0.1 else 0
     ax.view_init(elev=28.0, azim=-62.0 if spans[0] >= spans[1] else -28.0)
 
 

@@ -149,9 +149,29 @@ def _drawn_texts(fig: Any) -> list[Any]:
     return [t for t in texts if t and t.get_visible() and t.get_text().strip()]
 
 
+def _extent(t: Any, renderer: Any) -> Any:
+    """Where ``t`` was drawn. A 3-D text keeps its projected position only while mplot3d draws
+    it: it is projected here as mplot3d does."""
+    if not hasattr(t, "get_position_3d"):
+        return t.get_window_extent(renderer)
+    ax = t.axes
+    x, y, z = t.get_position_3d()
+    p = np.asarray(ax.get_proj()) @ np.array([x, y, z, 1.0])
+    xy = t.get_position()
+    t.set_position((p[0] / p[3], p[1] / p[3]))
+    try:
+        return t.get_window_extent(renderer)
+    finally:
+        t.set_position(xy)
+
+
 def _assert_no_text_overlaps(fig: Any) -> None:
     renderer = fig.canvas.get_renderer()
-    boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in _drawn_texts(fig)]
+    boxes = [(t.get_text(), _extent(t, renderer)) for t in _drawn_texts(fig)]
+    page = fig.bbox
+    for text, box in boxes:
+        assert page.x0 <= box.x0 and box.x1 <= page.x1, (text, box.bounds)
+        assert page.y0 <= box.y0 and box.y1 <= page.y1, (text, box.bounds)
     assert len(boxes) > 20
     for (ta, a), (tb, b) in itertools.combinations(boxes, 2):
         # One pixel of slack each side: touching is not overlapping.
@@ -267,6 +287,43 @@ def test_overview_ticks_are_bounded(overview: Any) -> None:
 
 def test_overview_texts_do_not_overlap(overview: Any) -> None:
     _assert_no_text_overlaps(overview)
+
+
+def test_texts_do_not_overlap_on_a_thin_path_with_a_short_segment() -> None:
+    """short-segment: a 0.3 m side-step (corners a and b 0.3 m apart) on a 12 m leg, a box
+    0.3 m wide: the 3-D letters and the labels of an axis seen end-on crowd there."""
+    runs = _runs(load_path(default_path_file().with_name("short-segment.toml")))
+    fig = figures.runs_overview(runs)
+    try:
+        fig.canvas.draw()
+        _assert_no_text_overlaps(fig)
+        assert "  a, b" in {t.get_text() for t in fig.axes[0].texts}
+    finally:
+        plt.close(fig)
+
+
+def test_3d_labels_stay_in_their_panel(overview: Any) -> None:
+    """The box is scaled past mplot3d's square; its tick and axis labels stay in the panel."""
+    ax3 = overview.axes[0]
+    panel = ax3.get_position(original=True).transformed(overview.transFigure)
+    renderer = overview.canvas.get_renderer()
+    texts = [
+        t
+        for axis, (lo, hi) in _axes_limits(ax3)
+        for t in [
+            *(
+                k.label1
+                for k in axis.get_major_ticks()
+                if min(lo, hi) <= k.get_loc() <= max(lo, hi)
+            ),
+            axis.label,
+        ]
+    ]
+    assert len(texts) >= 6
+    for t in texts:
+        e = t.get_window_extent(renderer)
+        assert panel.x0 <= e.x0 and e.x1 <= panel.x1, t.get_text()
+        assert panel.y0 <= e.y0 and e.y1 <= panel.y1, t.get_text()
 
 
 def test_overview_marks_the_corners_by_letter_and_the_waypoints(
