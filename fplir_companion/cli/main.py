@@ -19,7 +19,12 @@ from typing import TYPE_CHECKING, Any
 
 from fplir_companion.cli.argtypes import positive, whole_number, wind_ned_m_s
 from fplir_companion.cli.format import fmt, format_table
-from fplir_companion.cli.session import install_stop, service_logging, telemetry
+from fplir_companion.cli.session import (
+    install_stop,
+    service_logging,
+    telemetry,
+    telemetry_line,
+)
 from fplir_companion.errors import FplirError
 from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import WaypointPath
@@ -379,9 +384,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
             args, replace(cfg, mission=replace(cfg.mission, auto_start=True)), path, params
         )
 
-    def progress(line: str) -> None:
-        if not args.json:
-            print(line, flush=True)
+    from fplir_companion.cli.progress import FlightProgress, console_for, path_plan
+
+    shown = FlightProgress(path.name, path_plan(path, params), args.speedup, console_for(args.json))
 
     async def main() -> Any:
         stop = asyncio.Event()
@@ -389,17 +394,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(
             f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})", flush=True
         )
-        with telemetry(cfg) as tel:
-            return await fly_in_sitl(
+        print(telemetry_line(cfg, args.config), flush=True)
+        with telemetry(cfg) as tel, shown:
+            report = await fly_in_sitl(
                 cfg,
                 path,
                 params,
                 speedup=args.speedup,
                 stop=stop,
                 telemetry=tel,
-                progress=progress,
+                progress=shown.line,
                 sitl_args=wind_args(wind),
             )
+            shown.finish(report.completed)
+            return report
 
     report = asyncio.run(main())
     s = report.summary

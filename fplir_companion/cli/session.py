@@ -32,3 +32,31 @@ def telemetry(cfg: CompanionConfig) -> contextlib.closing[Telemetry]:
     from fplir_companion.telemetry.publisher import open_telemetry
 
     return contextlib.closing(open_telemetry(cfg.zenoh, cfg.vehicle_id))
+
+
+def telemetry_line(cfg: CompanionConfig, config_file: str | None) -> str:
+    """Where a demo's telemetry goes, in one line: the zenoh endpoint and the vehicle's keys
+    (and the ``watch`` that shows them), or that it is off and how to turn it on.
+
+    ``config_file`` is the ``--config`` given, None for the built-in defaults (with which
+    ``demo`` publishes nothing: it needs no router and must not collide with a running
+    service).
+    """
+    z = cfg.zenoh
+    if not z.enabled:
+        if config_file is None:
+            how = "give --config FILE with [zenoh] enabled = true (config/companion.toml has it)"
+        else:
+            how = f"set [zenoh] enabled = true in {config_file}"
+        return f"telemetry: off (zenoh disabled); to publish it, {how}"
+    if z.listen:
+        where = f"listening on {', '.join(z.listen)}"
+        watch = z.listen[0]
+    elif z.connect:
+        where = f"connected to {', '.join(z.connect)}"
+        watch = z.connect[0]
+    else:
+        where = "multicast scouting" if z.multicast_scouting else "no endpoint"
+        watch = ""
+    see = f" (fplir-companion watch --connect {watch})" if watch else ""
+    return f"telemetry: zenoh {z.mode} {where}, keys fplir/{cfg.vehicle_id}/*{see}"
