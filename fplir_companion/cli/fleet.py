@@ -56,6 +56,7 @@ def cmd_fleet_demo(
     """
     # Imported here: every command builds the parser with ``add_fleet_args``, and ``run`` (the
     # service on the robot) must not load the simulators.
+    from fplir_companion.cli.progress import FlightProgress, console_for, path_plan
     from fplir_companion.sim.fleet import (
         MAX_STEP_GAP_S,
         MIN_SETPOINT_RATE_HZ,
@@ -68,9 +69,7 @@ def cmd_fleet_demo(
     as_json = bool(getattr(args, "json", False))
     endpoint = getattr(args, "router", None) or free_tcp_endpoint()
 
-    def progress(line: str) -> None:
-        if not as_json:
-            print(line, flush=True)
+    shown = FlightProgress(path.name, path_plan(path, params), args.speedup, console_for(as_json))
 
     async def main() -> list[dict[str, Any]]:
         stop = asyncio.Event()
@@ -78,16 +77,19 @@ def cmd_fleet_demo(
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         try:
-            return await run_fleet(
-                cfg,
-                path,
-                params,
-                vehicles=args.vehicles,
-                speedup=args.speedup,
-                router_endpoint=endpoint,
-                progress=progress,
-                stop=stop,
-            )
+            with shown:
+                rows = await run_fleet(
+                    cfg,
+                    path,
+                    params,
+                    vehicles=args.vehicles,
+                    speedup=args.speedup,
+                    router_endpoint=endpoint,
+                    progress=shown.line,
+                    stop=stop,
+                )
+                shown.finish(all(r["completed"] for r in rows))
+            return rows
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(ValueError, RuntimeError):

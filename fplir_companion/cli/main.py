@@ -30,6 +30,7 @@ from fplir_companion.guidance.params import METHODS, method_params
 from fplir_companion.guidance.path import WaypointPath
 
 if TYPE_CHECKING:
+    from fplir_companion.cli.progress import CountProgress
     from fplir_companion.guidance.law import Guidance, GuidanceState
     from fplir_companion.sim.flights import ArduPilotSitl
 
@@ -108,13 +109,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
             "take-off at home below its start)",
             flush=True,
         )
-        runs = _compare_ardupilot(flown, v, methods, flown_params, sitl)
+        with _runs_progress(args, path, len(methods)) as counter:
+            runs = _compare_ardupilot(flown, v, methods, flown_params, sitl, counter)
     else:
         known = [p for p in flown_params if p is not None]
-        if args.model == "sitl":
-            runs = _compare_sitl(path, known, args.speedup)
-        else:
-            runs = [simulate_kinematic(path, p) for p in known]
+        with _runs_progress(args, path, len(known)) as counter:
+            if args.model == "sitl":
+                runs = _compare_sitl(path, known, args.speedup, counter)
+            else:
+                runs = []
+                for p in known:
+                    counter.doing(p.method)
+                    runs.append(simulate_kinematic(path, p))
+                    counter.advance()
         print(f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}")
     summaries = [summary(r) for r in runs]
     print(format_table(summaries))
@@ -131,6 +138,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"runs": summaries}))
     return 0 if all(s["completed"] for s in summaries) else 1
+
+
+def _runs_progress(args: argparse.Namespace, path: WaypointPath, runs: int) -> CountProgress:
+    """``compare``'s runs done out of all; off a terminal a line per SITL run (module
+    ``cli.progress``), on standard error with ``--json``."""
+    from fplir_companion.cli.progress import CountProgress, console_for
+
+    label = f"compare {path.name} ({args.model})"
+    return CountProgress(label, runs, console_for(args.json), plain=args.model != "kinematic")
 
 
 def _compare_params(
@@ -176,7 +192,9 @@ def _compare_params(
     return v, out
 
 
-def _compare_sitl(path: WaypointPath, flown_params: Sequence[Any], speedup: float) -> list[Any]:
+def _compare_sitl(
+    path: WaypointPath, flown_params: Sequence[Any], speedup: float, counter: CountProgress
+) -> list[Any]:
     from dataclasses import replace
 
     from fplir_companion.files.config import CompanionConfig
@@ -190,7 +208,12 @@ def _compare_sitl(path: WaypointPath, flown_params: Sequence[Any], speedup: floa
         install_stop(stop)
         return await fly_in_sitl(cfg, path, params, speedup=speedup, stop=stop)
 
-    return [report_to_run(asyncio.run(fly(p)), path, p) for p in flown_params]
+    runs = []
+    for p in flown_params:
+        counter.doing(p.method)
+        runs.append(report_to_run(asyncio.run(fly(p)), path, p))
+        counter.advance()
+    return runs
 
 
 def _ardupilot_sitl(model: str, speedup: float, physics: str | None) -> ArduPilotSitl | None:
@@ -225,6 +248,7 @@ def _compare_ardupilot(
     methods: Sequence[str],
     flown_params: Sequence[Any],
     sitl: ArduPilotSitl,
+    counter: CountProgress,
 ) -> list[Any]:
     """Each method flown on a fresh ArduCopter SITL: the service (GUIDED) or AUTO."""
     from dataclasses import replace
@@ -243,7 +267,12 @@ def _compare_ardupilot(
         report = await fly_in_ardupilot(cfg, path, params, sitl, stop=stop)
         return report_to_run(report, path, params, "ardupilot")
 
-    return [asyncio.run(fly(m, p)) for m, p in zip(methods, flown_params, strict=True)]
+    runs = []
+    for m, p in zip(methods, flown_params, strict=True):
+        counter.doing(m)
+        runs.append(asyncio.run(fly(m, p)))
+        counter.advance()
+    return runs
 
 
 def _load_config(arg: str | None) -> Any:
@@ -448,12 +477,35 @@ def _interpreter() -> str:
     return f"{platform.python_implementation()} {platform.python_version()}, {sys.executable}"
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    from fplir_companion.guidance.law import initial_state, make_guidance, step
+def _bench_round(
+    guidances: dict[str, tuple[Guidance, GuidanceState]],
+    n: int,
+    ref_us: list[float],
+    step_us: dict[str, list[float]],
+) -> None:
+    """One round of ``bench``: a batch of ``n`` of the reference, then of each method's step."""
+    from fplir_companion.guidance.law import step
 
-    path = _load(args.path)
     pos = (0.3, 5.2, -0.1)
     vel = (0.19, 0.05, -0.02)
+    # The interpreter's own pace on this machine, to scale the figures below by: one
+    # ``sum(range(100))`` (about 0.5 µs on a quiet modern laptop).
+    t0 = time.perf_counter()
+    for _ in range(n):
+        sum(range(100))
+    ref_us.append((time.perf_counter() - t0) / n * 1e6)
+    for name, (g, st) in guidances.items():
+        t0 = time.perf_counter()
+        for _ in range(n):
+            step(g, st, pos, vel, 0.1)
+        step_us[name].append((time.perf_counter() - t0) / n * 1e6)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from fplir_companion.cli.progress import CountProgress, console_for
+    from fplir_companion.guidance.law import initial_state, make_guidance
+
+    path = _load(args.path)
     guidances: dict[str, tuple[Guidance, GuidanceState]] = {}
     for name in METHODS:
         g = make_guidance(path, method_params(name, path.speed_m_s or 0.2))
@@ -461,18 +513,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     n = max(1, args.steps // BENCH_ROUNDS)
     ref_us: list[float] = []
     step_us: dict[str, list[float]] = {name: [] for name in guidances}
-    for _ in range(BENCH_ROUNDS):
-        # The interpreter's own pace on this machine, to scale the figures below by: one
-        # ``sum(range(100))`` (about 0.5 µs on a quiet modern laptop).
-        t0 = time.perf_counter()
-        for _ in range(n):
-            sum(range(100))
-        ref_us.append((time.perf_counter() - t0) / n * 1e6)
-        for name, (g, st) in guidances.items():
-            t0 = time.perf_counter()
-            for _ in range(n):
-                step(g, st, pos, vel, 0.1)
-            step_us[name].append((time.perf_counter() - t0) / n * 1e6)
+    # Redrawn between rounds only: a refresh thread would run inside the timed batches.
+    counter = CountProgress(f"bench {path.name}", BENCH_ROUNDS, console_for(False), refresh_s=None)
+    with counter:
+        counter.doing("guidance steps")
+        for _ in range(BENCH_ROUNDS):
+            _bench_round(guidances, n, ref_us, step_us)
+            counter.advance()
     mid = BENCH_ROUNDS // 2
     ref_us.sort()
     print(f"interpreter: {_interpreter()}")

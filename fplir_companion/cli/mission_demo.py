@@ -30,7 +30,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.cli.session import install_stop, service_logging, telemetry
+from fplir_companion.cli.session import install_stop, service_logging, telemetry, telemetry_line
 from fplir_companion.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -49,9 +49,10 @@ MAX_SETPOINT_GAP_S = 0.5
 def cmd_mission_demo(args: argparse.Namespace) -> int:
     """Plan, fly and judge the mission of ``--mission``; the exit code."""
     from fplir_companion.cli.argtypes import wind_ned_m_s
+    from fplir_companion.cli.progress import FlightProgress, console_for, cycle_plan
     from fplir_companion.files.config import load_config
     from fplir_companion.files.pathfile import config_dir
-    from fplir_companion.service.planning import plan_mission_file
+    from fplir_companion.service.planning import plan_mission_file, service_params
     from fplir_companion.sim.flights import fly_cycle_in_sitl
 
     wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
@@ -71,25 +72,32 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     conductors_file = Path(args.mission).parent / mission.conductors_file
     obstacles: tuple[Obstacle, ...] = (*mission.obstacles.conductors, *mission.obstacles.towers)
 
-    def progress(line: str) -> None:
-        if not args.json:
-            print(line, flush=True)
+    shown = FlightProgress(
+        mission.name,
+        cycle_plan(plan, lambda path: service_params(cfg, None, path.speed_m_s)),
+        args.speedup,
+        console_for(args.json),
+    )
 
     calm = "" if not any(wind) else f", wind N {wind[0]:g} E {wind[1]:g} D {wind[2]:g} m/s"
 
     async def fly(stop: asyncio.Event, tel: TelemetrySink) -> CycleReport:
-        return await fly_cycle_in_sitl(
-            cfg,
-            plan,
-            obstacles,
-            conductors_file,
-            mission.start_ned_m,
-            speedup=args.speedup,
-            stop=stop,
-            telemetry=tel,
-            progress=progress,
-            wind_ned_m_s=wind,
-        )
+        print(telemetry_line(cfg, args.config), flush=True)
+        with shown:
+            report = await fly_cycle_in_sitl(
+                cfg,
+                plan,
+                obstacles,
+                conductors_file,
+                mission.start_ned_m,
+                speedup=args.speedup,
+                stop=stop,
+                telemetry=tel,
+                progress=shown.line,
+                wind_ned_m_s=wind,
+            )
+            shown.finish(report.completed)
+        return report
 
     stop = asyncio.Event()
     where = f"in the SITL (x{args.speedup:g}{calm}) "

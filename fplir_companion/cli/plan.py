@@ -33,6 +33,7 @@ def add_plan_parser(sub: Any) -> None:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """Plan the mission, write its flights, print the plan; 0 when every leg has a route."""
+    from fplir_companion.cli.progress import console_for, status
     from fplir_companion.files.config import load_config
     from fplir_companion.files.missionfile import load_mission
     from fplir_companion.files.pathfile import config_dir
@@ -43,7 +44,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     safety = cfg.safety
     mission = load_mission(args.mission, tower_stop_m=safety.min_clearance_m)
     limits = plan_limits(cfg)
-    steps = plan_mission(mission, limits)
+    with status(console_for(False), f"planning {mission.name}: {len(mission.legs)} legs"):
+        steps = plan_mission(mission, limits)
     out = Path(args.out) if args.out is not None else Path(f"{mission.name}-plan")
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -28,11 +28,13 @@ argument everywhere, so tests pass ``Console(force_terminal=True, file=...)``.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import sys
 import time
 from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import IO, TYPE_CHECKING, Any, Literal
 
@@ -75,6 +77,8 @@ class FlightSample:
         The path service's phase (``FOLLOW``...) or the work cycle's (``LAND``, ``WALK``...).
     where:
         ``segment 2/4`` on a path, the leg key (``leg[5]``) in a cycle, "" when neither.
+    detail:
+        What the bar shows of where: ``segment 2/4``, ``leg[5] walk A2 to 50 m``.
     step:
         The plan's kind of step this line belongs to: ``flight``, ``landing``, ``walk``,
         ``lift_off``, or "" (a cycle phase between steps).
@@ -86,6 +90,7 @@ class FlightSample:
     t_s: float
     phase: str
     where: str
+    detail: str
     step: str
     line: str
 
@@ -98,12 +103,13 @@ def parse_line(line: str) -> FlightSample | None:
     rest = m["rest"]
     seg = _SEGMENT.search(rest)
     if seg is not None:
-        where = "" if seg["seg"] == "-" else f"segment {seg['seg']}"
+        where = detail = "" if seg["seg"] == "-" else f"segment {seg['seg']}"
         step = "flight"
     else:
         where = rest.split(maxsplit=1)[0] if rest else ""
+        detail = rest.split("  NED (", 1)[0].strip()
         step = _STEP_PHASES.get(m["phase"], "")
-    return FlightSample(m["vehicle"] or "", float(m["t"]), m["phase"], where, step, line)
+    return FlightSample(m["vehicle"] or "", float(m["t"]), m["phase"], where, detail, step, line)
 
 
 @dataclass
@@ -288,13 +294,16 @@ def console_for(json_output: bool) -> Console:
     return Console(file=sys.stderr if json_output else sys.stdout, highlight=False)
 
 
-def _bar(console: Console) -> Progress:
+def _bar(console: Console, refresh_s: float | None = 0.1) -> Progress:
+    """A bar redrawn every ``refresh_s`` (None: only when updated)."""
     return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
         TaskProgressColumn(),
         TextColumn("{task.fields[clock]}"),
         console=console,
+        auto_refresh=refresh_s is not None,
+        refresh_per_second=1.0 / refresh_s if refresh_s else 10.0,
         transient=False,
         redirect_stdout=False,
         redirect_stderr=False,
@@ -400,21 +409,35 @@ class FlightProgress:
         name = f"{s.vehicle} {self.label}" if s.vehicle else self.label
         self._bar.update(
             task,
-            description=f"{name}  {s.phase:<13} {s.where}",
+            description=f"{name}  {s.phase:<13} {s.detail}",
             completed=max(0.0, remaining.total_s - left_s),
             clock=f"t={s.t_s:.0f} s  ETA {clock_text(left_s / rate)}",
         )
 
 
 class CountProgress:
-    """A bar of things done out of all (``compare``'s runs, ``bench``'s rounds) on a live
-    console; nothing otherwise (those commands print their results when done). ETA from the
-    wall time per thing so far."""
+    """Things done out of all (``compare``'s runs, ``bench``'s rounds): a bar on a live
+    console, ETA from the wall time per thing so far; off a terminal, with ``plain``, a line
+    as each starts (``compare x (sitl): improved (2/5)``: a SITL run takes minutes), else
+    nothing (the command prints its results when done). ``refresh_s`` None redraws the bar
+    only when it changes, from the caller's thread (``bench``: no thread beside the timing).
+    """
 
-    def __init__(self, label: str, total: int, console: Console) -> None:
+    def __init__(
+        self,
+        label: str,
+        total: int,
+        console: Console,
+        *,
+        plain: bool = False,
+        refresh_s: float | None = 0.1,
+    ) -> None:
         self.label = label
         self.total = total
-        self._bar = _bar(console) if is_live(console) else None
+        self.console = console
+        self.plain = plain
+        self._manual = refresh_s is None
+        self._bar = _bar(console, refresh_s) if is_live(console) else None
         self._task: TaskID | None = None
         self._t0 = time.monotonic()
         self._done = 0
@@ -422,7 +445,9 @@ class CountProgress:
     def __enter__(self) -> CountProgress:
         if self._bar is not None:
             self._bar.start()
-            self._task = self._bar.add_task(self.label, total=self.total, clock="")
+            self._task = self._bar.add_task(
+                self.label, total=self.total, clock=f"0/{self.total}  ETA -:--"
+            )
         self._t0 = time.monotonic()
         return self
 
@@ -436,9 +461,11 @@ class CountProgress:
             self._bar.stop()
 
     def doing(self, what: str) -> None:
-        """Show what is being done now (``improved``)."""
+        """Say what is being done now (``improved``)."""
         if self._bar is not None and self._task is not None:
-            self._bar.update(self._task, description=f"{self.label}  {what}")
+            self._bar.update(self._task, description=f"{self.label}  {what}", refresh=self._manual)
+        elif self.plain:
+            write_line(self.console, f"{self.label}: {what} ({self._done + 1}/{self.total})")
 
     def advance(self) -> None:
         """One more done."""
@@ -451,7 +478,14 @@ class CountProgress:
             self._task,
             completed=self._done,
             clock=f"{self._done}/{self.total}  ETA {clock_text(left)}",
+            refresh=self._manual,
         )
+
+
+def status(console: Console, text: str) -> AbstractContextManager[object]:
+    """A spinner with ``text`` while the ``with`` block runs (``plan``'s planning), cleared at
+    its end, on a live console; nothing otherwise."""
+    return console.status(text) if is_live(console) else contextlib.nullcontext()
 
 
 def write_line(console: Console, text: str) -> None:
