@@ -376,6 +376,11 @@ class FlightProgress:
             self._print(text)
         self._draw(s)
 
+    def refresh(self) -> None:
+        """Redraw the bars now (they redraw themselves 10 times a second)."""
+        if self._bar is not None:
+            self._bar.refresh()
+
     def finish(self, completed: bool) -> None:
         """The flight has ended: when ``completed``, every bar full at ``DONE``, ETA 0:00 (the
         service's last line may be up to 2 s of vehicle time before the end)."""
