@@ -69,7 +69,9 @@ def cmd_fleet_demo(
     as_json = bool(getattr(args, "json", False))
     endpoint = getattr(args, "router", None) or free_tcp_endpoint()
 
-    shown = FlightProgress(path.name, path_plan(path, params), args.speedup, console_for(as_json))
+    shown = FlightProgress(
+        path.name, lambda: path_plan(path, params), args.speedup, console_for(as_json)
+    )
 
     async def main() -> list[dict[str, Any]]:
         stop = asyncio.Event()

@@ -415,7 +415,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     from fplir_companion.cli.progress import FlightProgress, console_for, path_plan
 
-    shown = FlightProgress(path.name, path_plan(path, params), args.speedup, console_for(args.json))
+    shown = FlightProgress(
+        path.name, lambda: path_plan(path, params), args.speedup, console_for(args.json)
+    )
 
     async def main() -> Any:
         stop = asyncio.Event()

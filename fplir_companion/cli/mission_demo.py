@@ -74,7 +74,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
 
     shown = FlightProgress(
         mission.name,
-        cycle_plan(plan, lambda path: service_params(cfg, None, path.speed_m_s)),
+        lambda: cycle_plan(plan, lambda path: service_params(cfg, None, path.speed_m_s)),
         args.speedup,
         console_for(args.json),
     )

@@ -319,8 +319,9 @@ class FlightProgress:
     label:
         What is flown (the path's or the mission's name), first on the bar.
     plan:
-        Its steps and their expected vehicle time (``path_plan``, ``cycle_plan``); every vehicle
-        of a fleet flies the same.
+        Gives its steps and their expected vehicle time (``path_plan``, ``cycle_plan``), called
+        once, for the first bar (plain lines need no ETA); every vehicle of a fleet flies the
+        same.
     speedup:
         The simulation's nominal speed-up, the pace until one is measured.
     console:
@@ -332,13 +333,14 @@ class FlightProgress:
     def __init__(
         self,
         label: str,
-        plan: tuple[StepTime, ...],
+        plan: Callable[[], tuple[StepTime, ...]],
         speedup: float,
         console: Console,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.label = label
-        self.plan = plan
+        self._plan = plan
+        self._steps: tuple[StepTime, ...] | None = None
         self.speedup = speedup
         self.console = console
         self.clock = clock
@@ -405,7 +407,9 @@ class FlightProgress:
     def _draw(self, s: FlightSample) -> None:
         assert self._bar is not None
         if s.vehicle not in self._tasks:
-            remaining = Remaining(self.plan)
+            if self._steps is None:
+                self._steps = self._plan()
+            remaining = Remaining(self._steps)
             task = self._bar.add_task("", total=max(remaining.total_s, 1e-9), clock="")
             self._tasks[s.vehicle] = (task, remaining, Pace(self.speedup, self.clock))
         task, remaining, pace = self._tasks[s.vehicle]

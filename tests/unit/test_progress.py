@@ -138,7 +138,9 @@ def test_off_a_terminal_the_lines_are_the_services_own_and_fewer() -> None:
     console = Console(file=out)
     assert not prog.is_live(console)
     lines = paper_like_flight()
-    with FlightProgress("paper-abc", (StepTime("flight", "", 130.0),), 10.0, console) as shown:
+    with FlightProgress(
+        "paper-abc", lambda: (StepTime("flight", "", 130.0),), 10.0, console
+    ) as shown:
         shown.line("zenoh router at tcp/127.0.0.1:7447")
         for x in lines:
             shown.line(x)
@@ -227,7 +229,7 @@ def test_on_a_terminal_a_bar_with_the_phase_and_an_eta() -> None:
 
     lines = paper_like_flight()
     with FlightProgress(
-        "paper-abc", (StepTime("flight", "", 130.0),), 20.0, console, clock
+        "paper-abc", lambda: (StepTime("flight", "", 130.0),), 20.0, console, clock
     ) as shown:
         for x in lines[:40]:
             shown.line(x)
