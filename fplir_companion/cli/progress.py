@@ -10,11 +10,11 @@ progress line (``ServiceOptions.progress``, about every 2 s of vehicle time)::
 ``FlightProgress`` reads each line as a ``FlightSample`` (vehicle time, phase, where on the path
 or in the cycle). Off a terminal (a pipe, a file, CI, the tests) it prints the line itself, but
 only when the phase or the segment (step) changes or ``PLAIN_PERIOD_S`` of vehicle time has
-passed since the last one printed (``PlainCadence``): a tenth of the lines of every 2 s, and
-every line still one of the service's. On a terminal it draws a rich progress bar per vehicle
+passed since the last one printed (``PlainCadence``): about a quarter of the lines of every
+2 s, and every line still one of the service's. On a terminal it draws a rich progress bar per vehicle
 with the phase, the vehicle time and an ETA, and prints the phase and segment changes above it.
 
-The ETA is the vehicle time still to fly (``Plan``: the path's expected flight time from
+The ETA is the vehicle time still to fly (``Remaining``: the path's expected flight time from
 ``guidance.limits.expected_flight_time``, holds included, against the vehicle time flown since
 the path was joined; for a work cycle, every step's estimate) over the pace the simulation
 keeps (vehicle seconds per wall second, measured over the flight, the speed-up until then).
@@ -48,8 +48,8 @@ if TYPE_CHECKING:
     from fplir_companion.guidance.path import WaypointPath
     from fplir_companion.mission.plan import PlannedStep
 
-#: Off a terminal, a flight prints a line at least this often (s of vehicle time), besides
-#: every phase and segment change.
+#: Off a terminal, a flight prints a line when this much vehicle time (s) has passed since its
+#: last one, besides one at every phase and segment change.
 PLAIN_PERIOD_S = 10.0
 
 _LINE = re.compile(
