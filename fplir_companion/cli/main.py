@@ -266,6 +266,13 @@ def _service_path(args: argparse.Namespace, cfg: Any, *, default: bool) -> tuple
     return _load(None), _path_file(None)
 
 
+def _plan(path: WaypointPath) -> dict[str, Any]:
+    """The flight log's ``path`` message for one path."""
+    from fplir_companion.telemetry.logchannels import plan_payload
+
+    return plan_payload(path.name, [("path", path)])
+
+
 def _limited_params(
     cfg: Any, path: WaypointPath, path_file: str, speed: float | None, method: str | None
 ) -> Any:
@@ -335,7 +342,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     async def main() -> int:
         stop = asyncio.Event()
         install_stop(stop)
-        with telemetry(cfg) as tel:
+        with telemetry(cfg, _plan(path)) as tel:
             await run_service(
                 cfg,
                 path,
@@ -389,7 +396,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(
             f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})", flush=True
         )
-        with telemetry(cfg) as tel:
+        with telemetry(cfg, _plan(path)) as tel:
             return await fly_in_sitl(
                 cfg,
                 path,

@@ -161,7 +161,11 @@ async def _fly(
         f"{len(plan)} steps) {where}on {mission.conductors_file}",
         flush=True,
     )
-    with telemetry(cfg) as tel:
+    from fplir_companion.mission.plan import PlannedFlight
+    from fplir_companion.telemetry.logchannels import plan_payload
+
+    flights = [(s.label, s.path) for s in plan if isinstance(s, PlannedFlight)]
+    with telemetry(cfg, plan_payload(mission.name, flights)) as tel:
         return await fly(stop, tel)
 
 

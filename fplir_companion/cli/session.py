@@ -1,18 +1,26 @@
 """What the flying commands share: the stop (SIGINT and SIGTERM set one ``asyncio.Event``, on
 which the service brakes, hands over to the hold mode and returns, ``service.path_service``), the
-service's log format, and zenoh telemetry open for the length of a flight."""
+service's log format, and the telemetry open for the length of a flight: zenoh and the onboard
+flight log."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import logging
+import os
 import signal
-from typing import TYPE_CHECKING
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from fplir_companion.files.config import CompanionConfig
+    from fplir_companion.telemetry.flightlog import FlightLog
     from fplir_companion.telemetry.publisher import Telemetry
+
+#: The flight log's own logger: what an operator greps for.
+log = logging.getLogger("fplir_companion.telemetry.flightlog")
 
 
 def install_stop(stop: asyncio.Event) -> None:
@@ -27,8 +35,60 @@ def service_logging() -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
 
 
-def telemetry(cfg: CompanionConfig) -> contextlib.closing[Telemetry]:
-    """The config's zenoh telemetry, closed when the ``with`` block ends."""
+def telemetry(
+    cfg: CompanionConfig, plan: Mapping[str, Any] | None = None
+) -> contextlib.closing[Telemetry]:
+    """The config's zenoh telemetry and, where the service has a state directory, the flight
+    log (``plan``, ``logchannels.plan_payload``, at the start of each of its files); closed
+    when the ``with`` block ends."""
     from fplir_companion.telemetry.publisher import open_telemetry
 
-    return contextlib.closing(open_telemetry(cfg.zenoh, cfg.vehicle_id))
+    tel = open_telemetry(cfg.zenoh, cfg.vehicle_id)
+    flight_log = open_flight_log(cfg, log_directory(os.environ), plan)
+    if flight_log is None:
+        return contextlib.closing(tel)
+    from fplir_companion.telemetry.tee import TeeTelemetry
+
+    return contextlib.closing(TeeTelemetry(tel, flight_log))
+
+
+def log_directory(environ: Mapping[str, str]) -> Path | None:
+    """Where the flight log goes: the service's state directory, ``$STATE_DIRECTORY`` (systemd
+    sets it from the unit's ``StateDirectory=``); None without one."""
+    value = environ.get("STATE_DIRECTORY", "")
+    return Path(value) if value else None
+
+
+def open_flight_log(
+    cfg: CompanionConfig, directory: Path | None, plan: Mapping[str, Any] | None = None
+) -> FlightLog | None:
+    """The flight log of ``cfg``'s ``[log]`` section in ``directory``, or None (one INFO line
+    saying why) when it is off or there is no directory. A directory that cannot be written is
+    the log's own ERROR line, from its writer thread: the flight goes on."""
+    if not cfg.log.enabled:
+        log.info("flight log off: log.enabled = false in %s", cfg.source)
+        return None
+    if directory is None:
+        log.info(
+            "flight log off: no state directory (STATE_DIRECTORY is not set; systemd sets it "
+            "from the unit's StateDirectory=)"
+        )
+        return None
+    from fplir_companion.telemetry.flightlog import FlightLog, LogOptions
+
+    lg = cfg.log
+    log.info(
+        "flight log in %s: files of %g MB, %g MB in all%s",
+        directory,
+        lg.max_file_mb,
+        lg.max_total_mb,
+        ", with the MAVLink tlog" if lg.tlog else "",
+    )
+    return FlightLog(
+        directory,
+        cfg.vehicle_id,
+        lg.max_file_bytes,
+        lg.max_total_bytes,
+        plan=plan,
+        options=LogOptions(tlog=lg.tlog),
+    )

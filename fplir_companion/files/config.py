@@ -17,6 +17,7 @@ schema is the dataclasses below: each field's bounds are on its type, read by ``
                  max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m
     [mission]    auto_start, takeoff_altitude_m, on_done, path, conductors
     [zenoh]      enabled, mode, listen, connect, multicast_scouting, [zenoh.tls]
+    [log]        enabled, max_file_mb, max_total_mb, tlog
 
 Degrees, centimetres and "altitude up" never appear here except where a name says so
 (``takeoff_altitude_m`` is a height above the take-off point, converted to NED by the service).
@@ -292,6 +293,40 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LogConfig:
+    """The onboard flight log (``telemetry.flightlog``): MCAP files in the service's state
+    directory.
+
+    Attributes
+    ----------
+    enabled:
+        Write the log at all (it is written only where the service has a state directory).
+    max_file_mb:
+        A new file once the current one passes this size (MB, 10**6 bytes).
+    max_total_mb:
+        The oldest files are removed to keep all of them within this (MB); at least twice
+        ``max_file_mb``.
+    tlog:
+        Also write the raw MAVLink traffic as a tlog beside each MCAP file.
+    """
+
+    enabled: bool = True
+    max_file_mb: Annotated[float, Meta(ge=0.1, le=4096.0)] = 16.0
+    max_total_mb: Annotated[float, Meta(ge=0.2, le=1_000_000.0)] = 512.0
+    tlog: bool = False
+
+    @property
+    def max_file_bytes(self) -> int:
+        """``max_file_mb`` in bytes."""
+        return round(self.max_file_mb * 1e6)
+
+    @property
+    def max_total_bytes(self) -> int:
+        """``max_total_mb`` in bytes."""
+        return round(self.max_total_mb * 1e6)
+
+
+@dataclass(frozen=True, slots=True)
 class CompanionConfig:
     """The whole configuration of the companion service.
 
@@ -310,6 +345,7 @@ class CompanionConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    log: LogConfig = field(default_factory=LogConfig)
     source: str = field(default="<defaults>", metadata=keys())
 
 
@@ -352,6 +388,14 @@ def parse_config(
             source,
             "guidance.speed_m_s",
             f"{g.speed_m_s} is above safety.max_speed_m_s = {max_speed}",
+        )
+    lg = cfg.log
+    if lg.max_total_mb < 2.0 * lg.max_file_mb:
+        raise ConfigError(
+            source,
+            "log.max_total_mb",
+            f"{lg.max_total_mb:g} is below twice log.max_file_mb = {lg.max_file_mb:g}: "
+            "room for the file being written and the one before it",
         )
     own, given = {f.name for f in fields(GuidanceConfig)}, data.get("guidance", {})
     names = (f.name for f in fields(GuidanceParams))  # in order: method_params checks in order
