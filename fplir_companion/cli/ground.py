@@ -1,4 +1,5 @@
-"""``watch`` (every vehicle's telemetry live) and ``plot`` (figures of a ``watch --record`` file).
+"""``watch`` (every vehicle's telemetry live) and ``plot`` (figures of a recording: a ``watch
+--record`` file or an onboard flight log).
 
 The zenoh side (subscriptions, the per-vehicle table, the recorder, reading a recording) is
 ``telemetry.ground``; this module is the command line over it.
@@ -21,10 +22,12 @@ from fplir_companion.telemetry.ground import (
     DEFAULT_ENDPOINT,
     GroundStation,
     Recorder,
+    SampleRecorder,
     VehicleTable,
     load_recording,
     open_station,
 )
+from fplir_companion.telemetry.recordings import McapRecorder
 
 _positive = positive()
 
@@ -39,12 +42,16 @@ def cmd_watch(args: argparse.Namespace) -> int:
     ``--duration`` bounds the live table the same way (exit 0).
     """
     record: IO[str] | None = None
-    if args.record is not None:
+    recorder: SampleRecorder | None = None
+    mcap: McapRecorder | None = None
+    if args.record is not None and Path(args.record).suffix == ".mcap":
+        recorder = mcap = McapRecorder(Path(args.record))
+    elif args.record is not None:
         try:
             record = open(args.record, "a", encoding="utf-8")  # noqa: SIM115 - closed below
         except OSError as exc:
             raise ConfigError("--record", "", f"cannot write {args.record}: {exc}") from exc
-    recorder = Recorder(record) if record is not None else None
+        recorder = Recorder(record)
     endpoints = args.connect or [DEFAULT_ENDPOINT]
     where = ", ".join(endpoints)
     said: list[bool] = []
@@ -81,6 +88,8 @@ def cmd_watch(args: argparse.Namespace) -> int:
     finally:
         if record is not None:
             record.close()
+        if mcap is not None:
+            mcap.close()
 
 
 def _print_snapshot(snapshot: dict[str, Any], args: argparse.Namespace) -> None:
@@ -133,7 +142,12 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
         default="client",
         help="zenoh session mode (default client)",
     )
-    p.add_argument("--record", metavar="FILE.jsonl", help="append every sample as a JSON line")
+    p.add_argument(
+        "--record",
+        metavar="FILE",
+        help="record every sample: FILE.mcap as MCAP (a new file; Foxglove opens it), any "
+        "other name appended to as JSON lines",
+    )
     p.add_argument("--once", action="store_true", help="print one snapshot and exit")
     p.add_argument("--json", action="store_true", help="snapshots as JSON")
     p.add_argument(
@@ -195,7 +209,7 @@ def plot_recording(path: Path, out_dir: Path) -> list[Path]:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    """``plot FILE.jsonl [--out DIR]``: figures of a recorded flight."""
+    """``plot FILE [--out DIR]``: figures of a recorded flight (JSON lines or MCAP)."""
     path = Path(args.file)
     out_dir = Path(args.out) if args.out is not None else path.parent
     files = plot_recording(path, out_dir)
@@ -206,9 +220,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def add_plot_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``plot`` on an ``add_subparsers()`` object; its ``func`` returns the exit code."""
     p: argparse.ArgumentParser = subparsers.add_parser(
-        "plot", help="figures of a flight recorded by watch --record"
+        "plot", help="figures of a recorded flight: watch --record or the onboard flight log"
     )
-    p.add_argument("file", metavar="FILE.jsonl", help="a recording written by watch --record")
+    p.add_argument(
+        "file",
+        metavar="FILE",
+        help="a recording of watch --record (JSON lines, or .mcap) or a flight log file (.mcap)",
+    )
     p.add_argument("--out", metavar="DIR", help="folder for PNGs (default: the file's)")
     p.set_defaults(func=cmd_plot)
     return p

@@ -94,43 +94,54 @@ class _LogOff(Exception):
 
 
 class _CountedFile:
-    """The MCAP writer's file: counts the bytes, and keeps the first ``OSError`` instead of
+    """The MCAP writer's file: knows its size, and keeps the first ``OSError`` instead of
     raising it into the foxglove writer (which would warn once per message); the writer thread
-    checks ``error`` after every call and turns the log off."""
+    checks ``error`` after every call and turns the log off. After an error it only keeps
+    count of the position, so that the writer, which is then only finished, stays consistent.
+    """
 
     def __init__(self, stream: BinaryIO) -> None:
         self._stream = stream
-        self.bytes_written = 0
+        self._pos = 0
+        self.bytes_written = 0  # the file's size: the end of what was written
         self.error: OSError | None = None
+
+    def _failed(self, exc: OSError) -> None:
+        self.error = self.error or exc
 
     def write(self, data: bytes | bytearray) -> int:
         if self.error is None:
             try:
                 self._stream.write(data)
             except OSError as exc:
-                self.error = exc
-        self.bytes_written += len(data)
+                self._failed(exc)
+        self._pos += len(data)
+        self.bytes_written = max(self.bytes_written, self._pos)
         return len(data)
 
     def seek(self, offset: int, whence: int = 0) -> int:
-        try:
-            return self._stream.seek(offset, whence)
-        except OSError as exc:
-            self.error = self.error or exc
-            return self.bytes_written
+        base = (0, self._pos, self.bytes_written)[whence]
+        target = base + offset
+        if self.error is None:
+            try:
+                target = self._stream.seek(offset, whence)
+            except OSError as exc:
+                self._failed(exc)
+        self._pos = target
+        return target
 
     def flush(self) -> None:
         if self.error is None:
             try:
                 self._stream.flush()
             except OSError as exc:
-                self.error = exc
+                self._failed(exc)
 
     def close(self) -> None:
         try:
             self._stream.close()
         except OSError as exc:
-            self.error = self.error or exc
+            self._failed(exc)
 
 
 class _Files:
@@ -406,7 +417,9 @@ class FlightLog:
                         self._finish(current)
                         files[0] = fresh = self._open_next(ctx)
                         if plan is not None:
-                            self._write(fresh, sets, _PLAN, self._clock_ns(), plan)
+                            # At the time of the last message of the file before: no later
+                            # than anything of this one, so that it replays first.
+                            self._write(fresh, sets, _PLAN, t_ns, plan)
             finally:
                 with self._cv:
                     self._written += written

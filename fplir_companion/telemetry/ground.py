@@ -43,7 +43,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.files.config import ZenohConfig
@@ -226,6 +226,19 @@ class VehicleTable:
 # the zenoh side of watch
 
 
+class SampleRecorder(Protocol):
+    """Where ``watch --record`` writes every sample: ``Recorder`` (JSON lines) or
+    ``telemetry.recordings.McapRecorder``; called from zenoh threads."""
+
+    lines: int
+
+    def write(self, key: str, payload: Any) -> None:
+        """One sample (or liveliness change) of ``key``."""
+
+    def flush(self) -> None:
+        """Hand what is buffered to the file."""
+
+
 class Recorder:
     """Appends one JSON line per sample; shared by zenoh threads."""
 
@@ -274,7 +287,7 @@ class GroundStation:
         connect: Sequence[str],
         vehicle: str | None = None,
         mode: str = "client",
-        recorder: Recorder | None = None,
+        recorder: SampleRecorder | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         import zenoh
@@ -375,7 +388,7 @@ def open_station(
     connect: Sequence[str],
     vehicle: str | None = None,
     mode: str = "client",
-    recorder: Recorder | None = None,
+    recorder: SampleRecorder | None = None,
     *,
     timeout_s: float | None = None,
     on_waiting: Callable[[], None] | None = None,
@@ -455,7 +468,8 @@ def _records(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
 
 
 def load_recording(path: Path) -> dict[str, Track]:
-    """The tracks of every vehicle in a ``watch --record`` file.
+    """The tracks of every vehicle in a ``watch --record`` file (JSON lines, or MCAP by its
+    ``.mcap`` suffix) or an onboard flight log (MCAP).
 
     Raises
     ------
@@ -464,9 +478,14 @@ def load_recording(path: Path) -> dict[str, Track]:
         file without any state sample.
     """
     tracks: dict[str, Track] = {}
-    for _, rec in _records(path):
-        parsed = split_key(rec["key"])
-        payload = rec.get("payload")
+    if path.suffix == ".mcap":
+        from fplir_companion.telemetry.recordings import mcap_records
+
+        records: Iterator[tuple[str, Any]] = mcap_records(path)
+    else:
+        records = ((rec["key"], rec.get("payload")) for _, rec in _records(path))
+    for key, payload in records:
+        parsed = split_key(key)
         if parsed is None or not isinstance(payload, dict):
             continue
         vehicle, kind = parsed
