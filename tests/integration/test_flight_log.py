@@ -1,0 +1,127 @@
+"""The onboard flight log end to end: a ``demo`` flight in the SITL writes an MCAP file into
+``$STATE_DIRECTORY`` that ``plot`` draws; a log directory that cannot be used is one line and
+the flight completes; ``watch --record FILE.mcap`` records a vehicle over zenoh."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from fplir_companion.cli.main import main as cli_main
+from fplir_companion.telemetry.publisher import ZenohTelemetry
+from tests.integration.sitl_helpers import write_path
+from tests.integration.zenoh_helpers import free_endpoint, peer_config, publish_until
+
+pytestmark = pytest.mark.integration
+
+mcap_reader = pytest.importorskip("mcap.reader")
+
+#: A short L: two legs of 1.5 m at 2 m height.
+WAYPOINTS = [(0.0, 0.0, -2.0), (1.5, 0.0, -2.0), (1.5, 1.5, -2.0)]
+
+
+def demo(tmp_path: Path, state_directory: Path) -> subprocess.CompletedProcess[str]:
+    path = write_path(tmp_path, WAYPOINTS, 0.5, name="short-l")
+    env = {**os.environ, "STATE_DIRECTORY": str(state_directory)}
+    argv = ["demo", "--path", str(path), "--json", "--speedup", "20"]
+    return subprocess.run(
+        [sys.executable, "-m", "fplir_companion", *argv],
+        capture_output=True,
+        text=True,
+        timeout=150,
+        env=env,
+    )
+
+
+@pytest.mark.timeout(180)
+def test_a_demo_flight_leaves_a_log_that_plot_draws(tmp_path: Path) -> None:
+    logs = tmp_path / "state"
+    proc = demo(tmp_path, logs)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["completed"] is True
+    assert "flight log off" not in proc.stderr
+    (file,) = sorted(logs.glob("fplir1-*-001.mcap"))
+    with file.open("rb") as f:
+        reader = mcap_reader.make_reader(f)
+        stats = reader.get_summary().statistics
+        messages = [(ch.topic, json.loads(m.data)) for _, ch, m in reader.iter_messages()]
+    topics = {t for t, _ in messages}
+    assert topics >= {"/fplir/fplir1/path", "/fplir/fplir1/state", "/fplir/fplir1/guidance"}
+    assert "/fplir/fplir1/events" in topics
+    (plan,) = [p for t, p in messages if t == "/fplir/fplir1/path"]
+    assert plan["flights"][0]["waypoints_ned_m"] == [list(w) for w in WAYPOINTS]
+    states = [p for t, p in messages if t == "/fplir/fplir1/state"]
+    # At telemetry_rate_hz (10) of vehicle time over the whole flight, take-off included.
+    assert len(states) >= 10 * summary["duration_s"]
+    assert states[-1]["pos_ned_m"] == pytest.approx([1.5, 1.5, -2.0], abs=0.15)
+    events = [p["event"] for t, p in messages if t == "/fplir/fplir1/events"]
+    assert {"phase", "waypoint"} <= set(events)
+    guid = [p for t, p in messages if t == "/fplir/fplir1/guidance"]
+    assert all(len(g["vel_sp_ned_m_s"]) == 3 for g in guid)
+    assert stats.message_count == len(messages)
+    assert stats.message_start_time <= stats.message_end_time
+    out = tmp_path / "figs"
+    assert cli_main(["plot", str(file), "--out", str(out)]) == 0
+    (png,) = out.glob("*.png")
+    assert png.name == f"{file.stem}-fplir1.png" and png.stat().st_size > 10_000
+
+
+@pytest.mark.timeout(180)
+def test_a_log_directory_under_a_file_is_one_line_and_the_flight_completes(
+    tmp_path: Path,
+) -> None:
+    # As root no file mode stops a write; a directory path under a regular file does.
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("x", encoding="utf-8")
+    proc = demo(tmp_path, blocker / "log")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["completed"] is True
+    lines = [x for x in proc.stderr.splitlines() if "flight log" in x]
+    assert len(lines) == 2, proc.stderr[-2000:]
+    assert lines[0].startswith(f"flight log off: cannot use {blocker / 'log'} as its directory")
+    assert "guidance goes on" in lines[0]
+    # The closing count, at the stop: nothing written, everything published counted.
+    assert lines[1].startswith("flight log: 0 messages in 0 file(s)")
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.timeout(60)
+def test_watch_records_a_vehicle_as_mcap(tmp_path: Path) -> None:
+    endpoint = free_endpoint()
+    tel = ZenohTelemetry.open(peer_config(endpoint), "rec1")
+    state = {"pos_ned_m": [0.5, 1.0, -2.0], "vel_ned_m_s": [0.2, 0.0, 0.0], "mode": "GUIDED"}
+    state |= {"attitude_rad": [0.0, 0.0, 0.1], "armed": True, "phase": "FOLLOW"}
+    guidance = {"segment": 1, "d_e_m": 0.03, "h_e_m": -0.01, "proj_ned_m": [0.5, 1.0, -2.0]}
+    stop = threading.Event()
+    flyer = publish_until(tel, stop, state, guidance)
+    record = tmp_path / "ground.mcap"
+    try:
+        argv = ["watch", "--connect", endpoint, "--once", "--json", "--timeout", "10"]
+        rc = cli_main([*argv, "--record", str(record)])
+    finally:
+        stop.set()
+        flyer.join(5.0)
+        tel.close()
+    assert rc == 0
+    with record.open("rb") as f:
+        reader = mcap_reader.make_reader(f)
+        summary = reader.get_summary()
+        messages = [(ch.topic, json.loads(m.data)) for _, ch, m in reader.iter_messages()]
+    names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert names["/fplir/rec1/state"] == "fplir.State"
+    assert names["/fplir/rec1/alive"] == "fplir.Alive"
+    assert ("/fplir/rec1/alive", {"alive": True, "vehicle_id": "rec1"}) in messages
+    states = [p for t, p in messages if t == "/fplir/rec1/state"]
+    assert states and states[0]["pos_ned_m"] == [0.5, 1.0, -2.0]
+    assert states[0]["vehicle_id"] == "rec1" and states[0]["mode"] == "GUIDED"
+    # Recorded again into the same file: refused, one line, exit 2.
+    assert cli_main(["watch", "--connect", endpoint, "--once", "--record", str(record)]) == 2
+    assert cli_main(["plot", str(record), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "ground-rec1.png").stat().st_size > 0
