@@ -1,6 +1,7 @@
-"""The onboard flight log: every state, guidance output (its setpoint included), event and the
-planned path, written as MCAP files in the service's state directory, and on request the raw
-MAVLink traffic as a tlog beside each.
+"""The onboard flight log: every state, guidance output (its setpoint included), event, the
+planned path and (once the service hands them over) every setpoint as sent, written as MCAP
+files in the service's state directory, and on request the raw MAVLink traffic as a tlog
+beside each.
 
 The service publishes through ``FlightLog`` as through the zenoh publisher (a
 ``TelemetrySink``), so the same rule holds: logging never slows guidance down, and a log that
@@ -60,6 +61,7 @@ _NAME_RE = re.compile(
 )
 
 _PLAN, _STATE, _GUIDANCE, _EVENT, _RAW = "plan", "state", "guidance", "event", "raw"
+_SETPOINT = "setpoint"
 
 
 def _open_new(path: Path) -> BinaryIO:
@@ -266,6 +268,12 @@ class FlightLog:
         """Queue an event for ``/fplir/<vehicle_id>/events``."""
         self._enqueue(_EVENT, payload)
 
+    def publish_setpoint(self, payload: dict[str, Any]) -> None:
+        """Queue a setpoint as sent (``t_s``, ``vel_ned_m_s``, ``accel_ned_m_s2``, ``yaw_rad``,
+        ``brake``) for ``/fplir/<vehicle_id>/setpoint``: every one, after the limits, brakes
+        included (the ``guidance`` payload has guidance's own, at the telemetry rate)."""
+        self._enqueue(_SETPOINT, payload)
+
     def log_plan(self, plan: Mapping[str, Any]) -> None:
         """Queue a new plan for ``/fplir/<vehicle_id>/path`` (and the start of later files)."""
         self._enqueue(_PLAN, plan)
@@ -452,6 +460,10 @@ class FlightLog:
                     s.on_guidance(payload, t_ns)
                 elif kind == _EVENT:
                     s.on_event(payload, t_ns)
+                elif kind == _SETPOINT:
+                    on_setpoint = getattr(s, "on_setpoint", None)
+                    if on_setpoint is not None:
+                        on_setpoint(payload, t_ns)
                 else:
                     s.on_plan(payload, t_ns)
         except (TypeError, ValueError):

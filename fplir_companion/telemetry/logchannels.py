@@ -8,6 +8,8 @@ The onboard flight log (``telemetry.flightlog``) and ``watch --record FILE.mcap`
     /fplir/<vehicle_id>/state      the ``state`` payload
     /fplir/<vehicle_id>/guidance   the ``guidance`` payload (its setpoint included)
     /fplir/<vehicle_id>/events     the events
+    /fplir/<vehicle_id>/setpoint   every setpoint sent, as sent (when the service hands them
+                                   over: ``FlightLog.publish_setpoint``)
     /fplir/<vehicle_id>/alive      liveliness seen by ``watch`` ({"alive": bool})
 
 Each message is the zenoh payload (``telemetry.ground`` lists the fields) with ``vehicle_id``,
@@ -26,6 +28,7 @@ PATH = "path"
 STATE = "state"
 GUIDANCE = "guidance"
 EVENTS = "events"
+SETPOINT = "setpoint"
 ALIVE = "alive"
 
 _VEC3: dict[str, Any] = {
@@ -108,6 +111,19 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "detail": {"type": "string"},
         },
     },
+    SETPOINT: {
+        "title": "fplir.Setpoint",
+        "type": "object",
+        "description": "A SET_POSITION_TARGET_LOCAL_NED as sent: after the limits; brakes too.",
+        "properties": {
+            "vehicle_id": {"type": "string"},
+            "t_s": _NUM,
+            "vel_ned_m_s": _VEC3,
+            "accel_ned_m_s2": _VEC3,
+            "yaw_rad": _NUM,
+            "brake": {"type": "boolean"},
+        },
+    },
     ALIVE: {
         "title": "fplir.Alive",
         "type": "object",
@@ -158,6 +174,8 @@ class LogChannels(Protocol):
 
     def on_event(self, payload: Mapping[str, Any], log_time_ns: int) -> None:
         """An event payload."""
+
+    # A set may also have ``on_setpoint(payload, log_time_ns)``: the setpoints as sent.
 
 
 class JsonChannels:
@@ -210,3 +228,7 @@ class JsonChannels:
     def on_event(self, payload: Mapping[str, Any], log_time_ns: int) -> None:
         """Log an event on ``/events``."""
         self.log(EVENTS, payload, log_time_ns)
+
+    def on_setpoint(self, payload: Mapping[str, Any], log_time_ns: int) -> None:
+        """Log a setpoint as sent on ``/setpoint``."""
+        self.log(SETPOINT, payload, log_time_ns)

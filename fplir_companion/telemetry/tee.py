@@ -41,6 +41,14 @@ class TeeTelemetry:
         self.primary.publish_event(payload)
         self.flight_log.publish_event(payload)
 
+    def publish_setpoint(self, payload: dict[str, Any]) -> None:
+        """A setpoint as sent: to the log only (zenoh's ``guidance`` carries guidance's own)."""
+        self.flight_log.publish_setpoint(payload)
+
+    def on_raw(self, frame: bytes) -> None:
+        """A raw MAVLink frame, in or out: to the log's tlog."""
+        self.flight_log.on_raw(frame)
+
     def set_status(self, status: dict[str, Any]) -> None:
         """The status to both; zenoh's with the log's counters as ``flight_log``."""
         self.flight_log.set_status(status)

@@ -395,3 +395,17 @@ def test_a_file_that_is_not_mcap_is_one_config_error(tmp_path: Path) -> None:
     bad.write_bytes(b"certainly not an MCAP file at all")
     with pytest.raises(ConfigError, match=rf"{bad}: not an MCAP file"):
         load_recording(bad)
+
+
+def test_setpoints_as_sent_go_on_their_own_channel(tmp_path: Path) -> None:
+    fl = FlightLog(tmp_path, VEHICLE, 10**6, 10**7)
+    sp = {"t_s": 2.0, "vel_ned_m_s": [0.0, 0.0, 0.0], "accel_ned_m_s2": None, "yaw_rad": 0.5}
+    fl.publish_setpoint({**sp, "brake": True})
+    fl.close()
+    (file,) = mcap_files(tmp_path)
+    summary, messages = read(file)
+    (channel,) = [c for c in summary.channels.values() if c.topic.endswith("/setpoint")]
+    assert summary.schemas[channel.schema_id].name == "fplir.Setpoint"
+    assert messages == [
+        (f"/fplir/{VEHICLE}/setpoint", messages[0][1], {**sp, "brake": True, "vehicle_id": VEHICLE})
+    ]
