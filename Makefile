@@ -71,6 +71,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_sitl.py
 	$(PY) bench/bench_latency.py
 	$(PY) bench/bench_service.py
+	$(PY) bench/bench_flightlog.py
 	$(PY) bench/bench_ardupilot.py
 
 clean:

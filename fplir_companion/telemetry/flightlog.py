@@ -83,12 +83,17 @@ class LogOptions:
         power cut can lose. Each flush ends an MCAP chunk, so shorter is larger.
     close_timeout_s:
         Upper bound of ``close()`` (s): the queue written out, the files finished.
+    drain_period_s:
+        The writer takes what is queued this often (s), or sooner once the queue is half full:
+        one wake-up per batch, not one per message, so that it takes the interpreter from the
+        service's thread seldom.
     """
 
     tlog: bool = False
     capacity: int = 4096
     flush_period_s: float = 5.0
     close_timeout_s: float = 5.0
+    drain_period_s: float = 0.05
 
 
 class _LogOff(Exception):
@@ -233,8 +238,11 @@ class FlightLog:
         self._clock_ns = clock_ns
         self._open_file = open_file
         self._channel_sets = tuple(channel_sets)
-        # MCAP chunks small enough that a file passes its size by little before it is rotated.
-        self._chunk_bytes = max(4096, min(1 << 20, max_file_bytes // 16))
+        # MCAP chunks small enough that a file passes its size by little before it is rotated,
+        # and that compressing one, which the foxglove writer does holding the interpreter
+        # lock, is a millisecond or two of the event loop's time (bench/bench_flightlog.py).
+        self._chunk_bytes = max(4096, min(1 << 18, max_file_bytes // 16))
+        self._wake_at = max(1, self._opts.capacity // 2)
         self._cv = threading.Condition()
         self._queue: deque[tuple[str, int, Any]] = deque()
         self._status: dict[str, Any] = {}
@@ -343,7 +351,7 @@ class FlightLog:
                 self._dropped += 1
                 return
             self._queue.append(item)
-            if len(self._queue) == 1:
+            if len(self._queue) == self._wake_at:
                 self._cv.notify()
 
     # ---------------------------------------------------------------- writer thread
@@ -399,9 +407,10 @@ class FlightLog:
         next_flush_s = time.monotonic() + self._opts.flush_period_s
         while True:
             with self._cv:
+                wake_s = min(next_flush_s, time.monotonic() + self._opts.drain_period_s)
                 self._cv.wait_for(
-                    lambda: self._queue or self._stopping,
-                    timeout=max(0.0, next_flush_s - time.monotonic()),
+                    lambda: len(self._queue) >= self._wake_at or self._stopping,
+                    timeout=max(0.0, wake_s - time.monotonic()),
                 )
                 if self._stopping and (
                     not self._queue or time.monotonic() >= self._flush_deadline_s
