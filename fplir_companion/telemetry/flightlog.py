@@ -41,15 +41,19 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from fplir_companion.telemetry.logchannels import JsonChannels, LogChannels
+from fplir_companion.telemetry.logchannels import (
+    EVENTS,
+    GUIDANCE,
+    PATH,
+    SETPOINT,
+    STATE,
+    LogChannels,
+    log_to,
+)
+from fplir_companion.telemetry.logsets import CHANNEL_SETS, ChannelSetFactory
 from fplir_companion.telemetry.tlog import TlogWriter
 
 log = logging.getLogger("fplir_companion.telemetry.flightlog")
-
-#: What a log writes each vehicle's messages through, built once per log in its writer thread
-#: from the log's ``foxglove.Context`` and the vehicle id.
-ChannelSetFactory = Callable[[Any, str], LogChannels]
-CHANNEL_SETS: tuple[ChannelSetFactory, ...] = (JsonChannels,)
 
 #: Opens a new log file for binary writing; raises ``OSError`` (``FileExistsError`` when the
 #: name is taken). A seam for the tests: a full disk, a writer that is held up.
@@ -60,8 +64,9 @@ _NAME_RE = re.compile(
     r"^(?P<vid>[A-Za-z0-9_-]+)-(?P<ts>\d{8}T\d{6}Z)-(?P<seq>\d{3,})\.(mcap|tlog)$"
 )
 
-_PLAN, _STATE, _GUIDANCE, _EVENT, _RAW = "plan", "state", "guidance", "event", "raw"
-_SETPOINT = "setpoint"
+#: The queue's kinds: those of the channels, and the raw MAVLink frames of the tlog.
+_PLAN, _STATE, _GUIDANCE, _EVENT, _SETPOINT = PATH, STATE, GUIDANCE, EVENTS, SETPOINT
+_RAW = "raw"
 
 
 def _open_new(path: Path) -> BinaryIO:
@@ -202,7 +207,7 @@ class FlightLog:
     open_file:
         Opens a new file (a seam for the tests).
     channel_sets:
-        What the messages are logged through (``CHANNEL_SETS``: the JSON channels).
+        What the messages are logged through (``logsets.CHANNEL_SETS``).
 
     Raises
     ------
@@ -462,19 +467,7 @@ class FlightLog:
                 except OSError as exc:
                     raise _LogOff(f"cannot write {files.tlog_path}: {_reason(exc)}") from exc
                 return True
-            for s in sets:
-                if kind == _STATE:
-                    s.on_state(payload, t_ns)
-                elif kind == _GUIDANCE:
-                    s.on_guidance(payload, t_ns)
-                elif kind == _EVENT:
-                    s.on_event(payload, t_ns)
-                elif kind == _SETPOINT:
-                    on_setpoint = getattr(s, "on_setpoint", None)
-                    if on_setpoint is not None:
-                        on_setpoint(payload, t_ns)
-                else:
-                    s.on_plan(payload, t_ns)
+            log_to(sets, kind, payload, t_ns)
         except (TypeError, ValueError):
             return False
         return True

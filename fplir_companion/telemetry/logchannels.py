@@ -155,6 +155,36 @@ def plan_payload(name: str, flights: Sequence[tuple[str, WaypointPath]]) -> dict
     }
 
 
+#: The method of a channel set that takes each kind of message.
+_METHODS = {
+    PATH: "on_plan",
+    STATE: "on_state",
+    GUIDANCE: "on_guidance",
+    EVENTS: "on_event",
+    SETPOINT: "on_setpoint",
+    ALIVE: "on_alive",
+}
+
+
+def log_to(sets: Sequence[LogChannels], kind: str, payload: Mapping[str, Any], t_ns: int) -> bool:
+    """Hand one message of ``kind`` (``PATH``, ``STATE``, ...) to every set that takes it
+    (``on_setpoint`` and ``on_alive`` are optional); whether ``kind`` is one of them.
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a payload JSON cannot represent.
+    """
+    name = _METHODS.get(kind)
+    if name is None:
+        return False
+    for s in sets:
+        method = getattr(s, name, None)
+        if method is not None:
+            method(payload, t_ns)
+    return True
+
+
 class LogChannels(Protocol):
     """What a log writes one vehicle's messages through: a set of channels on one
     ``foxglove.Context`` (``JsonChannels``; a 3-D scene set can sit beside it).
@@ -175,7 +205,8 @@ class LogChannels(Protocol):
     def on_event(self, payload: Mapping[str, Any], log_time_ns: int) -> None:
         """An event payload."""
 
-    # A set may also have ``on_setpoint(payload, log_time_ns)``: the setpoints as sent.
+    # A set may also have ``on_setpoint(payload, log_time_ns)`` (the setpoints as sent) and
+    # ``on_alive(payload, log_time_ns)`` (a ground station's view of the liveliness token).
 
 
 class JsonChannels:
@@ -232,3 +263,7 @@ class JsonChannels:
     def on_setpoint(self, payload: Mapping[str, Any], log_time_ns: int) -> None:
         """Log a setpoint as sent on ``/setpoint``."""
         self.log(SETPOINT, payload, log_time_ns)
+
+    def on_alive(self, payload: Mapping[str, Any], log_time_ns: int) -> None:
+        """Log a liveliness change seen by ``watch`` on ``/alive``."""
+        self.log(ALIVE, payload, log_time_ns)

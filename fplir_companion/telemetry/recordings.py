@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from fplir_companion.errors import ConfigError
-from fplir_companion.telemetry.logchannels import JsonChannels
+from fplir_companion.telemetry.logchannels import LogChannels, log_to
+from fplir_companion.telemetry.logsets import CHANNEL_SETS
 
 #: ``McapRecorder.flush`` ends an MCAP chunk at most this often (s): ``watch`` flushes at
 #: every redraw, and a chunk per redraw would make a file of tiny chunks.
@@ -57,7 +58,7 @@ class McapRecorder:
         self._clock_ns = clock_ns
         self._lock = threading.Lock()
         self._context = foxglove.Context()
-        self._vehicles: dict[str, JsonChannels] = {}
+        self._vehicles: dict[str, list[LogChannels]] = {}
         self._next_flush_s = time.monotonic() + FLUSH_PERIOD_S
         self.lines = 0
         if self.path.exists():
@@ -78,13 +79,15 @@ class McapRecorder:
         vehicle, kind = parsed
         t_ns = self._clock_ns()
         with self._lock:
-            channels = self._vehicles.get(vehicle)
-            if channels is None:
-                channels = self._vehicles[vehicle] = JsonChannels(self._context, vehicle)
+            sets = self._vehicles.get(vehicle)
+            if sets is None:
+                sets = [factory(self._context, vehicle) for factory in CHANNEL_SETS]
+                self._vehicles[vehicle] = sets
             body = {k: v for k, v in payload.items() if k != "vehicle_id"}
             try:
-                channels.log(kind, body, t_ns)
-            except (KeyError, TypeError, ValueError):
+                if not log_to(sets, kind, body, t_ns):
+                    return
+            except (TypeError, ValueError):
                 return
             self.lines += 1
 
