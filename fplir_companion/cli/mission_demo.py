@@ -161,12 +161,17 @@ async def _fly(
         f"{len(plan)} steps) {where}on {mission.conductors_file}",
         flush=True,
     )
+    with telemetry(cfg, log_plan(mission.name, plan)) as tel:
+        return await fly(stop, tel)
+
+
+def log_plan(name: str, plan: tuple[PlannedStep, ...]) -> dict[str, Any]:
+    """The flight log's ``path`` message of a planned cycle: every flight's path, by its leg's
+    label (the landings, walks and lift-offs between them are not flown by guidance)."""
     from fplir_companion.mission.plan import PlannedFlight
     from fplir_companion.telemetry.logchannels import plan_payload
 
-    flights = [(s.label, s.path) for s in plan if isinstance(s, PlannedFlight)]
-    with telemetry(cfg, plan_payload(mission.name, flights)) as tel:
-        return await fly(stop, tel)
+    return plan_payload(name, [(s.label, s.path) for s in plan if isinstance(s, PlannedFlight)])
 
 
 def _judged(report: CycleReport, plan: tuple[PlannedStep, ...]) -> list[str]:

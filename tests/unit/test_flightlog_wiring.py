@@ -149,3 +149,20 @@ def test_plot_of_a_missing_mcap_is_one_line(
     assert cli_main(["plot", str(missing)]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert str(missing) in line and "cannot read the file" in line
+
+
+def test_a_mission_s_log_plan_holds_every_flight_of_its_cycle() -> None:
+    from fplir_companion.cli.mission_demo import log_plan
+    from fplir_companion.mission.plan import PlannedFlight
+    from fplir_companion.service.planning import plan_mission_file
+
+    cfg = load_config(config_dir() / "companion.toml")
+    mission, plan = plan_mission_file(cfg, config_dir() / "missions" / "two-spans.toml")
+    flights = [s for s in plan if isinstance(s, PlannedFlight)]
+    payload = log_plan(mission.name, plan)
+    assert payload["name"] == mission.name
+    assert [f["label"] for f in payload["flights"]] == [s.label for s in flights]
+    assert payload["flights"][0]["waypoints_ned_m"] == [
+        list(w) for w in flights[0].path.waypoints_ned_m
+    ]
+    assert len(flights) >= 2 and len(plan) > len(flights)  # landings, walks: not flights
