@@ -334,12 +334,14 @@ class FlightLog:
             self._dropped += len(self._queue)
             self._queue.clear()
             written, dropped, errors = self._written, self._dropped, self._errors
-            files = self._files_opened
+            files, on = self._files_opened, self._on
         line = (
             f"flight log: {written} messages in {files} file(s) in {self.directory}; "
             f"{dropped} dropped, {errors} errors"
         )
-        if dropped or errors:
+        # Messages lost by a log that ran are news; those of a log turned off were announced
+        # by its ERROR line, which stays the one line the operator must read.
+        if on and (dropped or errors):
             log.warning("%s", line)
         else:
             log.info("%s", line)

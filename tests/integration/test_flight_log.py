@@ -83,12 +83,9 @@ def test_a_log_directory_under_a_file_is_one_line_and_the_flight_completes(
     proc = demo(tmp_path, blocker / "log")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads(proc.stdout.strip().splitlines()[-1])["completed"] is True
-    lines = [x for x in proc.stderr.splitlines() if "flight log" in x]
-    assert len(lines) == 2, proc.stderr[-2000:]
-    assert lines[0].startswith(f"flight log off: cannot use {blocker / 'log'} as its directory")
-    assert "guidance goes on" in lines[0]
-    # The closing count, at the stop: nothing written, everything published counted.
-    assert lines[1].startswith("flight log: 0 messages in 0 file(s)")
+    (line,) = [x for x in proc.stderr.splitlines() if "flight log" in x]
+    assert line.startswith(f"flight log off: cannot use {blocker / 'log'} as its directory")
+    assert "guidance goes on" in line
     assert "Traceback" not in proc.stderr
 
 

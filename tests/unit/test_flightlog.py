@@ -193,7 +193,9 @@ class HeldOpen:
         return path.open("xb")
 
 
-def test_a_full_queue_drops_and_counts_while_the_writer_is_held_up(tmp_path: Path) -> None:
+def test_a_full_queue_drops_and_counts_while_the_writer_is_held_up(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     opener = HeldOpen()
     fl = FlightLog(
         tmp_path,
@@ -211,6 +213,12 @@ def test_a_full_queue_drops_and_counts_while_the_writer_is_held_up(tmp_path: Pat
     opener.release.set()
     fl.close()
     assert fl.stats()["written"] == 10 and fl.stats()["dropped"] == 15
+    assert [(r.levelno, r.getMessage()) for r in caplog.records] == [
+        (
+            logging.WARNING,
+            f"flight log: 10 messages in 1 file(s) in {tmp_path}; 15 dropped, 0 errors",
+        )
+    ]
     (file,) = mcap_files(tmp_path)
     _, messages = read(file)
     assert [m["t_s"] for _, _, m in messages] == pytest.approx([0.1 * i for i in range(10)])
@@ -233,6 +241,7 @@ def test_a_log_directory_that_is_a_file_is_one_error_line_and_the_log_turns_off(
         fl.close()
         fl.publish_state(state(1))  # after close: counted, never raises
         (line,) = errors_of(caplog)
+        assert not [r for r in caplog.records if r.levelno == logging.WARNING]
         assert line.startswith(f"flight log off: cannot use {directory} as its directory: ")
         assert "guidance goes on" in line
         stats = fl.stats()
