@@ -13,7 +13,7 @@ One writer thread owns every file: it drains the queue onto the channels of its 
 Files
 -----
 ``<vehicle_id>-<UTC start, YYYYMMDDTHHMMSSZ>-<sequence>.mcap`` (and ``.tlog``), the sequence
-counted from 001 in each run. A new file is started once the current one passes
+counted from 001 in each run (``telemetry.logfiles``). A new file is started once the current one passes
 ``max_file_bytes``; the planned path is logged again at the start of every file, so each one
 replays on its own. The oldest files of the directory (earlier runs' included) are removed so
 that the total stays within ``max_total_bytes``, room kept for the file being written.
@@ -31,13 +31,11 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import re
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -50,6 +48,7 @@ from fplir_companion.telemetry.logchannels import (
     LogChannels,
     log_to,
 )
+from fplir_companion.telemetry.logfiles import CountedFile, file_name, remove_oldest
 from fplir_companion.telemetry.logsets import CHANNEL_SETS, ChannelSetFactory
 from fplir_companion.telemetry.tlog import TlogWriter
 
@@ -58,11 +57,6 @@ log = logging.getLogger("fplir_companion.telemetry.flightlog")
 #: Opens a new log file for binary writing; raises ``OSError`` (``FileExistsError`` when the
 #: name is taken). A seam for the tests: a full disk, a writer that is held up.
 FileOpener = Callable[[Path], BinaryIO]
-
-#: The file names this log writes, and removes when over the cap.
-_NAME_RE = re.compile(
-    r"^(?P<vid>[A-Za-z0-9_-]+)-(?P<ts>\d{8}T\d{6}Z)-(?P<seq>\d{3,})\.(mcap|tlog)$"
-)
 
 #: The queue's kinds: those of the channels, and the raw MAVLink frames of the tlog.
 _PLAN, _STATE, _GUIDANCE, _EVENT, _SETPOINT = PATH, STATE, GUIDANCE, EVENTS, SETPOINT
@@ -105,61 +99,10 @@ class _LogOff(Exception):
     """The log cannot go on; the message is the ERROR line's reason."""
 
 
-class _CountedFile:
-    """The MCAP writer's file: knows its size, and keeps the first ``OSError`` instead of
-    raising it into the foxglove writer (which would warn once per message); the writer thread
-    checks ``error`` after every call and turns the log off. After an error it only keeps
-    count of the position, so that the writer, which is then only finished, stays consistent.
-    """
-
-    def __init__(self, stream: BinaryIO) -> None:
-        self._stream = stream
-        self._pos = 0
-        self.bytes_written = 0  # the file's size: the end of what was written
-        self.error: OSError | None = None
-
-    def _failed(self, exc: OSError) -> None:
-        self.error = self.error or exc
-
-    def write(self, data: bytes | bytearray) -> int:
-        if self.error is None:
-            try:
-                self._stream.write(data)
-            except OSError as exc:
-                self._failed(exc)
-        self._pos += len(data)
-        self.bytes_written = max(self.bytes_written, self._pos)
-        return len(data)
-
-    def seek(self, offset: int, whence: int = 0) -> int:
-        base = (0, self._pos, self.bytes_written)[whence]
-        target = base + offset
-        if self.error is None:
-            try:
-                target = self._stream.seek(offset, whence)
-            except OSError as exc:
-                self._failed(exc)
-        self._pos = target
-        return target
-
-    def flush(self) -> None:
-        if self.error is None:
-            try:
-                self._stream.flush()
-            except OSError as exc:
-                self._failed(exc)
-
-    def close(self) -> None:
-        try:
-            self._stream.close()
-        except OSError as exc:
-            self._failed(exc)
-
-
 class _Files:
     """One MCAP file (and its tlog) being written: the foxglove writer over a counted file."""
 
-    def __init__(self, mcap_path: Path, mcap: _CountedFile, writer: Any) -> None:
+    def __init__(self, mcap_path: Path, mcap: CountedFile, writer: Any) -> None:
         self.mcap_path = mcap_path
         self.mcap = mcap
         self.writer = writer
@@ -488,10 +431,10 @@ class FlightLog:
         from foxglove import open_mcap
         from foxglove.mcap import MCAPWriteOptions
 
-        stamp = datetime.fromtimestamp(self._clock_ns() / 1e9, UTC).strftime("%Y%m%dT%H%M%SZ")
+        t_ns = self._clock_ns()
         seq = self._files_opened + 1
         while True:
-            path = self.directory / f"{self.vehicle_id}-{stamp}-{seq:03d}.mcap"
+            path = self.directory / file_name(self.vehicle_id, t_ns, seq)
             try:
                 stream = self._open_file(path)
             except FileExistsError:
@@ -502,7 +445,7 @@ class FlightLog:
             except OSError as exc:
                 raise _LogOff(f"cannot write {path}: {_reason(exc)}") from exc
             break
-        counted = _CountedFile(stream)
+        counted = CountedFile(stream)
         options = MCAPWriteOptions(chunk_size=self._chunk_bytes)
         writer = open_mcap(counted, context=ctx, writer_options=options)
         files = _Files(path, counted, writer)
@@ -555,29 +498,15 @@ class FlightLog:
         """Remove the oldest log files of the directory until they leave room, within
         ``max_total_bytes``, for the file being written (``keep``, the stem) to grow to its
         size (and its tlog, and the few chunks and summary it may pass it by)."""
-        found: list[tuple[tuple[str, int, str], Path, int]] = []
-        for p in self.directory.iterdir():
-            m = _NAME_RE.match(p.name)
-            if m is None or not p.is_file():
-                continue
-            try:
-                size = p.stat().st_size
-            except OSError:
-                continue
-            found.append(((m["ts"], int(m["seq"]), p.name), p, size))
-        found.sort()
         per_file = self.max_file_bytes + 2 * self._chunk_bytes + self.max_file_bytes // 8
         room = per_file * (2 if self._opts.tlog else 1)
-        older = [(p, size) for _, p, size in found if p.stem != keep]
-        total = sum(size for _, size in older)
-        for p, size in older:
-            if total + room <= self.max_total_bytes:
-                break
-            try:
-                p.unlink()
-            except OSError as exc:
-                raise _LogOff(f"cannot remove {p} to stay under the cap: {_reason(exc)}") from exc
-            total -= size
+        try:
+            removed = remove_oldest(self.directory, keep, room, self.max_total_bytes)
+        except OSError as exc:
+            listing = exc.filename in (None, str(self.directory))
+            what = f"list {self.directory}" if listing else f"remove {exc.filename}"
+            raise _LogOff(f"cannot {what} to stay under the cap: {_reason(exc)}") from exc
+        for p in removed:
             log.info(
                 "flight log: removed %s (the total is kept under %d bytes)",
                 p.name,
