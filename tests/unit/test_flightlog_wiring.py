@@ -166,3 +166,17 @@ def test_a_mission_s_log_plan_holds_every_flight_of_its_cycle() -> None:
         list(w) for w in flights[0].path.waypoints_ned_m
     ]
     assert len(flights) >= 2 and len(plan) > len(flights)  # landings, walks: not flights
+
+
+def test_watch_s_mcap_recording_where_it_cannot_be_written_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fplir_companion.cli.main import main as cli_main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("x", encoding="utf-8")
+    target = blocker / "flight.mcap"
+    # Refused before any zenoh session: the endpoint is never dialled.
+    assert cli_main(["watch", "--once", "--record", str(target)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(f"fplir-companion: --record: cannot write {target}: ")
