@@ -10,7 +10,7 @@ schema is the dataclasses below: each field's bounds are on its type, read by ``
     vehicle_id = "fplir1"
     [mavlink]    connection, sysid, compid, target_sysid, target_compid, flavour,
                  heartbeat_rate_hz, stream_rate_hz, command_timeout_s, command_retries,
-                 heartbeat_timeout_s
+                 heartbeat_timeout_s, signing_key_file
     [guidance]   method, speed_m_s, and any GuidanceParams field as an override
     [rates]      setpoint_rate_hz, telemetry_rate_hz
     [safety]     telemetry_timeout_s, max_following_error_m, min_clearance_m,
@@ -34,6 +34,7 @@ from typing import Annotated, Any, Literal
 from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
+from fplir_companion.files.keyfile import key_file_problem
 from fplir_companion.files.schema import Check, Says, convert, keys, one_of, wrong_kind
 from fplir_companion.files.tomlfile import read_toml
 from fplir_companion.guidance.params import AUTOPILOTS, METHODS, GuidanceParams, method_params
@@ -102,6 +103,10 @@ class MavlinkConfig:
         Extra attempts after the first one times out.
     heartbeat_timeout_s:
         No autopilot HEARTBEAT for this long means the link is lost (s).
+    signing_key_file:
+        A file of the 32-byte MAVLink 2 signing key (mode 0600 or stricter), relative to the
+        config file's folder; None (the default) leaves the link unsigned. With a key, frames
+        sent are signed and only frames signed with it are taken from the autopilot.
     """
 
     connection: Annotated[str, Check(_url)] = "udpin:127.0.0.1:14540"
@@ -115,6 +120,7 @@ class MavlinkConfig:
     command_timeout_s: Annotated[float, Meta(ge=0.05, le=30.0)] = 1.0
     command_retries: Annotated[int, Meta(ge=0, le=10)] = 3
     heartbeat_timeout_s: Annotated[float, Meta(ge=0.5, le=60.0)] = 3.0
+    signing_key_file: Path | None = None
 
 
 def _default_params() -> GuidanceParams:
@@ -346,6 +352,10 @@ def parse_config(
         Folder that ``mission.path`` is relative to (default: the current folder).
     """
     cfg = convert(data, CompanionConfig, source, dec_hook=_file_in(base_dir or Path(".")))
+    key_file = cfg.mavlink.signing_key_file
+    problem = None if key_file is None else key_file_problem(key_file)
+    if problem is not None:
+        raise ConfigError(source, "mavlink.signing_key_file", problem)
     g, max_speed = cfg.guidance, cfg.safety.max_speed_m_s
     if g.speed_m_s > max_speed:
         raise ConfigError(

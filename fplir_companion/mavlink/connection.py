@@ -48,6 +48,13 @@ Faults, each handled here so the service never sees it as an exception:
   address) and never answered, unless the autopilot has been silent for
   ``heartbeat_timeout_s`` and the other address sends the target's HEARTBEAT (a restarted
   autopilot on a new port): it then takes over, with a log line.
+- **Signing** (``signing_key``): every frame sent is signed (``signing``), and from the
+  target only frames signed with the key and newer than the last of their stream are taken;
+  unsigned, badly signed, replayed and MAVLink 1 frames are dropped before they are decoded
+  (``stats.unsigned``, ``bad_signature``, ``replayed``, ``mavlink1``), logged at most every
+  ``SIGNING_LOG_PERIOD_S``. So a forged position, HEARTBEAT or COMMAND_ACK never reaches the
+  service, and on udpin an unsigned HEARTBEAT never makes its sender the peer. The outgoing
+  timestamp is stored in ``timestamp_file`` every ``signing.SAVE_PERIOD_S`` and at close.
 
 Errors that still raise: a malformed URL, or one that cannot be opened for a reason worth
 telling (a UDP port held by another process, a serial device locked by one), raises
@@ -67,6 +74,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
@@ -82,6 +90,13 @@ from fplir_companion.mavlink.messages import (
     Heartbeat,
     LocalPosition,
     Message,
+)
+from fplir_companion.mavlink.signing import (
+    SAVE_PERIOD_S,
+    Drop,
+    Signer,
+    TimestampStore,
+    start_timestamp,
 )
 from fplir_companion.mavlink.transport import PeerLost, Transport, Unavailable, parse_url
 
@@ -99,6 +114,8 @@ SEND_ERROR_LOG_PERIOD_S = 10.0
 WAIT_LOG_PERIOD_S = 10.0
 #: How often a connection that cannot be opened is tried again (s).
 REOPEN_PERIOD_S = 0.5
+#: Frames dropped by the signing check are logged at most this often (s), with their counts.
+SIGNING_LOG_PERIOD_S = 10.0
 #: Foreign udpin senders named in the log, at most (a flood of addresses costs no memory).
 _STRANGERS_NAMED = 32
 
@@ -156,6 +173,10 @@ class LinkStats:
     setpoints_sent, setpoints_unsent:
         Of those, the SET_POSITION_TARGET_LOCAL_NED frames that went out, and that did not
         (send errors and want of a peer together).
+    unsigned, bad_signature, replayed, mavlink1:
+        With a signing key: frames from the target's ids dropped unread because they carry no
+        signature, a wrong one, a timestamp not newer than their stream's last, or are
+        MAVLink 1 (which cannot be signed).
     """
 
     received: int = 0
@@ -171,6 +192,10 @@ class LinkStats:
     unsent: int = 0
     setpoints_sent: int = 0
     setpoints_unsent: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    mavlink1: int = 0
 
 
 class _Waiter:
@@ -211,6 +236,16 @@ class MavlinkLink:
         this long may be replaced by another address sending its HEARTBEAT.
     reopen_period_s:
         How often a connection that cannot be opened (or was lost) is tried again (s).
+    signing_key:
+        The 32-byte MAVLink 2 signing key, or None for an unsigned link (see the module's
+        docstring).
+    signing_link_id:
+        The link id in the signatures sent.
+    timestamp_file:
+        Where the signing timestamp is kept across restarts (None: not kept; the wall clock
+        alone then orders the timestamps).
+    wall_clock:
+        Unix seconds: the signing timestamps.
     opener:
         What opens the transport; by default ``transport.parse_url(url)`` (tests pass a fake).
         The constructor opens it, except a TCP client's, which ``run_upkeep`` connects without
@@ -239,6 +274,10 @@ class MavlinkLink:
         heartbeat_rate_hz: float = 1.0,
         heartbeat_timeout_s: float = 3.0,
         reopen_period_s: float = REOPEN_PERIOD_S,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        timestamp_file: Path | None = None,
+        wall_clock: Callable[[], float] = time.time,
         opener: Opener | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -286,6 +325,21 @@ class MavlinkLink:
         # udpin: when the autopilot's address was last heard; strangers already named
         self._peer_heard_s = -math.inf
         self._strangers_named: set[object] = set()
+        # signing: the state, where its timestamp is kept, when it is next saved and logged
+        self._signer: Signer | None = None
+        self._stamps = TimestampStore(timestamp_file) if timestamp_file is not None else None
+        self._next_stamp_save_s = -math.inf
+        self._next_signing_log_s = -math.inf
+        self._signing_logged = 0
+        if signing_key is not None:
+            stored = self._stamps.load() if self._stamps is not None else None
+            self._signer = Signer(
+                signing_key,
+                link_id=signing_link_id,
+                initial_timestamp_10us=start_timestamp(stored, wall_clock()),
+                wall_clock=wall_clock,
+            )
+            self._signer.install(self._encoder)
         self._opener: Opener = opener if opener is not None else parse_url(url)
         self._transport: Transport | None = None
         if self._opener.blocking_open:
@@ -320,6 +374,7 @@ class MavlinkLink:
         if self._closed:
             return
         self._closed = True
+        self.save_signing_timestamp()
         self._unwatch()
         t, self._transport = self._transport, None
         if t is not None:
@@ -334,6 +389,8 @@ class MavlinkLink:
         period_s = 1.0 / self.heartbeat_rate_hz
         while True:
             self.send_message(codec.heartbeat_message())
+            if self._clock() >= self._next_stamp_save_s:
+                self.save_signing_timestamp()
             # udpin (tcpin) can answer only once the autopilot has been heard (has connected):
             # until then, try again soon, so the first HEARTBEAT follows by a moment, not a period.
             t = self._transport
@@ -382,6 +439,26 @@ class MavlinkLink:
     def boot_count(self) -> int:
         """Autopilot reboots seen so far (each delivered as an ``AutopilotReboot``)."""
         return self._boots.boots
+
+    @property
+    def signed(self) -> bool:
+        """Whether the link signs what it sends and takes only signed frames."""
+        return self._signer is not None
+
+    def save_signing_timestamp(self) -> None:
+        """Store the signing timestamp now (a signed link with a ``timestamp_file``); a
+        failure is logged, never raised (the wall clock still orders the timestamps)."""
+        if self._signer is None or self._stamps is None:
+            return
+        self._next_stamp_save_s = self._clock() + SAVE_PERIOD_S
+        try:
+            self._stamps.save(self._signer.timestamp_10us)
+        except OSError as exc:
+            log.warning(
+                "cannot store the MAVLink signing timestamp in %s: %s",
+                self._stamps.path,
+                exc.strerror or exc,
+            )
 
     @property
     def send_errors(self) -> int:
@@ -933,6 +1010,11 @@ class MavlinkLink:
             if m.get_srcSystem() != sysid or m.get_srcComponent() != compid:
                 st.foreign += 1
                 continue
+            if self._signer is not None:
+                drop = self._signer.check(m)
+                if drop is not None:
+                    self._signing_dropped(drop)
+                    continue
             decoded = codec.decode(m)
             if decoded is None:
                 st.rejected += 1
@@ -941,6 +1023,36 @@ class MavlinkLink:
                 heartbeat = True
             out.append(decoded)
         return out, heartbeat
+
+    def _signing_dropped(self, drop: Drop) -> None:
+        """Count a frame the signing check dropped; log the counts at most every period."""
+        st = self.stats
+        if drop is Drop.UNSIGNED:
+            st.unsigned += 1
+        elif drop is Drop.BAD_SIGNATURE:
+            st.bad_signature += 1
+        elif drop is Drop.REPLAYED:
+            st.replayed += 1
+        else:
+            st.mavlink1 += 1
+        now_s = self._clock()
+        if now_s < self._next_signing_log_s:
+            return
+        self._next_signing_log_s = now_s + SIGNING_LOG_PERIOD_S
+        total = st.unsigned + st.bad_signature + st.replayed + st.mavlink1
+        log.warning(
+            "MAVLink %s: dropped %d frames claiming to be the autopilot (%d since the last "
+            "report) that the key does not sign: %d unsigned, %d badly signed, %d replayed, "
+            "%d MAVLink 1",
+            self.url,
+            total,
+            total - self._signing_logged,
+            st.unsigned,
+            st.bad_signature,
+            st.replayed,
+            st.mavlink1,
+        )
+        self._signing_logged = total
 
     def _accept(self, msgs: list[Message], batch: list[Message]) -> None:
         """Judge decoded messages by the autopilot's clock (late ones, reboots) into ``batch``."""
@@ -1085,6 +1197,7 @@ async def open_link(url: str, **kwargs: Any) -> AsyncIterator[MavlinkLink]:
 __all__ = [
     "REOPEN_PERIOD_S",
     "SEND_ERROR_LOG_PERIOD_S",
+    "SIGNING_LOG_PERIOD_S",
     "WAIT_LOG_PERIOD_S",
     "LinkStats",
     "MavlinkLink",

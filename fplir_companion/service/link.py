@@ -1,6 +1,10 @@
 """The service's side of the MAVLink link: opening it from the config, and handing the vehicle
 over to the hold mode at a stop (the path service's and the work cycle's).
 
+With ``mavlink.signing_key_file`` the link is signed, its signing timestamp kept in the state
+directory (``$STATE_DIRECTORY``, which systemd's ``StateDirectory=`` sets) so a restart never
+signs with a timestamp the autopilot has seen; one log line at the start says which it is.
+
 On the robot the hand-over waits (bounded, ``HANDOVER_TIMEOUT_S``) for the autopilot's
 acknowledgement, with the link's retries; a simulated flight whose simulator is torn down with
 the service (``stop_handover="request"``) sends the request once and does not wait.
@@ -11,10 +15,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
+from collections.abc import Mapping
+from pathlib import Path
 from typing import Literal
 
-from fplir_companion.errors import LinkError, MissionError
+from fplir_companion.errors import ConfigError, LinkError, MissionError
 from fplir_companion.files.config import CompanionConfig
+from fplir_companion.files.keyfile import read_key
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
@@ -23,12 +31,46 @@ from fplir_companion.service.contracts import HANDOVER_TIMEOUT_S
 
 log = logging.getLogger("fplir_companion.service.link")
 
+#: The signing timestamp's file in the state directory.
+SIGNING_TIMESTAMP_FILE = "mavlink-signing-timestamp"
+
+
+def signing_timestamp_file(environ: Mapping[str, str] | None = None) -> Path | None:
+    """Where the signing timestamp is kept: in ``$STATE_DIRECTORY`` (its first folder, as
+    systemd may list several), or None when the service has no state directory."""
+    env = os.environ if environ is None else environ
+    state = env.get("STATE_DIRECTORY", "").split(":")[0]
+    return Path(state) / SIGNING_TIMESTAMP_FILE if state else None
+
 
 def open_service_link(
-    cfg: CompanionConfig, url: str
+    cfg: CompanionConfig, url: str, environ: Mapping[str, str] | None = None
 ) -> contextlib.AbstractAsyncContextManager[MavlinkLink]:
-    """The MAVLink link of ``cfg.mavlink`` on ``url`` (an async context manager)."""
+    """The MAVLink link of ``cfg.mavlink`` on ``url`` (an async context manager).
+
+    Raises
+    ------
+    ConfigError
+        If ``mavlink.signing_key_file`` can no longer be read as a key (changed since the
+        config was loaded), naming the config file and the key.
+    """
     m = cfg.mavlink
+    key: bytes | None = None
+    stamps: Path | None = None
+    if m.signing_key_file is None:
+        log.info("MAVLink link %s is unsigned (mavlink.signing_key_file is not set)", url)
+    else:
+        try:
+            key = read_key(m.signing_key_file)
+        except ValueError as exc:
+            raise ConfigError(cfg.source, "mavlink.signing_key_file", str(exc)) from None
+        stamps = signing_timestamp_file(environ)
+        log.info(
+            "MAVLink link %s is signed with the key in %s; signing timestamp %s",
+            url,
+            m.signing_key_file,
+            f"kept in {stamps}" if stamps is not None else "not kept (no STATE_DIRECTORY)",
+        )
     return open_link(
         url,
         sysid=m.sysid,
@@ -39,6 +81,8 @@ def open_service_link(
         command_timeout_s=m.command_timeout_s,
         command_retries=m.command_retries,
         heartbeat_rate_hz=m.heartbeat_rate_hz,
+        signing_key=key,
+        timestamp_file=stamps,
     )
 
 
