@@ -15,6 +15,13 @@ namespace, :mod:`sitl.ardupilot_json` answers its servo packets there (lock-step
 thread), and its MAVLink endpoints are its own serial ports, bridged to the addresses the flags
 give: SERIAL1 and SERIAL0 to the ``--out`` addresses, SERIAL2 to the ``--serve`` TCP clients
 (any number, whole MAVLink frames both ways: ``sim.arducopter.TcpServeBridge``).
+
+``--signing-key FILE`` (built-in autopilot) signs and checks like ArduCopter with a key in its
+storage: every frame sent is signed; the ``--serve`` TCP clients are its first channel
+(SERIAL0), which takes unsigned frames too; on the ``--out`` links only frames signed with the
+key (and RADIO_STATUS, a radio's own) are read. SETUP_SIGNING changes the key (or, all zeros,
+turns signing off), except while armed, as ArduCopter does; it starts without a key unless
+``--signing-key`` gives one.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
 from typing import Any, ClassVar
@@ -41,7 +48,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.conductorfile import load_conductors
+from fplir_companion.files.keyfile import read_key
 from fplir_companion.guidance.conductors import Conductor, Tower
+from fplir_companion.mavlink.signing import Signer
 from sitl.ardupilot_json import JSON_PORT, JsonPhysics
 from sitl.autopilot import FORCE_MAGIC, Mode, decode_position_target
 from sitl.dynamics import Wind, euler_from_quat
@@ -135,6 +144,7 @@ class ServerConfig:
     autopilot: str = "builtin"
     ardupilot_bin: str | None = None
     ardupilot_defaults: str | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 def parse_args(argv: list[str] | None) -> ServerConfig:
@@ -178,6 +188,12 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
         default=None,
         help="ArduPilot .parm files A,B loaded before the FPLIR's (default $ARDUPILOT_DEFAULTS)",
     )
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        help="file of a 32-byte MAVLink 2 key: sign, and on the --out links take only frames "
+        "signed with it (builtin only)",
+    )
     ns = p.parse_args(argv)
     if not 1 <= ns.sysid <= 255:
         raise UsageError(f"--sysid must be 1..255, got {ns.sysid}")
@@ -198,6 +214,7 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
             raise UsageError("--ardupilot-bin needs --autopilot ardupilot")
         if ns.ardupilot_defaults is not None:
             raise UsageError("--ardupilot-defaults needs --autopilot ardupilot")
+    signing_key = _signing_key(ns.signing_key, ns.autopilot)
     serve_text = DEFAULT_SERVE if ns.serve is None else ns.serve
     serve = None if serve_text == "none" else _host_port(serve_text, ("tcpin",))
     sim = SimConfig(
@@ -216,7 +233,23 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
         ns.autopilot,
         ns.ardupilot_bin,
         ns.ardupilot_defaults,
+        signing_key,
     )
+
+
+def _signing_key(path: str | None, autopilot: str) -> bytes | None:
+    """The key of ``--signing-key FILE``; UsageError naming the file and what is wrong."""
+    if path is None:
+        return None
+    if autopilot != "builtin":
+        raise UsageError(
+            "--signing-key needs --autopilot builtin (give ArduCopter its key with "
+            "fplir-companion signing setup)"
+        )
+    try:
+        return read_key(Path(path))
+    except ValueError as exc:
+        raise UsageError(f"--signing-key: {exc}") from None
 
 
 def _line(conductors: str | None, autopilot: str) -> LineModel | None:
@@ -258,15 +291,43 @@ def _check_ardupilot_args(ns: argparse.Namespace, outs: tuple[tuple[str, int], .
 # ---------------------------------------------------------------------- links
 
 
-class _Link:
-    """One MAVLink peer: a socket plus its own parser (streams of bytes are per peer)."""
+#: What ArduCopter takes unsigned on every channel once it has a key: a radio's own reports.
+_UNSIGNED_ACCEPTED = frozenset({_M.MAVLINK_MSG_ID_RADIO_STATUS, _M.MAVLINK_MSG_ID_RADIO})
 
-    def __init__(self, sock: socket.socket, addr: tuple[str, int] | None, sysid: int) -> None:
+
+class _Link:
+    """One MAVLink peer: a socket plus its own parser (streams of bytes are per peer).
+
+    ``first_channel``: the link takes unsigned frames even with a key, as ArduCopter's SERIAL0.
+    """
+
+    def __init__(
+        self,
+        sock: socket.socket,
+        addr: tuple[str, int] | None,
+        sysid: int,
+        first_channel: bool = False,
+    ) -> None:
         self.sock = sock
         self.addr = addr
+        self.first_channel = first_channel
         self.parser = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=COMP_ID)
         self.parser.robust_parsing = True
         self.alive = True
+
+    def use_key(self, key: bytes | None) -> None:
+        """Check incoming signatures with ``key`` (pymavlink's check); None: take anything.
+
+        A frame that fails is parsed as bad data, never handled.
+        """
+        signing = mavlink2.MAVLinkSigning()
+        if key is not None:
+            signing.secret_key = key
+            first = self.first_channel
+            signing.allow_unsigned_callback = lambda _mav, msg_id: (
+                first or msg_id in _UNSIGNED_ACCEPTED
+            )
+        self.parser.signing = signing
 
     def send(self, buf: bytes) -> None:
         try:
@@ -367,6 +428,7 @@ class SitlServer:
         self.sysid = config.sysid
         self.fanout = _FanOut()
         self.mav = mavlink2.MAVLink(self.fanout, srcSystem=self.sysid, srcComponent=COMP_ID)
+        self.signing_key: bytes | None = None
         self.stop_requested = False
         self._udp: list[_Link] = []
         self._listen: socket.socket | None = None
@@ -406,6 +468,17 @@ class SitlServer:
         if self.config.serve is not None:
             self._listen = open_listener(self.config.serve)
             self.tcp_port = self._listen.getsockname()[1]
+        self.use_signing_key(self.config.signing_key)
+
+    def use_signing_key(self, key: bytes | None) -> None:
+        """Sign with ``key`` and check with it on every link (None: neither)."""
+        self.signing_key = key
+        if key is None:
+            self.mav.signing = mavlink2.MAVLinkSigning()
+        else:
+            Signer(key).install(self.mav)  # timestamps that follow the wall clock
+        for link in self.fanout.links:
+            link.use_key(key)
 
     def close(self) -> None:
         """Close every socket."""
@@ -470,7 +543,9 @@ class SitlServer:
             return
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.fanout.links.append(_Link(conn, None, self.sysid))
+        link = _Link(conn, None, self.sysid, first_channel=True)
+        link.use_key(self.signing_key)
+        self.fanout.links.append(link)
         # A new client learns the vehicle at once rather than at the next 1 Hz heartbeat.
         self._send_heartbeat()
 
@@ -879,6 +954,24 @@ class SitlServer:
         # Out-of-range values are refused by answering with the unchanged value.
         self._send_param(index)
 
+    def _on_setup_signing(self, msg: Any) -> None:
+        """ArduCopter's handling: refused while armed; all zeros turn signing off."""
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        if self.sim.autopilot.armed:
+            self.mav.statustext_send(
+                _M.MAV_SEVERITY_WARNING, b"ERROR: Won't setup signing when armed"
+            )
+            return
+        key = bytes(msg.secret_key)
+        if len(key) != 32:
+            return
+        if not any(key) and msg.initial_timestamp == 0:
+            self.use_signing_key(None)
+        else:
+            self.use_signing_key(key)
+            self.mav.signing.timestamp = msg.initial_timestamp
+
     _handlers: ClassVar[dict[str, Callable[[SitlServer, Any], None]]] = {
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
@@ -887,6 +980,7 @@ class SitlServer:
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
+        "SETUP_SIGNING": _on_setup_signing,
     }
 
 

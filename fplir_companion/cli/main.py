@@ -584,6 +584,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_plan_parser(sub)
 
+    from fplir_companion.cli.signing import add_signing_parser
+
+    add_signing_parser(sub)
+
     p = sub.add_parser("bench", help="print guidance speed figures")
     p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
     p.add_argument("--steps", type=whole_number(1), default=50000, help="guidance steps per method")

@@ -290,3 +290,15 @@ def message_interval_us(rate_hz: float) -> float:
     if not math.isfinite(rate_hz) or rate_hz < 0.0:
         raise ValueError(f"rate_hz must be finite and >= 0, got {rate_hz!r}")
     return -1.0 if rate_hz == 0.0 else 1e6 / rate_hz
+
+
+def setup_signing_message(
+    target_sysid: int, target_compid: int, key: bytes, initial_timestamp_10us: int
+) -> Any:
+    """A SETUP_SIGNING giving the autopilot ``key`` and the timestamp to sign from (10 µs units
+    since 2015-01-01); a key of zeros with a zero timestamp turns its signing off."""
+    if len(key) != 32:
+        raise ValueError(f"a signing key has 32 bytes, got {len(key)}")
+    return mavlink2.MAVLink_setup_signing_message(
+        target_sysid, target_compid, list(key), int(initial_timestamp_10us)
+    )

@@ -12,6 +12,7 @@ from typing import Final
 # --- identities -------------------------------------------------------------------------------
 MAV_COMP_ID_AUTOPILOT1: Final = 1
 MAV_COMP_ID_ONBOARD_COMPUTER: Final = 191
+MAV_COMP_ID_MISSIONPLANNER: Final = 190
 MAV_TYPE_QUADROTOR: Final = 2
 MAV_TYPE_GCS: Final = 6
 MAV_TYPE_HEXAROTOR: Final = 13
@@ -97,6 +98,7 @@ MSG_ID_LOCAL_POSITION_NED: Final = 32
 MSG_ID_GLOBAL_POSITION_INT: Final = 33
 MSG_ID_COMMAND_ACK: Final = 77
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED: Final = 84
+MSG_ID_AUTOPILOT_VERSION: Final = 148
 MSG_ID_EXTENDED_SYS_STATE: Final = 245
 MSG_ID_HOME_POSITION: Final = 242
 MSG_ID_STATUSTEXT: Final = 253

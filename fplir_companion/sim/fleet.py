@@ -293,6 +293,7 @@ async def run_fleet(
                 speedup=speedup,
                 start_ned_m=v.start_ned_m,
                 udp_port=_udp_port(v.cfg.mavlink.connection),
+                signing_key_file=v.cfg.mavlink.signing_key_file,
             )
             stack.callback(sitl.stop)
             sitls.append(sitl)

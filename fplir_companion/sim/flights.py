@@ -96,7 +96,12 @@ async def fly_in_sitl(
     """
     cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
     start = path.start_ned_m or path.waypoints_ned_m[0]
-    sitl = start_sitl(speedup=speedup, start_ned_m=start, extra_args=sitl_args)
+    sitl = start_sitl(
+        speedup=speedup,
+        start_ned_m=start,
+        extra_args=sitl_args,
+        signing_key_file=cfg.mavlink.signing_key_file,
+    )
     budget_s = flight_budget_s(path, params, speedup)
     try:
         return await _bounded_flight(
@@ -212,6 +217,7 @@ async def fly_cycle_in_sitl(
         start_ned_m=start_ned_m,
         conductors=conductors_file,
         extra_args=wind_args(wind_ned_m_s),
+        signing_key_file=cfg.mavlink.signing_key_file,
     )
     try:
         cycle = run_cycle(

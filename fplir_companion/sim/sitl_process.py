@@ -317,6 +317,7 @@ def start_sitl(
     extra_args: Sequence[str] = (),
     ready_timeout_s: float = 15.0,
     conductors: str | Path | None = None,
+    signing_key_file: Path | None = None,
 ) -> SitlProcess:
     """Start ``fplir-sitl`` on loopback and wait (bounded) for its ready line.
 
@@ -341,6 +342,9 @@ def start_sitl(
         Bound on the wait for the ready line.
     conductors:
         ``--conductors``: the line the robot can land and walk on, and collide with.
+    signing_key_file:
+        ``--signing-key``: sign and check with the key the service's config names
+        (``mavlink.signing_key_file``), so a signed flight runs against it.
 
     Raises
     ------
@@ -361,6 +365,8 @@ def start_sitl(
         cmd += [f"--start={n:g},{e:g},0"]  # "=": a negative north is no option
     if conductors is not None:
         cmd += ["--conductors", str(conductors)]
+    if signing_key_file is not None:
+        cmd += ["--signing-key", str(signing_key_file)]
     cmd += list(extra_args)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # stderr to a file, not a pipe: a chatty child must never block on a full pipe.

@@ -72,6 +72,8 @@ def wire(msg: Any, sysid: int = 1, compid: int = 1) -> Any:
         ("COPTER_MODE_LAND", "COPTER_MODE_LAND"),
         ("COPTER_MODE_RTL", "COPTER_MODE_RTL"),
         ("COPTER_MODE_STABILIZE", "COPTER_MODE_STABILIZE"),
+        ("MAV_COMP_ID_MISSIONPLANNER", "MAV_COMP_ID_MISSIONPLANNER"),
+        ("MSG_ID_AUTOPILOT_VERSION", "MAVLINK_MSG_ID_AUTOPILOT_VERSION"),
     ],
 )
 def test_constant_matches_pymavlink(ours: str, theirs: str) -> None:
