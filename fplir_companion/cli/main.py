@@ -1,4 +1,4 @@
-"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan and bench.
+"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan, signing and bench.
 
 User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
 stderr naming the file and key, and exit code 2, never a traceback.

@@ -42,9 +42,13 @@ SETUP_PAUSE_S = 0.2
 
 def add_signing_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``signing setup`` on the command line."""
-    p = sub.add_parser("signing", help="MAVLink 2 signing: give the autopilot its key")
-    actions = p.add_subparsers(dest="signing_command", required=True)
-    s = actions.add_parser("setup", help="send SETUP_SIGNING with a key, then check it signs")
+    s = sub.add_parser("signing", help="MAVLink 2 signing: give the autopilot its key")
+    s.add_argument(
+        "action",
+        choices=("setup",),
+        metavar="setup",
+        help="setup: send SETUP_SIGNING with the key, then check the autopilot signs with it",
+    )
     s.add_argument(
         "--connection",
         required=True,
