@@ -316,3 +316,65 @@ def test_a_generated_key_is_private_and_never_overwritten(tmp_path: Path) -> Non
     with pytest.raises(ValueError, match="exists already"):
         write_new_key(f)
     assert f.read_bytes() == key
+
+
+async def test_ten_thousand_forged_frames_none_delivered() -> None:
+    """The issue's goal: 0 of 10 000 forged or unsigned frames acted on."""
+    wire, clock, wall = Wire(), FakeClock(), Wall()
+    forgers = [
+        encoder(None, wall),
+        encoder(OTHER_KEY, wall),
+        encoder(OTHER_KEY, wall, link_id=3),
+    ]
+    recorded = frame(position(1, north_m=5.0), encoder(KEY, wall))
+    async with link_on(Opener(wire), clock, signing_key=KEY, wall_clock=wall) as link:
+        q = link.subscribe(maxsize=20000)
+        feed_raw(wire, recorded)
+        await until(lambda: link.stats.accepted == 1, "the one signed frame")
+        n = 10_000
+        for i in range(n):
+            if i % 4 == 3:
+                buf = recorded  # a replay
+            elif i % 7 == 6:
+                buf = frame(position(i, north_m=66.0), encoder(KEY, wall), mavlink1=True)
+            else:
+                buf = frame(position(i, north_m=66.0), forgers[i % 3])
+            feed_raw(wire, buf)
+            if i % 500 == 499:
+                await until(lambda: not wire.inbox, "the link to read them")
+        await until(lambda: not wire.inbox, "the link to read them all")
+        st = link.stats
+        assert st.accepted == 1
+        assert st.unsigned + st.bad_signature + st.replayed + st.mavlink1 == n
+        assert min(st.unsigned, st.bad_signature, st.replayed, st.mavlink1) > 0
+        delivered = [m for m in drain(q) if isinstance(m, LocalPosition)]
+        assert [p.pos_ned_m[0] for p in delivered] == [5.0]
+
+
+def test_the_service_link_says_whether_it_is_signed(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from fplir_companion.files.config import parse_config
+    from fplir_companion.service.link import open_service_link, signing_timestamp_file
+
+    caplog.set_level(logging.INFO, logger="fplir_companion.service.link")
+    url = "udpin:127.0.0.1:14540"
+    open_service_link(parse_config({}), url)  # not entered: nothing is opened
+    key = key_file(tmp_path, KEY)
+    cfg = parse_config(
+        {"mavlink": {"signing_key_file": key.name}}, source="c.toml", base_dir=tmp_path
+    )
+    open_service_link(cfg, url, {"STATE_DIRECTORY": f"{tmp_path}:/elsewhere"})
+    open_service_link(cfg, url, {})
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == [
+        f"MAVLink link {url} is unsigned (mavlink.signing_key_file is not set)",
+        f"MAVLink link {url} is signed with the key in {key}; signing timestamp kept in "
+        f"{tmp_path / 'mavlink-signing-timestamp'}",
+        f"MAVLink link {url} is signed with the key in {key}; signing timestamp not kept "
+        "(no STATE_DIRECTORY)",
+    ]
+    assert signing_timestamp_file({}) is None
+    key.chmod(0o644)  # loosened after the config was read: refused when the link is opened
+    with pytest.raises(ConfigError, match=r"^c\.toml: mavlink\.signing_key_file: .*mode 0644"):
+        open_service_link(cfg, url, {})
