@@ -70,6 +70,7 @@ bench: $(STAMP)
 	$(VENV)/bin/fplir-companion bench
 	$(PY) bench/bench_sitl.py
 	$(PY) bench/bench_latency.py
+	$(PY) bench/bench_signing.py
 	$(PY) bench/bench_service.py
 	$(PY) bench/bench_ardupilot.py
 
