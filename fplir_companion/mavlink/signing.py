@@ -5,14 +5,17 @@ A signed frame carries 13 bytes after its CRC: the link id (1 byte), a 48-bit ti
 and with the timestamp). With a key, the link accepts from the autopilot only frames that carry
 a good signature with a timestamp newer than the last one seen on the same stream (link id,
 sysid, compid); a stream not seen before is accepted when its timestamp is at most one minute
-behind the link's own (the MAVLink specification's rule). Everything else is dropped:
+behind the current time (the MAVLink specification's rule: the wall clock's, or the newest
+good timestamp received if that is later). Everything else is dropped:
 ``Drop`` says why. The streams' timestamps move only on a good signature, so frames signed
 with another key cannot push a stream ahead and lock the autopilot out.
 
 Outgoing timestamps are the wall clock's, never going back: at least one more than the last
 one sent, and at least the newest good one received; on a start, at least the stored one plus
 ``RESTART_MARGIN_10US`` (``TimestampStore``), so a restart never reuses a timestamp the
-autopilot has seen, even on a computer whose clock has no battery.
+autopilot has seen, even on a computer whose clock has no battery. That margin is left out of
+the new streams' check: an autopilot that follows the service's timestamps (ArduPilot signs with
+at least the newest one it received) but has not heard this run yet is not locked out by it.
 """
 
 from __future__ import annotations
@@ -115,6 +118,8 @@ class Signer:
         self.state.link_id = link_id
         self.state.sign_outgoing = True
         self.state.timestamp = initial_timestamp_10us
+        self._wall_clock = wall_clock
+        self._received_max_10us = 0
         self._streams: dict[tuple[int, int, int], int] = {}
 
     @property
@@ -143,11 +148,13 @@ class Signer:
         stream = (link_id, buf[5], buf[6])  # link id, sysid, compid of a MAVLink 2 header
         last = self._streams.get(stream)
         if last is None:
-            if ts + NEW_STREAM_WINDOW_10US < self.timestamp_10us:
+            now = max(timestamp_10us(self._wall_clock()), self._received_max_10us)
+            if ts + NEW_STREAM_WINDOW_10US < now:
                 return Drop.REPLAYED
         elif ts <= last:
             return Drop.REPLAYED
         self._streams[stream] = ts
+        self._received_max_10us = max(self._received_max_10us, ts)
         if ts > self.state._timestamp_10us:
             self.state.timestamp = ts
         return None

@@ -130,6 +130,24 @@ def test_a_new_stream_more_than_a_minute_behind_is_a_replay() -> None:
     assert checker.check(parsed(frame(position(1), encoder(KEY, recent)))) is None
 
 
+def test_the_restart_margin_does_not_narrow_the_new_streams_window() -> None:
+    """After a restart the link signs a minute or more ahead of the wall clock; an autopilot
+    that has not heard it yet signs with the wall clock's time, and is taken."""
+    wall = Wall()
+    checker = Signer(KEY, wall_clock=wall, initial_timestamp_10us=timestamp_10us(WALL_S + 600))
+    recent = Wall(WALL_S - 30.0)
+    assert checker.check(parsed(frame(position(1), encoder(KEY, recent)))) is None
+
+
+def test_the_newest_good_timestamp_received_moves_the_window() -> None:
+    wall = Wall()
+    checker = Signer(KEY, wall_clock=wall)
+    ahead = Wall(WALL_S + 3600.0)
+    assert checker.check(parsed(frame(position(1), encoder(KEY, ahead)))) is None
+    # another stream at the wall clock's time is now more than a minute behind the newest
+    assert checker.check(parsed(frame(position(2), encoder(KEY, wall, sysid=2)))) is Drop.REPLAYED
+
+
 def test_a_badly_signed_frame_does_not_move_its_stream_ahead() -> None:
     wall = Wall()
     checker = Signer(KEY, wall_clock=wall)
