@@ -1,4 +1,4 @@
-"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan and bench.
+"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan, signing and bench.
 
 User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
 stderr naming the file and key, and exit code 2, never a traceback.
@@ -653,6 +653,10 @@ def build_parser() -> argparse.ArgumentParser:
     from fplir_companion.cli.plan import add_plan_parser
 
     add_plan_parser(sub)
+
+    from fplir_companion.cli.signing import add_signing_parser
+
+    add_signing_parser(sub)
 
     p = sub.add_parser("bench", help="print guidance speed figures")
     p.add_argument("--path", help="path file (default: config/paths/paper-abc.toml)")
