@@ -33,7 +33,7 @@ lock:
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet $(LOCK_TOOLS)
 	$(COMPILE) --upgrade --output-file $(LOCK) pyproject.toml
-	$(COMPILE) --upgrade --extra test --extra plot --constraint $(LOCK) --output-file $(DEV_LOCK) pyproject.toml
+	$(COMPILE) --upgrade --extra test --extra plot --extra tune --constraint $(LOCK) --output-file $(DEV_LOCK) pyproject.toml
 	$(PYTHON) tools/lock.py stamp
 
 # Refuses, with one line, a lock that pyproject.toml no longer matches (even over a built venv).
