@@ -73,3 +73,13 @@ def wind_ned_m_s(text: str, option: str = "--wind") -> tuple[float, float, float
             f"±{MAX_WIND_D_M_S:g} m/s down)",
         )
     return (n, e, d)
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """An argparse ``type`` for ``HOST:PORT`` (port 0..65535; 0 lets the system choose)."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be a number in 0..65535, got {text!r}")
+    return host.strip("[]"), int(port)

@@ -12,13 +12,16 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-from fplir_companion.cli.argtypes import positive
+from fplir_companion.cli.argtypes import host_port, positive
 from fplir_companion.cli.format import format_vehicles
 from fplir_companion.errors import ConfigError
 from fplir_companion.telemetry.ground import (
     DEFAULT_ENDPOINT,
+    FOXGLOVE_HOST,
+    FOXGLOVE_PORT,
+    PLAN_QUERY_TIMEOUT_S,
     GroundStation,
     Recorder,
     VehicleTable,
@@ -26,7 +29,12 @@ from fplir_companion.telemetry.ground import (
     open_station,
 )
 
+if TYPE_CHECKING:
+    from fplir_companion.telemetry.bridge import FoxgloveBridge
+
 _positive = positive()
+#: The Foxglove layout of ``watch --foxglove`` (and of the flight logs), in the repository.
+LAYOUT_FILE = "config/foxglove/fplir-layout.json"
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
@@ -37,7 +45,33 @@ def cmd_watch(args: argparse.Namespace) -> int:
     the first vehicle appears; Ctrl-C ends it with exit 0. With ``--once`` the whole wait, the
     connection included, is bounded by ``--timeout``: exit 1 when no vehicle reported in time.
     ``--duration`` bounds the live table the same way (exit 0).
+
+    ``--foxglove`` also serves every vehicle to Foxglove (``telemetry.bridge``) while the table
+    runs; the server is started first, so that a port in use is one line and exit 2 before
+    anything else happens.
     """
+    bridge = _start_bridge(args.foxglove) if args.foxglove is not None else None
+    try:
+        return _watch_with(args, bridge)
+    finally:
+        if bridge is not None:
+            bridge.close()
+
+
+def _start_bridge(where: tuple[str, int]) -> FoxgloveBridge:
+    from fplir_companion.telemetry.bridge import FoxgloveBridge
+
+    bridge = FoxgloveBridge(*where)
+    print(
+        f"foxglove: serving on {bridge.url} (in Foxglove: Open connection, Foxglove WebSocket, "
+        f"{bridge.url}; layout {LAYOUT_FILE})",
+        file=sys.stderr,
+        flush=True,
+    )
+    return bridge
+
+
+def _watch_with(args: argparse.Namespace, bridge: FoxgloveBridge | None) -> int:
     record: IO[str] | None = None
     if args.record is not None:
         try:
@@ -62,6 +96,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
             args.vehicle,
             args.mode,
             recorder,
+            listener=bridge,
             timeout_s=limit_s,
             on_waiting=say_waiting,
         )
@@ -70,6 +105,9 @@ def cmd_watch(args: argparse.Namespace) -> int:
                 _print_snapshot(VehicleTable(args.vehicle).snapshot(time.monotonic()), args)
                 return 1
             return 0
+        if bridge is not None:
+            query = station.query_plan
+            bridge.query_plan = lambda vehicle_id: query(vehicle_id, PLAN_QUERY_TIMEOUT_S)
         try:
             if station.table.count() == 0:
                 say_waiting()
@@ -146,6 +184,15 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--refresh-hz", type=_positive, default=2.0, help="redraws per second (default 2)"
     )
     p.add_argument("--duration", type=_positive, help="stop after this many seconds")
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=(FOXGLOVE_HOST, FOXGLOVE_PORT),
+        type=host_port,
+        metavar="HOST:PORT",
+        help=f"also serve the 3-D scene and time series to Foxglove over WebSocket "
+        f"(default {FOXGLOVE_HOST}:{FOXGLOVE_PORT}; layout {LAYOUT_FILE})",
+    )
     p.set_defaults(func=cmd_watch)
     return p
 

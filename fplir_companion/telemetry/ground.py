@@ -2,7 +2,9 @@
 
 ``watch`` subscribes to ``fplir/*/state``, ``fplir/*/guidance``, ``fplir/*/events`` and the
 liveliness tokens ``fplir/*/alive`` (a vehicle appears when its token does and is marked gone
-when it is withdrawn), keeps one row per vehicle and redraws a plain-ANSI table. ``--record``
+when it is withdrawn), keeps one row per vehicle and redraws a plain-ANSI table. A
+``Listener`` (the Foxglove bridge) is handed every sample too, in the zenoh thread: it must
+not wait. ``GroundStation.query_plan`` fetches a vehicle's ``fplir/<id>/plan``. ``--record``
 writes every sample as a JSON line ``{"t_rx_s", "key", "payload"}`` (liveliness changes as
 ``{"alive": true|false}`` on the ``alive`` key); ``plot`` turns such a file into PNG figures.
 
@@ -28,6 +30,12 @@ seconds, radians; non-finite numbers are sent as ``null``):
     ``accel_sp_ned_m_s2``, ``yaw_sp_rad``.
 ``fplir/<id>/events``
     ``t_s``, ``event`` (str), ``detail`` (str), plus free fields.
+``fplir/<id>/plan`` (queryable)
+    ``t_s``, ``path`` {``name``, ``waypoints_ned_m``, ``labels``, ``corner_angles_deg``,
+    ``hold_s``}, ``conductors`` [{``name``, ``points_ned_m``, ``attachments_ned_m``,
+    ``sag_m``}], ``towers`` [{``name``, ``base_ned_m``, ``size_m``}]
+    (``telemetry.plan``); no reply before the vehicle has a plan. The event ``plan``
+    announces a new one.
 ``fplir/<id>/status`` (queryable)
     the service's status dict (its ``segment`` counted from 1, as in ``guidance``; ``null``
     before guidance flies), plus ``vehicle_id``, ``t_s`` and ``telemetry``
@@ -43,12 +51,17 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.files.config import ZenohConfig
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: Where ``watch --foxglove`` serves by default (Foxglove's own default address).
+FOXGLOVE_HOST = "127.0.0.1"
+FOXGLOVE_PORT = 8765
+#: Longest wait for one ``query_plan`` (s).
+PLAN_QUERY_TIMEOUT_S = 1.0
 EXIT_USAGE = 2
 _KINDS = ("state", "guidance", "events")
 #: Pause between two attempts to reach an endpoint where nothing listens yet (s).
@@ -57,6 +70,16 @@ CONNECT_RETRY_S = 0.5
 
 class NothingListening(LinkError):
     """Client mode: nothing answers at the endpoint (yet); the connection may be retried."""
+
+
+class Listener(Protocol):
+    """Handed every sample the ground station receives, in a zenoh thread: never waits."""
+
+    def sample(self, vehicle_id: str, kind: str, payload: dict[str, Any]) -> None:
+        """A ``state``, ``guidance`` or ``events`` payload of ``vehicle_id``."""
+
+    def alive(self, vehicle_id: str, alive: bool) -> None:
+        """The liveliness token of ``vehicle_id`` appeared (True) or went away."""
 
 
 def _num(x: Any) -> float | None:
@@ -258,6 +281,8 @@ class GroundStation:
         ``client`` (default: one connection to the given endpoint) or ``peer``.
     recorder:
         Where to write every sample, if anywhere.
+    listener:
+        Handed every sample and liveliness change too, if given.
 
     Raises
     ------
@@ -276,6 +301,7 @@ class GroundStation:
         mode: str = "client",
         recorder: Recorder | None = None,
         clock: Callable[[], float] = time.monotonic,
+        listener: Listener | None = None,
     ) -> None:
         import zenoh
 
@@ -283,6 +309,7 @@ class GroundStation:
 
         self.table = VehicleTable(vehicle)
         self.recorder = recorder
+        self.listener = listener
         self._clock = clock
         cfg = ZenohConfig(
             enabled=True,
@@ -315,6 +342,8 @@ class GroundStation:
                 parsed = split_key(str(ok.key_expr)) if ok is not None else None
                 if parsed is not None:
                     self.table.set_alive(parsed[0], True)
+                    if listener is not None:
+                        listener.alive(parsed[0], True)
             self._subs = [
                 self._session.declare_subscriber(f"fplir/{who}/{kind}", self._on_sample)
                 for kind in _KINDS
@@ -336,6 +365,8 @@ class GroundStation:
             self.recorder.write(key, payload)
         if isinstance(payload, dict):
             self.table.update(parsed[0], parsed[1], payload, self._clock())
+            if self.listener is not None:
+                self.listener.sample(parsed[0], parsed[1], payload)
 
     def _on_alive(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -346,6 +377,31 @@ class GroundStation:
         if self.recorder is not None:
             self.recorder.write(key, {"alive": alive})
         self.table.set_alive(parsed[0], alive)
+        if self.listener is not None:
+            self.listener.alive(parsed[0], alive)
+
+    def query_plan(
+        self, vehicle_id: str, timeout_s: float = PLAN_QUERY_TIMEOUT_S
+    ) -> dict[str, Any] | None:
+        """The ``plan`` payload of ``vehicle_id`` (``fplir/<id>/plan``), or None when it has
+        none, does not answer within ``timeout_s`` (s) or answers something else than a JSON
+        object. Blocks up to ``timeout_s``: never call it from a zenoh callback."""
+        try:
+            replies = self._session.get(f"fplir/{vehicle_id}/plan", timeout=timeout_s)
+            for reply in replies:
+                ok = reply.ok
+                if ok is None:
+                    continue
+                try:
+                    payload = json.loads(ok.payload.to_bytes().decode("utf-8"))
+                except (UnicodeDecodeError, ValueError):
+                    continue
+                if isinstance(payload, dict):
+                    return payload
+        except Exception:
+            # A session closing under the query: no plan, the caller asks again later.
+            return None
+        return None
 
     def wait_ready(self, timeout_s: float, settle_s: float = 0.5) -> bool:
         """Wait until ``table.ready()`` and no new vehicle appeared for ``settle_s``.
@@ -377,6 +433,7 @@ def open_station(
     mode: str = "client",
     recorder: Recorder | None = None,
     *,
+    listener: Listener | None = None,
     timeout_s: float | None = None,
     on_waiting: Callable[[], None] | None = None,
     retry_s: float = CONNECT_RETRY_S,
@@ -385,7 +442,7 @@ def open_station(
 
     Parameters
     ----------
-    connect, vehicle, mode, recorder:
+    connect, vehicle, mode, recorder, listener:
         As for ``GroundStation``.
     timeout_s:
         Give up after this long (s) and return None; None retries until interrupted.
@@ -403,7 +460,7 @@ def open_station(
     waiting = False
     while True:
         try:
-            return GroundStation(connect, vehicle, mode, recorder)
+            return GroundStation(connect, vehicle, mode, recorder, listener=listener)
         except NothingListening:
             if not waiting:
                 waiting = True

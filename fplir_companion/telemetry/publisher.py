@@ -16,6 +16,9 @@ Key expressions (fixed contract)::
     fplir/<vehicle_id>/alive      liveliness token, present while the session is up
     fplir/<vehicle_id>/status     queryable: the latest ``set_status`` dict, plus
                                   ``vehicle_id``, ``t_s`` and ``telemetry`` (the ``stats()``)
+    fplir/<vehicle_id>/plan       queryable: the latest ``set_plan`` payload (no reply before
+                                  the first); each ``set_plan`` also publishes the event
+                                  ``plan``, so that a ground station fetches the new one
 
 The payload fields are listed in :mod:`fplir_companion.telemetry.ground`.
 
@@ -64,6 +67,26 @@ STATE = "state"
 GUIDANCE = "guidance"
 EVENTS = "events"
 CHANNELS: tuple[str, ...] = (STATE, GUIDANCE, EVENTS)
+#: Key expression suffixes of the queryables.
+STATUS = "status"
+PLAN = "plan"
+#: The event ``set_plan`` publishes.
+PLAN_EVENT = "plan"
+
+
+def plan_event(plan: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``plan`` event announcing ``plan``: its time, the path's name and the counts."""
+    path = plan.get("path")
+    name = path.get("name") if isinstance(path, Mapping) else None
+    wps = path.get("waypoints_ned_m") if isinstance(path, Mapping) else None
+    n_wp = len(wps) if isinstance(wps, list) else 0
+    n_c = len(plan.get("conductors") or ())
+    n_t = len(plan.get("towers") or ())
+    return {
+        "t_s": plan.get("t_s"),
+        "event": PLAN_EVENT,
+        "detail": f"{name}: {n_wp} waypoints, {n_c} conductors, {n_t} towers",
+    }
 
 
 def key_expr(vehicle_id: str, suffix: str) -> str:
@@ -85,6 +108,10 @@ class Telemetry(Protocol):
 
     def set_status(self, status: dict[str, Any]) -> None:
         """Replace the dict the ``status`` queryable answers with."""
+
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        """Replace what the ``plan`` queryable answers (``telemetry.plan.plan_payload``) and
+        announce it with a ``plan`` event; never blocks, never raises."""
 
     def stats(self) -> dict[str, int]:
         """Counters: ``published``, ``dropped``, ``errors`` (and implementation extras)."""
@@ -309,6 +336,7 @@ class QueuedTelemetry:
         self._cv = threading.Condition()
         self._queue: deque[tuple[str, bytes]] = deque()
         self._status: dict[str, Any] = {}
+        self._plan: bytes | None = None
         self._published = 0
         self._dropped = 0
         self._errors = 0
@@ -348,6 +376,25 @@ class QueuedTelemetry:
             return
         with self._cv:
             self._status = snapshot
+
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        """Replace the plan the ``plan`` queryable answers with, and queue the ``plan``
+        event. Encoded here, once: a query is answered with the same bytes."""
+        try:
+            data = encode_payload(plan, self.vehicle_id)
+            event = plan_event(plan)
+        except Exception:
+            with self._cv:
+                self._errors += 1
+            return
+        with self._cv:
+            self._plan = data
+        self._enqueue(EVENTS, event)
+
+    def plan_reply(self) -> bytes | None:
+        """The ``plan`` queryable's answer: the last ``set_plan`` payload, or None."""
+        with self._cv:
+            return self._plan
 
     def stats(self) -> dict[str, int]:
         """``published``, ``dropped``, ``errors``, plus ``queued`` and ``connected`` (0/1)."""
@@ -538,6 +585,7 @@ class NullTelemetry:
         self._lock = threading.Lock()
         self._published = 0
         self.status: dict[str, Any] = {}
+        self.plan: dict[str, Any] = {}
 
     def _count(self) -> None:
         with self._lock:
@@ -558,6 +606,11 @@ class NullTelemetry:
     def set_status(self, status: dict[str, Any]) -> None:
         """Keep the status (nobody can query it)."""
         self.status = dict(status)
+
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        """Keep the plan (nobody can query it) and count its event."""
+        self.plan = dict(plan)
+        self._count()
 
     def stats(self) -> dict[str, int]:
         """``published`` counts calls; nothing is ever dropped."""
@@ -658,9 +711,16 @@ def _open_error_key(message: str, cfg: ZenohConfig) -> str:
 
 
 class _ZenohSink:
-    """The zenoh session of one vehicle: publishers, liveliness token, status queryable."""
+    """The zenoh session of one vehicle: publishers, liveliness token, status and plan
+    queryables."""
 
-    def __init__(self, cfg: ZenohConfig, vehicle_id: str, status_reply: Callable[[], bytes]):
+    def __init__(
+        self,
+        cfg: ZenohConfig,
+        vehicle_id: str,
+        status_reply: Callable[[], bytes],
+        plan_reply: Callable[[], bytes | None] = lambda: None,
+    ):
         import zenoh
 
         conf = zenoh_config(cfg)
@@ -677,9 +737,11 @@ class _ZenohSink:
             ) from exc
         self._session: Any = session
         self._client = cfg.mode == "client"
-        self._status_key = key_expr(vehicle_id, "status")
+        self._status_key = key_expr(vehicle_id, STATUS)
+        self._plan_key = key_expr(vehicle_id, PLAN)
         self._encoding = zenoh.Encoding.APPLICATION_JSON
         self._status_reply = status_reply
+        self._plan_reply = plan_reply
         try:
             # DROP: a congested link loses samples instead of stalling this thread, and the
             # queue in front already keeps only the newest ones.
@@ -698,6 +760,7 @@ class _ZenohSink:
                 ),
             }
             self._queryable = session.declare_queryable(self._status_key, self._on_query)
+            self._plan_queryable = session.declare_queryable(self._plan_key, self._on_plan_query)
             self._token: Any = session.liveliness().declare_token(key_expr(vehicle_id, "alive"))
         except zenoh.ZError as exc:
             session.close()
@@ -708,6 +771,17 @@ class _ZenohSink:
         try:
             with query:
                 query.reply(self._status_key, self._status_reply(), encoding=self._encoding)
+        except Exception:  # pragma: no cover - depends on the querier going away mid-reply
+            pass
+
+    def _on_plan_query(self, query: Any) -> None:
+        # No plan yet: no reply; the querier's get ends empty as soon as the query is
+        # finalised, when it leaves this callback.
+        try:
+            with query:
+                data = self._plan_reply()
+                if data is not None:
+                    query.reply(self._plan_key, data, encoding=self._encoding)
         except Exception:  # pragma: no cover - depends on the querier going away mid-reply
             pass
 
@@ -766,13 +840,21 @@ class ZenohTelemetry(QueuedTelemetry):
         """
         zenoh_config(cfg)  # syntax errors are raised here, in the caller's thread
 
+        # The plan's answer comes from the instance the factory is made for, which exists
+        # only after the factory: looked up at each query.
+        owner: list[QueuedTelemetry] = []
+
+        def plan_reply() -> bytes | None:
+            return owner[0].plan_reply() if owner else None
+
         def factory(status_reply: Callable[[], bytes]) -> Sink:
-            return _ZenohSink(cfg, vehicle_id, status_reply)
+            return _ZenohSink(cfg, vehicle_id, status_reply, plan_reply)
 
         opts = options or QueueOptions()
         where = ", ".join(cfg.connect) or "-"
         peer = f"zenoh router at {where} (client mode)" if cfg.mode == "client" else "zenoh"
         tel = cls(vehicle_id, factory, opts, clock=clock, peer=peer)
+        owner.append(tel)
         fatal = tel.wait_first_attempt(opts.open_wait_s)
         if fatal is not None:
             tel.close()
