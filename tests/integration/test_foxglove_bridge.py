@@ -1,0 +1,448 @@
+"""``watch --foxglove`` seen by a client speaking the Foxglove WebSocket protocol.
+
+A vehicle's real zenoh publisher (peer mode, a free loopback port) sets its plan and publishes
+state and guidance at 20 Hz of vehicle time; ``fplir-companion watch --connect <it>
+--foxglove 127.0.0.1:<free port>`` runs as a child process; the test connects with the
+``websockets`` package, reads ``serverInfo`` and ``advertise``, subscribes to every channel of
+the vehicle and decodes the binary message frames (opcode 1: subscription id, log time,
+payload): protobuf through the schema the advertisement carries, JSON as JSON. It asserts
+what the scene holds (one line per conductor, the waypoints, the labels), that the pose is the
+published position in the scene's frame, the rate per second of the vehicle's time, and that a
+new plan reaches the scene. Every wait is bounded; the child is ended in ``finally``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import math
+import os
+import queue
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import pytest
+import websockets
+
+from fplir_companion.guidance.conductors import Conductor, Tower
+from fplir_companion.guidance.path import WaypointPath
+from fplir_companion.sim.sitl_process import free_tcp_port
+from fplir_companion.telemetry import scene
+from fplir_companion.telemetry.plan import plan_payload
+from fplir_companion.telemetry.publisher import ZenohTelemetry
+from tests.integration.zenoh_helpers import free_endpoint, peer_config
+from tests.protobuf_wire import Schema
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+ROOT = Path(__file__).resolve().parents[2]
+VEHICLE = "fox1"
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+#: The vehicle's publication period (s of its time).
+PERIOD_S = 0.05
+
+PATH = WaypointPath("square", ((0.0, 0.0, -2.0), (10.0, 0.0, -2.0), (10.0, 10.0, -2.0)))
+OBSTACLES = (
+    Conductor("phase-A", ((0.0, 4.0, -6.0), (60.0, 4.0, -6.0)), sag_m=1.0),
+    Conductor("phase-B", ((0.0, 6.0, -6.0), (60.0, 6.0, -6.0)), sag_m=1.0),
+    Conductor("earth", ((0.0, 5.0, -8.0), (30.0, 5.0, -8.0), (60.0, 5.0, -8.0))),
+    Tower("T0", (0.0, 5.0, 0.0), (1.0, 3.0, 8.0)),
+)
+NEW_PATH = WaypointPath(
+    "zigzag",
+    ((0.0, 0.0, -2.0), (5.0, 2.0, -2.0), (10.0, 0.0, -2.0), (15.0, 2.0, -2.0)),
+)
+
+
+def position(t_s: float) -> list[float]:
+    """Where the vehicle is at ``t_s``: along the first leg at 0.5 m/s, 0.2 m off it."""
+    return [0.5 * t_s, 0.2, -2.0]
+
+
+# ------------------------------------------------------------------------------ the vehicle
+
+
+@dataclass
+class Vehicle:
+    tel: ZenohTelemetry
+    stop: threading.Event = field(default_factory=threading.Event)
+
+    def fly(self) -> threading.Thread:
+        """Publish state and guidance at 20 Hz of vehicle time until ``stop``."""
+
+        def run() -> None:
+            k = 0
+            while not self.stop.is_set():
+                t_s = round(k * PERIOD_S, 6)
+                pos = position(t_s)
+                self.tel.publish_state(
+                    {
+                        "t_s": t_s,
+                        "pos_ned_m": pos,
+                        "vel_ned_m_s": [0.5, 0.0, 0.0],
+                        "attitude_rad": [0.0, 0.0, 0.0],
+                        "mode": "GUIDED",
+                        "armed": True,
+                        "phase": "FOLLOW",
+                    }
+                )
+                self.tel.publish_guidance(
+                    {
+                        "t_s": t_s,
+                        "segment": 1,
+                        "los_ned_m": [pos[0] + 1.0, 0.0, -2.0],
+                        "proj_ned_m": [pos[0], 0.0, -2.0],
+                        "d_e_m": 0.2,
+                        "h_e_m": 0.0,
+                        "acceptance_radius_m": 0.75,
+                    }
+                )
+                k += 1
+                self.stop.wait(PERIOD_S)
+
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        return thread
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return free_endpoint()
+
+
+@pytest.fixture
+def vehicle(endpoint: str) -> Iterator[Vehicle]:
+    tel = ZenohTelemetry.open(peer_config(endpoint), VEHICLE)
+    tel.set_plan(plan_payload(PATH, OBSTACLES, VEHICLE, 0.0))
+    v = Vehicle(tel)
+    thread = v.fly()
+    try:
+        yield v
+    finally:
+        v.stop.set()
+        thread.join(5.0)
+        tel.close()
+
+
+# ------------------------------------------------------------------------------ watch
+
+
+class Lines:
+    """The lines a child writes on a stream, read by a thread, for bounded waits."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self._q: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self.thread.start()
+
+    def _read(self, stream: IO[str]) -> None:
+        for line in stream:
+            self._q.put(line.rstrip("\n"))
+
+    def wait_for(self, pred: Callable[[str], bool], timeout_s: float) -> str:
+        end = time.monotonic() + timeout_s
+        while (left := end - time.monotonic()) > 0:
+            try:
+                line = self._q.get(timeout=left)
+            except queue.Empty:
+                break
+            self.seen.append(line)
+            if pred(line):
+                return line
+        pytest.fail(f"no such line within {timeout_s} s; seen: {self.seen}")
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
+    return env
+
+
+@pytest.fixture
+def watch(endpoint: str, vehicle: Vehicle) -> Iterator[int]:
+    port = free_tcp_port()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fplir_companion",
+            "watch",
+            "--connect",
+            endpoint,
+            "--foxglove",
+            f"127.0.0.1:{port}",
+            "--duration",
+            "90",
+            "--refresh-hz",
+            "0.5",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=ROOT,
+    )
+    assert proc.stderr is not None
+    lines = Lines(proc.stderr)
+    try:
+        line = lines.wait_for(lambda s: s.startswith("foxglove:"), 30.0)
+        assert f"ws://127.0.0.1:{port}" in line
+        assert "config/foxglove/fplir-layout.json" in line
+        yield port
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+        # The reader ends at the child's end of file; then the pipe can be closed.
+        lines.thread.join(5.0)
+        proc.stderr.close()
+
+
+# ------------------------------------------------------------------------------ the client
+
+
+@dataclass
+class Received:
+    """What the client got: the server's info, its channels, the messages per topic."""
+
+    subprotocol: str | None = None
+    server_info: dict[str, Any] = field(default_factory=dict)
+    channels: dict[int, dict[str, Any]] = field(default_factory=dict)
+    messages: dict[str, list[Any]] = field(default_factory=dict)
+
+    def topic(self, name: str) -> list[Any]:
+        return self.messages.get(scene.topic(VEHICLE, name), [])
+
+
+class Client:
+    """A Foxglove WebSocket client subscribing to every channel of ``VEHICLE``."""
+
+    def __init__(self, ws: Any) -> None:
+        self.ws = ws
+        self.got = Received(subprotocol=ws.subprotocol)
+        self._schemas: dict[int, Schema] = {}
+        self._subs: dict[int, int] = {}  # subscription id -> channel id
+
+    async def _on_text(self, msg: dict[str, Any]) -> None:
+        if msg["op"] == "serverInfo":
+            self.got.server_info = msg
+        elif msg["op"] == "advertise":
+            new = []
+            for ch in msg["channels"]:
+                self.got.channels[ch["id"]] = ch
+                subscribed = ch["id"] in self._subs.values()
+                if ch["topic"].startswith(f"/fplir/{VEHICLE}/") and not subscribed:
+                    sub_id = len(self._subs) + 1
+                    self._subs[sub_id] = ch["id"]
+                    new.append({"id": sub_id, "channelId": ch["id"]})
+                    if ch["encoding"] == "protobuf":
+                        self._schemas[ch["id"]] = Schema(base64.b64decode(ch["schema"]))
+            if new:
+                await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+
+    def _on_binary(self, data: bytes) -> None:
+        opcode = data[0]
+        if opcode != 1:  # only message data is expected
+            return
+        sub_id, _log_time_ns = struct.unpack_from("<IQ", data, 1)
+        ch = self.got.channels[self._subs[sub_id]]
+        payload = data[13:]
+        if ch["encoding"] == "json":
+            value = json.loads(payload)
+        else:
+            value = self._schemas[ch["id"]].decode(ch["schemaName"], payload)
+        self.got.messages.setdefault(ch["topic"], []).append(value)
+
+    async def until(self, done: Callable[[Received], bool], timeout_s: float, what: str) -> None:
+        end = time.monotonic() + timeout_s
+        while not done(self.got):
+            left = end - time.monotonic()
+            if left <= 0:
+                pytest.fail(f"no {what} within {timeout_s} s; topics: {self._counts()}")
+            try:
+                frame = await asyncio.wait_for(self.ws.recv(), timeout=left)
+            except TimeoutError:
+                continue
+            if isinstance(frame, str):
+                await self._on_text(json.loads(frame))
+            else:
+                self._on_binary(frame)
+
+    def _counts(self) -> dict[str, int]:
+        return {k: len(v) for k, v in self.got.messages.items()}
+
+
+def _state_span_s(got: Received) -> float:
+    states = got.topic(scene.STATE)
+    return states[-1]["t_s"] - states[0]["t_s"] if len(states) >= 2 else 0.0
+
+
+def _xyz(d: dict[str, Any]) -> tuple[float, float, float]:
+    return (d.get("x", 0.0), d.get("y", 0.0), d.get("z", 0.0))
+
+
+def _plan_entities(update: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    return {e["id"]: e for e in update.get("entities", [])}
+
+
+def _path_update(got: Received, name: str) -> dict[str, Any] | None:
+    """The first plan scene received whose path is ``name``."""
+    for update in got.topic(scene.SCENE):
+        path = _plan_entities(update).get(f"{VEHICLE}/path")
+        meta = {m["key"]: m["value"] for m in (path or {}).get("metadata", [])}
+        if meta.get("name") == name:
+            return update
+    return None
+
+
+def _has_path(name: str) -> Callable[[Received], bool]:
+    return lambda got: _path_update(got, name) is not None
+
+
+async def _session(port: int, vehicle: Vehicle) -> Received:
+    async with websockets.connect(
+        f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=10
+    ) as ws:
+        client = Client(ws)
+        # 3 s of the vehicle's time on every channel, and the plan drawn.
+        await client.until(
+            lambda g: _state_span_s(g) >= 3.0 and _has_path("square")(g),
+            40.0,
+            "plan and 3 s of state",
+        )
+        # A new flight: the vehicle sets a new plan; the scene follows it.
+        vehicle.tel.set_plan(plan_payload(NEW_PATH, OBSTACLES[:1], VEHICLE, 10.0))
+        await client.until(_has_path("zigzag"), 30.0, "the new plan")
+        return client.got
+
+
+def test_watch_foxglove_serves_the_scene_and_the_series(watch: int, vehicle: Vehicle) -> None:
+    got = asyncio.run(_session(watch, vehicle))
+
+    # The protocol: a subprotocol the SDK offers, serverInfo first, typed channels.
+    assert got.subprotocol in SUBPROTOCOLS
+    assert got.server_info["name"] == "fplir-companion"
+    by_topic = {ch["topic"]: ch for ch in got.channels.values()}
+    for name in scene.TOPIC_NAMES:
+        assert scene.topic(VEHICLE, name) in by_topic
+    assert by_topic[scene.topic(VEHICLE, scene.SCENE)]["schemaName"] == "foxglove.SceneUpdate"
+    assert by_topic[scene.topic(VEHICLE, scene.POSE)]["schemaName"] == "foxglove.PoseInFrame"
+    assert by_topic[scene.topic(VEHICLE, scene.STATE)]["encoding"] == "json"
+
+    # The plan: the path with its 3 waypoints and labels, one line per conductor, the tower.
+    first = _path_update(got, "square")
+    assert first is not None
+    ents = _plan_entities(first)
+    assert set(ents) == {
+        f"{VEHICLE}/path",
+        f"{VEHICLE}/conductor/phase-A",
+        f"{VEHICLE}/conductor/phase-B",
+        f"{VEHICLE}/conductor/earth",
+        f"{VEHICLE}/tower/T0",
+    }
+    path = ents[f"{VEHICLE}/path"]
+    assert len(path["spheres"]) == 3
+    assert [_xyz(p) for p in path["lines"][0]["points"]] == [(0, 0, 2), (0, 10, 2), (10, 10, 2)]
+    assert [t["text"] for t in path["texts"]] == ["start", "a 90°", "end"]
+    for name in ("phase-A", "phase-B", "earth"):
+        assert len(ents[f"{VEHICLE}/conductor/{name}"]["lines"]) == 1
+    earth = ents[f"{VEHICLE}/conductor/earth"]["lines"][0]["points"]
+    assert [_xyz(p) for p in earth] == [(5, 0, 8), (5, 30, 8), (5, 60, 8)]
+
+    # The pose: each one is a published position (position(t_s) at a t_s the state carried)
+    # in the scene's frame (east, north, up).
+    states = got.topic(scene.STATE)
+    for s in states:
+        assert s["pos_ned_m"] == position(s["t_s"])
+    published = {tuple(scene.ned_to_scene(s["pos_ned_m"])) for s in states}
+    poses = got.topic(scene.POSE)
+    assert poses
+    matched = [_xyz(p["pose"]["position"]) in published for p in poses]
+    # The first pose may precede the first state the subscription caught.
+    assert sum(matched) >= len(poses) - 1
+    assert poses[-1]["frame_id"] == "world"
+
+    # The live scene: the robot where the pose is, the acceptance circle of 0.75 m about the
+    # waypoint ending segment 1, the clearance to the nearest obstacle.
+    live = [_plan_entities(u) for u in got.topic(scene.LIVE)]
+    last = next(e for e in reversed(live) if f"{VEHICLE}/acceptance" in e)
+    acc = last[f"{VEHICLE}/acceptance"]["spheres"][0]
+    assert _xyz(acc["pose"]["position"]) == (0.0, 10.0, 2.0)
+    assert _xyz(acc["size"]) == pytest.approx((1.5, 1.5, 1.5))
+    robot = _xyz(last[f"{VEHICLE}/robot"]["cubes"][0]["pose"]["position"])
+    assert robot in published
+    clear = {m["key"]: m["value"] for m in last[f"{VEHICLE}/clearance"]["metadata"]}
+    assert clear["nearest"] in {"phase-A", "phase-B", "earth", "T0"}
+    assert all(s["clearance_m"] is not None and math.isfinite(s["clearance_m"]) for s in states[5:])
+
+    # Rates, per second of the vehicle's time: every state became a state series message and
+    # a pose, at no less than the service's 10 Hz (the vehicle sends 20 Hz).
+    span_s = _state_span_s(got)
+    assert span_s >= 3.0
+    assert len(states) / span_s >= 10.0
+    guidance = got.topic(scene.GUIDANCE)
+    assert len(guidance) / span_s >= 10.0
+    assert {g["d_e_m"] for g in guidance} == {0.2}
+    assert len(got.topic(scene.TRACE)) / span_s >= 10.0
+
+    # The new plan: 4 waypoints, one conductor, and the event announcing it in the log.
+    new = _path_update(got, "zigzag")
+    assert new is not None
+    ents = _plan_entities(new)
+    assert len(ents[f"{VEHICLE}/path"]["spheres"]) == 4
+    # Each corner turns by 2·atan(2/5): 180° - 43.6° between the legs.
+    assert [t["text"] for t in ents[f"{VEHICLE}/path"]["texts"]] == [
+        "start",
+        "a 136°",
+        "b 136°",
+        "end",
+    ]
+    assert sorted(ents) == [f"{VEHICLE}/conductor/phase-A", f"{VEHICLE}/path"]
+    assert any(
+        log["message"].startswith("plan: zigzag: 4 waypoints") for log in got.topic(scene.LOG)
+    )
+
+
+def test_watch_foxglove_on_a_port_in_use_is_one_line_and_exit_2(endpoint: str) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "fplir_companion",
+                "watch",
+                "--connect",
+                endpoint,
+                "--foxglove",
+                f"127.0.0.1:{port}",
+                "--duration",
+                "5",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=_env(),
+            cwd=ROOT,
+        )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("fplir-companion: --foxglove")
+    assert f"127.0.0.1:{port}" in lines[0]
+    assert "in use" in lines[0]
