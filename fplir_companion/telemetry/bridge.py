@@ -2,12 +2,13 @@
 
 The ground station hands every sample to ``FoxgloveBridge`` (a ``ground.Listener``) in a zenoh
 thread; the bridge only appends it to a bounded queue (the oldest dropped and counted when
-full), so a slow client or a slow conversion never holds zenoh up. Its own worker thread
+full), so a slow client or a slow conversion never holds zenoh up. Its worker thread
 converts and logs (``channels.SceneChannels``, one per vehicle, created when the vehicle is
-first heard of) and fetches plans: when a vehicle appears, on its ``plan`` event (a new
-flight), and every ``PLAN_RETRY_S`` while it has none. The server (foxglove-sdk) sends to
-each client from its own threads, dropping the oldest messages of a client that does not keep
-up.
+first heard of). A second thread fetches plans, since a query may take up to its timeout:
+when a vehicle appears, on its ``plan`` event (a new flight), and every ``PLAN_RETRY_S``
+while it has none; a plan fetched joins the queue like a sample. The server (foxglove-sdk)
+sends to each client from its own threads, dropping the oldest messages of a client that does
+not keep up.
 
 A port in use, or an address that cannot be bound, is a ``ConfigError`` naming
 ``--foxglove`` (one line, exit 2).
@@ -27,6 +28,7 @@ import foxglove
 from fplir_companion.errors import ConfigError
 from fplir_companion.telemetry.channels import SceneChannels
 from fplir_companion.telemetry.ground import FOXGLOVE_HOST, FOXGLOVE_PORT, PLAN_QUERY_TIMEOUT_S
+from fplir_companion.telemetry.publisher import PLAN_EVENT
 
 log = logging.getLogger("fplir_companion.telemetry.bridge")
 
@@ -83,19 +85,33 @@ class FoxgloveBridge:
                 "--foxglove", "", f"cannot serve on {host}:{port}: {_reason(exc)}"
             ) from exc
         self.host = host
-        self.query_plan = query_plan
+        self._query_plan = query_plan
         self._clock = clock
         self._capacity = capacity
         self._cv = threading.Condition()
         self._queue: deque[tuple[str, str, Any]] = deque()
         self._stopping = False
         self._vehicles: dict[str, SceneChannels] = {}
-        # Vehicle id -> when to ask for its plan next (0: at once); absent: it has one.
+        # Vehicle id -> when to ask for its plan next (0: at once); absent: it has one, or the
+        # fetcher is asking. Guarded by _cv.
         self._plan_due: dict[str, float] = {}
         self.dropped = 0
         self.handled = 0
         self._thread = threading.Thread(target=self._run, name="foxglove-bridge", daemon=True)
+        self._fetcher = threading.Thread(target=self._fetch, name="foxglove-plans", daemon=True)
         self._thread.start()
+        self._fetcher.start()
+
+    @property
+    def query_plan(self) -> PlanQuery | None:
+        """How plans are fetched (``None``: not yet)."""
+        return self._query_plan
+
+    @query_plan.setter
+    def query_plan(self, query: PlanQuery | None) -> None:
+        with self._cv:
+            self._query_plan = query
+            self._cv.notify_all()
 
     @property
     def port(self) -> int:
@@ -127,15 +143,21 @@ class FoxgloveBridge:
                 self.dropped += 1
             self._queue.append(item)
             if len(self._queue) == 1:
-                self._cv.notify()
+                # Both threads wait on this condition: wake the worker whichever waits first.
+                self._cv.notify_all()
 
     # ---------------------------------------------------------------- worker
+
+    def _ask_plan(self, vehicle_id: str) -> None:
+        with self._cv:
+            self._plan_due[vehicle_id] = 0.0
+            self._cv.notify_all()
 
     def _channels(self, vehicle_id: str) -> SceneChannels:
         ch = self._vehicles.get(vehicle_id)
         if ch is None:
             ch = self._vehicles[vehicle_id] = SceneChannels(self.ctx, vehicle_id)
-            self._plan_due[vehicle_id] = 0.0
+            self._ask_plan(vehicle_id)
         return ch
 
     def _handle(self, vehicle_id: str, kind: str, payload: Any) -> None:
@@ -146,33 +168,16 @@ class FoxgloveBridge:
             ch.on_guidance(payload)
         elif kind == "events":
             ch.on_event(payload)
-            if payload.get("event") == "plan":
-                self._plan_due[vehicle_id] = 0.0
+            if payload.get("event") == PLAN_EVENT:
+                self._ask_plan(vehicle_id)
+        elif kind == "plan":
+            ch.on_plan(payload)
         self.handled += 1
-
-    def _fetch_plans(self) -> None:
-        query = self.query_plan
-        if query is None:
-            return
-        now_s = self._clock()
-        for vehicle_id, due_s in list(self._plan_due.items()):
-            if due_s > now_s or self._stopping_now():
-                continue
-            plan = query(vehicle_id)
-            if plan is None:
-                self._plan_due[vehicle_id] = self._clock() + PLAN_RETRY_S
-                continue
-            del self._plan_due[vehicle_id]
-            self._vehicles[vehicle_id].on_plan(plan)
-
-    def _stopping_now(self) -> bool:
-        with self._cv:
-            return self._stopping
 
     def _run(self) -> None:
         while True:
             with self._cv:
-                self._cv.wait_for(lambda: self._queue or self._stopping, timeout=PLAN_RETRY_S / 4.0)
+                self._cv.wait_for(lambda: self._queue or self._stopping)
                 if self._stopping:
                     return
                 batch = list(self._queue)
@@ -183,10 +188,44 @@ class FoxgloveBridge:
                 except Exception:
                     # A payload the conversion cannot take must not end the bridge.
                     log.exception("foxglove bridge: cannot convert a %s sample", kind)
+
+    # ---------------------------------------------------------------- plan fetcher
+
+    def _next_due(self) -> tuple[str | None, float]:
+        """(a vehicle whose plan is due now, or None; how long until the next is due, s).
+        Called with ``_cv`` held; a vehicle returned is taken off the list."""
+        if self.query_plan is None or not self._plan_due:
+            return None, PLAN_RETRY_S
+        now_s = self._clock()
+        vehicle_id, due_s = min(self._plan_due.items(), key=lambda kv: kv[1])
+        if due_s <= now_s:
+            del self._plan_due[vehicle_id]
+            return vehicle_id, 0.0
+        return None, due_s - now_s
+
+    def _fetch(self) -> None:
+        while True:
+            with self._cv:
+                vehicle_id, wait_s = self._next_due()
+                while vehicle_id is None and not self._stopping:
+                    self._cv.wait(wait_s)
+                    vehicle_id, wait_s = self._next_due()
+                if self._stopping or vehicle_id is None:
+                    return
+                query = self.query_plan
+            if query is None:
+                continue
             try:
-                self._fetch_plans()
+                plan = query(vehicle_id)
             except Exception:
-                log.exception("foxglove bridge: cannot fetch a plan")
+                log.exception("foxglove bridge: cannot fetch the plan of %s", vehicle_id)
+                plan = None
+            if plan is None:
+                with self._cv:
+                    # Unless a plan event asked again meanwhile: then at once.
+                    self._plan_due.setdefault(vehicle_id, self._clock() + PLAN_RETRY_S)
+            else:
+                self._put((vehicle_id, "plan", plan))
 
     def close(self) -> None:
         """Stop the worker and the server (bounded); idempotent."""
@@ -196,4 +235,5 @@ class FoxgloveBridge:
             self._stopping = True
             self._cv.notify_all()
         self._thread.join(PLAN_QUERY_TIMEOUT_S + 1.0)
+        self._fetcher.join(PLAN_QUERY_TIMEOUT_S + 1.0)
         self._server.stop()
