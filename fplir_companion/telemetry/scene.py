@@ -80,8 +80,20 @@ TOPIC_NAMES: tuple[str, ...] = (SCENE, LIVE, TRACE, POSE, TF, STATE, GUIDANCE, E
 TRACE_PIECE_POINTS = 100
 #: Points of the acceptance circle's ring.
 RING_POINTS = 48
-#: Events whose detail is a warning in the Log panel.
-WARNING_EVENTS = frozenset({"failsafe", "hold", "refused", "link_lost", "mode_lost"})
+#: Events shown as warnings in the Log panel: the failsafes (``mission.logic``), a refused
+#: join, the hand-over lost, stale positions and a lost autopilot heartbeat.
+WARNING_EVENTS = frozenset(
+    {
+        "clearance",
+        "following_error",
+        "join_diverging",
+        "non_finite",
+        "join_refused",
+        "handover_lost",
+        "telemetry_stale",
+        "heartbeat_lost",
+    }
+)
 
 _PATH_COLOR = (1.0, 0.6, 0.0, 1.0)
 _WAYPOINT_COLOR = (1.0, 0.6, 0.0, 1.0)
@@ -271,8 +283,8 @@ class PlanGeometry:
     obstacles:
         Conductors and towers, for the exact clearance.
     drawn_ned_m:
-        Per obstacle name, the points it is drawn with (a tower: its box's 8 corners); the
-        clearance line ends at the nearest of them.
+        Per conductor name, the points it is drawn with; the clearance line ends at the
+        nearest of them.
     """
 
     waypoints_ned_m: tuple[Vec3, ...] = ()
@@ -285,14 +297,17 @@ def plan_geometry(plan: Mapping[str, Any]) -> PlanGeometry:
     obstacles = plan_obstacles(plan)
     drawn: dict[str, tuple[Vec3, ...]] = {}
     for ob in obstacles:
-        if isinstance(ob, Tower):
-            lo, hi = ob.box_ned_m
-            drawn[ob.name] = tuple(
-                (n, e, d) for n in (lo[0], hi[0]) for e in (lo[1], hi[1]) for d in (lo[2], hi[2])
-            )
-        elif isinstance(ob, Conductor):
+        if isinstance(ob, Conductor):
             drawn[ob.name] = tuple(conductor_points(ob))
     return PlanGeometry(tuple(plan_waypoints(plan)), obstacles, drawn)
+
+
+def _mapping(x: Any) -> Mapping[str, Any]:
+    return x if isinstance(x, Mapping) else {}
+
+
+def _list(x: Any) -> list[Any]:
+    return x if isinstance(x, list) else []
 
 
 def entity_prefix(vehicle_id: str) -> str:
@@ -306,14 +321,10 @@ def plan_scene(plan: Mapping[str, Any], vehicle_id: str, stamp_ns: int) -> Scene
     per conductor (one line through its drawn points) and one ``<id>/tower/<name>`` per tower
     (its box and its name). Replaces the vehicle's previous plan (all of its entities)."""
     pre = entity_prefix(vehicle_id)
-    path = plan.get("path") if isinstance(plan.get("path"), Mapping) else {}
-    assert isinstance(path, Mapping)
+    path = _mapping(plan.get("path"))
     wps = [ned_to_scene(p) for p in plan_waypoints(plan)]
-    labels = path.get("labels") if isinstance(path.get("labels"), list) else []
-    angles = (
-        path.get("corner_angles_deg") if isinstance(path.get("corner_angles_deg"), list) else []
-    )
-    assert isinstance(labels, list) and isinstance(angles, list)
+    labels = _list(path.get("labels"))
+    angles = _list(path.get("corner_angles_deg"))
     texts = []
     for i, p in enumerate(wps):
         label = str(labels[i]) if i < len(labels) else f"P{i + 1}"
@@ -427,14 +438,24 @@ def body_transform(
 def nearest_obstacle(
     geometry: PlanGeometry, pos_ned_m: Vec3
 ) -> tuple[float, str, Vec3 | None] | None:
-    """(clearance m, obstacle name, nearest drawn point of it) from ``pos_ned_m``; None
-    without obstacles. The distance is exact (``guidance.conductors.clearance_m``); the
-    point is only for drawing."""
+    """(clearance m, name of the nearest obstacle, a point of it to draw the line to) from
+    ``pos_ned_m``; None without obstacles. The distance is exact
+    (``guidance.conductors.clearance_m``); the point is the nearest point of a tower's box,
+    or the nearest drawn point of a conductor (a catenary's within half a sampling step)."""
     if not geometry.obstacles:
         return None
     d, name = clearance_m(geometry.obstacles, pos_ned_m)
-    drawn = (geometry.drawn_ned_m or {}).get(name, ())
-    at = min(drawn, key=lambda p: math.dist(p, pos_ned_m)) if drawn else None
+    ob = next(o for o in geometry.obstacles if o.name == name)
+    if isinstance(ob, Tower):
+        lo, hi = ob.box_ned_m
+        at: Vec3 | None = (
+            min(max(pos_ned_m[0], lo[0]), hi[0]),
+            min(max(pos_ned_m[1], lo[1]), hi[1]),
+            min(max(pos_ned_m[2], lo[2]), hi[2]),
+        )
+    else:
+        drawn = (geometry.drawn_ned_m or {}).get(name, ())
+        at = min(drawn, key=lambda p: math.dist(p, pos_ned_m)) if drawn else None
     return d, name, at
 
 

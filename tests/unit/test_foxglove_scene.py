@@ -199,6 +199,15 @@ def test_live_scene_robot_los_acceptance_circle_and_clearance() -> None:
     assert [_xyz(p) for p in clear["lines"][0]["points"]] == [(0.0, 5.0, 2.0), (3.0, 0.0, 2.0)]
 
 
+def test_the_clearance_line_to_a_tower_ends_on_its_box() -> None:
+    # Box T0: north 19..21, east 18..22, down -12..0; the robot 3 m north of it, 5 m up.
+    geometry = scene.plan_geometry(_plan(TOWER))
+    robot = {**STATE, "pos_ned_m": [24.0, 20.0, -5.0]}
+    clear = _entities(scene.live_scene(robot, None, geometry, "v1", 0))["v1/clearance"]
+    assert clear["texts"][0]["text"] == "3.00 m to T0"
+    assert [_xyz(p) for p in clear["lines"][0]["points"]] == [(20.0, 24.0, 5.0), (20.0, 21.0, 5.0)]
+
+
 def test_live_scene_without_plan_or_guidance_has_the_robot_only() -> None:
     ents = _entities(scene.live_scene(STATE, None, scene.PlanGeometry(), "v1", 0))
     assert set(ents) == {"v1/robot"}
@@ -216,10 +225,13 @@ def test_state_series_adds_speed_altitude_and_clearance() -> None:
 
 
 def test_an_event_is_a_log_line() -> None:
-    log = decode_message(scene.event_log({"event": "failsafe", "detail": "clearance"}, "v1", 0))
-    assert log["message"] == "failsafe: clearance"
+    event = {"event": "clearance", "detail": "1.20 m from A1: braking and holding"}
+    log = decode_message(scene.event_log(event, "v1", 0))
+    assert log["message"] == "clearance: 1.20 m from A1: braking and holding"
     assert log["name"] == "v1"
     assert log["level"] == 3  # Warning
+    info = decode_message(scene.event_log({"event": "waypoint", "detail": "reached 2"}, "v1", 0))
+    assert info["level"] == 2  # Info
 
 
 # ------------------------------------------------------------------------------ layout
