@@ -21,6 +21,9 @@ import zenoh
 from fplir_companion.cli.main import main as cli_main
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import ZenohConfig
+from fplir_companion.guidance.conductors import Conductor
+from fplir_companion.guidance.path import WaypointPath
+from fplir_companion.telemetry.plan import plan_payload
 from fplir_companion.telemetry.publisher import QueueOptions, ZenohTelemetry
 from tests.integration.waits import wait_until_blocking
 from tests.integration.zenoh_helpers import free_endpoint, peer_config, publish_until
@@ -157,6 +160,40 @@ def test_outside_client_sees_everything(telemetry: ZenohTelemetry, endpoint: str
         stats = telemetry.stats()
         assert stats["dropped"] == 0 and stats["errors"] == 0
         del subs, live
+    finally:
+        session.close()
+
+
+def test_plan_queryable_answers_the_last_plan_and_its_event_announces_it(
+    endpoint: str, telemetry: ZenohTelemetry
+) -> None:
+    session = client_session(endpoint)
+    inbox = Inbox()
+    try:
+        sub = session.declare_subscriber(f"fplir/{VEHICLE}/events", inbox.on_sample)
+        # No plan yet: the query ends without a reply (at once: the queryable finalises it).
+        assert [r for r in session.get(f"fplir/{VEHICLE}/plan", timeout=5.0) if r.ok] == []
+        path = WaypointPath("two", ((0.0, 0.0, -2.0), (4.0, 0.0, -2.0), (4.0, 3.0, -2.0)))
+        wire = Conductor("W", ((0.0, 2.0, -2.0), (4.0, 2.0, -2.0)))
+        telemetry.set_plan(plan_payload(path, (wire,), VEHICLE, 7.5))
+        replies = [r for r in session.get(f"fplir/{VEHICLE}/plan", timeout=5.0) if r.ok]
+        assert len(replies) == 1
+        assert str(replies[0].ok.key_expr) == f"fplir/{VEHICLE}/plan"
+        plan = json.loads(replies[0].ok.payload.to_bytes().decode("utf-8"))
+        assert plan["vehicle_id"] == VEHICLE and plan["t_s"] == 7.5
+        assert plan["path"]["waypoints_ned_m"] == [
+            [0.0, 0.0, -2.0],
+            [4.0, 0.0, -2.0],
+            [4.0, 3.0, -2.0],
+        ]
+        assert plan["path"]["labels"] == ["start", "a", "end"]
+        assert [c["name"] for c in plan["conductors"]] == ["W"]
+        key = f"fplir/{VEHICLE}/events"
+        wait_until_blocking(lambda: inbox.count(key) > 0, 5.0, "the plan event")
+        event = inbox.get(key)[0]
+        assert (event["event"], event["t_s"]) == ("plan", 7.5)
+        assert event["detail"] == "two: 3 waypoints, 1 conductors, 0 towers"
+        del sub
     finally:
         session.close()
 
