@@ -113,6 +113,11 @@ class FoxgloveBridge:
             self._query_plan = query
             self._cv.notify_all()
 
+    def channels_of(self, vehicle_id: str) -> SceneChannels | None:
+        """The channels of ``vehicle_id`` once it has been heard of (its ``counts`` say what
+        was logged), else None."""
+        return self._vehicles.get(vehicle_id)
+
     @property
     def port(self) -> int:
         """The port the server listens on."""

@@ -493,7 +493,7 @@ def live_scene(
     nose, its id), ``<id>/los`` (the LOS point and the line to it), ``<id>/acceptance`` (a
     translucent sphere of the acceptance radius about the waypoint ending the segment, and its
     horizontal ring) and ``<id>/clearance`` (a line to the nearest obstacle and its distance).
-    An entity whose data is missing is left out."""
+    An entity whose data is missing is left out; each update replaces the previous one whole."""
     pre = entity_prefix(vehicle_id)
     entities = []
     pq = state_pose(state) if state is not None else None
@@ -569,7 +569,9 @@ def live_scene(
                     texts=[_text(mid, f"{d:.2f} m to {name}")],
                 )
             )
-    return SceneUpdate(entities=entities)
+    # Everything the topic showed is replaced: an entity left out (guidance stopped, the plan
+    # gone) does not linger where it last was.
+    return SceneUpdate(deletions=[delete_all(stamp_ns)], entities=entities)
 
 
 def trace_piece(

@@ -8,7 +8,8 @@ the vehicle and decodes the binary message frames (opcode 1: subscription id, lo
 payload): protobuf through the schema the advertisement carries, JSON as JSON. It asserts
 what the scene holds (one line per conductor, the waypoints, the labels), that the pose is the
 published position in the scene's frame, the rate per second of the vehicle's time, and that a
-new plan reaches the scene. Every wait is bounded; the child is ended in ``finally``.
+new plan reaches the scene; and, in-process, that a plan query that hangs holds nothing up.
+Every wait is bounded; the child is ended in ``finally``.
 """
 
 from __future__ import annotations
@@ -37,8 +38,10 @@ from fplir_companion.guidance.conductors import Conductor, Tower
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.sim.sitl_process import free_tcp_port
 from fplir_companion.telemetry import scene
+from fplir_companion.telemetry.bridge import FoxgloveBridge
 from fplir_companion.telemetry.plan import plan_payload
 from fplir_companion.telemetry.publisher import ZenohTelemetry
+from tests.integration.waits import wait_until_blocking
 from tests.integration.zenoh_helpers import free_endpoint, peer_config
 from tests.protobuf_wire import Schema
 
@@ -446,3 +449,37 @@ def test_watch_foxglove_on_a_port_in_use_is_one_line_and_exit_2(endpoint: str) -
     assert lines[0].startswith("fplir-companion: --foxglove")
     assert f"127.0.0.1:{port}" in lines[0]
     assert "in use" in lines[0]
+
+
+def test_a_plan_query_that_hangs_never_holds_the_scene_up() -> None:
+    """The plan fetcher waits on its query in a thread of its own: meanwhile every sample is
+    converted and logged; the plan, once answered, is drawn."""
+    answer = threading.Event()
+    asked: list[str] = []
+
+    def slow_query(vehicle_id: str) -> dict[str, Any] | None:
+        asked.append(vehicle_id)
+        assert answer.wait(30.0), "the test never answered"
+        return plan_payload(PATH, OBSTACLES, vehicle_id, 0.0)
+
+    bridge = FoxgloveBridge("127.0.0.1", 0, query_plan=slow_query)
+    try:
+        n = 50
+        for k in range(n):
+            t_s = k * PERIOD_S
+            bridge.sample(VEHICLE, "state", {"t_s": t_s, "pos_ned_m": position(t_s)})
+        wait_until_blocking(lambda: asked == [VEHICLE], 10.0, "the plan asked for")
+        channels = bridge.channels_of(VEHICLE)
+        assert channels is not None
+        wait_until_blocking(
+            lambda: channels.counts[scene.STATE] == n, 10.0, "every state while the query hangs"
+        )
+        assert channels.counts[scene.POSE] == n
+        assert channels.counts[scene.SCENE] == 0  # no plan yet
+        answer.set()
+        wait_until_blocking(lambda: channels.counts[scene.SCENE] >= 1, 10.0, "the plan drawn")
+        assert channels.plan is not None and channels.plan["path"]["name"] == "square"
+        assert bridge.dropped == 0
+    finally:
+        answer.set()
+        bridge.close()

@@ -209,8 +209,10 @@ def test_the_clearance_line_to_a_tower_ends_on_its_box() -> None:
 
 
 def test_live_scene_without_plan_or_guidance_has_the_robot_only() -> None:
-    ents = _entities(scene.live_scene(STATE, None, scene.PlanGeometry(), "v1", 0))
-    assert set(ents) == {"v1/robot"}
+    update = decode_message(scene.live_scene(STATE, None, scene.PlanGeometry(), "v1", 0))
+    assert [e["id"] for e in update["entities"]] == ["v1/robot"]
+    # What the previous update showed goes first (type All = 1): nothing lingers.
+    assert [d["type"] for d in update["deletions"]] == [1]
 
 
 def test_state_series_adds_speed_altitude_and_clearance() -> None:
