@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import json
 import math
 import os
@@ -66,9 +67,9 @@ NEW_PATH = WaypointPath(
 )
 
 
-def position(t_s: float) -> list[float]:
-    """Where the vehicle is at ``t_s``: along the first leg at 0.5 m/s, 0.2 m off it."""
-    return [0.5 * t_s, 0.2, -2.0]
+def position(t_s: float, east_m: float = 0.2) -> list[float]:
+    """Where a vehicle is at ``t_s``: along the first leg at 0.5 m/s, ``east_m`` off it."""
+    return [0.5 * t_s, east_m, -2.0]
 
 
 # ------------------------------------------------------------------------------ the vehicle
@@ -77,6 +78,7 @@ def position(t_s: float) -> list[float]:
 @dataclass
 class Vehicle:
     tel: ZenohTelemetry
+    east_m: float = 0.2
     stop: threading.Event = field(default_factory=threading.Event)
 
     def fly(self) -> threading.Thread:
@@ -86,7 +88,7 @@ class Vehicle:
             k = 0
             while not self.stop.is_set():
                 t_s = round(k * PERIOD_S, 6)
-                pos = position(t_s)
+                pos = position(t_s, self.east_m)
                 self.tel.publish_state(
                     {
                         "t_s": t_s,
@@ -173,6 +175,14 @@ def _env() -> dict[str, str]:
 
 @pytest.fixture
 def watch(endpoint: str, vehicle: Vehicle) -> Iterator[int]:
+    with watching(["--connect", endpoint]) as port:
+        yield port
+
+
+@contextlib.contextmanager
+def watching(args: list[str]) -> Iterator[int]:
+    """``watch <args> --foxglove 127.0.0.1:<free port>`` as a child; yields the port once the
+    server is up."""
     port = free_tcp_port()
     proc = subprocess.Popen(
         [
@@ -180,8 +190,7 @@ def watch(endpoint: str, vehicle: Vehicle) -> Iterator[int]:
             "-m",
             "fplir_companion",
             "watch",
-            "--connect",
-            endpoint,
+            *args,
             "--foxglove",
             f"127.0.0.1:{port}",
             "--duration",
@@ -226,15 +235,16 @@ class Received:
     channels: dict[int, dict[str, Any]] = field(default_factory=dict)
     messages: dict[str, list[Any]] = field(default_factory=dict)
 
-    def topic(self, name: str) -> list[Any]:
-        return self.messages.get(scene.topic(VEHICLE, name), [])
+    def topic(self, name: str, vehicle_id: str = VEHICLE) -> list[Any]:
+        return self.messages.get(scene.topic(vehicle_id, name), [])
 
 
 class Client:
-    """A Foxglove WebSocket client subscribing to every channel of ``VEHICLE``."""
+    """A Foxglove WebSocket client subscribing to every channel of the given vehicles."""
 
-    def __init__(self, ws: Any) -> None:
+    def __init__(self, ws: Any, vehicles: tuple[str, ...] = (VEHICLE,)) -> None:
         self.ws = ws
+        self.prefixes = tuple(f"/fplir/{v}/" for v in vehicles)
         self.got = Received(subprotocol=ws.subprotocol)
         self._schemas: dict[int, Schema] = {}
         self._subs: dict[int, int] = {}  # subscription id -> channel id
@@ -247,7 +257,7 @@ class Client:
             for ch in msg["channels"]:
                 self.got.channels[ch["id"]] = ch
                 subscribed = ch["id"] in self._subs.values()
-                if ch["topic"].startswith(f"/fplir/{VEHICLE}/") and not subscribed:
+                if ch["topic"].startswith(self.prefixes) and not subscribed:
                     sub_id = len(self._subs) + 1
                     self._subs[sub_id] = ch["id"]
                     new.append({"id": sub_id, "channelId": ch["id"]})
@@ -483,3 +493,62 @@ def test_a_plan_query_that_hangs_never_holds_the_scene_up() -> None:
     finally:
         answer.set()
         bridge.close()
+
+
+def _poses_are_the_vehicles_own(got: Received, vehicle_id: str, east_m: float) -> None:
+    states = got.topic(scene.STATE, vehicle_id)
+    assert len(states) >= 2
+    for s in states:
+        assert s["vehicle_id"] == vehicle_id
+        assert s["pos_ned_m"] == position(s["t_s"], east_m)
+    published = {tuple(scene.ned_to_scene(s["pos_ned_m"])) for s in states}
+    poses = [_xyz(p["pose"]["position"]) for p in got.topic(scene.POSE, vehicle_id)]
+    assert sum(p in published for p in poses) >= len(poses) - 1
+    # x is east in the scene: every pose of this vehicle is on its own line.
+    assert {p[0] for p in poses} == {east_m}
+
+
+def test_every_vehicle_gets_its_own_topics(endpoint: str) -> None:
+    ids = ("fox1", "fox2")
+    endpoints = (endpoint, free_endpoint())
+    vehicles = []
+    threads = []
+    try:
+        for vid, ep, east_m in zip(ids, endpoints, (0.2, 3.0), strict=True):
+            tel = ZenohTelemetry.open(peer_config(ep), vid)
+            tel.set_plan(plan_payload(PATH, OBSTACLES[: 1 + len(vehicles)], vid, 0.0))
+            v = Vehicle(tel, east_m)
+            vehicles.append(v)
+            threads.append(v.fly())
+        args = ["--mode", "peer", "--connect", endpoints[0], "--connect", endpoints[1]]
+        with watching(args) as port:
+
+            async def session() -> Received:
+                async with websockets.connect(
+                    f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=10
+                ) as ws:
+                    client = Client(ws, ids)
+
+                    def both(got: Received) -> bool:
+                        return all(
+                            len(got.topic(scene.STATE, v)) >= 20 and got.topic(scene.SCENE, v)
+                            for v in ids
+                        )
+
+                    await client.until(both, 40.0, "both vehicles")
+                    return client.got
+
+            got = asyncio.run(session())
+    finally:
+        for v, t in zip(vehicles, threads, strict=True):
+            v.stop.set()
+            t.join(5.0)
+            v.tel.close()
+
+    for vid, east_m in zip(ids, (0.2, 3.0), strict=True):
+        _poses_are_the_vehicles_own(got, vid, east_m)
+    # Each vehicle's plan, its entities named after it: fox1 with one conductor, fox2 with two.
+    for vid, n_conductors in zip(ids, (1, 2), strict=True):
+        ents = _plan_entities(got.topic(scene.SCENE, vid)[-1])
+        assert all(e.startswith(f"{vid}/") for e in ents)
+        assert sum(e.startswith(f"{vid}/conductor/") for e in ents) == n_conductors
