@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import contextlib
+import itertools
 import json
 import math
 import os
@@ -228,15 +229,25 @@ def watching(args: list[str]) -> Iterator[int]:
 
 @dataclass
 class Received:
-    """What the client got: the server's info, its channels, the messages per topic."""
+    """What the client got: the server's info, its channels, the messages per topic.
+
+    Protobuf payloads are kept as received and decoded when first read (pure-Python decoding
+    of every frame as it arrives would make the client the slowest link, and the server drops
+    the oldest messages of a client that lags).
+    """
 
     subprotocol: str | None = None
     server_info: dict[str, Any] = field(default_factory=dict)
     channels: dict[int, dict[str, Any]] = field(default_factory=dict)
-    messages: dict[str, list[Any]] = field(default_factory=dict)
+    raw: dict[str, list[tuple[Callable[[bytes], Any], bytes]]] = field(default_factory=dict)
+    decoded: dict[str, list[Any]] = field(default_factory=dict)
 
     def topic(self, name: str, vehicle_id: str = VEHICLE) -> list[Any]:
-        return self.messages.get(scene.topic(vehicle_id, name), [])
+        key = scene.topic(vehicle_id, name)
+        raw = self.raw.get(key, [])
+        done = self.decoded.setdefault(key, [])
+        done.extend(decode(data) for decode, data in raw[len(done) :])
+        return done
 
 
 class Client:
@@ -274,10 +285,14 @@ class Client:
         ch = self.got.channels[self._subs[sub_id]]
         payload = data[13:]
         if ch["encoding"] == "json":
-            value = json.loads(payload)
+            decode: Callable[[bytes], Any] = json.loads
         else:
-            value = self._schemas[ch["id"]].decode(ch["schemaName"], payload)
-        self.got.messages.setdefault(ch["topic"], []).append(value)
+            schema, name = self._schemas[ch["id"]], ch["schemaName"]
+
+            def decode(b: bytes, schema: Schema = schema, name: str = name) -> Any:
+                return schema.decode(name, b)
+
+        self.got.raw.setdefault(ch["topic"], []).append((decode, payload))
 
     async def until(self, done: Callable[[Received], bool], timeout_s: float, what: str) -> None:
         end = time.monotonic() + timeout_s
@@ -295,7 +310,7 @@ class Client:
                 self._on_binary(frame)
 
     def _counts(self) -> dict[str, int]:
-        return {k: len(v) for k, v in self.got.messages.items()}
+        return {k: len(v) for k, v in self.got.raw.items()}
 
 
 def _state_span_s(got: Received) -> float:
@@ -401,11 +416,13 @@ def test_watch_foxglove_serves_the_scene_and_the_series(watch: int, vehicle: Veh
     assert clear["nearest"] in {"phase-A", "phase-B", "earth", "T0"}
     assert all(s["clearance_m"] is not None and math.isfinite(s["clearance_m"]) for s in states[5:])
 
-    # Rates, per second of the vehicle's time: every state became a state series message and
-    # a pose, at no less than the service's 10 Hz (the vehicle sends 20 Hz).
+    # Rates, per second of the vehicle's time: every state the vehicle sent (20 Hz) became a
+    # state series message, none lost on the way, and a pose each.
     span_s = _state_span_s(got)
     assert span_s >= 3.0
-    assert len(states) / span_s >= 10.0
+    steps = {round(b["t_s"] - a["t_s"], 6) for a, b in itertools.pairwise(states)}
+    assert steps == {PERIOD_S}
+    assert len(states) / span_s >= 1.0 / PERIOD_S - 0.5
     guidance = got.topic(scene.GUIDANCE)
     assert len(guidance) / span_s >= 10.0
     assert {g["d_e_m"] for g in guidance} == {0.2}
@@ -552,3 +569,78 @@ def test_every_vehicle_gets_its_own_topics(endpoint: str) -> None:
         ents = _plan_entities(got.topic(scene.SCENE, vid)[-1])
         assert all(e.startswith(f"{vid}/") for e in ents)
         assert sum(e.startswith(f"{vid}/conductor/") for e in ents) == n_conductors
+
+
+def test_a_demo_flight_in_the_sitl_reaches_foxglove(tmp_path: Path) -> None:
+    """The real service flying the SITL (``demo`` with zenoh on): its payloads, as the service
+    writes them, become poses at its positions and series at its telemetry rate."""
+    ep = free_endpoint()
+    cfg = tmp_path / "companion.toml"
+    cfg.write_text(
+        'vehicle_id = "demo1"\n[zenoh]\nenabled = true\nmode = "peer"\n'
+        f'listen = ["{ep}"]\nconnect = []\nmulticast_scouting = false\n',
+        encoding="utf-8",
+    )
+    path = tmp_path / "line.toml"
+    path.write_text(
+        'name = "fox-line"\nframe = "local_ned"\nspeed_m_s = 0.5\nstart_ned_m = [0.0, 0.0, 0.0]\n'
+        "[[waypoint]]\nnorth_m = 0.0\neast_m = 0.0\ndown_m = -2.0\n"
+        "[[waypoint]]\nnorth_m = 8.0\neast_m = 0.0\ndown_m = -2.0\n",
+        encoding="utf-8",
+    )
+    with watching(["--connect", ep]) as port:
+        demo = subprocess.Popen(
+            [
+                *(sys.executable, "-m", "fplir_companion", "demo", "--speedup", "10"),
+                *("--config", str(cfg), "--path", str(path)),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=_env(),
+            cwd=ROOT,
+        )
+        try:
+
+            async def session() -> Received:
+                async with websockets.connect(
+                    f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=10
+                ) as ws:
+                    client = Client(ws, ("demo1",))
+
+                    def flying(got: Received) -> bool:
+                        states = got.topic(scene.STATE, "demo1")
+                        follow = [s for s in states if s["phase"] == "FOLLOW"]
+                        return len(follow) >= 2 and follow[-1]["t_s"] - follow[0]["t_s"] >= 5.0
+
+                    await client.until(flying, 90.0, "5 s of FOLLOW")
+                    return client.got
+
+            got = asyncio.run(session())
+            assert demo.wait(120.0) == 0
+        finally:
+            if demo.poll() is None:
+                demo.kill()
+                demo.wait(10.0)
+
+    states = got.topic(scene.STATE, "demo1")
+    follow = [s for s in states if s["phase"] == "FOLLOW"]
+    span_s = follow[-1]["t_s"] - follow[0]["t_s"]
+    # The service publishes its state at telemetry_rate_hz (10 Hz) of vehicle time, clocked by
+    # the positions the SITL streams (at 10x on a loaded machine some come late).
+    assert len(follow) / span_s >= 8.0
+    published = {tuple(scene.ned_to_scene(s["pos_ned_m"])) for s in states}
+    poses = [_xyz(p["pose"]["position"]) for p in got.topic(scene.POSE, "demo1")]
+    assert sum(p in published for p in poses) >= len(poses) - 1
+    for s in states:
+        vel = s["vel_ned_m_s"]
+        assert s["speed_m_s"] == pytest.approx(math.sqrt(sum(v * v for v in vel)))
+        assert s["alt_m"] == -s["pos_ned_m"][2]
+    # While following: the cross-track error is small, the LOS point and the acceptance
+    # circle of waypoint 2, (8, 0, -2) NED, are drawn.
+    guidance = [g for g in got.topic(scene.GUIDANCE, "demo1") if g.get("segment") == 1]
+    assert guidance and all(abs(g["d_e_m"]) < 0.3 for g in guidance)
+    live = [_plan_entities(u) for u in got.topic(scene.LIVE, "demo1")]
+    with_los = [e for e in live if "demo1/los" in e and "demo1/robot" in e]
+    assert with_los
+    assert any(e.get("demo1/acceptance") for e in live) or not got.topic(scene.SCENE, "demo1")
+    assert any("demo1/trace/0" in _plan_entities(u) for u in got.topic(scene.TRACE, "demo1"))
