@@ -5,8 +5,9 @@ thread; the bridge only appends it to a bounded queue (the oldest dropped and co
 full), so a slow client or a slow conversion never holds zenoh up. Its worker thread
 converts and logs (``channels.SceneChannels``, one per vehicle, created when the vehicle is
 first heard of). A second thread fetches plans, since a query may take up to its timeout:
-when a vehicle appears, on its ``plan`` event (a new flight), and every ``PLAN_RETRY_S``
-while it has none; a plan fetched joins the queue like a sample. The server (foxglove-sdk)
+when a vehicle appears, on its ``plan`` event (a new flight), every ``PLAN_RETRY_S`` while it
+has none and every ``PLAN_REFRESH_S`` when it has one (in case an event was lost); a plan
+fetched joins the queue like a sample, and redraws the scene only when it differs. The server (foxglove-sdk)
 sends to each client from its own threads, dropping the oldest messages of a client that does
 not keep up.
 
@@ -34,6 +35,10 @@ log = logging.getLogger("fplir_companion.telemetry.bridge")
 
 #: While a vehicle has no plan, ask again this often (s, the ground station's clock).
 PLAN_RETRY_S = 2.0
+#: With a plan, ask again this often all the same: a ``plan`` event lost on the way (the
+#: vehicle's queue drops its oldest messages while a router is down) delays a new plan by at
+#: most this much (s).
+PLAN_REFRESH_S = 10.0
 #: Samples kept while the worker is behind.
 QUEUE_CAPACITY = 2000
 
@@ -92,8 +97,8 @@ class FoxgloveBridge:
         self._queue: deque[tuple[str, str, Any]] = deque()
         self._stopping = False
         self._vehicles: dict[str, SceneChannels] = {}
-        # Vehicle id -> when to ask for its plan next (0: at once); absent: it has one, or the
-        # fetcher is asking. Guarded by _cv.
+        # Vehicle id -> when to ask for its plan next (0: at once); absent while the fetcher
+        # asks. Guarded by _cv.
         self._plan_due: dict[str, float] = {}
         self.dropped = 0
         self.handled = 0
@@ -175,7 +180,7 @@ class FoxgloveBridge:
             ch.on_event(payload)
             if payload.get("event") == PLAN_EVENT:
                 self._ask_plan(vehicle_id)
-        elif kind == "plan":
+        elif kind == "plan" and payload != ch.plan:
             ch.on_plan(payload)
         self.handled += 1
 
@@ -225,11 +230,11 @@ class FoxgloveBridge:
             except Exception:
                 log.exception("foxglove bridge: cannot fetch the plan of %s", vehicle_id)
                 plan = None
-            if plan is None:
-                with self._cv:
-                    # Unless a plan event asked again meanwhile: then at once.
-                    self._plan_due.setdefault(vehicle_id, self._clock() + PLAN_RETRY_S)
-            else:
+            again_s = self._clock() + (PLAN_RETRY_S if plan is None else PLAN_REFRESH_S)
+            with self._cv:
+                # Unless a plan event asked again meanwhile: then at once.
+                self._plan_due.setdefault(vehicle_id, again_s)
+            if plan is not None:
                 self._put((vehicle_id, "plan", plan))
 
     def close(self) -> None:
