@@ -62,9 +62,10 @@ def _start_bridge(where: tuple[str, int]) -> FoxgloveBridge:
     from fplir_companion.telemetry.bridge import FoxgloveBridge
 
     bridge = FoxgloveBridge(*where)
+    # One line: where it serves, the link that opens Foxglove on it, the layout to import.
     print(
-        f"foxglove: serving on {bridge.url} (in Foxglove: Open connection, Foxglove WebSocket, "
-        f"{bridge.url}; layout {LAYOUT_FILE})",
+        f"foxglove: serving on {bridge.url}; open {bridge.app_url} (or in Foxglove: Open "
+        f"connection, Foxglove WebSocket, {bridge.url}); layout {LAYOUT_FILE}",
         file=sys.stderr,
         flush=True,
     )

@@ -129,6 +129,12 @@ class FoxgloveBridge:
         return int(self._server.port)
 
     @property
+    def app_url(self) -> str | None:
+        """A link that opens Foxglove's web app on this server (None once stopped)."""
+        url = self._server.app_url()
+        return None if url is None else str(url)
+
+    @property
     def url(self) -> str:
         """``ws://host:port``: what Foxglove's "Open connection" asks for."""
         return f"ws://{self.host}:{self.port}"

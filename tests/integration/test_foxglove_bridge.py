@@ -210,6 +210,7 @@ def watching(args: list[str]) -> Iterator[int]:
     try:
         line = lines.wait_for(lambda s: s.startswith("foxglove:"), 30.0)
         assert f"ws://127.0.0.1:{port}" in line
+        assert f"ds=foxglove-websocket&ds.url=ws%3A%2F%2F127.0.0.1%3A{port}" in line
         assert "config/foxglove/fplir-layout.json" in line
         yield port
     finally:
