@@ -521,9 +521,10 @@ def _poses_are_the_vehicles_own(got: Received, vehicle_id: str, east_m: float) -
         assert s["pos_ned_m"] == position(s["t_s"], east_m)
     published = {tuple(scene.ned_to_scene(s["pos_ned_m"])) for s in states}
     poses = [_xyz(p["pose"]["position"]) for p in got.topic(scene.POSE, vehicle_id)]
-    assert sum(p in published for p in poses) >= len(poses) - 1
+    assert poses, f"no pose of {vehicle_id}"
+    assert sum(p in published for p in poses) >= len(poses) - 1, (vehicle_id, poses[:5])
     # x is east in the scene: every pose of this vehicle is on its own line.
-    assert {p[0] for p in poses} == {east_m}
+    assert {p[0] for p in poses} == {east_m}, (vehicle_id, poses[:5])
 
 
 def test_every_vehicle_gets_its_own_topics(endpoint: str) -> None:
