@@ -46,6 +46,9 @@ class SceneChannels:
     clock_ns:
         Stamp of every message (ns since the epoch): the log time of the messages and the
         timestamp inside them. The vehicle's own time (``t_s``) stays in the JSON messages.
+    series:
+        Also the JSON state, guidance and events series; False where another set already has
+        those topics (the flight log's JSON channels, ``telemetry.logsets``).
     """
 
     def __init__(
@@ -53,6 +56,7 @@ class SceneChannels:
         ctx: foxglove.Context,
         vehicle_id: str,
         clock_ns: Callable[[], int] = time.time_ns,
+        series: bool = True,
     ) -> None:
         self.vehicle_id = vehicle_id
         self._clock_ns = clock_ns
@@ -63,11 +67,17 @@ class SceneChannels:
         self.trace = SceneUpdateChannel(t(v, scene.TRACE), context=ctx)
         self.pose = PoseInFrameChannel(t(v, scene.POSE), context=ctx)
         self.tf = FrameTransformChannel(t(v, scene.TF), context=ctx)
-        self.state = foxglove.Channel(t(v, scene.STATE), schema=scene.STATE_SCHEMA, context=ctx)
-        self.guidance = foxglove.Channel(
-            t(v, scene.GUIDANCE), schema=scene.GUIDANCE_SCHEMA, context=ctx
-        )
-        self.events = foxglove.Channel(t(v, scene.EVENTS), schema=scene.EVENTS_SCHEMA, context=ctx)
+        self.state: foxglove.Channel | None = None
+        self.guidance: foxglove.Channel | None = None
+        self.events: foxglove.Channel | None = None
+        if series:
+            self.state = foxglove.Channel(t(v, scene.STATE), schema=scene.STATE_SCHEMA, context=ctx)
+            self.guidance = foxglove.Channel(
+                t(v, scene.GUIDANCE), schema=scene.GUIDANCE_SCHEMA, context=ctx
+            )
+            self.events = foxglove.Channel(
+                t(v, scene.EVENTS), schema=scene.EVENTS_SCHEMA, context=ctx
+            )
         self.log = LogChannel(t(v, scene.LOG), context=ctx)
         self.plan: dict[str, Any] | None = None
         self.geometry = scene.PlanGeometry()
@@ -125,8 +135,9 @@ class SceneChannels:
         )
         self._logged(scene.LIVE)
         self._add_trace(state, t_s, now_ns)
-        self.state.log(scene.state_series(state, self.geometry), log_time=now_ns)
-        self._logged(scene.STATE)
+        if self.state is not None:
+            self.state.log(scene.state_series(state, self.geometry), log_time=now_ns)
+            self._logged(scene.STATE)
 
     def _add_trace(self, state: Mapping[str, Any], t_s: float | None, now_ns: int) -> None:
         pos = scene.finite_vec3(state.get("pos_ned_m"))
@@ -155,15 +166,16 @@ class SceneChannels:
     def on_guidance(self, guidance: Mapping[str, Any]) -> None:
         """A ``guidance`` payload: kept for the next live scene, and logged as a series."""
         self._guidance = dict(guidance)
-        now_ns = self._clock_ns()
-        self.guidance.log(scene.guidance_series(guidance), log_time=now_ns)
-        self._logged(scene.GUIDANCE)
+        if self.guidance is not None:
+            self.guidance.log(scene.guidance_series(guidance), log_time=self._clock_ns())
+            self._logged(scene.GUIDANCE)
 
     def on_event(self, event: Mapping[str, Any]) -> None:
         """An event: logged as it is and as a Log line."""
         now_ns = self._clock_ns()
-        self.events.log(dict(event), log_time=now_ns)
-        self._logged(scene.EVENTS)
+        if self.events is not None:
+            self.events.log(dict(event), log_time=now_ns)
+            self._logged(scene.EVENTS)
         self.log.log(scene.event_log(event, self.vehicle_id, now_ns), log_time=now_ns)
         self._logged(scene.LOG)
 
@@ -180,4 +192,5 @@ class SceneChannels:
             self.events,
             self.log,
         ):
-            ch.close()
+            if ch is not None:
+                ch.close()

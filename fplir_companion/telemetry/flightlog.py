@@ -43,6 +43,7 @@ from fplir_companion.telemetry.logchannels import (
     EVENTS,
     GUIDANCE,
     PATH,
+    SCENE_PLAN,
     SETPOINT,
     STATE,
     LogChannels,
@@ -233,6 +234,11 @@ class FlightLog:
     def log_plan(self, plan: Mapping[str, Any]) -> None:
         """Queue a new plan for ``/fplir/<vehicle_id>/path`` (and the start of later files)."""
         self._enqueue(_PLAN, plan)
+
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        """Queue the live view's ``plan`` payload (``telemetry.plan``): the 3-D scene's path,
+        conductors and towers, as a ground station's Foxglove view draws them."""
+        self._enqueue(SCENE_PLAN, plan)
 
     def on_raw(self, frame: bytes) -> None:
         """Queue one raw MAVLink frame, in or out, for the tlog (ignored without ``tlog``)."""

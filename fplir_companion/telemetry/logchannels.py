@@ -18,7 +18,7 @@ encoded as the publisher encodes it (compact UTF-8 JSON, non-finite numbers as `
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any, Protocol
 
 from fplir_companion.guidance.path import WaypointPath
@@ -30,6 +30,9 @@ GUIDANCE = "guidance"
 EVENTS = "events"
 SETPOINT = "setpoint"
 ALIVE = "alive"
+#: The ``plan`` payload of the live view (``telemetry.plan``): the 3-D scene's path, conductors
+#: and towers; no JSON channel of its own (the scene set draws it).
+SCENE_PLAN = "scene_plan"
 
 _VEC3: dict[str, Any] = {
     "type": ["array", "null"],
@@ -163,12 +166,14 @@ _METHODS = {
     EVENTS: "on_event",
     SETPOINT: "on_setpoint",
     ALIVE: "on_alive",
+    SCENE_PLAN: "on_scene_plan",
 }
 
 
 def log_to(sets: Sequence[LogChannels], kind: str, payload: Mapping[str, Any], t_ns: int) -> bool:
     """Hand one message of ``kind`` (``PATH``, ``STATE``, ...) to every set that takes it
-    (``on_setpoint`` and ``on_alive`` are optional); whether ``kind`` is one of them.
+    (``on_setpoint``, ``on_alive`` and ``on_scene_plan`` are optional); whether ``kind`` is
+    one of them.
 
     Raises
     ------
@@ -205,8 +210,9 @@ class LogChannels(Protocol):
     def on_event(self, payload: Mapping[str, Any], log_time_ns: int) -> None:
         """An event payload."""
 
-    # A set may also have ``on_setpoint(payload, log_time_ns)`` (the setpoints as sent) and
-    # ``on_alive(payload, log_time_ns)`` (a ground station's view of the liveliness token).
+    # A set may also have ``on_setpoint(payload, log_time_ns)`` (the setpoints as sent),
+    # ``on_alive(payload, log_time_ns)`` (a ground station's view of the liveliness token) and
+    # ``on_scene_plan(plan, log_time_ns)`` (the live view's ``plan`` payload).
 
 
 class JsonChannels:
@@ -220,15 +226,19 @@ class JsonChannels:
         every message).
     vehicle_id:
         The ``<vehicle_id>`` of the topics, added to every message.
+    kinds:
+        The channels to create (keys of ``SCHEMAS``), all by default; a message of another
+        kind is not logged by this set (another set has that topic).
     """
 
-    def __init__(self, context: Any, vehicle_id: str) -> None:
+    def __init__(self, context: Any, vehicle_id: str, kinds: Collection[str] | None = None) -> None:
         import foxglove
 
         self.vehicle_id = vehicle_id
         self._channels = {
             kind: foxglove.Channel(topic(vehicle_id, kind), schema=schema, context=context)
             for kind, schema in SCHEMAS.items()
+            if kinds is None or kind in kinds
         }
 
     def log(self, kind: str, payload: Mapping[str, Any], log_time_ns: int) -> None:
@@ -237,12 +247,17 @@ class JsonChannels:
         Raises
         ------
         KeyError
-            For an unknown ``kind``.
+            For an unknown ``kind`` (one not created by ``kinds`` is left out).
         TypeError, ValueError
             For a payload JSON cannot represent.
         """
+        channel = self._channels.get(kind)
+        if channel is None:
+            if kind not in SCHEMAS:
+                raise KeyError(kind)
+            return
         data = encode_payload(payload, self.vehicle_id)
-        self._channels[kind].log(data, log_time=log_time_ns)
+        channel.log(data, log_time=log_time_ns)
 
     def on_plan(self, plan: Mapping[str, Any], log_time_ns: int) -> None:
         """Log the plan on ``/path``."""

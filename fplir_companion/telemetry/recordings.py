@@ -138,6 +138,8 @@ def mcap_records(path: Path) -> Iterator[tuple[str, Any]]:
             except (McapError, struct.error, ValueError) as exc:
                 raise ConfigError(str(path), "", f"not an MCAP file: {exc}") from exc
     for _, channel, message in messages:
+        if channel.message_encoding != "json":
+            continue  # the 3-D scene's channels (protobuf): Foxglove's, not a payload
         try:
             payload = json.loads(message.data)
         except (UnicodeDecodeError, ValueError):

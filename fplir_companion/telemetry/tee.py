@@ -45,6 +45,11 @@ class TeeTelemetry:
         """A setpoint as sent: to the log only (zenoh's ``guidance`` carries guidance's own)."""
         self.flight_log.publish_setpoint(payload)
 
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        """The live view's plan to both: zenoh's ``plan`` queryable and the log's scene."""
+        self.primary.set_plan(plan)
+        self.flight_log.set_plan(plan)
+
     def on_raw(self, frame: bytes) -> None:
         """A raw MAVLink frame, in or out: to the log's tlog."""
         self.flight_log.on_raw(frame)

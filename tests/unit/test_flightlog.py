@@ -73,8 +73,11 @@ def read(path: Path) -> tuple[Any, list[tuple[str, int, dict[str, Any]]]]:
     with path.open("rb") as f:
         reader = mcap_reader.make_reader(f)
         summary = reader.get_summary()
+        # The JSON channels' payloads; the 3-D scene's (protobuf) are checked by topic.
         messages = [
-            (ch.topic, m.log_time, json.loads(m.data)) for _, ch, m in reader.iter_messages()
+            (ch.topic, m.log_time, json.loads(m.data))
+            for _, ch, m in reader.iter_messages()
+            if ch.message_encoding == "json"
         ]
     return summary, messages
 
@@ -115,8 +118,15 @@ def test_the_mcap_reader_reads_back_what_was_published(tmp_path: Path) -> None:
         schema = schema_of[f"/fplir/{VEHICLE}/{kind}"]
         assert (schema.name, schema.encoding) == (title, "jsonschema")
         assert json.loads(schema.data) == SCHEMAS[kind]
-    assert all(c.message_encoding == "json" for c in summary.channels.values())
-    counts = {topics[k]: n for k, n in summary.statistics.channel_message_counts.items()}
+    json_ids = {k for k, c in summary.channels.items() if c.message_encoding == "json"}
+    # Beside the JSON channels, the live view's 3-D scene (protobuf), so its layout replays
+    # the log: the robot's pose and the trace with every state.
+    scene_topics = {c.topic for k, c in summary.channels.items() if k not in json_ids}
+    assert scene_topics >= {f"/fplir/{VEHICLE}/{t}" for t in ("pose", "trace", "live", "tf")}
+    all_counts = summary.statistics.channel_message_counts
+    pose_id = next(k for k, t in topics.items() if t == f"/fplir/{VEHICLE}/pose")
+    assert all_counts[pose_id] == 50
+    counts = {topics[k]: n for k, n in all_counts.items() if k in json_ids}
     assert counts == {
         f"/fplir/{VEHICLE}/path": 1,
         f"/fplir/{VEHICLE}/state": 50,
@@ -154,7 +164,9 @@ def test_files_rotate_and_the_oldest_go_to_keep_the_total_under_the_cap(tmp_path
         max_total,
         plan=PLAN,
         clock_ns=Clock(),
-        options=LogOptions(capacity=100_000, flush_period_s=0.05),
+        # 6000 states at once, each with its 3-D scene: the writer is given the time it needs
+        # (on the robot they come at 10 Hz).
+        options=LogOptions(capacity=100_000, flush_period_s=0.05, close_timeout_s=120.0),
     )
     n = 6000
     for i in range(n):
