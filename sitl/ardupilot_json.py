@@ -70,10 +70,10 @@ from sitl.dynamics import (
     Rotors,
     Vec3,
     VehicleParams,
-    Wind,
     resting_state,
     step,
 )
+from sitl.wind import Wind
 
 MAGIC_16 = 18458
 MAGIC_32 = 29569
@@ -226,7 +226,8 @@ class JsonPhysics:
     vehicle : VehicleParams
         The airframe (Table 1).
     wind : Wind
-        Steady wind and gusts, a function of physics time.
+        Steady wind and Dryden gusts (``sitl.wind``), a function of physics time: the same
+        air as ``fplir-sitl``'s for the same ``--wind``, ``--gust`` and ``--seed``.
     start : RigidBodyState or None
         State at time 0; None: standing on the ground at ``start_ned_m``, facing
         ``start_yaw_rad``.

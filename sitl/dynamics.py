@@ -31,8 +31,7 @@ References
 from __future__ import annotations
 
 import math
-import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -121,54 +120,6 @@ class VehicleParams:
     def rotor_pos_frd_m(self) -> tuple[tuple[float, float], ...]:
         """Rotor hub positions (forward, right) in the body frame."""
         return tuple((self.arm_m * math.cos(a), self.arm_m * math.sin(a)) for a in _ARM_ANGLES_RAD)
-
-
-@dataclass(frozen=True)
-class Wind:
-    """Steady wind plus seeded gusts, as a pure function of time.
-
-    The gust on each axis is a sum of four sinusoids with random frequencies in 0.05–0.5 Hz and
-    random phases drawn from ``random.Random(seed)``; amplitudes are scaled so the horizontal
-    gust has standard deviation ``gust_std_m_s`` (vertical: 30 % of it). A sum of sines keeps the
-    model a function of time alone, so it is deterministic and needs no state in the step.
-
-    Parameters
-    ----------
-    steady_ned_m_s : tuple of float
-        Mean wind velocity (the air moving), NED, m/s.
-    gust_std_m_s : float
-        Standard deviation of the horizontal gust, m/s; 0 turns gusts off.
-    seed : int
-        Seed of the gust frequencies and phases.
-    """
-
-    steady_ned_m_s: Vec3 = ZERO3
-    gust_std_m_s: float = 0.0
-    seed: int = 0
-    _terms: tuple[tuple[int, float, float, float], ...] = field(
-        default=(), init=False, repr=False, compare=False
-    )
-
-    def __post_init__(self) -> None:
-        rng = random.Random(self.seed)
-        terms: list[tuple[int, float, float, float]] = []
-        for axis, share in ((0, 1.0), (1, 1.0), (2, 0.3)):
-            # Four equal sines of amplitude A have standard deviation A·sqrt(2)·sqrt(4)/2.
-            amp = self.gust_std_m_s * share / math.sqrt(2.0)
-            for _ in range(4):
-                omega = 2.0 * math.pi * rng.uniform(0.05, 0.5)
-                terms.append((axis, amp, omega, rng.uniform(0.0, 2.0 * math.pi)))
-        object.__setattr__(self, "_terms", tuple(terms) if self.gust_std_m_s > 0.0 else ())
-
-    def at(self, t_s: float) -> Vec3:
-        """Wind velocity (NED, m/s) at simulated time ``t_s``."""
-        if not self._terms:
-            return self.steady_ned_m_s
-        g = [0.0, 0.0, 0.0]
-        for axis, amp, omega, phase in self._terms:
-            g[axis] += amp * math.sin(omega * t_s + phase)
-        s = self.steady_ned_m_s
-        return (s[0] + g[0], s[1] + g[1], s[2] + g[2])
 
 
 @dataclass(frozen=True)

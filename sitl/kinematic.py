@@ -11,6 +11,13 @@ with n the unit velocity direction: the same model, without the singularity of �
 (a pure vertical climb, which our paths contain). The acceleration is held over the control
 period (zero-order hold, 0.1 s in the paper) and integrated with classical RK4 on sub-steps.
 Pure: no clock, no I/O; ``dt_s`` is an argument. NED frame, SI units.
+
+Wind. Eq. 1 is the vehicle's motion through the air; the air itself moves (``sitl.wind``: the
+steady wind and its Dryden gusts). As in the paper's Eq. 1 with a wind term, the ground
+velocity is the commanded one plus the wind: ṗ = V n + w(t). :func:`drift` adds the air's
+displacement ∫ w dt over a step (exact for the wind's held samples), and
+:func:`ground_velocity` is what a position sensor sees. With zero command the point mass moves
+with the air: a wind of w for a time T carries it by w·T.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import math
 from typing import NamedTuple
 
 from sitl.dynamics import Vec3
+from sitl.wind import Wind
 
 
 class KinematicState(NamedTuple):
@@ -114,3 +122,18 @@ def step(
         norm = math.sqrt(nn[0] ** 2 + nn[1] ** 2 + nn[2] ** 2)
         n = (nn[0] / norm, nn[1] / norm, nn[2] / norm)
     return KinematicState(p, v, n)
+
+
+def drift(state: KinematicState, wind: Wind, t_s: float, dt_s: float) -> KinematicState:
+    """``state`` carried by the air from ``t_s`` for ``dt_s``: its position plus ∫ w dt (speed
+    and direction, which are relative to the air, unchanged)."""
+    d = wind.displacement_m(t_s, t_s + dt_s)
+    p = state.pos_ned_m
+    return KinematicState((p[0] + d[0], p[1] + d[1], p[2] + d[2]), state.speed_m_s, state.dir_ned)
+
+
+def ground_velocity(state: KinematicState, wind: Wind, t_s: float) -> Vec3:
+    """Velocity over the ground at ``t_s``: V·n (through the air) plus the wind, NED, m/s."""
+    v = state.vel_ned_m_s
+    w = wind.at(t_s)
+    return (v[0] + w[0], v[1] + w[1], v[2] + w[2])

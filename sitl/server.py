@@ -44,9 +44,10 @@ from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.guidance.conductors import Conductor, Tower
 from sitl.ardupilot_json import JSON_PORT, JsonPhysics
 from sitl.autopilot import FORCE_MAGIC, Mode, decode_position_target
-from sitl.dynamics import Wind, euler_from_quat
+from sitl.dynamics import euler_from_quat
 from sitl.line import LineModel
 from sitl.sim import SimConfig, Simulation
+from sitl.wind import Wind
 
 EARTH_RADIUS_M = 6378137.0
 DEFAULT_OUTS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")

@@ -14,12 +14,12 @@ from sitl.dynamics import (
     ZERO_ROTORS,
     RigidBodyState,
     VehicleParams,
-    Wind,
     resting_state,
     step,
     total_thrust_n,
 )
 from sitl.line import NO_CONTACT, Contact, LineModel
+from sitl.wind import Wind
 
 #: MAV_SEVERITY_CRITICAL, the severity of a collision's STATUSTEXT.
 SEVERITY_CRITICAL = 2
@@ -38,7 +38,7 @@ class SimConfig:
     start_yaw_rad : float
         Initial heading.
     wind : Wind
-        Steady wind and gusts.
+        Steady wind and Dryden gusts (``sitl.wind``).
     line : LineModel or None
         The conductors and towers (``fplir-sitl --conductors``): the robot can land, hang and
         walk on the conductors, and touching them anywhere else (or a tower) is a collision.

@@ -8,6 +8,8 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import SafetyConfig
+from fplir_companion.files.limits import check_wind
 
 #: The SITL's wind range (its SIM_WIND_N, _E and _D parameters), m/s.
 MAX_WIND_NE_M_S = 30.0
@@ -73,3 +75,67 @@ def wind_ned_m_s(text: str, option: str = "--wind") -> tuple[float, float, float
             f"±{MAX_WIND_D_M_S:g} m/s down)",
         )
     return (n, e, d)
+
+
+#: The SITL's gust range (its SIM_WIND_GUST parameter), m/s.
+MAX_GUST_M_S = 10.0
+
+
+def gust_m_s(text: str, option: str = "--gust") -> float:
+    """``SIGMA_M_S`` as the gust's horizontal intensity (m/s, Dryden σ_u = σ_v); anything but a
+    finite number from 0 to the SITL's 10 m/s is a ``ConfigError`` naming ``option``."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise ConfigError(option, "", f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v < 0.0 or v > MAX_GUST_M_S:
+        raise ConfigError(
+            option, "", f"must be a finite number from 0 to {MAX_GUST_M_S:g} m/s, got {text!r}"
+        )
+    return v
+
+
+def add_air_args(parser: argparse.ArgumentParser, where: str) -> None:
+    """``--wind N,E,D`` and ``--gust SIGMA_M_S`` on ``parser``; ``where`` says in the help what
+    flies in that air. Both are read by ``air_of`` (one line and exit 2 when bad)."""
+    parser.add_argument(
+        "--wind",
+        metavar="N,E,D",
+        help=f"steady wind, m/s NED (the air's velocity; default 0,0,0) for {where}; a "
+        "negative north needs the = form: --wind=-5,0,0",
+    )
+    parser.add_argument(
+        "--gust",
+        metavar="SIGMA_M_S",
+        help="gust intensity on top of the wind, m/s (horizontal standard deviation of the "
+        "Dryden turbulence, MIL-F-8785C low altitude; default 0: none)",
+    )
+
+
+def air_of(
+    wind_text: str | None, gust_text: str | None
+) -> tuple[tuple[float, float, float], float]:
+    """The (steady wind NED m/s, gust m/s) of ``--wind`` and ``--gust`` (calm when absent)."""
+    wind = (0.0, 0.0, 0.0) if wind_text is None else wind_ned_m_s(wind_text)
+    gust = 0.0 if gust_text is None else gust_m_s(gust_text)
+    return wind, gust
+
+
+def checked_air(
+    wind_text: str | None, gust_text: str | None, safety: SafetyConfig, config_source: str
+) -> tuple[tuple[float, float, float], float]:
+    """``air_of``, refused (``ConfigError``, one line) when stronger than
+    ``safety.max_wind_m_s`` (``files.limits.check_wind``)."""
+    wind, gust = air_of(wind_text, gust_text)
+    check_wind(wind, gust, safety, config_source)
+    return wind, gust
+
+
+def air_text(wind: tuple[float, float, float], gust: float) -> str:
+    """``, wind N 0 E 5 D 0 m/s, gust 1 m/s`` for the first line of a run; "" in calm air."""
+    out = ""
+    if any(wind):
+        out += f", wind N {wind[0]:g} E {wind[1]:g} D {wind[2]:g} m/s"
+    if gust > 0.0:
+        out += f", gust {gust:g} m/s"
+    return out

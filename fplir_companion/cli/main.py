@@ -17,7 +17,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fplir_companion.cli.argtypes import positive, whole_number, wind_ned_m_s
+from fplir_companion.cli.argtypes import (
+    add_air_args,
+    air_of,
+    air_text,
+    checked_air,
+    positive,
+    whole_number,
+)
 from fplir_companion.cli.format import fmt, format_table
 from fplir_companion.cli.session import install_stop, service_logging, telemetry
 from fplir_companion.errors import FplirError
@@ -86,7 +93,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--methods", AUTO_METHOD, "is ArduCopter's own AUTO mode: use it with --model ardupilot"
         )
-    sitl = _ardupilot_sitl(args.model, args.speedup, args.physics)
+    wind, gust = _air(args, None)
+    sitl = _ardupilot_sitl(args.model, args.speedup, args.physics, wind, gust)
     path_file = _path_file(args.path)
     path = _load(path_file)
     v, flown_params = _compare_params(args.model, path, path_file, args.speed, methods)
@@ -100,17 +108,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(
             f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model ardupilot "
             f"({sitl.physics} physics; flown shifted by NED ({', '.join(f'{x:.2f}' for x in shift)}) m: "
-            "take-off at home below its start)",
+            f"take-off at home below its start){air_text(wind, gust)}",
             flush=True,
         )
         runs = _compare_ardupilot(flown, v, methods, flown_params, sitl)
     else:
         known = [p for p in flown_params if p is not None]
         if args.model == "sitl":
-            runs = _compare_sitl(path, known, args.speedup)
+            runs = _compare_sitl(path, known, args.speedup, wind, gust)
         else:
-            runs = [simulate_kinematic(path, p) for p in known]
-        print(f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}")
+            from sitl.wind import Wind
+
+            air = Wind(wind, gust)
+            runs = [simulate_kinematic(path, p, wind=air) for p in known]
+        print(
+            f"path {path.name}: {len(path.waypoints_ned_m)} waypoints, model {args.model}"
+            f"{air_text(wind, gust)}"
+        )
     summaries = [summary(r) for r in runs]
     print(format_table(summaries))
     if sitl is not None:
@@ -126,6 +140,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"runs": summaries}))
     return 0 if all(s["completed"] for s in summaries) else 1
+
+
+def _air(args: argparse.Namespace, cfg: Any) -> tuple[tuple[float, float, float], float]:
+    """``--wind`` and ``--gust`` (calm when absent), refused (one line) when malformed or
+    stronger than ``cfg``'s ``safety.max_wind_m_s`` (None: the built-in defaults')."""
+    from fplir_companion.files.config import CompanionConfig
+
+    cfg = cfg if cfg is not None else CompanionConfig()
+    return checked_air(args.wind, args.gust, cfg.safety, cfg.source)
 
 
 def _compare_params(
@@ -171,11 +194,17 @@ def _compare_params(
     return v, out
 
 
-def _compare_sitl(path: WaypointPath, flown_params: Sequence[Any], speedup: float) -> list[Any]:
+def _compare_sitl(
+    path: WaypointPath,
+    flown_params: Sequence[Any],
+    speedup: float,
+    wind: tuple[float, float, float],
+    gust: float,
+) -> list[Any]:
     from dataclasses import replace
 
     from fplir_companion.files.config import CompanionConfig
-    from fplir_companion.sim.flights import fly_in_sitl, report_to_run
+    from fplir_companion.sim.flights import fly_in_sitl, report_to_run, wind_args
 
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
@@ -183,16 +212,25 @@ def _compare_sitl(path: WaypointPath, flown_params: Sequence[Any], speedup: floa
     async def fly(params: Any) -> Any:
         stop = asyncio.Event()
         install_stop(stop)
-        return await fly_in_sitl(cfg, path, params, speedup=speedup, stop=stop)
+        return await fly_in_sitl(
+            cfg, path, params, speedup=speedup, stop=stop, sitl_args=wind_args(wind, gust)
+        )
 
     return [report_to_run(asyncio.run(fly(p)), path, p) for p in flown_params]
 
 
-def _ardupilot_sitl(model: str, speedup: float, physics: str | None) -> ArduPilotSitl | None:
+def _ardupilot_sitl(
+    model: str,
+    speedup: float,
+    physics: str | None,
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    gust: float = 0.0,
+) -> ArduPilotSitl | None:
     """For ``--model ardupilot``: the ArduCopter SITL named by ARDUCOPTER_BIN, flying
     ``physics`` (default ``fplir``: the FPLIR model under ArduCopter; ``hexa``: ArduPilot's
-    built-in hexa); None for the other models. ConfigError (one line) when ARDUCOPTER_BIN is
-    unset or bad, or ``--physics`` is given without ``--model ardupilot``."""
+    built-in hexa) in the air of ``wind`` and ``gust`` (every method, AUTO too); None for the
+    other models. ConfigError (one line) when ARDUCOPTER_BIN is unset or bad, or ``--physics``
+    is given without ``--model ardupilot``."""
     from fplir_companion.errors import ConfigError
     from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
     from fplir_companion.sim.flights import ArduPilotSitl
@@ -211,7 +249,14 @@ def _ardupilot_sitl(model: str, speedup: float, physics: str | None) -> ArduPilo
             "not set: point it at an ArduCopter SITL binary to use --model ardupilot",
         )
     binary, defaults = found
-    return ArduPilotSitl(binary, tuple(defaults), speedup=speedup, physics=physics or "fplir")
+    return ArduPilotSitl(
+        binary,
+        tuple(defaults),
+        speedup=speedup,
+        physics=physics or "fplir",
+        wind_ned_m_s=wind,
+        gust_m_s=gust,
+    )
 
 
 def _compare_ardupilot(
@@ -363,10 +408,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from fplir_companion.errors import ConfigError
     from fplir_companion.sim.flights import fly_in_sitl, wind_args
 
-    wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
-    if args.wind is not None and args.vehicles > 1:
-        raise ConfigError("--wind", "", "not with --vehicles: one vehicle's SITL only")
+    air_of(args.wind, args.gust)  # a malformed value first, before any file is read
+    for option, given in (("--wind", args.wind), ("--gust", args.gust)):
+        if given is not None and args.vehicles > 1:
+            raise ConfigError(option, "", "not with --vehicles: one vehicle's SITL only")
     cfg = _load_config(args.config)
+    wind, gust = _air(args, cfg)
     path, path_file = _service_path(args, cfg, default=True)
     if args.config is None:
         # The built-in demo needs no zenoh router and must not collide with a running service.
@@ -387,7 +434,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         stop = asyncio.Event()
         install_stop(stop)
         print(
-            f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})", flush=True
+            f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})"
+            f"{air_text(wind, gust)}",
+            flush=True,
         )
         with telemetry(cfg) as tel:
             return await fly_in_sitl(
@@ -398,7 +447,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 stop=stop,
                 telemetry=tel,
                 progress=progress,
-                sitl_args=wind_args(wind),
+                sitl_args=wind_args(wind, gust),
             )
 
     report = asyncio.run(main())
@@ -519,6 +568,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="what ArduCopter flies (--model ardupilot): fplir, the FPLIR model through "
         "fplir-sitl --autopilot ardupilot (default), or hexa, ArduPilot's built-in hexarotor",
     )
+    add_air_args(
+        p,
+        "every method on every model: a drift on the kinematic model; AUTO flies in the same air",
+    )
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
     p.set_defaults(func=cmd_compare)
@@ -548,12 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--method", choices=METHODS, default="improved", help="guidance method (default improved)"
     )
     p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (default 10)")
-    p.add_argument(
-        "--wind",
-        metavar="N,E,D",
-        help="the SITL's steady wind, m/s NED (default 0,0,0); a negative north needs the "
-        "= form: --wind=-5,0,0",
-    )
+    add_air_args(p, "the SITL")
     from fplir_companion.cli.fleet import add_fleet_args
 
     add_fleet_args(p)

@@ -2,8 +2,8 @@
 
 Plans the mission as ``plan`` does (same config, same one-line errors, exit 2), starts
 ``fplir-sitl`` with the mission's conductors, the robot on the ground at its ``start_ned_m``
-and the steady wind of ``--wind`` (N,E,D m/s; a bad value is one line, exit 2), flies the cycle
-with ``service.cycle_runner.run_cycle`` over loopback, and prints every landing's, walk's and
+and the air of ``--wind`` (N,E,D m/s) and ``--gust`` (m/s; a bad value is one line, exit 2),
+flies the cycle with ``service.cycle_runner.run_cycle`` over loopback, and prints every landing's, walk's and
 lift-off's measured value against its goal (touchdown lateral error ≤ 5 cm, yaw error ≤ 3°,
 walk end error ≤ 5 cm, lift-off drift ≤ 5 cm) and every flight's following error. Exit 0 only
 when the cycle completed with every goal met, no collision, no failsafe and the cycle's own
@@ -48,13 +48,13 @@ MAX_SETPOINT_GAP_S = 0.5
 
 def cmd_mission_demo(args: argparse.Namespace) -> int:
     """Plan, fly and judge the mission of ``--mission``; the exit code."""
-    from fplir_companion.cli.argtypes import wind_ned_m_s
+    from fplir_companion.cli.argtypes import air_of, air_text, checked_air
     from fplir_companion.files.config import load_config
     from fplir_companion.files.pathfile import config_dir
     from fplir_companion.service.planning import plan_mission_file
     from fplir_companion.sim.flights import fly_cycle_in_sitl
 
-    wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
+    air_of(args.wind, args.gust)  # a malformed value first, before any file is read
     for flag, given in (
         ("--path", args.path is not None),
         ("--vehicles", args.vehicles != 1),
@@ -64,6 +64,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
             raise ConfigError(flag, "", "not with --mission: the mission file sets the legs")
     cfg_file = args.config if args.config is not None else config_dir() / "companion.toml"
     cfg = load_config(cfg_file)
+    wind, gust = checked_air(args.wind, args.gust, cfg.safety, cfg.source)
     if args.config is None:
         # The built-in demo needs no zenoh router and must not collide with a running service.
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
@@ -75,7 +76,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
         if not args.json:
             print(line, flush=True)
 
-    calm = "" if not any(wind) else f", wind N {wind[0]:g} E {wind[1]:g} D {wind[2]:g} m/s"
+    calm = air_text(wind, gust)
 
     async def fly(stop: asyncio.Event, tel: TelemetrySink) -> CycleReport:
         return await fly_cycle_in_sitl(
@@ -89,6 +90,7 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
             telemetry=tel,
             progress=progress,
             wind_ned_m_s=wind,
+            gust_m_s=gust,
         )
 
     stop = asyncio.Event()

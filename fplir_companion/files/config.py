@@ -14,7 +14,8 @@ schema is the dataclasses below: each field's bounds are on its type, read by ``
     [guidance]   method, speed_m_s, and any GuidanceParams field as an override
     [rates]      setpoint_rate_hz, telemetry_rate_hz
     [safety]     telemetry_timeout_s, max_following_error_m, min_clearance_m,
-                 max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m
+                 max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m,
+                 min_height_m, max_wind_m_s
     [mission]    auto_start, takeoff_altitude_m, on_done, path, conductors
     [zenoh]      enabled, mode, listen, connect, multicast_scouting, [zenoh.tls]
 
@@ -218,6 +219,12 @@ class SafetyConfig:
         autopilot's home, the take-off point, on the ground; there is no terrain model). A
         path with such a waypoint lower is refused before it starts (``files.limits``); the
         first waypoint, where a path climbs from the take-off point, may be lower.
+    max_wind_m_s:
+        The strongest air a simulated flight is flown in (m/s): ``demo`` and ``compare`` refuse
+        a ``--wind`` whose speed plus three times the ``--gust`` intensity exceeds it
+        (``files.limits.check_wind``), before anything starts. The default, 10 m/s, leaves the
+        38 kg hexarotor its tilt margin (drag about 2·v + 1.5·v² N: 170 N at 10 m/s, a lean
+        of about 25°); the robot itself does not fly in more.
     """
 
     telemetry_timeout_s: Annotated[float, Meta(ge=0.05, le=5.0)] = 0.5
@@ -228,6 +235,7 @@ class SafetyConfig:
     max_join_distance_m: Annotated[float, Meta(ge=0.0, le=1000.0)] = 30.0
     join_divergence_m: Annotated[float, Meta(ge=0.05, le=50.0)] = 1.0
     min_height_m: Annotated[float, Meta(ge=0.0, le=120.0)] = 0.3
+    max_wind_m_s: Annotated[float, Meta(ge=0.0, le=30.0)] = 10.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -217,3 +217,32 @@ def check_heights(
                 f"safety.min_height_m = {limit:g} m ({config_name(config_source)}): every "
                 "waypoint after the first is flown through at height",
             )
+
+
+def check_wind(
+    wind_ned_m_s: tuple[float, float, float],
+    gust_m_s: float,
+    safety: SafetyConfig,
+    config_source: str,
+) -> None:
+    """Refuse air stronger than ``safety.max_wind_m_s``: the steady wind's speed plus three
+    times the gust intensity (the gust stays below that 99.7 % of the time).
+
+    Raises
+    ------
+    ConfigError
+        ``--wind: N,E,D is S m/s (+ 3 × G m/s gust = T m/s), above safety.max_wind_m_s = L m/s
+        (CONFIG)``.
+    """
+    limit = safety.max_wind_m_s
+    speed = math.sqrt(sum(x * x for x in wind_ned_m_s))
+    total = speed + 3.0 * gust_m_s
+    if _above(total, limit):
+        wind = ",".join(f"{x:g}" for x in wind_ned_m_s)
+        gust = f" + 3 × {gust_m_s:g} m/s gust = {total:.3g} m/s" if gust_m_s > 0.0 else ""
+        raise ConfigError(
+            "--wind",
+            "",
+            f"{wind} is {speed:.3g} m/s{gust}, above safety.max_wind_m_s = {limit:g} m/s "
+            f"({config_name(config_source)})",
+        )

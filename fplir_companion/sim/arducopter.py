@@ -892,6 +892,46 @@ def _parm_text(params: Mapping[str, float]) -> str:
     return "".join(lines)
 
 
+#: SIM_WIND_TC (s): how fast ArduCopter's simulated wind follows its parameters. The wind is
+#: set at boot and ArduCopter holds it at zero for its first 5 s; with 1 s it is at full
+#: strength a few seconds later, long before the EKF lets the vehicle arm (about 40 s).
+SIM_WIND_TC_S = 1.0
+#: SIM_WIND_T = 1: the same wind at every height. ArduPilot's default (0, a square law up to
+#: SIM_WIND_T_ALT = 60 m) would give a 3 m high flight only 22 % of the wind asked for.
+SIM_WIND_UNIFORM = 1.0
+
+
+def ardupilot_wind_params(
+    wind_ned_m_s: tuple[float, float, float], gust_m_s: float
+) -> dict[str, float]:
+    """ArduCopter's own physics (``--model hexa``) in the air of ``wind_ned_m_s`` (the air's
+    velocity, NED m/s) and ``gust_m_s``: its SIM_WIND_* parameters; none for calm air.
+
+    ArduPilot's SITL (``SIM_Aircraft::update_wind``) moves the air at
+    ``-SPD · (cos DIR cos DIR_Z, sin DIR cos DIR_Z, sin DIR_Z)``: SIM_WIND_DIR is where the wind
+    comes *from* (deg, clockwise from north), SIM_WIND_DIR_Z its vertical angle (90: an
+    updraft). So SPD = |w|, DIR = atan2(-w_E, -w_N), DIR_Z = asin(-w_D / |w|). SIM_WIND_TURB is
+    ArduPilot's turbulence: white noise through a first-order filter at its physics rate
+    (standard deviation about SIM_WIND_TURB on each axis, a time constant of a few tens of
+    milliseconds, a fresh horizontal direction each step), not our Dryden spectrum: the same
+    intensity, not the same gusts. SIM_WIND_TC and SIM_WIND_T as above.
+    """
+    n, e, d = wind_ned_m_s
+    speed = math.sqrt(n * n + e * e + d * d)
+    if speed == 0.0 and gust_m_s == 0.0:
+        return {}
+    direction = math.degrees(math.atan2(-e, -n)) % 360.0 if math.hypot(n, e) > 0.0 else 0.0
+    dir_z = math.degrees(math.asin(max(-1.0, min(1.0, -d / speed)))) if speed > 0.0 else 0.0
+    return {
+        "SIM_WIND_SPD": speed,
+        "SIM_WIND_DIR": direction,
+        "SIM_WIND_DIR_Z": dir_z,
+        "SIM_WIND_TURB": gust_m_s,
+        "SIM_WIND_TC": SIM_WIND_TC_S,
+        "SIM_WIND_T": SIM_WIND_UNIFORM,
+    }
+
+
 def _with_sysid(params: Mapping[str, float], sysid: int) -> dict[str, float]:
     """``params`` with MAV_SYSID = ``sysid`` (left out for the default 1 when unset);
     ConfigError when ``sysid`` is not 1-255 or ``params`` set another one."""

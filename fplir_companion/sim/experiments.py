@@ -18,6 +18,7 @@ from fplir_companion.guidance.path import WaypointPath, split_at_holds
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mission.logic import HOLD_APPROACH_MAX_S, HOLD_ARRIVAL_M, HOLD_GAIN_1_S
 from sitl import kinematic
+from sitl.wind import Wind
 
 CONTROL_PERIOD_S = 0.1
 
@@ -44,6 +45,7 @@ def simulate_kinematic(
     start_ned_m: Vec3 | None = None,
     max_duration_s: float | None = None,
     dt_s: float = CONTROL_PERIOD_S,
+    wind: Wind | None = None,
 ) -> Run:
     """Fly ``path`` with ``params`` on the kinematic model from ``start_ned_m``.
 
@@ -76,7 +78,13 @@ def simulate_kinematic(
         plus a margin for the approach from the start, plus the holds).
     dt_s:
         Control period (s).
+    wind:
+        The air (``sitl.wind``: steady wind and seeded gusts), or None for still air. The
+        point mass drifts with it (``sitl.kinematic.drift``: ground velocity = commanded +
+        wind), during holds too, and guidance sees the ground velocity.
     """
+    # Calm air is no air: the still-air run is the same computation as before.
+    air = wind if wind is not None and (any(wind.steady_ned_m_s) or wind.gust_std_m_s) else None
     pieces = split_at_holds(path)
     guides = [make_guidance(pc.path, params) for pc in pieces]
     wps = path.waypoints_ned_m
@@ -131,6 +139,8 @@ def simulate_kinematic(
                     0.0,
                     ks.dir_ned,
                 )
+                if air is not None:
+                    ks = kinematic.drift(ks, air, t, dt_s)
                 t += dt_s
                 continue
             holds.append((hold.reached_s, t))
@@ -141,7 +151,8 @@ def simulate_kinematic(
             # From rest: the first setpoint's velocity at once (see the docstring).
             _, first = step(guides[piece], gs, ks.pos_ned_m, (0.0, 0.0, 0.0), dt_s)
             ks = _moving(ks, first.vel_ned_m_s)
-        gs, out = step(guides[piece], gs, ks.pos_ned_m, ks.vel_ned_m_s, dt_s)
+        vel_ground = ks.vel_ned_m_s if air is None else kinematic.ground_velocity(ks, air, t)
+        gs, out = step(guides[piece], gs, ks.pos_ned_m, vel_ground, dt_s)
         out = _in_path(out, pieces[piece].first_waypoint)
         if out.done and path.hold_s[pieces[piece].last_waypoint] > 0.0:
             # Reached a hold waypoint: stop here; the next steps settle onto it and hold.
@@ -163,6 +174,8 @@ def simulate_kinematic(
             break
         # At a hold waypoint it stops there; otherwise Eq. 1 flies the acceleration.
         ks = _stopped(ks) if hold is not None else kinematic.step(ks, out.accel_ned_m_s2, dt_s)
+        if air is not None:
+            ks = kinematic.drift(ks, air, t, dt_s)
         t += dt_s
     if hold is not None and not completed:
         holds.append((hold.reached_s, math.inf))  # still holding when the time ran out

@@ -61,12 +61,17 @@ if TYPE_CHECKING:
     from fplir_companion.mavlink.groundstation import GroundStation
 
 
-def wind_args(wind_ned_m_s: Vec3) -> tuple[str, ...]:
-    """``fplir-sitl``'s ``--wind`` for a steady wind (N, E, D m/s); none for calm air. One
-    argument with ``=``, so a negative first component is not read as an option."""
-    if not any(wind_ned_m_s):
-        return ()
-    return ("--wind=" + ",".join(repr(float(v)) for v in wind_ned_m_s),)
+def wind_args(wind_ned_m_s: Vec3, gust_m_s: float = 0.0) -> tuple[str, ...]:
+    """``fplir-sitl``'s ``--wind`` for a steady wind (N, E, D m/s) and ``--gust`` for its
+    Dryden gust intensity (m/s); none for calm air. One argument each, with ``=``, so a
+    negative first component is not read as an option. The gust's seed is fplir-sitl's default
+    (0): every flight of a comparison flies the same gusts."""
+    out: tuple[str, ...] = ()
+    if any(wind_ned_m_s):
+        out += ("--wind=" + ",".join(repr(float(v)) for v in wind_ned_m_s),)
+    if gust_m_s > 0.0:
+        out += (f"--gust={float(gust_m_s)!r}",)
+    return out
 
 
 def flight_budget_s(path: WaypointPath, params: GuidanceParams, speedup: float) -> float:
@@ -182,9 +187,11 @@ async def fly_cycle_in_sitl(
     telemetry: TelemetrySink | None = None,
     progress: Callable[[str], None] | None = None,
     wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
+    gust_m_s: float = 0.0,
 ) -> CycleReport:
     """Start a SITL with the line (``--conductors``), the robot on the ground below
-    ``start_ned_m`` and a steady wind of ``wind_ned_m_s`` (N, E, D m/s: the air's velocity);
+    ``start_ned_m``, a steady wind of ``wind_ned_m_s`` (N, E, D m/s: the air's velocity) and
+    Dryden gusts of intensity ``gust_m_s``;
     fly the planned work cycle with ``run_cycle``; stop the SITL; report.
 
     Each flight has the wall-time bound of ``flight_budget_s`` (the longest of them), the whole
@@ -211,7 +218,7 @@ async def fly_cycle_in_sitl(
         speedup=speedup,
         start_ned_m=start_ned_m,
         conductors=conductors_file,
-        extra_args=wind_args(wind_ned_m_s),
+        extra_args=wind_args(wind_ned_m_s, gust_m_s),
     )
     try:
         cycle = run_cycle(
@@ -384,6 +391,11 @@ class ArduPilotSitl:
     that sends the same two links to the service's and the ground station's ports.
     ``extra_params`` (parameters loaded at start) are only for ``hexa``: ``fplir`` loads
     ``sitl/ardupilot/fplir-hexa.parm``.
+
+    The air, ``wind_ned_m_s`` (NED m/s) and ``gust_m_s``, is the same for every flight started
+    from this (the service's and AUTO's): for ``hexa`` ArduCopter's own SIM_WIND_* parameters
+    (``sim.arducopter.ardupilot_wind_params``, loaded at start with ``extra_params``), for
+    ``fplir`` ``fplir-sitl``'s ``--wind`` and ``--gust`` (its JSON physics' Dryden model).
     """
 
     binary: Path
@@ -391,6 +403,8 @@ class ArduPilotSitl:
     speedup: float = 10.0
     extra_params: Mapping[str, float] | None = None
     physics: str = "hexa"
+    wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    gust_m_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.physics not in ARDUPILOT_PHYSICS:
@@ -399,6 +413,24 @@ class ArduPilotSitl:
             )
         if self.physics == "fplir" and self.extra_params:
             raise ConfigError("extra_params", "", "only with physics hexa")
+
+    def hexa_params(self) -> dict[str, float]:
+        """The parameters ``hexa`` starts with: ``extra_params`` and the air's SIM_WIND_*.
+
+        Raises
+        ------
+        ConfigError
+            ``extra_params`` set a SIM_WIND_* parameter that the air sets too.
+        """
+        from fplir_companion.sim.arducopter import ardupilot_wind_params
+
+        out = dict(self.extra_params or {})
+        air = ardupilot_wind_params(self.wind_ned_m_s, self.gust_m_s)
+        for name, value in air.items():
+            if name in out and out[name] != value:
+                raise ConfigError("extra_params", name, "is set by the wind and gust too")
+            out[name] = value
+        return out
 
     def wall_s(self, vehicle_s: float) -> float:
         """A wall-time bound for ``vehicle_s`` of simulated time, with a margin (s)."""
@@ -440,8 +472,9 @@ class FplirArduCopter:
 
 
 def start_fplir_arducopter(sitl: ArduPilotSitl) -> FplirArduCopter:
-    """Start ``fplir-sitl --autopilot ardupilot`` with ``sitl``'s binary, defaults and speed-up,
-    the robot on the ground at home, on two free ports; wait (bounded) until it is ready.
+    """Start ``fplir-sitl --autopilot ardupilot`` with ``sitl``'s binary, defaults, speed-up and
+    air (``--wind``, ``--gust``), the robot on the ground at home, on two free ports; wait
+    (bounded) until it is ready.
 
     Raises
     ------
@@ -462,6 +495,7 @@ def start_fplir_arducopter(sitl: ArduPilotSitl) -> FplirArduCopter:
             str(sitl.binary),
             "--ardupilot-defaults",
             ",".join(str(d) for d in sitl.defaults),
+            *wind_args(sitl.wind_ned_m_s, sitl.gust_m_s),
         ),
         ready_timeout_s=_FPLIR_READY_S,
     )
@@ -477,7 +511,7 @@ def _start(sitl: ArduPilotSitl) -> _Autopilot:
         binary=sitl.binary,
         defaults=list(sitl.defaults),
         speedup=sitl.speedup,
-        extra_params=sitl.extra_params,
+        extra_params=sitl.hexa_params(),
     )
 
 

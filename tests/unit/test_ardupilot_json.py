@@ -28,11 +28,11 @@ from sitl.dynamics import (
     ROTOR_SPIN,
     RigidBodyState,
     VehicleParams,
-    Wind,
     euler_from_quat,
     quat_from_euler,
     step,
 )
+from sitl.wind import Wind
 
 VEHICLE = VehicleParams()
 RATE_HZ = 400

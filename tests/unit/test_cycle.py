@@ -38,9 +38,10 @@ from fplir_companion.mission.cycle import (
 from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff
 from fplir_companion.service.planning import plan_mission_file
 from sitl.autopilot import GuidedTarget, Mode
-from sitl.dynamics import RigidBodyState, Wind, euler_from_quat, quat_from_yaw
+from sitl.dynamics import RigidBodyState, euler_from_quat, quat_from_yaw
 from sitl.line import LineModel
 from sitl.sim import SimConfig, Simulation
+from sitl.wind import Wind
 
 MISSION = "config/missions/two-spans.toml"
 SHORT = str(Path(__file__).parents[1] / "integration" / "data" / "short-cycle.toml")

@@ -19,8 +19,9 @@ from sitl.autopilot import (
     sqrt_controller,
     wrap_pi,
 )
-from sitl.dynamics import RigidBodyState, Wind, euler_from_quat, quat_from_yaw
+from sitl.dynamics import RigidBodyState, euler_from_quat, quat_from_yaw
 from sitl.sim import SimConfig, Simulation
+from sitl.wind import Wind
 
 Z3 = (0.0, 0.0, 0.0)
 POS_ONLY = 0x0FF8  # ignore vel, accel, force, yaw, yaw rate

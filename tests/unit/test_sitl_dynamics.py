@@ -13,7 +13,6 @@ from sitl.dynamics import (
     ZERO_ROTORS,
     RigidBodyState,
     VehicleParams,
-    Wind,
     euler_from_quat,
     quat_from_euler,
     resting_state,
@@ -112,26 +111,12 @@ def test_wind_drag_pushes_downwind() -> None:
     assert s.vel_ned_m_s[1] == pytest.approx(0.0, abs=1e-12)
 
 
-def test_gusts_are_deterministic_for_a_seed() -> None:
-    a, b, c = (
-        Wind((1.0, 0.0, 0.0), 1.0, seed=7),
-        Wind((1.0, 0.0, 0.0), 1.0, seed=7),
-        Wind((1.0, 0.0, 0.0), 1.0, seed=8),
-    )
-    assert a.at(12.3) == b.at(12.3)
-    assert a.at(12.3) != c.at(12.3)
-    samples = [a.at(0.1 * i)[0] - 1.0 for i in range(20000)]
-    std = math.sqrt(sum(x * x for x in samples) / len(samples))
-    assert std == pytest.approx(1.0, rel=0.25)
-    assert Wind((1.0, 2.0, 0.0)).at(5.0) == (1.0, 2.0, 0.0)
-
-
 def test_euler_quaternion_round_trip() -> None:
     q = quat_from_euler(0.1, -0.2, 2.5)
     assert euler_from_quat(q) == pytest.approx((0.1, -0.2, 2.5))
 
 
-@pytest.mark.parametrize("module", ["dynamics", "autopilot", "sim"])
+@pytest.mark.parametrize("module", ["dynamics", "autopilot", "sim", "wind", "kinematic"])
 def test_core_modules_are_pure(module: str) -> None:
     src = (Path(__file__).parents[2] / "sitl" / f"{module}.py").read_text()
     imported: set[str] = set()
