@@ -150,7 +150,12 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated / wall time")
     p.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), help="N,E,D start (m)")
     p.add_argument("--wind", type=_triple, default=(0.0, 0.0, 0.0), help="N,E,D wind (m/s)")
-    p.add_argument("--gust", type=float, default=0.0, help="gust standard deviation (m/s)")
+    p.add_argument(
+        "--gust",
+        type=float,
+        default=0.0,
+        help="horizontal intensity of the Dryden gusts, m/s (sitl.wind; vertical: 0.52 of it)",
+    )
     p.add_argument(
         "--home",
         type=_triple,
