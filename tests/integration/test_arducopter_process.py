@@ -29,6 +29,7 @@ from fplir_companion.sim.arducopter import (
     SERVICE,
     ArduCopterProcess,
     arducopter_from_env,
+    ardupilot_wind_params,
     start_arducopter,
 )
 
@@ -191,6 +192,20 @@ def test_extra_params_are_loaded() -> None:
         finally:
             conn.close()
     assert got == pytest.approx({"GUID_TIMEOUT": 2.5, "WPNAV_SPEED": 321.0})
+
+
+def test_the_wind_parameters_are_arducopters_own() -> None:
+    # Every SIM_WIND_* name ``ardupilot_wind_params`` writes is one this ArduCopter has, and
+    # holds the value written (a name it does not have would set no wind, and get no answer).
+    want = ardupilot_wind_params((-2.0, -2.0, 1.0), 0.8)
+    with _start(extra_params=want) as proc:
+        conn = mavutil.mavlink_connection(proc.service_url, source_system=255)
+        try:
+            assert _heartbeat(conn) is not None
+            got = {name: _param(conn, name) for name in want}
+        finally:
+            conn.close()
+    assert got == pytest.approx(want, abs=1e-5)
 
 
 def test_stop_leaves_nothing_behind() -> None:

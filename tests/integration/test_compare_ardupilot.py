@@ -63,6 +63,8 @@ down_m = -3.5
 #: The bounds leave room for run-to-run spread, not for a regression.
 IMPROVED_CORNER_MAX_M = {"hexa": 0.10, "fplir": 0.08}
 AUTO_CORNER_MAX_M = {"hexa": 0.08, "fplir": 0.10}
+#: Either method's corners in a 5 m/s crosswind with 1 m/s gusts (see the test).
+WINDY_CORNER_MAX_M = {"hexa": 0.15, "fplir": 0.6}
 
 
 @pytest.mark.parametrize("physics", ["hexa", "fplir"])
@@ -124,6 +126,36 @@ def test_improved_and_auto_fly_the_same_path(
     for r in runs:
         times = [c["switch_time_s"] for c in r["corners"]]
         assert times == sorted(times)
+
+
+@pytest.mark.parametrize("physics", ["hexa", "fplir"])
+def test_improved_and_auto_fly_in_the_same_wind(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], physics: str
+) -> None:
+    # A 5 m/s crosswind on the first leg with 1 m/s gusts (MIL-F-8785C's intensity for it):
+    # ArduCopter's SIM_WIND_* on the hexa, fplir-sitl's Dryden air on the FPLIR, the same for
+    # both methods (the parameters themselves: tests/unit/test_cli_wind.py). Measured, one run
+    # each (2026-12-21), corners 1 / 2: on the hexa improved 5.9 / 9.4 cm, AUTO 6.5 / 8.2 cm
+    # (still air: 7-8 / 5 cm); on the 38 kg FPLIR improved 5.8 / 12.9 cm, AUTO 12.1 / 38.9 cm:
+    # Dryden's horizontal gusts change over T = 8.8 s in a 5 m/s wind, slow pushes that a
+    # heavy vehicle's position loop rejects late. The bounds are about 1.5 times those.
+    if FOUND_ERROR is not None:
+        pytest.fail(str(FOUND_ERROR), pytrace=False)
+    path_file = tmp_path / "short-l.toml"
+    path_file.write_text(SHORT, encoding="utf-8")
+    argv = ["compare", "--model", "ardupilot", "--physics", physics, "--methods", "improved,auto"]
+    rc = main([*argv, "--path", str(path_file), "--wind", "0,5,0", "--gust", "1", "--json"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    lines = out.strip().splitlines()
+    assert lines[0].endswith("wind N 0 E 5 D 0 m/s, gust 1 m/s")
+    runs = json.loads(lines[-1])["runs"]
+    assert [r["method"] for r in runs] == ["improved", "auto"]
+    for r in runs:
+        assert r["completed"] is True
+        assert 18.0 < r["duration_s"] < 40.0
+        bound_m = WINDY_CORNER_MAX_M[physics]
+        assert all(c["max_error_m"] <= bound_m for c in r["corners"]), r["corners"]
 
 
 @pytest.mark.timeout(240)
