@@ -32,8 +32,9 @@ Low-altitude parameters (MIL-F-8785C §3.7.2.3, h in feet, 10 ≤ h ≤ 1000)::
 
 where W20 is the wind speed at 20 ft (6.1 m). ``gust_std_m_s`` is the horizontal intensity
 σ_u = σ_v; σ_w follows from the ratio. At the reference height h = 20 ft (``altitude_m``'s
-default): L_u = L_v = 43.8 m, L_w = 6.1 m, σ_w = 0.518 σ_u; a W20 of 10 m/s ("light", 15 kt
-is 7.7 m/s) gives σ_w = 1.0 m/s and σ_u = 1.93 m/s (:func:`sigma_for_wind20`). The scale
+default): L_u = L_v = 43.8 m, L_w = 6.1 m, σ_w = 0.518 σ_u; a W20 of 5 m/s gives
+σ_w = 0.5 m/s and σ_u = 0.97 m/s (:func:`sigma_for_wind20`): about the 1 m/s gust of a 5 m/s
+wind (the standard's "light" turbulence is W20 = 15 kt, 7.7 m/s). The scale
 lengths are taken at the fixed ``altitude_m``, not at the vehicle's height: the air is then the
 same whatever the vehicle does, so every model and method flies the same gusts for a seed.
 
@@ -63,8 +64,8 @@ The filters start in their stationary distribution (the statistics hold from t =
 Noise and purity
 ----------------
 No clock, no global generator. The white noise is drawn from a ``random.Random(seed)`` passed
-in (:meth:`Wind.generator`): five normals per sample (Box–Muller on its uniforms), in order, so sample k's noise is fixed by
-the seed. The whole gust state is :class:`GustState` (the sample index and five filter
+in (:meth:`Wind.generator`): five normals per sample (Box–Muller on its uniforms), in order,
+so sample k's noise is fixed by the seed. The whole gust state is :class:`GustState` (the sample index and five filter
 states), advanced by the pure recursion :meth:`Wind.advance`; :meth:`Wind.at` is that
 recursion evaluated at a time, remembering the last sample and its generator so that calls at
 increasing times cost one step per sample (an earlier time starts again from sample 0 with a
