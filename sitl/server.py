@@ -53,9 +53,10 @@ from fplir_companion.guidance.conductors import Conductor, Tower
 from fplir_companion.mavlink.signing import Signer
 from sitl.ardupilot_json import JSON_PORT, JsonPhysics
 from sitl.autopilot import FORCE_MAGIC, Mode, decode_position_target
-from sitl.dynamics import Wind, euler_from_quat
+from sitl.dynamics import euler_from_quat
 from sitl.line import LineModel
 from sitl.sim import SimConfig, Simulation
+from sitl.wind import Wind
 
 EARTH_RADIUS_M = 6378137.0
 DEFAULT_OUTS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
@@ -159,7 +160,12 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     p.add_argument("--speedup", type=_positive, default=1.0, help="simulated / wall time")
     p.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), help="N,E,D start (m)")
     p.add_argument("--wind", type=_triple, default=(0.0, 0.0, 0.0), help="N,E,D wind (m/s)")
-    p.add_argument("--gust", type=float, default=0.0, help="gust standard deviation (m/s)")
+    p.add_argument(
+        "--gust",
+        type=float,
+        default=0.0,
+        help="horizontal intensity of the Dryden gusts, m/s (sitl.wind; vertical: 0.52 of it)",
+    )
     p.add_argument(
         "--home",
         type=_triple,
