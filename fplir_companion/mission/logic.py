@@ -54,6 +54,12 @@ so every safety rule is a unit test:
   metrics leave the wait out. A hold at the last waypoint comes before DONE; holds behind a
   hand-over point are not flown (nor are the waypoints there).
 
+- **Ground-station commands** (``mission.commands``; the service applies them on its loop):
+  ``abort`` brakes (phase HOLD) and asks for the hold mode; ``pause`` holds position where the
+  vehicle is, still streaming, until ``resume``; ``new_path`` flies a checked path, joined from
+  where the vehicle is by the hand-over's rules, or refuses it and flies on. A command never
+  asks for the control mode: a pilot's mode change wins over any of them.
+
 Time: guidance steps once per fresh LOCAL_POSITION_NED with dt from the autopilot's
 ``time_boot_ms``, so a run against the SITL at ``--speedup 10`` behaves like one at 1×;
 staleness is judged on the service's own clock (``now_s``), as a real link loss is.
@@ -140,6 +146,19 @@ class Setpoint:
     accel_ned_m_s2: Vec3 | None
     yaw_rad: float
     brake: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class CommandOutcome:
+    """What a ground-station command did (``MissionLogic.abort``, ``pause``, ``resume``,
+    ``new_path``): accepted (``ok``) or refused, why in one line, the setpoint to send at once
+    (None: nothing new), and whether the service must hand the vehicle over to the hold mode
+    (LOITER; PX4 AUTO_LOITER) now."""
+
+    ok: bool
+    detail: str
+    setpoint: Setpoint | None = None
+    hold_mode: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -256,6 +275,8 @@ class MissionLogic:
         self._join_dist_m = 0.0
         self._min_error_m = math.inf
         self._error_check_armed = False
+        # A ground station's pause: where the vehicle holds (None when not paused).
+        self._paused_at: Vec3 | None = None
 
     # --- inputs --------------------------------------------------------------------------------
 
@@ -298,6 +319,8 @@ class MissionLogic:
             return None
         if not self._flying_allowed():
             return None
+        if self._paused_at is not None:
+            return self._pause_step(now_s, lp)
         return self._follow(now_s, lp)
 
     def on_tick(self, now_s: float) -> Setpoint | None:
@@ -327,6 +350,115 @@ class MissionLogic:
     def hold_setpoint(self) -> Setpoint:
         """A brake setpoint (zero velocity, current yaw), e.g. on shutdown."""
         return self._brake()
+
+    # --- ground-station commands (mission.commands: the request; the service applies them) ---
+
+    def abort(self, now_s: float) -> CommandOutcome:
+        """Brake and hand over to the hold mode.
+
+        Flying (JOIN, FOLLOW, paused or not, or HOLD): a brake setpoint at once, phase HOLD, and
+        the hold mode requested (``hold_mode``); the brake goes on until the autopilot's mode
+        changes, and then the stream stops as at any mode change. In the control mode without
+        flying (a take-off, the end of the path): the hold mode only, no setpoint (none is sent
+        during a take-off). Outside the control mode the pilot has the vehicle: refused.
+        """
+        if not self._flying_allowed():
+            return self._refused(now_s, "abort", self._not_ours())
+        if not self.streaming:
+            self._event(now_s, "aborted", f"in {self.phase}: the hold mode requested")
+            return CommandOutcome(
+                True, f"not flying the path ({self.phase}): the hold mode requested", None, True
+            )
+        self._paused_at = None
+        self._join = None
+        self._event(now_s, "aborted", "braking, then the hold mode")
+        self._set_phase(now_s, Phase.HOLD, "abort command")
+        return CommandOutcome(True, "braking, then the hold mode", self._brake(), True)
+
+    def pause(self, now_s: float) -> CommandOutcome:
+        """Hold position where the vehicle is (JOIN or FOLLOW), still in the control mode and
+        streaming: a setpoint pulling it onto the point of the last position
+        (``HOLD_GAIN_1_S``, as at a hold waypoint), the failsafes still watching. The phase is
+        unchanged; ``resume`` goes on from there. A pause is dropped at a hand-over (a pilot's
+        mode change, then GUIDED again, joins the path as usual). A timed hold's clock is not
+        stopped by a pause."""
+        lp = self._last_pos
+        if self.phase not in (Phase.JOIN, Phase.FOLLOW) or not self._flying_allowed():
+            return self._refused(now_s, "pause", self._not_following())
+        assert lp is not None  # JOIN and FOLLOW begin at a position
+        if self._paused_at is not None:
+            return CommandOutcome(True, f"already paused at NED ({_ned(self._paused_at)})")
+        self._paused_at = lp.pos_ned_m
+        self._event(
+            now_s,
+            "paused",
+            f"holding at NED ({_ned(lp.pos_ned_m)}) at t = {lp.time_boot_ms / 1000.0:.3f} s "
+            "(vehicle time)",
+        )
+        sp = self._pause_step(now_s, lp)
+        return CommandOutcome(True, f"holding at NED ({_ned(lp.pos_ned_m)})", sp)
+
+    def resume(self, now_s: float) -> CommandOutcome:
+        """Go on along the path (or the join leg) from where ``pause`` held, from rest."""
+        if self._paused_at is None:
+            return self._refused(now_s, "resume", "not paused")
+        self._paused_at = None
+        self._vel_ref = (0.0, 0.0, 0.0)
+        self._last_step_ms = None
+        seg = self.current_segment
+        where = "" if seg is None else f" on segment {seg + 1}"
+        self._event(now_s, "unpaused", f"going on{where}")
+        return CommandOutcome(True, f"going on{where}")
+
+    def new_path(self, now_s: float, path: WaypointPath, params: GuidanceParams) -> CommandOutcome:
+        """Fly ``path`` (checked already: ``mission.commands.checked_path``) with ``params``.
+
+        Flying the path (JOIN or FOLLOW, paused or not): joined from where the vehicle is, by
+        the hand-over's rules (the 45° merge onto the nearest segment, ``max_join_distance_m``,
+        the join leg's clearance, divergence); a join those rules refuse refuses the path, and
+        the flight goes on along the old one. Waiting for a hand-over: the path replaces the
+        old one and is joined at the hand-over. Holding after a failsafe, done, or not yet
+        linked: refused. The per-waypoint records (``switch_times_s``, ``radii_m``, ``holds``)
+        start again with the new path.
+        """
+        name = f"path {path.name}"
+        if self.phase == Phase.WAIT_HANDOVER:
+            self._load_path(path, params)
+            self._event(now_s, "path_replaced", f"{name}: joined at the next hand-over")
+            return CommandOutcome(True, f"{name}: joined at the next hand-over")
+        if self.phase not in (Phase.JOIN, Phase.FOLLOW) or not self._flying_allowed():
+            return self._refused(now_s, "path", self._not_following())
+        lp = self._last_pos
+        assert lp is not None  # JOIN and FOLLOW begin at a position
+        # The join is tried on a copy first: a refused one must leave this flight untouched.
+        trial = MissionLogic(
+            path,
+            params,
+            self.safety,
+            self.in_control,
+            self.takeoff_altitude_m,
+            self.conductors,
+            record=False,
+            phase=Phase.WAIT_HANDOVER,
+        )
+        trial._armed, trial._mode_ok = True, True
+        trial._take_over(now_s, lp)
+        if trial.phase == Phase.HOLD:
+            why = next((e.detail for e in trial.events if e.event == "join_refused"), "")
+            return self._refused(
+                now_s, "path", f"{name}: {why.removesuffix(': braking and holding')}"
+            )
+        self._load_path(path, params)
+        self._take_over(now_s, lp)
+        joining = next((e.detail for e in reversed(self.events) if e.event == "join_started"), "")
+        how = joining if self.phase == Phase.JOIN else "on the path: following it"
+        self._event(now_s, "path_replaced", f"{name}: {how}")
+        return CommandOutcome(True, f"{name}: {how}")
+
+    @property
+    def paused(self) -> bool:
+        """Whether a ground station's pause holds the vehicle."""
+        return self._paused_at is not None
 
     @property
     def streaming(self) -> bool:
@@ -371,6 +503,76 @@ class MissionLogic:
 
     # --- internals -----------------------------------------------------------------------------
 
+    def _refused(self, now_s: float, command: str, why: str) -> CommandOutcome:
+        self._event(now_s, "command_refused", f"{command}: {why}")
+        return CommandOutcome(False, why)
+
+    def _not_ours(self) -> str:
+        how = "armed" if self._armed else "disarmed"
+        return f"mode {self._mode or '-'}, {how}: not in the control mode, the pilot has it"
+
+    def _not_following(self) -> str:
+        if not self._flying_allowed():
+            return self._not_ours()
+        if self.phase == Phase.HOLD:
+            held = self.failsafes[-1] if self.failsafes else "an abort"
+            return f"holding after {held}: the pilot takes over"
+        return f"not flying the path ({self.phase})"
+
+    def _load_path(self, path: WaypointPath, params: GuidanceParams) -> None:
+        """Make ``path`` the one flown, from its start, with its own pieces and guidance."""
+        self.path = path
+        self.params = params
+        self._pieces = split_at_holds(path)
+        self._piece_guidance = tuple(make_guidance(pc.path, params) for pc in self._pieces)
+        self._piece = 0
+        self._gstate = initial_state(self._piece_guidance[0])
+        self._holding = None
+        self._join = None
+        self._join_hold = None
+        self._paused_at = None
+        self.resume_segment = None
+        self.completed = False
+        self.switch_times_s.clear()
+        self.radii_m.clear()
+        self.holds.clear()
+
+    def _pause_step(self, now_s: float, lp: LocalPosition) -> Setpoint:
+        """A position while paused: pull onto the pause point, failsafes checked."""
+        q = self._paused_at
+        assert q is not None
+        p, v = lp.pos_ned_m, lp.vel_ned_m_s
+        lead = self.params.lead_time_s
+        p_lead = (p[0] + lead * v[0], p[1] + lead * v[1], p[2] + lead * v[2]) if lead else p
+        k = HOLD_GAIN_1_S
+        vel = _clip_norm(
+            (k * (q[0] - p_lead[0]), k * (q[1] - p_lead[1]), k * (q[2] - p_lead[2])),
+            self.params.speed_m_s,
+        )
+        seg = self.current_segment
+        out = GuidanceOutput(
+            vel_ned_m_s=vel,
+            accel_ned_m_s2=(0.0, 0.0, 0.0),
+            yaw_rad=self._hold_yaw_rad,
+            speed_m_s=math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2),
+            segment=0 if seg is None else seg,
+            switched_at=-1,
+            done=False,
+            proj_ned_m=q,
+            los_ned_m=q,
+            d_e_m=0.0,
+            h_e_m=0.0,
+            psi_e_rad=0.0,
+            gamma_e_rad=0.0,
+            acceptance_radius_m=0.0,
+            dist_to_wp_m=math.dist(p, q),
+        )
+        self._last_out = out
+        # Guidance starts its next step afresh at ``resume``; positions here are no steps.
+        self._last_step_ms = None
+        err = following_error(self.path, p).error_m
+        return self._checked(now_s, lp, err, out)
+
     def _flying_allowed(self) -> bool:
         return self._armed and self._mode_ok
 
@@ -399,6 +601,7 @@ class MissionLogic:
         self._error_check_armed = False
         self._holding = None
         self._join_hold = None
+        self._paused_at = None
         seg = target.segment
         self._hold_yaw_rad = self.path.segments[seg].yaw_rad
         d_m = target.distance_m
@@ -768,6 +971,10 @@ class MissionLogic:
 
 
 _FLYING = (Phase.JOIN, Phase.FOLLOW, Phase.HOLD)
+
+
+def _ned(p: Vec3) -> str:
+    return ", ".join(f"{x:.2f}" for x in p)
 
 
 def _same(a: Vec3, b: Vec3) -> bool:
