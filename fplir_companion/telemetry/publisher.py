@@ -16,6 +16,9 @@ Key expressions (fixed contract)::
     fplir/<vehicle_id>/alive      liveliness token, present while the session is up
     fplir/<vehicle_id>/status     queryable: the latest ``set_status`` dict, plus
                                   ``vehicle_id``, ``t_s`` and ``telemetry`` (the ``stats()``)
+    fplir/<vehicle_id>/command    queryable (and ``.../command/<operator>``): a ground
+                                  station's command, answered by ``set_command_handler``'s
+                                  handler with ``{"ok", "detail"}`` (``CommandDesk``)
 
 The payload fields are listed in :mod:`fplir_companion.telemetry.ground`.
 
@@ -85,6 +88,9 @@ class Telemetry(Protocol):
 
     def set_status(self, status: dict[str, Any]) -> None:
         """Replace the dict the ``status`` queryable answers with."""
+
+    def set_command_handler(self, handler: CommandHandler | None) -> None:
+        """Answer the ``command`` queryable's queries with ``handler`` (None: refuse them)."""
 
     def stats(self) -> dict[str, int]:
         """Counters: ``published``, ``dropped``, ``errors`` (and implementation extras)."""
@@ -218,6 +224,182 @@ class OutageLog:
 
 
 # --------------------------------------------------------------------------------------------
+# commands
+
+#: The command queryable's suffix: ``fplir/<vehicle_id>/command`` and ``.../command/<operator>``.
+COMMAND = "command"
+#: A command the handler has not answered within this (s, monotonic) is answered with a
+#: refusal; the service's side drops a command older than its own, shorter limit unapplied
+#: (``service.commands``), so a command answered this way is never applied later.
+COMMAND_REPLY_TIMEOUT_S = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class CommandQuery:
+    """One query on the ``command`` queryable, as its handler gets it.
+
+    Attributes
+    ----------
+    key_expr:
+        The query's key expression (``fplir/<id>/command`` or ``.../command/<operator>``; a
+        querier may send a wildcard, which the handler should refuse).
+    command_key:
+        ``fplir/<vehicle_id>/command`` of this vehicle.
+    payload:
+        The request (JSON bytes; empty when the query had none).
+    received_s:
+        When it arrived (``time.monotonic``), for the handler's age limit.
+    reply:
+        Answer once with a JSON object (``{"ok": ..., "detail": ...}``; ``vehicle_id`` is
+        added); from any thread, never blocks; later calls are ignored.
+    """
+
+    key_expr: str
+    command_key: str
+    payload: bytes
+    received_s: float
+    reply: Callable[[Mapping[str, Any]], None]
+
+
+#: Called in a zenoh thread for every command query; must not block (the service hands the
+#: query over to its event loop and answers from there).
+CommandHandler = Callable[[CommandQuery], None]
+
+
+class CommandDesk:
+    """Between zenoh's query threads, the command handler and the replies.
+
+    Each query goes to the handler with a ``reply`` function; the replies are sent by the
+    desk's own thread (a zenoh reply may wait on the network: neither the handler's caller nor
+    the service's loop must), each query finalised after its one reply. Without a handler, or
+    when the handler raises, the query is refused at once; one not answered within
+    ``timeout_s`` is refused then (``COMMAND_REPLY_TIMEOUT_S``). The thread starts with the
+    first query.
+    """
+
+    def __init__(
+        self,
+        vehicle_id: str,
+        timeout_s: float = COMMAND_REPLY_TIMEOUT_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self.command_key = key_expr(vehicle_id, COMMAND)
+        self.timeout_s = timeout_s
+        self._clock = clock
+        self._cv = threading.Condition()
+        self._handler: CommandHandler | None = None
+        self._pending: dict[int, tuple[float, Callable[[bytes], None]]] = {}
+        self._outbox: deque[tuple[Callable[[bytes], None], bytes]] = deque()
+        self._next_id = 0
+        self._thread: threading.Thread | None = None
+        self._closed = False
+        self.errors = 0
+
+    def set_handler(self, handler: CommandHandler | None) -> None:
+        """Answer queries with ``handler`` from now on (None: refuse them)."""
+        with self._cv:
+            self._handler = handler
+
+    def on_query(self, key: str, payload: bytes, send: Callable[[bytes], None]) -> None:
+        """A query arrived (a zenoh thread): hand it to the handler. ``send`` delivers the one
+        encoded reply and finalises the query; only the desk's thread calls it."""
+        with self._cv:
+            closed = self._closed
+            if not closed:
+                handler = self._handler
+                self._next_id += 1
+                qid = self._next_id
+                self._pending[qid] = (self._clock() + self.timeout_s, send)
+                self._start()
+        if closed:  # the reply thread is gone: answer from this (zenoh's) thread
+            self._deliver(send, self._encode({"ok": False, "detail": "the service is stopping"}))
+            return
+        if handler is None:
+            self._answer(qid, {"ok": False, "detail": "this vehicle takes no commands now"})
+            return
+        query = CommandQuery(
+            key, self.command_key, payload, self._clock(), lambda body: self._answer(qid, body)
+        )
+        try:
+            handler(query)
+        except Exception as exc:
+            with self._cv:
+                self.errors += 1
+            self._answer(qid, {"ok": False, "detail": f"the vehicle failed to take it: {exc}"})
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Refuse what is pending, send what is queued, stop the thread (bounded)."""
+        with self._cv:
+            if self._closed:
+                return
+            self._closed = True
+            for qid in list(self._pending):
+                self._queue_reply(qid, {"ok": False, "detail": "the service is stopping"})
+            self._cv.notify_all()
+            thread = self._thread
+        if thread is not None:
+            thread.join(timeout_s)
+
+    def _encode(self, body: Mapping[str, Any]) -> bytes:
+        try:
+            return encode_payload(body, self.vehicle_id)
+        except Exception:
+            self.errors += 1
+            return encode_payload({"ok": False, "detail": "unencodable reply"}, self.vehicle_id)
+
+    def _answer(self, qid: int, body: Mapping[str, Any]) -> None:
+        with self._cv:
+            self._queue_reply(qid, body)
+            self._cv.notify_all()
+
+    def _queue_reply(self, qid: int, body: Mapping[str, Any]) -> None:
+        """Queue the reply of ``qid`` (a late or second one is ignored); holds ``_cv``."""
+        entry = self._pending.pop(qid, None)
+        if entry is None:
+            return
+        self._outbox.append((entry[1], self._encode(body)))
+
+    def _start(self) -> None:
+        """Start the reply thread if it is not running; holds ``_cv``."""
+        if self._thread is None:
+            self._thread = threading.Thread(
+                target=self._run, name=f"commands-{self.vehicle_id}", daemon=True
+            )
+            self._thread.start()
+
+    def _deliver(self, send: Callable[[bytes], None], data: bytes) -> None:
+        try:
+            send(data)
+        except Exception:  # the querier gone, the session closing
+            with self._cv:
+                self.errors += 1
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                now_s = self._clock()
+                for qid, (deadline_s, _) in list(self._pending.items()):
+                    if now_s >= deadline_s:
+                        self._queue_reply(
+                            qid,
+                            {
+                                "ok": False,
+                                "detail": f"the service did not answer within "
+                                f"{self.timeout_s:g} s: not applied",
+                            },
+                        )
+                if not self._outbox:
+                    if self._closed and not self._pending:
+                        return
+                    next_s = min((d for d, _ in self._pending.values()), default=now_s + 1.0)
+                    self._cv.wait(timeout=max(0.001, min(next_s - now_s, 1.0)))
+                    continue
+                send, data = self._outbox.popleft()
+            self._deliver(send, data)
+
+
+# --------------------------------------------------------------------------------------------
 # the transport seam
 
 
@@ -289,6 +471,9 @@ class QueuedTelemetry:
         the outage log.
     peer:
         What the sink reaches, for the log (``zenoh router at tcp/10.0.0.1:7447``).
+    commands:
+        The desk of the ``command`` queryable, which the sink factory feeds (a new one when
+        None).
     """
 
     def __init__(
@@ -298,8 +483,11 @@ class QueuedTelemetry:
         options: QueueOptions | None = None,
         clock: Callable[[], float] = time.monotonic,
         peer: str = "telemetry sink",
+        commands: CommandDesk | None = None,
     ) -> None:
         self.vehicle_id = vehicle_id
+        #: Where command queries go (the sink declares the queryable and feeds it).
+        self.commands = commands if commands is not None else CommandDesk(vehicle_id)
         self._opts = options or QueueOptions()
         if self._opts.capacity < 1:
             raise ValueError("capacity must be at least 1")
@@ -349,6 +537,11 @@ class QueuedTelemetry:
         with self._cv:
             self._status = snapshot
 
+    def set_command_handler(self, handler: CommandHandler | None) -> None:
+        """Answer the ``command`` queryable with ``handler`` (see ``CommandDesk``); None
+        refuses every command."""
+        self.commands.set_handler(handler)
+
     def stats(self) -> dict[str, int]:
         """``published``, ``dropped``, ``errors``, plus ``queued`` and ``connected`` (0/1)."""
         with self._cv:
@@ -373,6 +566,7 @@ class QueuedTelemetry:
             self._flush_deadline_s = time.monotonic() + 0.5 * self._opts.close_timeout_s
             self._cv.notify_all()
         self._thread.join(self._opts.close_timeout_s)
+        self.commands.close()
         with self._cv:
             # Whatever the worker could not send is lost: count it so the numbers add up.
             self._dropped += len(self._queue)
@@ -538,6 +732,7 @@ class NullTelemetry:
         self._lock = threading.Lock()
         self._published = 0
         self.status: dict[str, Any] = {}
+        self.command_handler: CommandHandler | None = None
 
     def _count(self) -> None:
         with self._lock:
@@ -558,6 +753,10 @@ class NullTelemetry:
     def set_status(self, status: dict[str, Any]) -> None:
         """Keep the status (nobody can query it)."""
         self.status = dict(status)
+
+    def set_command_handler(self, handler: CommandHandler | None) -> None:
+        """Keep the handler (no command can arrive)."""
+        self.command_handler = handler
 
     def stats(self) -> dict[str, int]:
         """``published`` counts calls; nothing is ever dropped."""
@@ -660,7 +859,13 @@ def _open_error_key(message: str, cfg: ZenohConfig) -> str:
 class _ZenohSink:
     """The zenoh session of one vehicle: publishers, liveliness token, status queryable."""
 
-    def __init__(self, cfg: ZenohConfig, vehicle_id: str, status_reply: Callable[[], bytes]):
+    def __init__(
+        self,
+        cfg: ZenohConfig,
+        vehicle_id: str,
+        status_reply: Callable[[], bytes],
+        commands: CommandDesk | None = None,
+    ):
         import zenoh
 
         conf = zenoh_config(cfg)
@@ -698,6 +903,12 @@ class _ZenohSink:
                 ),
             }
             self._queryable = session.declare_queryable(self._status_key, self._on_query)
+            self._commands = commands
+            if commands is not None:
+                # ``/**`` takes the key itself and ``.../command/<operator>`` (mission.commands).
+                self._command_queryable = session.declare_queryable(
+                    commands.command_key + "/**", self._on_command
+                )
             self._token: Any = session.liveliness().declare_token(key_expr(vehicle_id, "alive"))
         except zenoh.ZError as exc:
             session.close()
@@ -710,6 +921,26 @@ class _ZenohSink:
                 query.reply(self._status_key, self._status_reply(), encoding=self._encoding)
         except Exception:  # pragma: no cover - depends on the querier going away mid-reply
             pass
+
+    def _on_command(self, query: Any) -> None:
+        # A zenoh thread: the desk hands the query to the handler and replies from its own
+        # thread (``send``), which also finalises the query.
+        commands = self._commands
+        assert commands is not None
+        key = str(query.key_expr)
+        payload = query.payload
+        data = b"" if payload is None else payload.to_bytes()
+        # A wildcard query (fplir/*/command) is answered on this vehicle's own key.
+        reply_key = key if not any(ch in key for ch in "*$") else commands.command_key
+        encoding = self._encoding
+
+        def send(body: bytes) -> None:
+            try:
+                query.reply(reply_key, body, encoding=encoding)
+            finally:
+                query.drop()
+
+        commands.on_query(key, data, send)
 
     def put(self, channel: str, data: bytes) -> None:
         self._publishers[channel].put(data, encoding=self._encoding)
@@ -765,14 +996,15 @@ class ZenohTelemetry(QueuedTelemetry):
             use, a TLS key is wrong.
         """
         zenoh_config(cfg)  # syntax errors are raised here, in the caller's thread
+        commands = CommandDesk(vehicle_id)
 
         def factory(status_reply: Callable[[], bytes]) -> Sink:
-            return _ZenohSink(cfg, vehicle_id, status_reply)
+            return _ZenohSink(cfg, vehicle_id, status_reply, commands)
 
         opts = options or QueueOptions()
         where = ", ".join(cfg.connect) or "-"
         peer = f"zenoh router at {where} (client mode)" if cfg.mode == "client" else "zenoh"
-        tel = cls(vehicle_id, factory, opts, clock=clock, peer=peer)
+        tel = cls(vehicle_id, factory, opts, clock=clock, peer=peer, commands=commands)
         fatal = tel.wait_first_attempt(opts.open_wait_s)
         if fatal is not None:
             tel.close()
