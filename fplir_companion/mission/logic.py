@@ -504,7 +504,7 @@ class MissionLogic:
     # --- internals -----------------------------------------------------------------------------
 
     def _refused(self, now_s: float, command: str, why: str) -> CommandOutcome:
-        self._event(now_s, "command_refused", f"{command}: {why}")
+        # No event: the service's event of the command (who asked, and the answer) says it.
         return CommandOutcome(False, why)
 
     def _not_ours(self) -> str:

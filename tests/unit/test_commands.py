@@ -254,10 +254,6 @@ def test_resume_without_a_pause_and_pause_outside_the_path_are_refused() -> None
     v.logic.abort(v.t_s)
     out = v.logic.pause(v.t_s)
     assert (out.ok, out.detail) == (False, "holding after an abort: the pilot takes over")
-    assert [e.detail for e in v.logic.take_events() if e.event == "command_refused"] == [
-        "resume: not paused",
-        "pause: holding after an abort: the pilot takes over",
-    ]
 
 
 def test_a_pilots_mode_change_ends_a_pause_and_the_next_hand_over_joins_afresh() -> None:
