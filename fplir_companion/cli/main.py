@@ -1,4 +1,5 @@
-"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan and bench.
+"""Command line of fplir-companion: run, demo, compare, check, watch, command, plot, plan and
+bench.
 
 User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
 stderr naming the file and key, and exit code 2, never a traceback.
@@ -642,6 +643,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_watch_parser(sub)
     add_plot_parser(sub)
+
+    from fplir_companion.cli.command import add_command_parser
+
+    add_command_parser(sub)
 
     from fplir_companion.cli.plan import add_plan_parser
 
