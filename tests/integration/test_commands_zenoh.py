@@ -25,7 +25,8 @@ from fplir_companion.service.planning import service_params
 from fplir_companion.telemetry.publisher import ZenohTelemetry
 from tests.integration.test_zenoh_telemetry import client_session
 from tests.integration.zenoh_helpers import free_endpoint, peer_config
-from tests.unit.test_commands import IN_AIR, PATH, Vehicle, heartbeat
+from tests.unit.autopilot_messages import heartbeat
+from tests.unit.test_commands import IN_AIR, PATH, Vehicle
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 

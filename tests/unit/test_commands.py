@@ -85,6 +85,11 @@ def flying(start: Vec3 = (0.0, 0.0, -H_M), steps: int = 100) -> Vehicle:
     return v
 
 
+def phase_of(logic: MissionLogic) -> Phase:
+    """The phase, read through a call so that mypy does not narrow it between steps."""
+    return logic.phase
+
+
 def speed(v: Vec3) -> float:
     return math.sqrt(sum(x * x for x in v))
 
@@ -197,7 +202,7 @@ def test_abort_brakes_at_once_holds_and_asks_for_the_hold_mode() -> None:
     v.apply(out.setpoint)
     assert all(sp is not None and sp.brake for sp in v.fly(10))
     v.logic.on_heartbeat(v.t_s, heartbeat(c.COPTER_MODE_LOITER))
-    assert v.logic.phase == Phase.WAIT_HANDOVER
+    assert phase_of(v.logic) == Phase.WAIT_HANDOVER
     assert v.fly(5) == [None] * 5
     assert v.logic.on_tick(v.t_s + 1.0) is None
 
@@ -280,9 +285,9 @@ def test_a_new_path_is_joined_from_where_the_vehicle_is_and_flown_to_its_end() -
     assert v.logic.path is NEW and v.logic.phase == Phase.JOIN
     for _ in range(2000):
         v.step()
-        if v.logic.phase == Phase.DONE:
+        if phase_of(v.logic) == Phase.DONE:
             break
-    assert v.logic.phase == Phase.DONE and v.logic.completed
+    assert phase_of(v.logic) == Phase.DONE and v.logic.completed
     assert math.dist(v.pos, NEW.waypoints_ned_m[-1]) < 0.3
     assert not v.logic.failsafes
 

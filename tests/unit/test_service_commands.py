@@ -17,7 +17,8 @@ from fplir_companion.mission.logic import MissionLogic, Phase
 from fplir_companion.service.commands import COMMAND_MAX_AGE_S, ServiceCommands
 from fplir_companion.service.planning import service_params
 from fplir_companion.telemetry.publisher import CommandDesk
-from tests.unit.test_commands import IN_AIR, PATH, Vehicle, heartbeat
+from tests.unit.autopilot_messages import heartbeat
+from tests.unit.test_commands import IN_AIR, PATH, Vehicle
 
 pytestmark = pytest.mark.timeout(20)
 
