@@ -562,11 +562,13 @@ class QueuedTelemetry:
             if self._closed:
                 return
             self._closed = True
+        # Commands first, answered ("the service is stopping") while the session is still up.
+        self.commands.close(0.25 * self._opts.close_timeout_s)
+        with self._cv:
             self._stopping = True
             self._flush_deadline_s = time.monotonic() + 0.5 * self._opts.close_timeout_s
             self._cv.notify_all()
-        self._thread.join(self._opts.close_timeout_s)
-        self.commands.close()
+        self._thread.join(0.75 * self._opts.close_timeout_s)
         with self._cv:
             # Whatever the worker could not send is lost: count it so the numbers add up.
             self._dropped += len(self._queue)
