@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from fplir_companion.telemetry.flightlog import FlightLog
-from fplir_companion.telemetry.publisher import Telemetry
+from fplir_companion.telemetry.publisher import CommandHandler, Telemetry
 
 
 class TeeTelemetry:
@@ -49,6 +49,10 @@ class TeeTelemetry:
         """The live view's plan to both: zenoh's ``plan`` queryable and the log's scene."""
         self.primary.set_plan(plan)
         self.flight_log.set_plan(plan)
+
+    def set_command_handler(self, handler: CommandHandler | None) -> None:
+        """Commands come over zenoh only: the primary's."""
+        self.primary.set_command_handler(handler)
 
     def on_raw(self, frame: bytes) -> None:
         """A raw MAVLink frame, in or out: to the log's tlog."""
