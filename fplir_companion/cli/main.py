@@ -326,6 +326,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from fplir_companion.service.notify import SystemdNotifier
     from fplir_companion.service.path_service import run_service
 
+    notifier = SystemdNotifier.from_env()
+    notifier.check()  # a NOTIFY_SOCKET that is not a socket: one line, nothing flies
     cfg = _load_config(args.config)
     path, path_file = _service_path(args, cfg, default=False)
     params = _limited_params(cfg, path, path_file, None, None)
@@ -342,14 +344,18 @@ def cmd_run(args: argparse.Namespace) -> int:
                 params,
                 stop=stop,
                 telemetry=tel,
-                notifier=SystemdNotifier.from_env(),
+                notifier=notifier,
                 connection=args.connection,
                 conductors=conductors,
                 options=ServiceOptions(record=False),
             )
         return 0
 
-    return asyncio.run(main())
+    try:
+        return asyncio.run(main())
+    finally:
+        # Once, as the process exits: the command owns the process, not the flight.
+        notifier.stopping()
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -111,6 +111,8 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
 
     if args.path is not None:
         raise ConfigError("--path", "", "not with --mission: the mission file sets the legs")
+    notifier = SystemdNotifier.from_env()
+    notifier.check()  # a NOTIFY_SOCKET that is not a socket: one line, nothing flies
     cfg = load_config(args.config)
     if not cfg.mission.auto_start:
         raise ConfigError(
@@ -130,7 +132,7 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
             obstacles,
             stop=stop,
             telemetry=tel,
-            notifier=SystemdNotifier.from_env(),
+            notifier=notifier,
             connection=args.connection,
             # A mission is bounded: its flights keep their steps, so the table below shows
             # each one's measured following error (``run`` of a path keeps none).
@@ -138,7 +140,11 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
         )
 
     stop = asyncio.Event()
-    report = asyncio.run(_fly(cfg, mission, plan, "", stop, fly))
+    try:
+        report = asyncio.run(_fly(cfg, mission, plan, "", stop, fly))
+    finally:
+        # Once, as the process exits: never between the flights of the cycle.
+        notifier.stopping()
     print(_table(report))
     if stop.is_set() and not report.completed:
         print(f"stopped in phase {report.phase}")

@@ -448,6 +448,11 @@ class WorkCycle:
             self.failure = reason
             self._set(now_s, CyclePhase.FAILED, reason)
 
+    def motion_stopped(self) -> None:
+        """The caller stopped every motion (stale telemetry: zero velocity, the wheels
+        commanded to 0): the next position commands the walk again, whatever it was before."""
+        self._walk_cmd = math.nan
+
     def on_state(
         self,
         now_s: float,

@@ -33,9 +33,11 @@ so every safety rule is a unit test:
   of the path follows at once, the check armed.
 - **Mode taken away** (pilot, ground station): no further setpoint from that message on, an
   event, and back to WAIT_HANDOVER; it never switches the mode back itself.
-- **Stale telemetry**: no LOCAL_POSITION_NED for ``telemetry_timeout_s`` (the service's clock):
-  zero-velocity setpoints (brake) at the setpoint rate and an event; guidance resumes with the
-  next fresh position.
+- **Stale telemetry** (``mission.stale``, the rule of every phase): no LOCAL_POSITION_NED for
+  ``telemetry_timeout_s`` (the service's clock): zero-velocity setpoints (brake) at the setpoint
+  rate and an event; guidance resumes with the next fresh position.
+- **Heading before guidance**: brakes and holds before the hand-over keep ATTITUDE's yaw
+  (``on_attitude``), not north.
 - **Following error** above ``max_following_error_m``, or clearance to a conductor below
   ``min_clearance_m``: brake and hold (zero-velocity setpoints) until the pilot takes over.
 - **Limits**: every setpoint is finite, its speed at most ``max_speed_m_s`` and its
@@ -80,6 +82,7 @@ from fplir_companion.guidance.path import PathPiece, WaypointPath, closest_point
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
+from fplir_companion.mission.stale import StaleWatch
 
 #: dt below which a position is a duplicate, above which guidance restarts its turn (s).
 _MIN_DT_S = 1e-3
@@ -227,10 +230,9 @@ class MissionLogic:
         self._mode = ""
         self._landed_state: int | None = None
         self._last_pos: LocalPosition | None = None
-        self._last_pos_rx_s: float | None = None
+        self._watch = StaleWatch(self.safety.telemetry_timeout_s)
         self._last_step_ms: int | None = None
         self._vel_ref: Vec3 = (0.0, 0.0, 0.0)
-        self._stale = False
         self._hold_yaw_rad = 0.0
         self._last_out: GuidanceOutput | None = None
         # Join: the leg's own guidance, the path segment it joins, the error's minimum since
@@ -263,6 +265,13 @@ class MissionLogic:
         """Track landed_state (ON_GROUND, TAKEOFF, IN_AIR, LANDING)."""
         self._landed_state = ess.landed_state
 
+    def on_attitude(self, yaw_rad: float) -> None:
+        """ATTITUDE's yaw: the heading of every brake and hold setpoint until guidance has
+        one (before the hand-over, or after it was lost), so that a PX4 pre-stream or a brake
+        during a take-off keeps the vehicle's own heading instead of turning it north."""
+        if self.phase in (Phase.WAIT_LINK, Phase.WAIT_HANDOVER) and math.isfinite(yaw_rad):
+            self._hold_yaw_rad = yaw_rad
+
     def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
         """A fresh LOCAL_POSITION_NED: maybe take over, step guidance, answer a setpoint."""
         if not all(math.isfinite(x) for x in (*lp.pos_ned_m, *lp.vel_ned_m_s)):
@@ -271,9 +280,7 @@ class MissionLogic:
             return None
         prev = self._last_pos
         self._last_pos = lp
-        self._last_pos_rx_s = now_s
-        if self._stale:
-            self._stale = False
+        if self._watch.fresh(now_s):
             self._event(now_s, "telemetry_fresh", "position stream back: resuming")
         if self.phase == Phase.WAIT_HANDOVER and self._can_fly(lp, prev):
             self._take_over(now_s, lp)
@@ -289,10 +296,10 @@ class MissionLogic:
         """Called when no position arrived for a setpoint period: repeats, staleness, holds."""
         if self.phase not in _FLYING or not self._flying_allowed():
             return None
-        age = math.inf if self._last_pos_rx_s is None else now_s - self._last_pos_rx_s
-        if age > self.safety.telemetry_timeout_s:
-            if not self._stale:
-                self._stale = True
+        was_stale = self._watch.stale
+        if self._watch.check(now_s):
+            if not was_stale:
+                age = self._watch.age_s(now_s)
                 self.failsafes.append("stale_telemetry")
                 self._event(now_s, "telemetry_stale", f"no position for {age:.2f} s: braking")
             # Guidance must restart its turn from the new position when data comes back.

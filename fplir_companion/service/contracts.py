@@ -48,6 +48,13 @@ class Notifier(Protocol):
     def watchdog(self) -> None:
         """WATCHDOG=1."""
 
+    def extend_timeout(self, timeout_s: float) -> None:
+        """EXTEND_TIMEOUT_USEC=... (the start may take ``timeout_s`` more)."""
+
+    @property
+    def watchdog_interval_s(self) -> float | None:
+        """The unit's WatchdogSec from ``WATCHDOG_USEC`` (s), or None."""
+
     def stopping(self) -> None:
         """STOPPING=1."""
 

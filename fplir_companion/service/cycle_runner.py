@@ -3,9 +3,21 @@ path service (``service.path_service.PathService``, one after the other), the la
 and lift-offs through ``mission.cycle``'s ``WorkCycle``, a collision reported by the autopilot
 ending it.
 
+Every phase runs on one ``service.loop.ServiceLoop`` for the whole cycle: the flights' steps,
+the line phases' step (``_LineStep``) and the waits between them (a mode change, a command's
+acknowledgement), so the watchdog pings, the setpoint rate and the vehicle clock never pause
+between steps, and READY=1 goes out once.
+
+On the line, as in the air, positions older than ``safety.telemetry_timeout_s``
+(``mission.stale``) stop every motion: zero-velocity setpoints in a landing or a lift-off that
+is streaming (no descent, no climb), the wheels commanded to 0 when walking
+(MAV_CMD_DO_SET_ACTUATOR, sent without waiting, again every ``WHEELS_REPEAT_S`` while stale);
+fresh positions resume the phase where it was (the walk commanded again). A phase's deadline is
+measured on the vehicle clock (``service.clock``) and fires whether positions come or not.
+
 The stop event (SIGTERM/SIGINT) ends it as a collision does: whatever step flies is halted,
 the wheels are braked, and, if the vehicle is armed, it is braked and handed over to the hold
-mode (``service.link.hand_over``). Steps are shown and published by their plan keys.
+mode (``ServiceLoop.brake_and_hand_over``). Steps are shown and published by their plan keys.
 """
 
 from __future__ import annotations
@@ -15,14 +27,13 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Coroutine, Sequence
 from dataclasses import replace
 from typing import Any
 
 from fplir_companion.errors import LinkError, MissionError
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.conductors import Conductor, Obstacle
-from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink
 from fplir_companion.mavlink.messages import (
@@ -40,8 +51,10 @@ from fplir_companion.mission.cycle import (
     CycleSetpoint,
     WorkCycle,
 )
-from fplir_companion.mission.logic import Event
+from fplir_companion.mission.logic import Event, Setpoint
 from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
+from fplir_companion.mission.stale import StaleWatch
+from fplir_companion.service.clock import PhaseDeadline
 from fplir_companion.service.collector import steady_collector
 from fplir_companion.service.contracts import (
     HANDOVER_TIMEOUT_S,
@@ -51,10 +64,11 @@ from fplir_companion.service.contracts import (
     ServiceReport,
     TelemetrySink,
 )
-from fplir_companion.service.link import hand_over, open_service_link
+from fplir_companion.service.link import open_service_link
+from fplir_companion.service.loop import ServiceLoop, Step
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.path_service import PathService
-from fplir_companion.service.payloads import event_payload, state_due, state_payload
+from fplir_companion.service.payloads import event_payload, state_payload
 from fplir_companion.service.planning import service_params
 from fplir_companion.service.tasks import first_failure
 from fplir_companion.telemetry.publisher import NullTelemetry
@@ -72,6 +86,8 @@ LIFT_OFF_BUDGET_S = 60.0
 WALK_MARGIN_S = 30.0
 #: A CRITICAL STATUSTEXT starting with this is a collision (the SITL's line model sends them).
 COLLISION_PREFIX = "collision"
+#: While positions are stale on a walk, the wheels' stop is sent again this often (s).
+WHEELS_REPEAT_S = 1.0
 #: How often the cycle's own progress line is given, in vehicle time (s).
 _CYCLE_PROGRESS_S = 2.0
 _LINE_PHASES = frozenset(
@@ -193,23 +209,29 @@ class _CycleRunner:
         self.control_s = 0.0
         self.longest_gap_s = 0.0
         self._last_sp_t: float | None = None
-        self._state_due_s: float | None = None
         self._next_progress_s = 0.0
         self._t0 = time.monotonic()
+        self.loop = ServiceLoop(
+            link,
+            ntf,
+            setpoint_rate_hz=cfg.rates.setpoint_rate_hz,
+            telemetry_rate_hz=cfg.rates.telemetry_rate_hz,
+            watch=self._watch_message,
+        )
 
     async def run(self) -> CycleReport:
         self._flush()
-        q = self.link.subscribe(maxsize=1024)
         try:
-            with steady_collector():
-                async with asyncio.TaskGroup() as tg:
-                    tg.create_task(self._watch(q), name="cycle-watch")
-                    tg.create_task(self._steps(), name="cycle-steps")
-        except BaseExceptionGroup as eg:
-            raise first_failure(eg) from eg
+            try:
+                with steady_collector():
+                    async with asyncio.TaskGroup() as tg:
+                        tg.create_task(self._watch_stop(), name="cycle-watch")
+                        tg.create_task(self._steps(), name="cycle-steps")
+            except BaseExceptionGroup as eg:
+                raise first_failure(eg) from eg
+            await self._finish()
         finally:
-            self.link.unsubscribe(q)
-        await self._finish()
+            self.loop.close()
         cyc = self.cycle
         return CycleReport(
             cyc.phase == CyclePhase.DONE,
@@ -227,18 +249,20 @@ class _CycleRunner:
 
     # --- tasks ---------------------------------------------------------------------------------
 
-    async def _watch(self, q: asyncio.Queue[Message]) -> None:
-        """Collisions (STATUSTEXT) and the stop, whatever step is flying: both halt the cycle."""
+    async def _watch_stop(self) -> None:
+        """The stop, whatever step is flying, halts the cycle (a collision does it from the
+        loop's watch, ``_watch_message``)."""
         while not self.ended.is_set():
-            try:
-                async with asyncio.timeout(0.05):
-                    msg = await q.get()
-            except TimeoutError:
-                msg = None
-            if isinstance(msg, StatusText):
-                self._note(msg)
             if self.stop.is_set():
                 self.halt.set()
+                return
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(0.05):
+                    await self.stop.wait()
+
+    def _watch_message(self, msg: Message) -> None:
+        if isinstance(msg, StatusText):
+            self._note(msg)
 
     async def _steps(self) -> None:
         cyc = self.cycle
@@ -262,7 +286,16 @@ class _CycleRunner:
         path = flight.path
         params = service_params(self.cfg, None, path.speed_m_s)
         svc = PathService(
-            self.cfg, path, params, self.link, fstop, self.tel, self.ntf, opts, self.obstacles
+            self.cfg,
+            path,
+            params,
+            self.link,
+            fstop,
+            self.tel,
+            self.ntf,
+            opts,
+            self.obstacles,
+            loop=self.loop,
         )
 
         async def relay() -> None:
@@ -306,94 +339,16 @@ class _CycleRunner:
                 fl = self.link.flavour
                 assert fl is not None  # the flight learnt it
                 try:
-                    await self.link.set_mode(fl.control_mode)
+                    await self.loop.during(self.link.set_mode(fl.control_mode))
                 except MissionError as exc:
                     self.cycle.fail(t, f"{flight.key}: {exc}")
 
     # --- landing, on the line, walking, lift-off -------------------------------------------------
 
     async def _line(self) -> None:
-        """The phases between two flights, one ``WorkCycle.on_state`` per position."""
-        cyc = self.cycle
-        link = self.link
-        q = link.subscribe(maxsize=4096)
-        period_s = 1.0 / self.cfg.rates.setpoint_rate_hz
-        last_sp: CycleSetpoint | None = None
-        last_sent = time.monotonic()
-        at: tuple[int, CyclePhase] | None = None
-        deadline_s = math.inf
-        seen = link.latest(ExtendedSysState)
-        last_landed = c.MAV_LANDED_STATE_UNDEFINED if seen is None else seen.landed_state
-        try:
-            while not self.halt.is_set() and cyc.phase in _LINE_PHASES:
-                try:
-                    async with asyncio.timeout(period_s):
-                        batch = [await q.get()]
-                except TimeoutError:
-                    batch = []
-                while not q.empty():
-                    batch.append(q.get_nowait())
-                newest: LocalPosition | None = None
-                landed_changed = False
-                for msg in batch:
-                    if isinstance(msg, LocalPosition):
-                        newest = msg
-                    elif isinstance(msg, ExtendedSysState):
-                        landed_changed |= msg.landed_state != last_landed
-                        last_landed = msg.landed_state
-                    elif isinstance(msg, StatusText):
-                        self._note(msg)
-                if self.halt.is_set():
-                    break
-                if newest is None and landed_changed:
-                    # A new landed state is acted on at once, with the latest position: the
-                    # lift-off is steered from the moment its take-off leaves the line.
-                    newest = link.latest(LocalPosition)
-                if newest is not None:
-                    t = newest.time_boot_ms / 1000.0
-                    if at != (cyc.index, cyc.phase):
-                        at = (cyc.index, cyc.phase)
-                        deadline_s = t + self._budget_s()
-                    elif t > deadline_s:
-                        cyc.fail(t, f"{cyc.phase} of {self._step_key()} not done in time")
-                        break
-                    att = link.latest(Attitude)
-                    if att is None:
-                        continue
-                    ext = link.latest(ExtendedSysState)
-                    hb = link.latest(Heartbeat)
-                    landed = c.MAV_LANDED_STATE_UNDEFINED if ext is None else ext.landed_state
-                    out = cyc.on_state(
-                        t,
-                        newest.pos_ned_m,
-                        newest.vel_ned_m_s,
-                        (att.roll_rad, att.pitch_rad, att.yaw_rad),
-                        landed,
-                        hb is not None and hb.armed,
-                    )
-                    self._publish_state(newest, hb, att)
-                    self._progress(newest)
-                    for cmd in out.commands:
-                        if not await self._command(cmd, t):
-                            break
-                    if out.setpoint is not None and cyc.phase not in (
-                        CyclePhase.FAILED,
-                        CyclePhase.DONE,
-                    ):
-                        self._send(out.setpoint, t)
-                        last_sp, last_sent = out.setpoint, time.monotonic()
-                        if cyc.phase not in _LINE_PHASES:
-                            # The step's last setpoint (a lift-off's stop at the hover height):
-                            # the next flight's own stream takes over.
-                            last_sp, self._last_sp_t = None, None
-                    else:
-                        last_sp, self._last_sp_t = None, None
-                elif last_sp is not None and time.monotonic() - last_sent >= period_s:
-                    self._send(last_sp, self._vehicle_s())
-                    last_sent = time.monotonic()
-                self._flush()
-        finally:
-            link.unsubscribe(q)
+        """The phases between two flights, on the loop: one ``WorkCycle.on_state`` per
+        position (``_LineStep``)."""
+        await self.loop.run(_LineStep(self))
 
     def _budget_s(self) -> float:
         """Vehicle-time bound of the current phase (s)."""
@@ -427,13 +382,9 @@ class _CycleRunner:
             return False
         return True
 
-    def _send(self, sp: CycleSetpoint, t: float) -> None:
-        """A setpoint of the cycle, counted with the vehicle time it went out at."""
-        try:
-            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
-        except ValueError as exc:  # non-finite: never reaches the autopilot
-            log.error("setpoint refused: %s", exc)
-            return
+    def _count(self, t: float) -> None:
+        """A setpoint of the cycle going out at vehicle time ``t``: counted, and its gap to the
+        previous one measured (``CycleReport.longest_gap_s``)."""
         self.sent += 1
         if self._last_sp_t is not None and t >= self._last_sp_t:
             gap = t - self._last_sp_t
@@ -459,33 +410,24 @@ class _CycleRunner:
         if cyc.phase == CyclePhase.DONE:
             self._event("mission", f"work cycle complete: switching to {fl.hold_mode}")
             with contextlib.suppress(MissionError, LinkError, ValueError, TimeoutError):
-                await asyncio.wait_for(self.link.set_mode(fl.hold_mode), HANDOVER_TIMEOUT_S)
-            return
-        with contextlib.suppress(LinkError, ValueError):
-            # The wheels braked, whether or not the robot was walking.
-            self.link.send_message(
-                codec.command_long_message(
-                    self.link.target_sysid,
-                    self.link.target_compid,
-                    c.MAV_CMD_DO_SET_ACTUATOR,
-                    (0.0,),
+                await self.loop.during(
+                    asyncio.wait_for(self.link.set_mode(fl.hold_mode), HANDOVER_TIMEOUT_S)
                 )
-            )
+            return
         if not hb.armed:
+            # The wheels braked, whether or not the robot was walking.
+            self.loop.stop_wheels()
             return
         att = self.link.latest(Attitude)
         yaw = 0.0 if att is None else att.yaw_rad
-        for _ in range(3):
-            with contextlib.suppress(LinkError, ValueError):
-                self.link.send_setpoint((0.0, 0.0, 0.0), yaw)
-        self._event("shutdown", f"braked; {fl.hold_mode} requested: {cyc.failure}")
-        await hand_over(self.link, fl, self.opts.stop_handover)
+        self._event("shutdown", f"braking; {fl.hold_mode} requested: {cyc.failure}")
+        await self.loop.brake_and_hand_over(yaw, self.opts.stop_handover, wheels=True)
 
     # --- helpers -------------------------------------------------------------------------------
 
     def _note(self, msg: StatusText) -> None:
-        """A STATUSTEXT: logged; the first CRITICAL ``collision ...`` halts the cycle."""
-        log.info("autopilot: %s", msg.text)
+        """A STATUSTEXT (the loop logs it): the first CRITICAL ``collision ...`` halts the
+        cycle."""
         if (
             not self.collision
             and msg.severity <= c.MAV_SEVERITY_CRITICAL
@@ -521,13 +463,9 @@ class _CycleRunner:
             self.tel.publish_event(payload)
 
     def _publish_state(self, lp: LocalPosition, hb: Heartbeat | None, att: Attitude) -> None:
-        """The state at ``telemetry_rate_hz`` of vehicle time, its phase the cycle's."""
-        period_s = 1.0 / self.cfg.rates.telemetry_rate_hz
+        """The state (the loop says when: ``telemetry_rate_hz`` of vehicle time), its phase the
+        cycle's."""
         t_s = lp.time_boot_ms / 1000.0
-        due = state_due(self._state_due_s, t_s, period_s)
-        if due is None:
-            return
-        self._state_due_s = due
         mode = "" if hb is None else hb.mode
         armed = hb is not None and hb.armed
         self.tel.publish_state(state_payload(t_s, lp, att, mode, armed, str(self.cycle.phase)))
@@ -542,3 +480,140 @@ class _CycleRunner:
             f"t={t_s:6.1f} s  {self.cycle.phase!s:<13} {self._step_key()}  "
             f"NED ({n:.2f}, {e:.2f}, {d:.2f})"
         )
+
+
+class _LineStep(Step):
+    """Landing, on the line, walking and lift-off on the cycle's loop: ``WorkCycle`` decides;
+    stale positions stop every motion; the phase's deadline fires with or without positions
+    (module doc)."""
+
+    def __init__(self, runner: _CycleRunner) -> None:
+        self.r = runner
+        self.cyc = runner.cycle
+        self.loop = runner.loop
+        link = runner.link
+        rx_s = self.loop.clock.rx_s
+        self.stale = StaleWatch(
+            runner.cfg.safety.telemetry_timeout_s, None if math.isnan(rx_s) else rx_s
+        )
+        self.deadline = PhaseDeadline()
+        self.last_sp: CycleSetpoint | None = None
+        seen = link.latest(ExtendedSysState)
+        self.landed = c.MAV_LANDED_STATE_UNDEFINED if seen is None else seen.landed_state
+        self.landed_changed = False
+        self.commands: tuple[Command, ...] = ()
+        self.commands_t_s = math.nan
+        self.wheels_due_s = -math.inf
+
+    def on_message(self, now_s: float, msg: Message) -> None:
+        if isinstance(msg, ExtendedSysState):
+            self.landed_changed |= msg.landed_state != self.landed
+            self.landed = msg.landed_state
+
+    def restep(self) -> bool:
+        # A new landed state is acted on at once, with the latest position: the lift-off is
+        # steered from the moment its take-off leaves the line.
+        return self.landed_changed
+
+    def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
+        self.landed_changed = False
+        cyc = self.cyc
+        r = self.r
+        if self.stale.fresh(now_s):
+            r._event("telemetry_fresh", f"position stream back: resuming {cyc.phase}")
+        t = lp.time_boot_ms / 1000.0
+        if self._expired(t):
+            return None
+        link = r.link
+        att = link.latest(Attitude)
+        if att is None:
+            return None
+        ext = link.latest(ExtendedSysState)
+        hb = link.latest(Heartbeat)
+        landed = c.MAV_LANDED_STATE_UNDEFINED if ext is None else ext.landed_state
+        out = cyc.on_state(
+            t,
+            lp.pos_ned_m,
+            lp.vel_ned_m_s,
+            (att.roll_rad, att.pitch_rad, att.yaw_rad),
+            landed,
+            hb is not None and hb.armed,
+        )
+        r._progress(lp)
+        self.commands, self.commands_t_s = out.commands, t
+        if out.setpoint is None or cyc.phase in (CyclePhase.FAILED, CyclePhase.DONE):
+            self.last_sp, r._last_sp_t = None, None
+            return None
+        sp = out.setpoint
+        r._count(t)
+        if cyc.phase in _LINE_PHASES:
+            self.last_sp = sp
+        else:
+            # The step's last setpoint (a lift-off's stop at the hover height): the next
+            # flight's own stream takes over.
+            self.last_sp, r._last_sp_t = None, None
+        return Setpoint(sp.vel_ned_m_s, sp.accel_ned_m_s2, sp.yaw_rad)
+
+    def work(self) -> Coroutine[Any, Any, None] | None:
+        if not self.commands:
+            return None
+        cmds, t = self.commands, self.commands_t_s
+        self.commands = ()
+        return self._send_commands(cmds, t)
+
+    async def _send_commands(self, cmds: tuple[Command, ...], t: float) -> None:
+        for cmd in cmds:
+            if not await self.r._command(cmd, t):
+                return
+
+    def publish(self, now_s: float, lp: LocalPosition, sp: Setpoint | None) -> None:
+        att = self.r.link.latest(Attitude)
+        if att is not None:
+            self.r._publish_state(lp, self.r.link.latest(Heartbeat), att)
+
+    def on_tick(self, now_s: float) -> Setpoint | None:
+        cyc = self.cyc
+        t = self.loop.vehicle_s()
+        if self._expired(t):
+            return None
+        was_stale = self.stale.stale
+        if self.stale.check(now_s):
+            if not was_stale:
+                age_s = self.stale.age_s(now_s)
+                self.r._event(
+                    "telemetry_stale",
+                    f"no position for {age_s:.2f} s in {cyc.phase}: every motion stopped",
+                )
+                cyc.motion_stopped()
+            return self._stopped(now_s, t)
+        if self.last_sp is None:
+            return None
+        self.r._count(t)
+        sp = self.last_sp
+        return Setpoint(sp.vel_ned_m_s, sp.accel_ned_m_s2, sp.yaw_rad)
+
+    def _stopped(self, now_s: float, t: float) -> Setpoint | None:
+        """While stale: the wheels stopped (walking), zero velocity (a streaming landing or
+        lift-off: no descent, no climb), nothing else."""
+        cyc = self.cyc
+        if cyc.phase == CyclePhase.WALK and now_s >= self.wheels_due_s:
+            self.wheels_due_s = now_s + WHEELS_REPEAT_S
+            self.loop.stop_wheels()
+        if self.last_sp is None or cyc.phase not in (CyclePhase.LAND, CyclePhase.LIFT_OFF):
+            return None
+        self.r._count(t)
+        return Setpoint((0.0, 0.0, 0.0), None, self.last_sp.yaw_rad, brake=True)
+
+    def _expired(self, t: float) -> bool:
+        """The phase's deadline at vehicle time ``t``: when passed, the cycle fails."""
+        cyc = self.cyc
+        if not self.deadline.expired((cyc.index, cyc.phase), t, self.r._budget_s()):
+            return False
+        cyc.fail(t, f"{cyc.phase} of {self.r._step_key()} not done in time")
+        return True
+
+    def after(self, now_s: float) -> None:
+        self.r._flush()
+
+    def done(self) -> bool:
+        return self.r.halt.is_set() or self.cyc.phase not in _LINE_PHASES

@@ -4,21 +4,30 @@ Under ``Type=notify`` systemd passes a unix datagram socket in ``NOTIFY_SOCKET``
 abstract socket written with a leading ``@``) and, with ``WatchdogSec=``, the watchdog period in
 ``WATCHDOG_USEC`` (for the process ``WATCHDOG_PID``, when set). The service sends
 
-* ``READY=1`` once the autopilot link and zenoh are up,
-* ``WATCHDOG=1`` from the control loop itself, at least twice per period, so that a stalled
-  loop (not just a dead process) gets the service killed and restarted,
+* ``EXTEND_TIMEOUT_USEC=<us>`` while it waits for the autopilot's first HEARTBEAT, with every
+  watchdog ping: the start lasts as long as the wait does, and no longer than a few seconds
+  after the wait stops (systemd's watchdog is not armed before READY=1),
+* ``READY=1`` once per process, when the autopilot link is up,
+* ``WATCHDOG=1`` from the control loop itself (``service.loop``), in every phase, at least
+  twice per period, so that a stalled loop (not just a dead process) gets the service killed
+  and restarted,
 * ``STATUS=<text>`` with the mission phase (shown by ``systemctl status``),
-* ``STOPPING=1`` when it begins to shut down.
+* ``STOPPING=1`` once, when the process is about to exit (``run`` sends it).
 
-Outside systemd (``NOTIFY_SOCKET`` unset) every call does nothing. A failed send is counted in
-``errors`` and never raised: the control loop must not die because the manager went away.
+Outside systemd (``NOTIFY_SOCKET`` unset) every call does nothing. A ``NOTIFY_SOCKET`` path
+that is not a socket (a regular file, a directory, nothing) is a user's mistake ``check``
+refuses in one line before anything flies. A failed send is counted in ``errors`` and never
+raised: the control loop must not die because the manager went away.
 """
 
 from __future__ import annotations
 
 import os
 import socket
+import stat
 from collections.abc import Mapping
+
+from fplir_companion.errors import ConfigError
 
 
 def _socket_address(raw: str) -> str | bytes | None:
@@ -64,6 +73,7 @@ class SystemdNotifier:
     def __init__(self, env: Mapping[str, str] | None = None) -> None:
         environ: Mapping[str, str] = os.environ if env is None else env
         raw = environ.get("NOTIFY_SOCKET", "")
+        self._raw = raw
         self._address = _socket_address(raw) if raw else None
         self._watchdog_s = _watchdog_interval_s(environ) if self._address is not None else None
         self._sock: socket.socket | None = None
@@ -85,6 +95,37 @@ class SystemdNotifier:
         """``WatchdogSec`` of the unit (s), or ``None``: send ``watchdog()`` at half of it."""
         return self._watchdog_s
 
+    def check(self) -> None:
+        """Refuse a ``NOTIFY_SOCKET`` path that is not a socket, before anything starts.
+
+        Raises
+        ------
+        ConfigError
+            The path does not exist, or is a regular file, a directory or anything but a
+            socket (an abstract ``@name`` cannot be looked at and is taken as given).
+        """
+        if not isinstance(self._address, str):
+            return
+        try:
+            mode = os.stat(self._address).st_mode
+        except OSError as exc:
+            raise ConfigError(
+                "NOTIFY_SOCKET", "", f"{self._address}: {exc.strerror or exc}"
+            ) from None
+        if not stat.S_ISSOCK(mode):
+            kind = (
+                "a directory"
+                if stat.S_ISDIR(mode)
+                else "a regular file"
+                if stat.S_ISREG(mode)
+                else "not a socket"
+            )
+            raise ConfigError(
+                "NOTIFY_SOCKET",
+                "",
+                f"{self._address} is {kind}, not the service manager's notify socket",
+            )
+
     def ready(self) -> None:
         """``READY=1``: start-up is complete (the unit becomes active)."""
         self.notify("READY=1")
@@ -96,6 +137,10 @@ class SystemdNotifier:
     def watchdog(self) -> None:
         """``WATCHDOG=1``: the control loop is alive."""
         self.notify("WATCHDOG=1")
+
+    def extend_timeout(self, timeout_s: float) -> None:
+        """``EXTEND_TIMEOUT_USEC``: the start (or stop) may take ``timeout_s`` more from now."""
+        self.notify(f"EXTEND_TIMEOUT_USEC={round(timeout_s * 1e6)}")
 
     def stopping(self) -> None:
         """``STOPPING=1``: shutting down (systemd then waits for the exit)."""

@@ -4,22 +4,25 @@
 streams it needs, and runs its tasks in one ``asyncio.TaskGroup`` so that no task dies silently
 — a crash of any of them ends the service with that error:
 
-- **control**: every decoded message goes through ``MissionLogic`` (pure, ``mission.logic``); one
-  guidance step per fresh LOCAL_POSITION_NED, its setpoint sent at once. When no position
-  arrives for a setpoint period it ticks the logic, which brakes on stale telemetry and keeps a
-  hold streaming. It pings the systemd watchdog, so a stalled control loop gets the service
-  killed.
+- **control**: the service's one loop (``service.loop``) with this flight's step: every decoded
+  message goes through ``MissionLogic`` (pure, ``mission.logic``); one guidance step per fresh
+  LOCAL_POSITION_NED, its setpoint sent at once. When no position arrives for a setpoint
+  period the loop ticks the logic, which brakes on stale telemetry and keeps a hold streaming.
+  The loop pings the systemd watchdog, so a stalled control loop gets the service killed.
 - **actions**: commands that wait for an ACK (``auto_start``: mode, arm, take-off; at the end:
   hold or land), off the control path.
 - **telemetry**: the status queryable and the systemd STATUS line; the ``state`` publication
   itself is clocked by the positions in **control** (``telemetry_rate_hz`` of vehicle time,
   ``service.payloads``).
 
-The work cycle (``service.cycle_runner``) flies each of its flights through ``PathService``.
+The work cycle (``service.cycle_runner``) flies each of its flights through ``PathService``, on
+the cycle's own loop (READY=1 once per run, the pings uninterrupted between flights).
 
 The stop event (SIGTERM/SIGINT) ends every task; then the service brakes, hands over to the hold
-mode if it was flying (``service.link.hand_over``: confirmed on the robot, requested once for a
-simulator torn down with the service), and returns.
+mode if it was flying (``ServiceLoop.brake_and_hand_over``: confirmed on the robot, requested
+once for a simulator torn down with the service), and returns. STOPPING=1 is not sent here: a
+flight of the work cycle ends this way too, and the process goes on (``run`` sends it, once,
+as it exits).
 
 Segments are counted from 0 inside (guidance, the mission logic) and shown and published from
 1 (segment k joins waypoints k and k + 1): the progress line, the ``guidance`` payload's and the
@@ -43,7 +46,7 @@ import time
 from collections.abc import Coroutine, Sequence
 from typing import Any
 
-from fplir_companion.errors import LinkError, MissionError, NoHeartbeat
+from fplir_companion.errors import LinkError, MissionError
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.guidance.conductors import Obstacle
 from fplir_companion.guidance.metrics import run_metrics, summary_of
@@ -56,7 +59,7 @@ from fplir_companion.mavlink.messages import (
     ExtendedSysState,
     Heartbeat,
     LocalPosition,
-    StatusText,
+    Message,
 )
 from fplir_companion.mission.logic import Event, MissionLogic, Phase, Setpoint
 from fplir_companion.service.collector import steady_collector
@@ -66,12 +69,12 @@ from fplir_companion.service.contracts import (
     ServiceReport,
     TelemetrySink,
 )
-from fplir_companion.service.link import hand_over, open_service_link
+from fplir_companion.service.link import open_service_link
+from fplir_companion.service.loop import HEARTBEAT_LOG_PERIOD_S, ServiceLoop, Step
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.payloads import (
     event_payload,
     guidance_payload,
-    state_due,
     state_payload,
     status_payload,
 )
@@ -82,12 +85,8 @@ log = logging.getLogger("fplir_companion.service.path_service")
 
 #: Lowest take-off height when the path starts on the ground (m): clear of ground effect.
 MIN_TAKEOFF_HEIGHT_M = 0.5
-#: Period of the systemd watchdog pings (s): well inside any sane WatchdogSec.
-WATCHDOG_PERIOD_S = 0.25
 #: Period of the telemetry task: heartbeat watch, status while no position comes (s).
 TELEMETRY_TASK_PERIOD_S = 0.5
-#: While waiting for the autopilot's first HEARTBEAT, or while it is lost, a log line this often (s).
-HEARTBEAT_LOG_PERIOD_S = 10.0
 
 
 async def run_service(
@@ -123,7 +122,8 @@ async def run_service(
 
 class PathService:
     """One path flown over a link: the tasks of ``run_service`` and its shutdown and report (the
-    work cycle runs one per planned flight)."""
+    work cycle runs one per planned flight, on its own ``loop``; without one the flight makes
+    its own)."""
 
     def __init__(
         self,
@@ -136,8 +136,10 @@ class PathService:
         ntf: Notifier,
         opts: ServiceOptions,
         conductors: tuple[Obstacle, ...],
+        loop: ServiceLoop | None = None,
     ) -> None:
         self.cfg = cfg
+        self.loop = loop
         self.path = path
         self.params = params
         self.link = link
@@ -155,7 +157,6 @@ class PathService:
         self.owns_flight = False
         self.last_attitude: Attitude | None = None
         self.last_position: LocalPosition | None = None
-        self._state_due_s: float | None = None
         self._event_log: list[Event] = []
         self._t0 = time.monotonic()
         self.hb_outage = OutageLog(
@@ -167,7 +168,22 @@ class PathService:
         self.config_digest = hashlib.sha256(repr((cfg, *flown, params)).encode()).hexdigest()[:16]
 
     async def run(self) -> ServiceReport:
-        hb = await self._wait_autopilot()
+        if self.loop is not None:
+            return await self._run(self.loop)
+        rates = self.cfg.rates
+        loop = ServiceLoop(
+            self.link,
+            self.ntf,
+            setpoint_rate_hz=rates.setpoint_rate_hz,
+            telemetry_rate_hz=rates.telemetry_rate_hz,
+        )
+        try:
+            return await self._run(loop)
+        finally:
+            loop.close()
+
+    async def _run(self, loop: ServiceLoop) -> ServiceReport:
+        hb = await loop.wait_autopilot(self.stop, self.opts.heartbeat_timeout_s)
         if hb is None:  # stopped before the autopilot answered: nothing was flown
             return ServiceReport(False, [], {}, 0)
         fl = self.link.flavour
@@ -182,93 +198,29 @@ class PathService:
             record=self.opts.record,
         )
         self.logic.on_heartbeat(self._now(), hb)
+        att = self.link.latest(Attitude)
+        if att is not None:
+            self.logic.on_attitude(att.yaw_rad)
         log.info(
             "autopilot %s (%s), mode %s", fl.name, hb.mode, "armed" if hb.armed else "disarmed"
         )
-        await self._request_streams()
-        self.ntf.ready()
+        await loop.during(self._request_streams())
+        loop.ready()
         self._flush_events()
         try:
             with steady_collector():
                 async with asyncio.TaskGroup() as tg:
-                    tg.create_task(self._control(), name="control")
+                    tg.create_task(loop.run(_PathStep(self, loop)), name="control")
                     tg.create_task(self._actions(), name="actions")
                     tg.create_task(self._telemetry(), name="telemetry")
         except BaseExceptionGroup as eg:
             # One task failed and the group cancelled the others: raise that failure itself.
             raise first_failure(eg) from eg
         finally:
-            await self._shutdown()
+            await self._shutdown(loop)
         return self._report()
 
     # --- tasks ---------------------------------------------------------------------------------
-
-    async def _control(self) -> None:
-        logic = self._logic()
-        q = self.link.subscribe(maxsize=4096)
-        period_s = 1.0 / self.cfg.rates.setpoint_rate_hz
-        last_sent = time.monotonic()
-        last_watchdog = 0.0
-        next_progress = 0.0
-        try:
-            while not self.stop.is_set():
-                try:
-                    # Not asyncio.wait_for: on Python 3.11 it swallows a cancellation that
-                    # arrives as a message does, and this loop (never idle) then outlives the
-                    # TaskGroup's cancel: a crashed sibling task or a cancelled service hangs.
-                    async with asyncio.timeout(period_s):
-                        batch = [await q.get()]
-                except TimeoutError:
-                    batch = []
-                while not q.empty():
-                    batch.append(q.get_nowait())
-                now = self._now()
-                sp: Setpoint | None = None
-                # In arrival order, except that only the newest position steps guidance: when the
-                # loop fell behind (a loaded computer), acting on stale positions only adds lag.
-                newest: LocalPosition | None = None
-                for msg in batch:
-                    if isinstance(msg, LocalPosition):
-                        newest = msg
-                    elif isinstance(msg, Heartbeat):
-                        logic.on_heartbeat(now, msg)
-                    elif isinstance(msg, ExtendedSysState):
-                        logic.on_extended_sys_state(msg)
-                    elif isinstance(msg, Attitude):
-                        self.last_attitude = msg
-                    elif isinstance(msg, StatusText):
-                        log.info("autopilot: %s", msg.text)
-                if newest is not None:
-                    self.last_position = newest
-                    sp = logic.on_position(now, newest)
-                    # Guidance diagnostics ride with the state, at telemetry_rate_hz of vehicle
-                    # time: every step would double the telemetry's cost for a ground station
-                    # that redraws at a few hertz.
-                    if self._publish_state(newest) and sp is not None and not sp.brake:
-                        self._publish_guidance(newest)
-                    t_sim = newest.time_boot_ms / 1000.0
-                    if self.opts.progress is not None and t_sim >= next_progress:
-                        next_progress = t_sim + 2.0
-                        self.opts.progress(self._progress_line(newest))
-                if sp is None and time.monotonic() - last_sent >= period_s:
-                    sp = logic.on_tick(now)
-                    if sp is None and self.prestream:
-                        sp = logic.hold_setpoint()
-                if sp is not None:
-                    self._send(sp)
-                    last_sent = time.monotonic()
-                if time.monotonic() - last_watchdog >= WATCHDOG_PERIOD_S:
-                    # From the control loop itself: a stalled loop stops the pings.
-                    self.ntf.watchdog()
-                    last_watchdog = time.monotonic()
-                self._flush_events()
-                if not self.done.is_set() and (
-                    logic.phase == Phase.DONE
-                    or (self.opts.end_on_hold and logic.phase == Phase.HOLD)
-                ):
-                    self.done.set()
-        finally:
-            self.link.unsubscribe(q)
 
     async def _actions(self) -> None:
         logic = self._logic()
@@ -374,37 +326,6 @@ class PathService:
 
     # --- helpers -------------------------------------------------------------------------------
 
-    async def _wait_autopilot(self) -> Heartbeat | None:
-        """The autopilot's first HEARTBEAT, however long it takes (or None when stopped).
-
-        Logs every ``HEARTBEAT_LOG_PERIOD_S`` and feeds the systemd watchdog meanwhile, so a
-        flight controller that boots after the onboard computer finds the service waiting,
-        not restarted into systemd's start limit. READY=1 comes only after this.
-        """
-        t0 = time.monotonic()
-        next_log = t0 + HEARTBEAT_LOG_PERIOD_S
-        limit = self.opts.heartbeat_timeout_s
-        self.ntf.status(f"waiting for the autopilot heartbeat on {self.link.url}")
-        log.info("waiting for the autopilot heartbeat on %s", self.link.url)
-        while not self.stop.is_set():
-            self.ntf.watchdog()
-            try:
-                return await self.link.wait_heartbeat(timeout_s=WATCHDOG_PERIOD_S)
-            except NoHeartbeat:
-                waited_s = time.monotonic() - t0
-                if limit is not None and waited_s >= limit:
-                    raise NoHeartbeat(
-                        f"no HEARTBEAT from the autopilot on {self.link.url} within {limit:g} s"
-                    ) from None
-                if time.monotonic() >= next_log:
-                    next_log += HEARTBEAT_LOG_PERIOD_S
-                    log.info(
-                        "waiting for the autopilot heartbeat on %s, %.0f s",
-                        self.link.url,
-                        waited_s,
-                    )
-        return None
-
     async def _request_streams(self) -> None:
         rate = self.cfg.mavlink.stream_rate_hz
         for msg_id, hz in (
@@ -491,28 +412,10 @@ class PathService:
             return max(MIN_TAKEOFF_HEIGHT_M, lp.pos_ned_m[2] - p1[2])
         return self.cfg.mission.takeoff_altitude_m
 
-    def _send(self, sp: Setpoint) -> None:
-        try:
-            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
-        except ValueError as exc:  # non-finite: never reaches the autopilot
-            log.error("setpoint refused: %s", exc)
-            return
-        self.sent += 1
-
-    def _publish_state(self, lp: LocalPosition) -> bool:
-        """Publish ``lp`` as ``state`` (and refresh the status) when due: ``telemetry_rate_hz``
-        of *vehicle* time. Returns whether it did.
-
-        Clocked by the positions themselves (not a wall-clock timer), so that the rate holds
-        per simulated second in a sped-up SITL as it does per second on the robot; due times
-        advance by whole periods, so the average never falls below the rate.
-        """
-        period_s = 1.0 / self.cfg.rates.telemetry_rate_hz
+    def _publish_state(self, lp: LocalPosition) -> None:
+        """Publish ``lp`` as ``state`` and refresh the status (the loop says when: at
+        ``telemetry_rate_hz`` of *vehicle* time)."""
         t_s = lp.time_boot_ms / 1000.0
-        due = state_due(self._state_due_s, t_s, period_s)
-        if due is None:
-            return False
-        self._state_due_s = due
         logic = self._logic()
         self.tel.publish_state(
             state_payload(t_s, lp, self.last_attitude, logic.mode, logic.armed, str(logic.phase))
@@ -520,7 +423,6 @@ class PathService:
         # The status queryable follows the same clock: refreshed only on the telemetry task's
         # wall-clock period, it lagged a sped-up SITL by seconds of vehicle time.
         self.tel.set_status(self._status())
-        return True
 
     def _publish_guidance(self, lp: LocalPosition) -> None:
         out = self._logic().last_output
@@ -566,29 +468,27 @@ class PathService:
         self._logic().events.append(Event(self._now(), name, detail))
         self._flush_events()
 
-    async def _shutdown(self) -> None:
+    async def _shutdown(self, loop: ServiceLoop) -> None:
         """Brake and hand over to the hold mode if the service was flying."""
         logic = self.logic
         if logic is None:
             return
-        self.ntf.stopping()
         # Only while the vehicle is still ours: armed in GUIDED/OFFBOARD and either flying the
         # path or in the take-off this service commanded. Never after a pilot took it back.
         if logic.phase == Phase.DONE or not logic.in_control_mode:
             return
         if not (logic.streaming or self.owns_flight):
             return
-        for _ in range(3):
-            with contextlib.suppress(LinkError, ValueError):
-                self._send(logic.hold_setpoint())
         fl = self.link.flavour
         if fl is None:
             return
         if self.opts.stop_handover == "request":
-            self._event("shutdown", f"braked; {fl.hold_mode} requested (the simulator stops too)")
+            self._event("shutdown", f"braking; {fl.hold_mode} requested (the simulator stops too)")
         else:
-            self._event("shutdown", f"braked; handing over to {fl.hold_mode}")
-        await hand_over(self.link, fl, self.opts.stop_handover)
+            self._event("shutdown", f"braking; handing over to {fl.hold_mode}")
+        base = loop.sent
+        await loop.brake_and_hand_over(logic.hold_setpoint().yaw_rad, self.opts.stop_handover)
+        self.sent += loop.sent - base
 
     def _report(self) -> ServiceReport:
         logic = self._logic()
@@ -620,3 +520,61 @@ class PathService:
 
     def _now(self) -> float:
         return time.monotonic() - self._t0
+
+
+class _PathStep(Step):
+    """The path flight on the service's loop: ``MissionLogic`` decides, ``PathService``
+    publishes."""
+
+    def __init__(self, svc: PathService, loop: ServiceLoop) -> None:
+        self.svc = svc
+        self.loop = loop
+        self.logic = svc._logic()
+        self.base = loop.sent
+        self.next_progress_s = 0.0
+
+    def on_message(self, now_s: float, msg: Message) -> None:
+        if isinstance(msg, Heartbeat):
+            self.logic.on_heartbeat(now_s, msg)
+        elif isinstance(msg, ExtendedSysState):
+            self.logic.on_extended_sys_state(msg)
+        elif isinstance(msg, Attitude):
+            self.svc.last_attitude = msg
+            self.logic.on_attitude(msg.yaw_rad)
+
+    def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
+        svc = self.svc
+        svc.last_position = lp
+        sp = self.logic.on_position(now_s, lp)
+        t_sim = lp.time_boot_ms / 1000.0
+        if svc.opts.progress is not None and t_sim >= self.next_progress_s:
+            self.next_progress_s = t_sim + 2.0
+            svc.opts.progress(svc._progress_line(lp))
+        return sp
+
+    def publish(self, now_s: float, lp: LocalPosition, sp: Setpoint | None) -> None:
+        self.svc._publish_state(lp)
+        # Guidance diagnostics ride with the state, at telemetry_rate_hz of vehicle time:
+        # every step would double the telemetry's cost for a ground station that redraws at
+        # a few hertz.
+        if sp is not None and not sp.brake:
+            self.svc._publish_guidance(lp)
+
+    def on_tick(self, now_s: float) -> Setpoint | None:
+        sp = self.logic.on_tick(now_s)
+        if sp is None and self.svc.prestream:
+            sp = self.logic.hold_setpoint()
+        return sp
+
+    def after(self, now_s: float) -> None:
+        svc = self.svc
+        svc.sent = self.loop.sent - self.base
+        svc._flush_events()
+        logic = self.logic
+        if not svc.done.is_set() and (
+            logic.phase == Phase.DONE or (svc.opts.end_on_hold and logic.phase == Phase.HOLD)
+        ):
+            svc.done.set()
+
+    def done(self) -> bool:
+        return self.svc.stop.is_set()

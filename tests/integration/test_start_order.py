@@ -23,7 +23,7 @@ from fplir_companion.errors import LinkError
 from fplir_companion.files.config import parse_config
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink.connection import open_link
-from fplir_companion.service import path_service as service_mod
+from fplir_companion.service import loop as loop_mod
 from fplir_companion.service.contracts import ServiceOptions
 from fplir_companion.service.path_service import run_service
 from fplir_companion.service.planning import service_params
@@ -48,8 +48,13 @@ class RecordingNotifier:
     def status(self, text: str) -> None:
         self.calls.append(("status", text))
 
+    watchdog_interval_s: float | None = None
+
     def watchdog(self) -> None:
         self.calls.append(("watchdog", ""))
+
+    def extend_timeout(self, timeout_s: float) -> None:
+        self.calls.append(("extend_timeout", f"{timeout_s:g}"))
 
     def stopping(self) -> None:
         self.calls.append(("stopping", ""))
@@ -61,8 +66,8 @@ class RecordingNotifier:
 async def test_the_service_waits_for_a_late_autopilot_and_is_ready_only_then(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
-    monkeypatch.setattr(service_mod, "HEARTBEAT_LOG_PERIOD_S", 0.5)
-    caplog.set_level(logging.INFO, logger="fplir_companion.service.path_service")
+    monkeypatch.setattr(loop_mod, "HEARTBEAT_LOG_PERIOD_S", 0.5)
+    caplog.set_level(logging.INFO, logger="fplir_companion.service.loop")
     port = free_udp_port()
     url = f"udpin:{LOOPBACK}:{port}"
     cfg = parse_config({"mavlink": {"connection": url}, "zenoh": {"enabled": False}}, source="test")

@@ -269,7 +269,12 @@ class CountingNotifier:
         self.statuses += 1
         self.on_status(self.statuses)
 
+    watchdog_interval_s: float | None = None
+
     def watchdog(self) -> None:
+        pass
+
+    def extend_timeout(self, timeout_s: float) -> None:
         pass
 
     def stopping(self) -> None:

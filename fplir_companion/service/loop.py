@@ -1,0 +1,360 @@
+"""The service's one control loop: every phase of a run flies on it (the path flight through
+``MissionLogic``, the work cycle's landing, on the line, walking and lift-off through
+``WorkCycle``, and the waits between them), the phase's own decisions a ``Step``.
+
+One ``ServiceLoop`` per run (``run_service``, ``run_cycle``), over one link and one
+subscription. What it does, once, for every phase:
+
+- **Draining**: messages are taken in batches (all that queued while the loop was busy); in
+  arrival order, except that only the newest LOCAL_POSITION_NED is stepped: when the loop fell
+  behind (a loaded computer), acting on stale positions only adds lag. STATUSTEXT is logged
+  and shown to the run's watcher (the cycle's collision rule).
+- **The vehicle clock** (``service.clock``): ``time_boot_ms`` of the latest position, carried
+  between positions by the service's own clock, so a phase deadline expires with no position.
+- **The setpoint rate**: when no position brought a setpoint for a setpoint period, the step
+  is ticked (``Step.on_tick``): it repeats its last setpoint, or brakes on stale telemetry
+  (``mission.stale``), so the autopilot's own stream watch never starves.
+- **The state rate** (``service.payloads.state_due``): the ``state`` goes out at
+  ``telemetry_rate_hz`` of vehicle time, clocked by the positions.
+- **The watchdog**: ``WATCHDOG=1`` from this loop, every ``watchdog_period_s`` (at most
+  ``WATCHDOG_PERIOD_S``, at least twice per ``WATCHDOG_USEC``), so a stalled loop stops the
+  pings; a command waited for (an ACK) runs beside the loop (``during``, ``Step.work``),
+  never instead of it. While the autopilot's first HEARTBEAT is awaited
+  (``wait_autopilot``) the pings go on, with ``EXTEND_TIMEOUT_USEC`` (systemd arms its
+  watchdog only after READY=1), and READY=1 goes out once per run (``ready``).
+- **The send path** (``send``): one non-blocking setpoint, counted; a non-finite one is logged
+  and never reaches the autopilot.
+- **Brake and hand-over** (``brake_and_hand_over``): at a stop or a failure, the wheels braked
+  (on the line), zero-velocity setpoints, then the hold mode (``service.link.hand_over``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Awaitable, Callable, Coroutine
+from typing import Any, Literal, TypeVar
+
+from fplir_companion.errors import LinkError, NoHeartbeat
+from fplir_companion.mavlink import codec
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink.connection import MavlinkLink
+from fplir_companion.mavlink.messages import (
+    Attitude,
+    Heartbeat,
+    LocalPosition,
+    Message,
+    StatusText,
+)
+from fplir_companion.mission.logic import Setpoint
+from fplir_companion.service.clock import VehicleClock
+from fplir_companion.service.contracts import Notifier
+from fplir_companion.service.link import hand_over
+from fplir_companion.service.payloads import state_due
+
+log = logging.getLogger("fplir_companion.service.loop")
+
+T = TypeVar("T")
+
+#: Longest period of the systemd watchdog pings (s): well inside any sane WatchdogSec.
+WATCHDOG_PERIOD_S = 0.25
+#: While waiting for the autopilot's first HEARTBEAT, or while it is lost, a log line this often (s).
+HEARTBEAT_LOG_PERIOD_S = 10.0
+#: While waiting for the first HEARTBEAT, each ping extends systemd's start timeout this far (s):
+#: a wait that stalls is killed this long after its last ping.
+START_EXTEND_S = 5.0
+#: Subscription depth: seconds of every stream at full rate (the oldest are dropped when full).
+QUEUE_SIZE = 4096
+
+
+def watchdog_period_s(interval_s: float | None) -> float:
+    """The ping period for a watchdog of ``interval_s`` (``WATCHDOG_USEC``; None: none): half
+    of it, at most ``WATCHDOG_PERIOD_S``."""
+    if interval_s is None or not math.isfinite(interval_s) or interval_s <= 0.0:
+        return WATCHDOG_PERIOD_S
+    return min(WATCHDOG_PERIOD_S, interval_s / 2.0)
+
+
+class Step:
+    """What a phase does with the loop's inputs; every hook does nothing unless overridden.
+
+    The loop calls, per wake-up: ``on_message`` for every message but positions (in arrival
+    order), ``on_position`` with the newest position (unless ``work`` is running), ``publish``
+    when the state is due, ``on_tick`` when no setpoint went out for a setpoint period, and
+    ``after``; it ends when ``done`` is true.
+    """
+
+    def on_message(self, now_s: float, msg: Message) -> None:
+        """A message other than LOCAL_POSITION_NED (HEARTBEAT, ATTITUDE, ...)."""
+
+    def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
+        """The newest position: the setpoint to send now, or None."""
+        return None
+
+    def restep(self) -> bool:
+        """Whether to step the latest position again although no new one came (a new
+        landed state is acted on at once)."""
+        return False
+
+    def work(self) -> Coroutine[Any, Any, None] | None:
+        """Commands to run beside the loop before the next position is stepped (their
+        acknowledgements awaited there, the loop and its pings going on meanwhile)."""
+        return None
+
+    def publish(self, now_s: float, lp: LocalPosition, sp: Setpoint | None) -> None:
+        """The ``state`` of ``lp`` is due (``sp``: what this position answered)."""
+
+    def on_tick(self, now_s: float) -> Setpoint | None:
+        """No setpoint for a setpoint period: the one to send (a repeat, a brake), or None."""
+        return None
+
+    def after(self, now_s: float) -> None:
+        """The end of a wake-up (events published, completion noted)."""
+
+    def done(self) -> bool:
+        """Whether the loop ends for this step."""
+        return True
+
+
+class _Wait(Step):
+    """Between phases: the loop drains and pings while ``task`` runs."""
+
+    def __init__(self, task: asyncio.Future[Any]) -> None:
+        self.task = task
+
+    def done(self) -> bool:
+        return self.task.done()
+
+
+class ServiceLoop:
+    """The control loop of one run over ``link`` (module doc).
+
+    Parameters
+    ----------
+    link:
+        The MAVLink link; subscribed to at once, until ``close``.
+    ntf:
+        The systemd notifier.
+    setpoint_rate_hz, telemetry_rate_hz:
+        ``rates.setpoint_rate_hz`` and ``rates.telemetry_rate_hz``.
+    watch:
+        Called with every message (the cycle's collision rule reads STATUSTEXT).
+    """
+
+    def __init__(
+        self,
+        link: MavlinkLink,
+        ntf: Notifier,
+        *,
+        setpoint_rate_hz: float,
+        telemetry_rate_hz: float,
+        watch: Callable[[Message], None] | None = None,
+    ) -> None:
+        self.link = link
+        self.ntf = ntf
+        self.watch = watch
+        self.setpoint_period_s = 1.0 / setpoint_rate_hz
+        self.state_period_s = 1.0 / telemetry_rate_hz
+        self.watchdog_period_s = watchdog_period_s(ntf.watchdog_interval_s)
+        self.clock = VehicleClock()
+        self.attitude: Attitude | None = None
+        self.position: LocalPosition | None = None
+        self.sent = 0
+        self._q = link.subscribe(maxsize=QUEUE_SIZE)
+        self._t0 = time.monotonic()
+        self._last_sent = -math.inf
+        self._last_ping = -math.inf
+        self._state_due_s: float | None = None
+        self._ready = False
+
+    def close(self) -> None:
+        """Stop receiving (the link itself is the caller's)."""
+        self.link.unsubscribe(self._q)
+
+    # --- clocks --------------------------------------------------------------------------------
+
+    def now_s(self) -> float:
+        """The service's own clock (s since the loop started, monotonic)."""
+        return time.monotonic() - self._t0
+
+    def vehicle_s(self) -> float:
+        """The vehicle time now (``service.clock``; NaN before the first position)."""
+        return self.clock.now_s(self.now_s())
+
+    # --- the loop ------------------------------------------------------------------------------
+
+    async def run(self, step: Step) -> None:
+        """Run ``step`` until it is done (module doc); an error of its work is raised here."""
+        q = self._q
+        period_s = self.setpoint_period_s
+        work: asyncio.Future[None] | None = None
+        try:
+            while not step.done():
+                try:
+                    # Not asyncio.wait_for: on Python 3.11 it swallows a cancellation that
+                    # arrives as a message does, and this loop (never idle) then outlives the
+                    # TaskGroup's cancel: a crashed sibling task or a cancelled service hangs.
+                    async with asyncio.timeout(period_s):
+                        batch = [await q.get()]
+                except TimeoutError:
+                    batch = []
+                while not q.empty():
+                    batch.append(q.get_nowait())
+                now = self.now_s()
+                newest: LocalPosition | None = None
+                for msg in batch:
+                    if isinstance(msg, LocalPosition):
+                        newest = msg
+                        continue
+                    if isinstance(msg, Attitude):
+                        self.attitude = msg
+                    elif isinstance(msg, StatusText):
+                        log.info("autopilot: %s", msg.text)
+                    if self.watch is not None:
+                        self.watch(msg)
+                    step.on_message(now, msg)
+                if newest is not None:
+                    self.position = newest
+                    self.clock.position(newest.time_boot_ms / 1000.0, now)
+                if work is not None and work.done():
+                    finished, work = work, None
+                    finished.result()  # a refused command raises here, as itself
+                sp: Setpoint | None = None
+                stepped = newest
+                if stepped is None and step.restep():
+                    stepped = self.position
+                if work is None and stepped is not None:
+                    sp = step.on_position(now, stepped)
+                    pending = step.work()
+                    if pending is not None:
+                        work = asyncio.ensure_future(pending)
+                if newest is not None and self._state_is_due(newest):
+                    step.publish(now, newest, sp)
+                if sp is None and time.monotonic() - self._last_sent >= period_s:
+                    sp = step.on_tick(now)
+                if sp is not None:
+                    self.send(sp)
+                self.ping()
+                step.after(now)
+        finally:
+            if work is not None and not work.done():
+                work.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await work
+
+    async def during(self, work: Awaitable[T]) -> T:
+        """``work`` (a command and its acknowledgement), the loop draining and pinging beside
+        it; its result, or its error."""
+        task = asyncio.ensure_future(work)
+        try:
+            await self.run(_Wait(task))
+        finally:
+            if not task.done():
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        return task.result()
+
+    # --- the pieces ------------------------------------------------------------------------------
+
+    def send(self, sp: Setpoint) -> bool:
+        """Send one setpoint; whether it went out (a non-finite one is logged, never sent)."""
+        try:
+            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
+        except ValueError as exc:  # non-finite: never reaches the autopilot
+            log.error("setpoint refused: %s", exc)
+            return False
+        self.sent += 1
+        self._last_sent = time.monotonic()
+        return True
+
+    def ping(self) -> None:
+        """WATCHDOG=1 when one is due (from the loop itself: a stalled loop stops them)."""
+        t = time.monotonic()
+        if t - self._last_ping >= self.watchdog_period_s:
+            self._last_ping = t
+            self.ntf.watchdog()
+            if not self._ready:
+                self.ntf.extend_timeout(START_EXTEND_S)
+
+    def ready(self) -> None:
+        """READY=1, once per run: the autopilot link is up."""
+        if not self._ready:
+            self._ready = True
+            self.ntf.ready()
+
+    def _state_is_due(self, lp: LocalPosition) -> bool:
+        due = state_due(self._state_due_s, lp.time_boot_ms / 1000.0, self.state_period_s)
+        if due is None:
+            return False
+        self._state_due_s = due
+        return True
+
+    def stop_wheels(self) -> None:
+        """MAV_CMD_DO_SET_ACTUATOR 0 (the wheels braked), sent once without waiting: it must
+        go out when nothing comes back (a cut link) and never end the run."""
+        with contextlib.suppress(LinkError, ValueError):
+            self.link.send_message(
+                codec.command_long_message(
+                    self.link.target_sysid,
+                    self.link.target_compid,
+                    c.MAV_CMD_DO_SET_ACTUATOR,
+                    (0.0,),
+                )
+            )
+
+    async def brake_and_hand_over(
+        self, yaw_rad: float, how: Literal["confirm", "request"], *, wheels: bool = False
+    ) -> None:
+        """At a stop or a failure: the wheels braked (``wheels``), three zero-velocity
+        setpoints at ``yaw_rad``, then the hold mode as ``how`` says (``hand_over``, the loop
+        pinging meanwhile); never raises for a link that is down."""
+        if wheels:
+            self.stop_wheels()
+        brake = Setpoint((0.0, 0.0, 0.0), None, yaw_rad, brake=True)
+        for _ in range(3):
+            with contextlib.suppress(LinkError):
+                self.send(brake)
+        fl = self.link.flavour
+        if fl is not None:
+            await self.during(hand_over(self.link, fl, how))
+
+    # --- waiting for the autopilot -----------------------------------------------------------
+
+    async def wait_autopilot(self, stop: asyncio.Event, limit_s: float | None) -> Heartbeat | None:
+        """The autopilot's first HEARTBEAT, however long it takes (or None when stopped).
+
+        Logs every ``HEARTBEAT_LOG_PERIOD_S`` and pings the watchdog meanwhile (with the start
+        timeout's extension before READY=1), so a flight controller that boots after the
+        onboard computer finds the service waiting, not restarted into systemd's start limit.
+
+        Raises
+        ------
+        NoHeartbeat
+            ``limit_s`` passed without one.
+        """
+        link = self.link
+        t0 = time.monotonic()
+        next_log = t0 + HEARTBEAT_LOG_PERIOD_S
+        self.ntf.status(f"waiting for the autopilot heartbeat on {link.url}")
+        log.info("waiting for the autopilot heartbeat on %s", link.url)
+        while not stop.is_set():
+            self._last_ping = -math.inf  # every wait ping is due: the wait is the loop here
+            self.ping()
+            try:
+                return await link.wait_heartbeat(timeout_s=self.watchdog_period_s)
+            except NoHeartbeat:
+                waited_s = time.monotonic() - t0
+                if limit_s is not None and waited_s >= limit_s:
+                    raise NoHeartbeat(
+                        f"no HEARTBEAT from the autopilot on {link.url} within {limit_s:g} s"
+                    ) from None
+                if time.monotonic() >= next_log:
+                    next_log += HEARTBEAT_LOG_PERIOD_S
+                    log.info(
+                        "waiting for the autopilot heartbeat on %s, %.0f s", link.url, waited_s
+                    )
+        return None
