@@ -504,6 +504,7 @@ class _LineStep(Step):
         self.commands: tuple[Command, ...] = ()
         self.commands_t_s = math.nan
         self.wheels_due_s = -math.inf
+        self.shown: tuple[int, CyclePhase] | None = None
 
     def on_message(self, now_s: float, msg: Message) -> None:
         if isinstance(msg, ExtendedSysState):
@@ -614,6 +615,11 @@ class _LineStep(Step):
 
     def after(self, now_s: float) -> None:
         self.r._flush()
+        shown = (self.cyc.index, self.cyc.phase)
+        if shown != self.shown:
+            # systemctl status shows the line phases as it shows a flight's.
+            self.shown = shown
+            self.r.ntf.status(f"{self.cyc.phase} {self.r._step_key()}")
 
     def done(self) -> bool:
         return self.r.halt.is_set() or self.cyc.phase not in _LINE_PHASES

@@ -7,7 +7,8 @@
 One thread, two sockets on 127.0.0.1 (ports chosen by the kernel): datagrams from the SITL go
 to the service's port, datagrams from the service go back to the SITL's address, each parsed
 with pymavlink's MAVLink 2 parser and recorded with the ``time.monotonic()`` of its delivery.
-``cut_to_service`` drops the SITL -> service direction (a link loss) until it is cleared.
+``cut_to_service`` drops the SITL -> service direction (a link loss) until it is cleared; what it
+drops is recorded too (``dropped``): the SITL's own view of the vehicle during the cut.
 Datagrams are forwarded unchanged; parsing happens after the ``sendto``, so recording adds no
 latency to the forwarded traffic.
 """
@@ -71,6 +72,7 @@ class UdpRelay:
         self._sitl_addr: tuple[str, int] | None = None
         self._to_service: list[Record] = []
         self._to_sitl: list[Record] = []
+        self._dropped: list[Record] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -106,6 +108,12 @@ class UdpRelay:
             recs = list(self._to_sitl)
         return recs if msg_type is None else [r for r in recs if r.type == msg_type]
 
+    def dropped(self, msg_type: str | None = None) -> list[Record]:
+        """Messages the cut dropped (SITL -> service), in order."""
+        with self._lock:
+            recs = list(self._dropped)
+        return recs if msg_type is None else [r for r in recs if r.type == msg_type]
+
     def setpoints(self) -> list[Record]:
         """SET_POSITION_TARGET_LOCAL_NED the service sent."""
         return self.to_sitl("SET_POSITION_TARGET_LOCAL_NED")
@@ -134,6 +142,7 @@ class UdpRelay:
             self._sitl_addr = addr
             if self.cut_to_service.is_set():
                 self.dropped_to_service += 1
+                self._record(self._dropped, time.monotonic(), data)
                 return
             self._svc_sock.sendto(data, self.service_addr)
             self._record(self._to_service, time.monotonic(), data)

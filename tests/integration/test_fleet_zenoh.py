@@ -453,10 +453,12 @@ def test_notify_socket_ready_watchdog_status_stopping(tmp_path: Path) -> None:
     assert all_texts.count("READY=1") == 1
     ready_at = all_texts.index("READY=1")
     # READY only once the link is up; before it, only the wait for the autopilot (watchdog
-    # pings and its status line); after it, the control loop pings.
+    # pings, each with the start timeout's extension, and its status line); after it, the
+    # control loop pings.
     before = set(all_texts[:ready_at])
     assert before <= {
         "WATCHDOG=1",
+        "EXTEND_TIMEOUT_USEC=5000000",
         f"STATUS=waiting for the autopilot heartbeat on udpin:127.0.0.1:{port}",
     }
     pings = [t for t, m in msgs if m == "WATCHDOG=1"]
@@ -467,7 +469,8 @@ def test_notify_socket_ready_watchdog_status_stopping(tmp_path: Path) -> None:
     statuses = [m for m in all_texts if m.startswith("STATUS=")]
     assert any(m.startswith("STATUS=FOLLOW") for m in statuses)
     assert any("mode=GUIDED" in m for m in statuses)
-    assert all_texts[-1] == "STOPPING=1"
+    # STOPPING once, from ``run`` as the process exits (the flight's own stop sends none).
+    assert all_texts[-1] == "STOPPING=1" and all_texts.count("STOPPING=1") == 1
 
 
 # --- d. fleet --------------------------------------------------------------------------------

@@ -30,8 +30,14 @@ from fplir_companion.sim.flights import fly_cycle_in_sitl
 
 pytestmark = pytest.mark.integration
 
-#: As the other SITL integration tests (test_service_paths.py).
-SPEEDUP = 25.0
+#: 10x, as test_service_paths.py flies: these tests check the cycle's setpoint gap (at most
+#: 0.5 s of vehicle time), a bound on the service's rate, not on the machine. At 25x that was
+#: 20 ms of wall time, and on two loaded cores the service's process is not scheduled for
+#: 100-115 ms at times (measured: wake-ups of the loop that come that late, in every phase,
+#: none of it spent in the loop's own work, 0.2 ms at most per position): 0.55-0.75 s of
+#: vehicle time. At 10x 0.5 s is 50 ms of wall time, the SITL and the service keep half their
+#: time spare, and the longest gap measured was 0.25 s.
+SPEEDUP = 10.0
 SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
 TWO_SPANS = config_dir() / "missions" / "two-spans.toml"
 

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from fplir_companion.cli.main import main
+from fplir_companion.errors import ConfigError
 from fplir_companion.service.notify import SystemdNotifier
 
 pytestmark = pytest.mark.timeout(10)
@@ -131,3 +133,51 @@ def test_unusable_address_disables() -> None:
     assert not n.enabled
     n.ready()
     assert (n.sent, n.errors) == (0, 0)
+
+
+def test_extend_timeout_reaches_the_manager(manager: tuple[socket.socket, str]) -> None:
+    sock, path = manager
+    n = SystemdNotifier({"NOTIFY_SOCKET": path})
+    n.extend_timeout(5.0)
+    assert _recv(sock) == "EXTEND_TIMEOUT_USEC=5000000"
+    n.close()
+
+
+def test_check_takes_a_socket_and_an_abstract_name(manager: tuple[socket.socket, str]) -> None:
+    _sock, path = manager
+    SystemdNotifier({"NOTIFY_SOCKET": path}).check()
+    SystemdNotifier({"NOTIFY_SOCKET": "@fplir-nobody"}).check()
+    SystemdNotifier({}).check()
+
+
+@pytest.mark.parametrize("kind", ["regular file", "directory", "missing"])
+def test_check_refuses_a_path_that_is_not_a_socket(tmp_path: Path, kind: str) -> None:
+    path = tmp_path / "notify"
+    if kind == "regular file":
+        path.write_text("", encoding="utf-8")
+    elif kind == "directory":
+        path.mkdir()
+    n = SystemdNotifier({"NOTIFY_SOCKET": str(path)})
+    with pytest.raises(ConfigError, match="NOTIFY_SOCKET") as err:
+        n.check()
+    text = str(err.value)
+    assert str(path) in text and "\n" not in text
+    if kind != "missing":
+        assert f"a {kind}" in text
+
+
+def test_run_refuses_a_notify_socket_that_is_not_one_before_anything_else(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    not_a_socket = tmp_path / "notify"
+    not_a_socket.write_text("", encoding="utf-8")
+    monkeypatch.setenv("NOTIFY_SOCKET", str(not_a_socket))
+    # The config does not exist either: the notify socket is refused first, nothing opened.
+    for argv in (
+        ["run", "--config", str(tmp_path / "none.toml")],
+        ["run", "--config", str(tmp_path / "none.toml"), "--mission", "none.toml"],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1
+        assert err.startswith("fplir-companion: NOTIFY_SOCKET: ") and "a regular file" in err

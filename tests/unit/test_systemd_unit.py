@@ -2,8 +2,9 @@
 
 systemd itself judges the unit (``systemd-analyze verify`` and ``security --offline``); the
 settings checked by hand below are only those the service's own code depends on: the notify
-protocol with a watchdog (READY=1, WATCHDOG=1 from the control loop), SIGTERM as the stop (the
-service brakes and hands over), and the command it runs.
+protocol with a watchdog (READY=1, WATCHDOG=1 from the control loop), the start's timeout (kept
+alive by EXTEND_TIMEOUT_USEC while the service waits for the autopilot), SIGTERM as the stop
+(the service brakes and hands over), and the command it runs.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
+
+from fplir_companion.service.loop import START_EXTEND_S, WATCHDOG_PERIOD_S, watchdog_period_s
 
 UNIT = Path(__file__).resolve().parents[2] / "config" / "fplir-companion.service"
 ANALYZE = shutil.which("systemd-analyze")
@@ -96,9 +99,19 @@ def test_the_unit_is_hardened_by_systemds_own_measure(tmp_path: Path) -> None:
 
 def test_what_the_service_relies_on() -> None:
     s = settings(UNIT.read_text(encoding="utf-8"))
-    # The notify protocol with a watchdog that the control loop feeds every 0.25 s.
+    # The notify protocol with a watchdog that the control loop feeds every 0.25 s at most,
+    # at least twice per WatchdogSec.
     assert s["Service.Type"] == "notify"
-    assert float(s["Service.WatchdogSec"]) >= 1.0
+    watchdog_s = float(s["Service.WatchdogSec"])
+    assert watchdog_s >= 1.0
+    assert watchdog_period_s(watchdog_s) <= watchdog_s / 2.0
+    assert watchdog_period_s(watchdog_s) == WATCHDOG_PERIOD_S
+    # The start waits for the autopilot as long as it takes, kept alive by the wait's own
+    # EXTEND_TIMEOUT_USEC (systemd's watchdog is armed only after READY=1): a finite bound
+    # before the first extension, extensions well inside it and many per extension.
+    start_s = float(s["Service.TimeoutStartSec"])
+    assert start_s >= START_EXTEND_S
+    assert START_EXTEND_S >= 4 * WATCHDOG_PERIOD_S
     # SIGTERM is the stop: the service brakes, hands over and exits 0 within TimeoutStopSec.
     assert s.get("Service.KillSignal", "SIGTERM") == "SIGTERM"
     assert float(s["Service.TimeoutStopSec"]) >= 5.0

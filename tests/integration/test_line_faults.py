@@ -1,0 +1,241 @@
+"""Positions cut on the line as in the air: a landing, a walk and a lift-off of the short work
+cycle, each with the autopilot -> service traffic dropped for 3 s of vehicle time.
+
+``fplir-sitl --conductors`` plays the robot; a ``UdpRelay`` between it and ``run_cycle``
+forwards and records every message, and records what the cut drops (the SITL's own positions,
+its view of the vehicle). The stale-telemetry rule measures the age of the last position on
+the service's own clock (``mission.stale``), which is the vehicle's only at 1x: so the SITL
+runs at 1x, and every time below is vehicle time: a message crossing the relay at wall time
+``w`` is at the vehicle time of the SITL's latest position before it plus ``w`` less that
+position's wall time.
+
+Asserted per cut: no descending (landing), walking or climbing (lift-off) command later than
+``safety.telemetry_timeout_s`` after the last position the service was given; the wheels
+commanded to 0 on the walk; the vehicle at rest by the end of the cut (the SITL's positions);
+and the cycle completes after the traffic returns.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fplir_companion.files.config import load_config
+from fplir_companion.files.pathfile import config_dir
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mission.plan import PlannedFlight
+from fplir_companion.service.contracts import ServiceOptions
+from fplir_companion.service.cycle_runner import run_cycle
+from fplir_companion.service.planning import plan_mission_file, service_params
+from fplir_companion.sim.flights import flight_budget_s
+from fplir_companion.sim.sitl_process import start_sitl
+from tests.integration.relay import LOOPBACK, Record, UdpRelay
+from tests.integration.sitl_helpers import free_udp_port
+from tests.integration.waits import wait_until
+
+pytestmark = pytest.mark.integration
+
+SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
+CUT_S = 3.0
+#: Motion thresholds of a setpoint or command (m/s, and the wheel command's fraction).
+MOVING_M_S = 0.02
+#: What the wire-to-vehicle time map may be off by (s): a message crosses the relay once each
+#: way (a thread on a loaded machine), and the SITL at 1x keeps its own pace within that.
+MAP_S = 0.03
+#: The wheels' stop goes out at the loop's first tick past the timeout: a setpoint period
+#: (0.05 s) and the map's error after it.
+STOP_WITHIN_S = 0.05 + 2 * MAP_S
+
+
+class PhaseSink:
+    """A telemetry sink that keeps the cycle's phase of the latest ``state``."""
+
+    def __init__(self) -> None:
+        self.phase = ""
+
+    def publish_state(self, payload: dict[str, Any]) -> None:
+        self.phase = str(payload.get("cycle_phase", ""))
+
+    def publish_guidance(self, payload: dict[str, Any]) -> None:
+        pass
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        pass
+
+    def set_status(self, status: dict[str, Any]) -> None:
+        pass
+
+
+class VehicleTime:
+    """Wall time of the relay -> vehicle time, from every SITL position (delivered or not)."""
+
+    def __init__(self, relay: UdpRelay) -> None:
+        recs = relay.to_service("LOCAL_POSITION_NED") + relay.dropped("LOCAL_POSITION_NED")
+        self.positions = sorted(recs, key=lambda r: r.t_s)
+
+    def at(self, wall_s: float) -> float:
+        before = [r for r in self.positions if r.t_s <= wall_s]
+        last = before[-1]
+        return float(last.msg.time_boot_ms) / 1000.0 + (wall_s - last.t_s)
+
+
+def wheel_commands(relay: UdpRelay) -> list[Record]:
+    return [r for r in relay.to_sitl("COMMAND_LONG") if r.msg.command == c.MAV_CMD_DO_SET_ACTUATOR]
+
+
+async def cut(relay: UdpRelay, task: asyncio.Task[Any]) -> tuple[float, float]:
+    """Drop SITL -> service traffic for ``CUT_S`` of the SITL's time; the wall times of the
+    last position delivered and of the traffic's return."""
+    last = relay.to_service("LOCAL_POSITION_NED")[-1]
+    relay.cut_to_service.set()
+    try:
+        end_ms = last.msg.time_boot_ms + round(CUT_S * 1000.0)
+
+        def over() -> bool:
+            dropped = relay.dropped("LOCAL_POSITION_NED")
+            return bool(dropped) and dropped[-1].msg.time_boot_ms >= end_ms
+
+        await wait_until(over, 3.0 * CUT_S + 5.0, f"{CUT_S:g} s of vehicle time cut", task)
+        back = relay.dropped("LOCAL_POSITION_NED")[-1].t_s
+    finally:
+        relay.cut_to_service.clear()
+    return last.t_s, back
+
+
+@pytest.mark.timeout(420)
+async def test_stale_positions_stop_landing_walking_and_climbing_and_the_cycle_completes() -> None:
+    cfg = load_config(config_dir() / "companion.toml")
+    port = free_udp_port()
+    cfg = replace(
+        cfg,
+        zenoh=replace(cfg.zenoh, enabled=False),
+        mavlink=replace(cfg.mavlink, connection=f"udpin:{LOOPBACK}:{port}"),
+    )
+    timeout_s = cfg.safety.telemetry_timeout_s
+    mission, plan = plan_mission_file(cfg, SHORT)
+    obstacles = (*mission.obstacles.conductors, *mission.obstacles.towers)
+    per_flight_s = max(
+        flight_budget_s(s.path, service_params(cfg, None, s.path.speed_m_s), 1.0)
+        for s in plan
+        if isinstance(s, PlannedFlight)
+    )
+    stop = asyncio.Event()
+    sink = PhaseSink()
+    cuts: dict[str, tuple[float, float]] = {}
+    with UdpRelay(port) as relay:
+        sitl = start_sitl(
+            speedup=1.0,
+            start_ned_m=mission.start_ned_m,
+            conductors=SHORT.parent / mission.conductors_file,
+            udp_ports=[relay.in_port],
+        )
+        task = asyncio.create_task(
+            run_cycle(
+                cfg,
+                plan,
+                obstacles,
+                stop=stop,
+                telemetry=sink,
+                options=ServiceOptions(
+                    mission_timeout_s=per_flight_s,
+                    heartbeat_timeout_s=30.0,
+                    model="sitl",
+                    stop_handover="request",
+                ),
+            )
+        )
+        try:
+
+            def sending(phase: str, moving: Callable[[Any], bool]) -> Callable[[], bool]:
+                def cond() -> bool:
+                    sps = relay.setpoints()
+                    return sink.phase == phase and bool(sps) and moving(sps[-1].msg)
+
+                return cond
+
+            await wait_until(
+                sending("LAND", lambda m: m.vz > MOVING_M_S), 120.0, "the landing's descent", task
+            )
+            cuts["LAND"] = await cut(relay, task)
+
+            def walking() -> bool:
+                cmds = wheel_commands(relay)
+                acks = [
+                    r
+                    for r in relay.to_service("COMMAND_ACK")
+                    if r.msg.command == c.MAV_CMD_DO_SET_ACTUATOR
+                ]
+                return (
+                    sink.phase == "WALK"
+                    and bool(cmds)
+                    and cmds[-1].msg.param1 > MOVING_M_S
+                    and bool(acks)
+                    and acks[-1].t_s > cmds[-1].t_s
+                )
+
+            await wait_until(walking, 120.0, "the walk under way", task)
+            cuts["WALK"] = await cut(relay, task)
+            await wait_until(
+                sending("LIFT_OFF", lambda m: m.vz < -MOVING_M_S), 120.0, "the climb", task
+            )
+            cuts["LIFT_OFF"] = await cut(relay, task)
+            report = await asyncio.wait_for(asyncio.shield(task), 180.0)
+        finally:
+            stop.set()
+            if not task.done():
+                with contextlib.suppress(BaseException):
+                    await asyncio.wait_for(task, 15.0)
+            sitl.stop()
+
+    vt = VehicleTime(relay)
+    sps = relay.setpoints()
+    wheels = wheel_commands(relay)
+    for phase, (last_w, back_w) in cuts.items():
+        t_last = vt.at(last_w)
+        t_back = vt.at(back_w)
+        limit = t_last + timeout_s + MAP_S
+
+        def late(recs: list[Record], limit: float = limit, back_w: float = back_w) -> list[Any]:
+            return [r for r in recs if r.t_s < back_w and vt.at(r.t_s) > limit]
+
+        moving = [
+            r
+            for r in late(sps)
+            if abs(r.msg.vx) + abs(r.msg.vy) + abs(r.msg.vz) > 1e-9  # every axis zero
+        ]
+        walk = [r for r in late(wheels) if r.msg.param1 != 0.0]
+        during = [r for r in sps if last_w < r.t_s < back_w]
+        print(
+            f"{phase}: cut {t_back - t_last:.2f} s of vehicle time, {len(during)} setpoints "
+            f"during it, first zero {min((vt.at(r.t_s) - t_last for r in late(sps)), default=-1):.3f}"
+            f" s after the last position"
+        )
+        assert t_back - t_last >= CUT_S - 0.1
+        assert moving == [], f"{phase}: {len(moving)} moving setpoints after the timeout"
+        assert walk == [], f"{phase}: the wheels commanded after the timeout"
+        # The SITL's view: the vehicle at rest at the end of the cut.
+        end = [r for r in relay.dropped("LOCAL_POSITION_NED") if r.t_s <= back_w][-1].msg
+        speed = (end.vx**2 + end.vy**2 + end.vz**2) ** 0.5
+        assert speed < 0.05, f"{phase}: still moving at {speed:.3f} m/s at the end of the cut"
+        if phase == "WALK":
+            stops = [
+                r
+                for r in wheels
+                if last_w < r.t_s < back_w
+                and r.msg.param1 == 0.0
+                and vt.at(r.t_s) <= limit + STOP_WITHIN_S
+            ]
+            assert stops, "the wheels were not commanded to 0 on going stale"
+        else:
+            assert [r for r in during if vt.at(r.t_s) > limit], f"{phase}: no brake during the cut"
+
+    assert report.completed and report.phase == "DONE", report.failure
+    assert report.collision == ""
+    events = [e["event"] for e in report.events]
+    assert events.count("telemetry_stale") == 3 and events.count("telemetry_fresh") == 3

@@ -1,0 +1,229 @@
+"""The pieces of the service's one loop that are pure, and the rules it applies in every phase.
+
+The vehicle clock between positions, a phase's deadline with no position, the stale-telemetry
+rule, the watchdog period from ``WATCHDOG_USEC``, the heading of a brake before guidance has
+one, the walk commanded again after a stop, and the cycle's line step failing a phase whose
+deadline passes while no position comes (its times given, no clock read).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fplir_companion.files.config import CompanionConfig, load_config
+from fplir_companion.guidance.params import for_vehicle, method_params
+from fplir_companion.guidance.path import WaypointPath
+from fplir_companion.mavlink import constants as c
+from fplir_companion.mavlink.flavour import ARDUPILOT
+from fplir_companion.mavlink.messages import Attitude, ExtendedSysState, LocalPosition, Message
+from fplir_companion.mission.cycle import CycleParams, CyclePhase, WorkCycle
+from fplir_companion.mission.logic import MissionLogic, Phase
+from fplir_companion.mission.plan import PlannedWalk
+from fplir_companion.mission.stale import StaleWatch
+from fplir_companion.service import cycle_runner
+from fplir_companion.service.clock import PhaseDeadline, VehicleClock
+from fplir_companion.service.contracts import ServiceOptions
+from fplir_companion.service.loop import WATCHDOG_PERIOD_S, watchdog_period_s
+from fplir_companion.service.planning import plan_mission_file
+from fplir_companion.telemetry.publisher import NullTelemetry
+from tests.unit.autopilot_messages import heartbeat
+
+SHORT = Path(__file__).parents[1] / "integration" / "data" / "short-cycle.toml"
+
+
+def test_vehicle_time_runs_on_between_positions() -> None:
+    clock = VehicleClock()
+    assert math.isnan(clock.now_s(5.0))
+    clock.position(120.0, 10.0)
+    assert clock.now_s(10.0) == 120.0
+    assert clock.now_s(13.5) == pytest.approx(123.5)
+    # A service time before the arrival (never, monotonic) does not run the clock backwards.
+    assert clock.now_s(9.0) == 120.0
+
+
+def test_a_phase_deadline_expires_without_a_position() -> None:
+    clock = VehicleClock()
+    clock.position(50.0, 0.0)
+    deadline = PhaseDeadline()
+    assert not deadline.expired((1, "LAND"), clock.now_s(0.0), 30.0)  # starts the bound
+    assert not deadline.expired((1, "LAND"), clock.now_s(29.9), 30.0)
+    # No position since: the vehicle time is carried on by the service's clock.
+    assert deadline.expired((1, "LAND"), clock.now_s(30.1), 30.0)
+    # A new phase restarts it; no vehicle time at all never expires.
+    assert not deadline.expired((2, "ON_LINE"), clock.now_s(30.1), 30.0)
+    assert not PhaseDeadline().expired((1, "LAND"), math.nan, 0.0)
+
+
+def test_stale_begins_after_the_timeout_and_ends_with_a_position() -> None:
+    watch = StaleWatch(0.5)
+    assert watch.check(0.0)  # no position ever: stale
+    assert watch.fresh(0.0)  # the first position ends it
+    assert not watch.check(0.5)
+    assert watch.age_s(0.5) == 0.5
+    assert watch.check(0.51)
+    assert watch.stale and watch.fresh(0.6)
+    assert not watch.stale
+
+
+@pytest.mark.parametrize(
+    ("interval_s", "period_s"),
+    [(None, WATCHDOG_PERIOD_S), (2.0, WATCHDOG_PERIOD_S), (0.3, 0.15), (0.0, WATCHDOG_PERIOD_S)],
+)
+def test_the_watchdog_period_is_half_of_watchdog_usec_at_most_the_loop_s(
+    interval_s: float | None, period_s: float
+) -> None:
+    assert watchdog_period_s(interval_s) == pytest.approx(period_s)
+
+
+def test_a_brake_before_the_hand_over_keeps_the_attitude_s_heading() -> None:
+    cfg = CompanionConfig()
+    path = WaypointPath("p", ((0.0, 0.0, -2.0), (3.0, 0.0, -2.0)), speed_m_s=0.5)
+    logic = MissionLogic(
+        path, for_vehicle(method_params("improved", 0.5)), cfg.safety, ARDUPILOT.in_control
+    )
+    assert logic.hold_setpoint().yaw_rad == 0.0
+    logic.on_heartbeat(0.0, heartbeat(c.COPTER_MODE_GUIDED, armed=False))
+    assert logic.phase == Phase.WAIT_HANDOVER
+    logic.on_attitude(1.2)
+    assert logic.hold_setpoint().yaw_rad == 1.2
+    logic.on_attitude(math.nan)  # a broken ATTITUDE keeps the last good one
+    assert logic.hold_setpoint().yaw_rad == 1.2
+
+
+def test_after_a_stop_the_next_position_commands_the_walk_again() -> None:
+    cfg = load_config("config/companion.toml")
+    mission, steps = plan_mission_file(cfg, SHORT)
+    cycle = WorkCycle(steps, {x.name: x for x in mission.obstacles.conductors})
+    walk = next(s for s in steps if isinstance(s, PlannedWalk))
+    cycle.index = steps.index(walk)
+    cycle.phase = CyclePhase.WALK
+    conductor = cycle.conductors[walk.conductor]
+    from fplir_companion.guidance.conductors import point_along
+
+    wheel, _ = point_along(conductor, walk.from_m + 1.0)
+    pos = (wheel[0], wheel[1], wheel[2] + CycleParams().wheel_offset_m)
+    args = (pos, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), c.MAV_LANDED_STATE_ON_GROUND, False)
+    first = cycle.on_state(1.0, *args)
+    assert [x.kind for x in first.commands] == ["walk"] and first.commands[0].value > 0.0
+    assert cycle.on_state(1.05, *args).commands == ()  # unchanged: not sent again
+    cycle.motion_stopped()
+    again = cycle.on_state(4.0, *args)
+    assert [x.kind for x in again.commands] == ["walk"]
+    assert again.commands[0].value == pytest.approx(first.commands[0].value)
+
+
+# --- the cycle's line step, its times given --------------------------------------------------
+
+
+class _Link:
+    """What the cycle's loop asks of a link before anything is sent; no socket."""
+
+    url = "udpin:127.0.0.1:0"
+    target_sysid = 1
+    target_compid = 1
+    flavour = ARDUPILOT
+
+    def __init__(self) -> None:
+        self.latest_msgs: dict[type[Any], Any] = {}
+        self.sent: list[Any] = []
+
+    def subscribe(self, maxsize: int = 0) -> asyncio.Queue[Message]:
+        return asyncio.Queue()
+
+    def unsubscribe(self, q: asyncio.Queue[Message]) -> None:
+        pass
+
+    def latest(self, kind: type[Any]) -> Any:
+        return self.latest_msgs.get(kind)
+
+    def send_setpoint(self, vel: Any, yaw: float, accel: Any = None) -> None:
+        self.sent.append(("setpoint", tuple(vel), yaw))
+
+    def send_message(self, msg: Any) -> None:
+        self.sent.append(("message", msg.command, msg.param1))
+
+
+class _Notifier:
+    watchdog_interval_s: float | None = None
+
+    def ready(self) -> None: ...
+    def status(self, text: str) -> None: ...
+    def watchdog(self) -> None: ...
+    def extend_timeout(self, timeout_s: float) -> None: ...
+    def stopping(self) -> None: ...
+
+
+def _runner_in(phase: CyclePhase) -> tuple[Any, _Link]:
+    cfg = load_config("config/companion.toml")
+    mission, steps = plan_mission_file(cfg, SHORT)
+    link = _Link()
+    runner = cycle_runner._CycleRunner(
+        cfg,
+        steps,
+        tuple(mission.obstacles.conductors),
+        CycleParams(),
+        link,  # type: ignore[arg-type]
+        asyncio.Event(),
+        NullTelemetry(),
+        _Notifier(),
+        ServiceOptions(),
+    )
+    cyc = runner.cycle
+    while cyc.phase != phase:
+        cyc.index += 1
+        cyc._enter(0.0)
+    return runner, link
+
+
+def test_a_line_phase_fails_at_its_deadline_with_no_position() -> None:
+    runner, _link = _runner_in(CyclePhase.LAND)
+    loop = runner.loop
+    loop.clock.position(100.0, 0.0)  # the flight's last position, at service time 0
+    step = cycle_runner._LineStep(runner)
+    assert step.on_tick(0.1) is None  # starts the phase's bound
+    assert runner.cycle.phase == CyclePhase.LAND
+    # Nothing since: the service's clock carries the vehicle's past the landing's budget.
+    loop._t0 -= cycle_runner.LAND_BUDGET_S + 1.0
+    step.on_tick(cycle_runner.LAND_BUDGET_S + 1.0)
+    assert runner.cycle.phase == CyclePhase.FAILED
+    assert runner.cycle.failure.startswith("LAND of leg[1]")
+    assert runner.cycle.failure.endswith("not done in time")
+    assert step.done()
+    loop.close()
+
+
+def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent() -> None:
+    runner, link = _runner_in(CyclePhase.WALK)
+    step = cycle_runner._LineStep(runner)
+    runner.loop.clock.position(10.0, 0.0)
+    step.stale.fresh(0.0)
+    timeout_s = runner.cfg.safety.telemetry_timeout_s
+    assert step.on_tick(timeout_s) is None  # not yet stale, nothing to repeat
+    assert link.sent == []
+    assert step.on_tick(timeout_s + 0.01) is None  # stale: the wheels stopped, no setpoint
+    assert link.sent == [("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.0)]
+    step.on_tick(timeout_s + 0.5)  # not again within WHEELS_REPEAT_S
+    step.on_tick(timeout_s + 0.01 + cycle_runner.WHEELS_REPEAT_S)
+    assert link.sent.count(("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.0)) == 2
+    events = [e["event"] for e in runner.events]
+    assert events.count("telemetry_stale") == 1
+    runner.loop.close()
+
+    runner, link = _runner_in(CyclePhase.LAND)
+    step = cycle_runner._LineStep(runner)
+    link.latest_msgs[Attitude] = Attitude(0, 0.0, 0.0, 0.3, (0.0, 0.0, 0.0))
+    link.latest_msgs[ExtendedSysState] = ExtendedSysState(0, c.MAV_LANDED_STATE_IN_AIR)
+    link.latest_msgs[type(heartbeat())] = heartbeat()
+    lp = LocalPosition(10_000, (20.0, 5.0, -6.0), (0.0, 0.0, 0.0))
+    sp = step.on_position(0.0, lp)
+    assert sp is not None and sp != (0.0, 0.0, 0.0)
+    assert step.on_tick(0.1) == step.on_tick(0.15)  # a repeat while fresh
+    brake = step.on_tick(timeout_s + 0.01)
+    assert brake is not None and brake.brake and brake.vel_ned_m_s == (0.0, 0.0, 0.0)
+    assert brake.yaw_rad == sp.yaw_rad
+    runner.loop.close()
