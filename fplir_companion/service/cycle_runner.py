@@ -520,8 +520,7 @@ class _LineStep(Step):
         self.landed_changed = False
         cyc = self.cyc
         r = self.r
-        if self.stale.fresh(now_s):
-            r._event("telemetry_fresh", f"position stream back: resuming {cyc.phase}")
+        self._arrivals()
         t = lp.time_boot_ms / 1000.0
         if self._expired(t):
             return None
@@ -577,6 +576,7 @@ class _LineStep(Step):
         t = self.loop.vehicle_s()
         if self._expired(t):
             return None
+        self._arrivals()
         was_stale = self.stale.stale
         if self.stale.check(now_s):
             if not was_stale:
@@ -592,6 +592,16 @@ class _LineStep(Step):
         self.r._count(t)
         sp = self.last_sp
         return Setpoint(sp.vel_ned_m_s, sp.accel_ned_m_s2, sp.yaw_rad)
+
+    def _arrivals(self) -> None:
+        """Positions count as fresh when they arrive (the loop's clock), stepped or not: a
+        command waiting for its acknowledgement holds the stepping, not the stream."""
+        rx_s = self.loop.clock.rx_s
+        last = self.stale.last_rx_s
+        if math.isnan(rx_s) or (last is not None and rx_s <= last):
+            return
+        if self.stale.fresh(rx_s):
+            self.r._event("telemetry_fresh", f"position stream back: resuming {self.cyc.phase}")
 
     def _stopped(self, now_s: float, t: float) -> Setpoint | None:
         """While stale: the wheels stopped (walking), zero velocity (a streaming landing or

@@ -10,13 +10,17 @@ with pymavlink's MAVLink 2 parser and recorded with the ``time.monotonic()`` of 
 ``cut_to_service`` drops the SITL -> service direction (a link loss) until it is cleared; what it
 drops is recorded too (``dropped``): the SITL's own view of the vehicle during the cut.
 Datagrams are forwarded unchanged; parsing happens after the ``sendto``, so recording adds no
-latency to the forwarded traffic.
+latency to the forwarded traffic. Each record also keeps ``sent_s``, the kernel's receive time
+of the datagram (``SO_TIMESTAMPNS``, on the ``time.monotonic()`` scale): on loopback, when its
+sender sent it, however late this thread got to it on a loaded machine.
 """
 
 from __future__ import annotations
 
+import math
 import select
 import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -25,6 +29,8 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 LOOPBACK = "127.0.0.1"
+#: SO_TIMESTAMPNS (Linux): each datagram's receive time, as ancillary data.
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,10 +39,22 @@ class Record:
 
     t_s: float
     msg: Any
+    #: When the kernel received it (its sender's send time on loopback), monotonic scale.
+    sent_s: float = math.nan
 
     @property
     def type(self) -> str:
         return str(self.msg.get_type())
+
+
+def _kernel_time(anc: list[tuple[int, int, bytes]]) -> float:
+    """The kernel's receive time of a datagram (``recvmsg``'s ancillary data), moved from the
+    real-time clock to ``time.monotonic()``'s; NaN without one."""
+    for level, kind, raw in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+            sec, nsec = struct.unpack("qq", raw[:16])
+            return time.monotonic() - (time.time() - (sec + nsec / 1e9))
+    return math.nan
 
 
 def _parse(data: bytes) -> list[Any]:
@@ -65,6 +83,8 @@ class UdpRelay:
         self._sitl_sock.bind((LOOPBACK, 0))
         self._svc_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._svc_sock.bind((LOOPBACK, 0))
+        for sock in (self._sitl_sock, self._svc_sock):
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         #: Where the SITL must send (``--out udpout:127.0.0.1:<in_port>``).
         self.in_port: int = self._sitl_sock.getsockname()[1]
         self.cut_to_service = threading.Event()
@@ -137,20 +157,21 @@ class UdpRelay:
                 self._error = exc
 
     def _forward(self, s: socket.socket) -> None:
-        data, addr = s.recvfrom(65536)
+        data, anc, _flags, addr = s.recvmsg(65536, 64)
+        sent_s = _kernel_time(anc)
         if s is self._sitl_sock:
             self._sitl_addr = addr
             if self.cut_to_service.is_set():
                 self.dropped_to_service += 1
-                self._record(self._dropped, time.monotonic(), data)
+                self._record(self._dropped, time.monotonic(), data, sent_s)
                 return
             self._svc_sock.sendto(data, self.service_addr)
-            self._record(self._to_service, time.monotonic(), data)
+            self._record(self._to_service, time.monotonic(), data, sent_s)
         elif self._sitl_addr is not None:
             self._sitl_sock.sendto(data, self._sitl_addr)
-            self._record(self._to_sitl, time.monotonic(), data)
+            self._record(self._to_sitl, time.monotonic(), data, sent_s)
 
-    def _record(self, into: list[Record], t_s: float, data: bytes) -> None:
-        recs = [Record(t_s, m) for m in _parse(data)]
+    def _record(self, into: list[Record], t_s: float, data: bytes, sent_s: float) -> None:
+        recs = [Record(t_s, m, sent_s) for m in _parse(data)]
         with self._lock:
             into.extend(recs)

@@ -5,9 +5,11 @@ cycle, each with the autopilot -> service traffic dropped for 3 s of vehicle tim
 forwards and records every message, and records what the cut drops (the SITL's own positions,
 its view of the vehicle). The stale-telemetry rule measures the age of the last position on
 the service's own clock (``mission.stale``), which is the vehicle's only at 1x: so the SITL
-runs at 1x, and every time below is vehicle time: a message crossing the relay at wall time
-``w`` is at the vehicle time of the SITL's latest position before it plus ``w`` less that
-position's wall time.
+runs at 1x, and every time below is vehicle time: a message sent at wall time ``w`` (the
+kernel's receive time at the relay, ``Record.sent_s``: its sender's send time on loopback)
+is at the vehicle time of the SITL's latest position sent before it plus ``w`` less that
+position's send time. The last position the service was given counts from when the relay
+forwarded it (``Record.t_s``, taken just after its ``sendto``).
 
 Asserted per cut: no descending (landing), walking or climbing (lift-off) command later than
 ``safety.telemetry_timeout_s`` after the last position the service was given; the wheels
@@ -19,6 +21,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -45,9 +49,15 @@ SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
 CUT_S = 3.0
 #: Motion thresholds of a setpoint or command (m/s, and the wheel command's fraction).
 MOVING_M_S = 0.02
-#: What the wire-to-vehicle time map may be off by (s): a message crosses the relay once each
-#: way (a thread on a loaded machine), and the SITL at 1x keeps its own pace within that.
+#: What the wire-to-vehicle time map may be off by (s): the SITL at 1x keeps its own pace
+#: within that, and the relay's forward of the last position (the service's clock starts
+#: there) is a thread's sendto on a loaded machine.
 MAP_S = 0.03
+#: At rest, by the end of the cut, along what was commanded (m/s): the descent or the climb,
+#: the walk. (Horizontally in a landing the autopilot's own position hold swings the vehicle
+#: back and forth at 0.1 m/s for seconds after a stop from 0.2 m/s: its controller, not a
+#: command of ours.)
+REST_M_S = 0.03
 #: The wheels' stop goes out at the loop's first tick past the timeout: a setpoint period
 #: (0.05 s) and the map's error after it.
 STOP_WITHIN_S = 0.05 + 2 * MAP_S
@@ -77,12 +87,12 @@ class VehicleTime:
 
     def __init__(self, relay: UdpRelay) -> None:
         recs = relay.to_service("LOCAL_POSITION_NED") + relay.dropped("LOCAL_POSITION_NED")
-        self.positions = sorted(recs, key=lambda r: r.t_s)
+        self.positions = sorted(recs, key=lambda r: r.sent_s)
 
     def at(self, wall_s: float) -> float:
-        before = [r for r in self.positions if r.t_s <= wall_s]
+        before = [r for r in self.positions if r.sent_s <= wall_s]
         last = before[-1]
-        return float(last.msg.time_boot_ms) / 1000.0 + (wall_s - last.t_s)
+        return float(last.msg.time_boot_ms) / 1000.0 + (wall_s - last.sent_s)
 
 
 def wheel_commands(relay: UdpRelay) -> list[Record]:
@@ -102,8 +112,8 @@ async def cut(relay: UdpRelay, task: asyncio.Task[Any]) -> tuple[float, float]:
             return bool(dropped) and dropped[-1].msg.time_boot_ms >= end_ms
 
         await wait_until(over, 3.0 * CUT_S + 5.0, f"{CUT_S:g} s of vehicle time cut", task)
-        back = relay.dropped("LOCAL_POSITION_NED")[-1].t_s
     finally:
+        back = time.monotonic()
         relay.cut_to_service.clear()
     return last.t_s, back
 
@@ -202,7 +212,7 @@ async def test_stale_positions_stop_landing_walking_and_climbing_and_the_cycle_c
         limit = t_last + timeout_s + MAP_S
 
         def late(recs: list[Record], limit: float = limit, back_w: float = back_w) -> list[Any]:
-            return [r for r in recs if r.t_s < back_w and vt.at(r.t_s) > limit]
+            return [r for r in recs if r.sent_s < back_w and vt.at(r.sent_s) > limit]
 
         moving = [
             r
@@ -210,30 +220,46 @@ async def test_stale_positions_stop_landing_walking_and_climbing_and_the_cycle_c
             if abs(r.msg.vx) + abs(r.msg.vy) + abs(r.msg.vz) > 1e-9  # every axis zero
         ]
         walk = [r for r in late(wheels) if r.msg.param1 != 0.0]
-        during = [r for r in sps if last_w < r.t_s < back_w]
+        during = [r for r in sps if last_w < r.sent_s < back_w]
+        offsets = [(vt.at(r.sent_s) - t_last, r) for r in during]
+        last_moving = max(
+            (d for d, r in offsets if abs(r.msg.vx) + abs(r.msg.vy) + abs(r.msg.vz) > 1e-9),
+            default=math.nan,
+        )
+        stop_at = min(
+            (vt.at(r.sent_s) - t_last for r in wheels if last_w < r.sent_s < back_w),
+            default=math.nan,
+        )
         print(
-            f"{phase}: cut {t_back - t_last:.2f} s of vehicle time, {len(during)} setpoints "
-            f"during it, first zero {min((vt.at(r.t_s) - t_last for r in late(sps)), default=-1):.3f}"
-            f" s after the last position"
+            f"{phase}: cut {t_back - t_last:.2f} s of vehicle time, {len(during)} setpoints in "
+            f"it, the last moving one {last_moving:.3f} s after the last position, the wheels' "
+            f"stop {stop_at:.3f} s after it (telemetry_timeout_s {timeout_s:g} s)"
         )
         assert t_back - t_last >= CUT_S - 0.1
-        assert moving == [], f"{phase}: {len(moving)} moving setpoints after the timeout"
+        assert moving == [], (
+            f"{phase}: moving setpoints after the timeout",
+            [(round(vt.at(r.sent_s) - t_last, 3), r.msg.vx, r.msg.vy, r.msg.vz) for r in during],
+        )
         assert walk == [], f"{phase}: the wheels commanded after the timeout"
         # The SITL's view: the vehicle at rest at the end of the cut.
-        end = [r for r in relay.dropped("LOCAL_POSITION_NED") if r.t_s <= back_w][-1].msg
-        speed = (end.vx**2 + end.vy**2 + end.vz**2) ** 0.5
-        assert speed < 0.05, f"{phase}: still moving at {speed:.3f} m/s at the end of the cut"
+        seen = [r.msg for r in relay.dropped("LOCAL_POSITION_NED") if last_w < r.sent_s <= back_w]
+        end = seen[-1]
+        speed = abs(end.vz) if phase != "WALK" else (end.vx**2 + end.vy**2) ** 0.5
+        print(f"  at the end of the cut: velocity NED ({end.vx:.3f}, {end.vy:.3f}, {end.vz:.3f})")
+        assert speed < REST_M_S, f"{phase}: still moving at {speed:.3f} m/s at the end of the cut"
         if phase == "WALK":
             stops = [
                 r
                 for r in wheels
-                if last_w < r.t_s < back_w
+                if last_w < r.sent_s < back_w
                 and r.msg.param1 == 0.0
-                and vt.at(r.t_s) <= limit + STOP_WITHIN_S
+                and vt.at(r.sent_s) <= limit + STOP_WITHIN_S
             ]
             assert stops, "the wheels were not commanded to 0 on going stale"
         else:
-            assert [r for r in during if vt.at(r.t_s) > limit], f"{phase}: no brake during the cut"
+            assert [r for r in during if vt.at(r.sent_s) > limit], (
+                f"{phase}: no brake during the cut"
+            )
 
     assert report.completed and report.phase == "DONE", report.failure
     assert report.collision == ""

@@ -201,7 +201,6 @@ def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent() -> 
     runner, link = _runner_in(CyclePhase.WALK)
     step = cycle_runner._LineStep(runner)
     runner.loop.clock.position(10.0, 0.0)
-    step.stale.fresh(0.0)
     timeout_s = runner.cfg.safety.telemetry_timeout_s
     assert step.on_tick(timeout_s) is None  # not yet stale, nothing to repeat
     assert link.sent == []
@@ -212,6 +211,11 @@ def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent() -> 
     assert link.sent.count(("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.0)) == 2
     events = [e["event"] for e in runner.events]
     assert events.count("telemetry_stale") == 1
+    # A position arrives while a command waits for its ACK (not stepped): fresh all the same.
+    runner.loop.clock.position(13.0, timeout_s + 2.0)
+    assert step.on_tick(timeout_s + 2.01) is None
+    events = [e["event"] for e in runner.events]
+    assert events.count("telemetry_fresh") == 1 and not step.stale.stale
     runner.loop.close()
 
     runner, link = _runner_in(CyclePhase.LAND)
@@ -220,6 +224,7 @@ def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent() -> 
     link.latest_msgs[ExtendedSysState] = ExtendedSysState(0, c.MAV_LANDED_STATE_IN_AIR)
     link.latest_msgs[type(heartbeat())] = heartbeat()
     lp = LocalPosition(10_000, (20.0, 5.0, -6.0), (0.0, 0.0, 0.0))
+    runner.loop.clock.position(10.0, 0.0)  # what the loop does as the position arrives
     sp = step.on_position(0.0, lp)
     assert sp is not None and sp != (0.0, 0.0, 0.0)
     assert step.on_tick(0.1) == step.on_tick(0.15)  # a repeat while fresh
