@@ -20,7 +20,10 @@ from fplir_companion.sim.sitl_process import start_sitl
 
 pytestmark = pytest.mark.integration
 
-SPEEDUP = 25.0
+#: 10x, as test_work_cycle.py says why: ``run --mission`` judges the cycle's setpoint gap (at
+#: most 0.5 s of vehicle time), 20 ms of wall time at 25x, which a loaded two-core machine does
+#: not always give a process (0.70 s measured here at 25x).
+SPEEDUP = 10.0
 SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
 #: ``  lateral_error 0.0 cm   goal <= 5 cm   ok`` (``yaw_error 0.00°``): name, value, unit, verdict.
 GOAL_LINE = re.compile(r"^\s+(\w+) (-?[\d.]+) ?(cm|°)\s+goal <= .*\s(ok|FAILED)$")

@@ -9,7 +9,7 @@ no gap above 1 s (half of WatchdogSec: systemd's watchdog runs on wall time, so 
 right here; the loop pings every 0.25 s, a 4x margin), and exit 0.
 
 ``run --mission`` flies the short cycle (take-off, flight, landing, walk, lift-off) at 10x and
-exits by itself; ``run`` flies a short path, holds, and is stopped with SIGTERM.
+exits by itself; ``run`` flies a short path at 2x, holds, and is stopped with SIGTERM.
 """
 
 from __future__ import annotations
@@ -39,6 +39,8 @@ pytestmark = pytest.mark.integration
 
 SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
 SPEEDUP = 10.0
+#: The path of ``run`` is short: at 2x its flight lasts seconds of wall time, tens of pings.
+PATH_SPEEDUP = 2.0
 WATCHDOG_USEC = 2_000_000
 MAX_PING_GAP_S = WATCHDOG_USEC / 2e6
 PATH: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, -1.0), (3.0, 0.0, -1.0))
@@ -190,7 +192,7 @@ def test_run_is_ready_once_fed_throughout_and_stopping_once_at_sigterm(tmp_path:
         "[zenoh]\nenabled = false\n",
         encoding="utf-8",
     )
-    sitl = start_sitl(speedup=SPEEDUP, start_ned_m=PATH[0], udp_port=port)
+    sitl = start_sitl(speedup=PATH_SPEEDUP, start_ned_m=PATH[0], udp_port=port)
     log_path = tmp_path / "service.log"
     proc: subprocess.Popen[bytes] | None = None
     try:
