@@ -166,6 +166,7 @@ class ServiceLoop:
         self._q = link.subscribe(maxsize=QUEUE_SIZE)
         self._t0 = time.monotonic()
         self._last_sent = -math.inf
+        self._last_tick = -math.inf
         self._last_ping = -math.inf
         self._state_due_s: float | None = None
         self._ready = False
@@ -193,11 +194,15 @@ class ServiceLoop:
         work: asyncio.Future[None] | None = None
         try:
             while not step.done():
+                # Wake when the next tick is due, not a whole period after the last wake-up:
+                # messages that arrive in between would otherwise push a tick up to two
+                # periods after the last setpoint.
+                wait_s = min(period_s, max(0.0, self._tick_due_s() - time.monotonic()))
                 try:
                     # Not asyncio.wait_for: on Python 3.11 it swallows a cancellation that
                     # arrives as a message does, and this loop (never idle) then outlives the
                     # TaskGroup's cancel: a crashed sibling task or a cancelled service hangs.
-                    async with asyncio.timeout(period_s):
+                    async with asyncio.timeout(wait_s):
                         batch = [await q.get()]
                 except TimeoutError:
                     batch = []
@@ -233,7 +238,8 @@ class ServiceLoop:
                         work = asyncio.ensure_future(pending)
                 if newest is not None and self._state_is_due(newest):
                     step.publish(now, newest, sp)
-                if sp is None and time.monotonic() - self._last_sent >= period_s:
+                if sp is None and time.monotonic() >= self._tick_due_s():
+                    self._last_tick = time.monotonic()
                     sp = step.on_tick(now)
                 if sp is not None:
                     self.send(sp)
@@ -270,6 +276,11 @@ class ServiceLoop:
         self.sent += 1
         self._last_sent = time.monotonic()
         return True
+
+    def _tick_due_s(self) -> float:
+        """When the step is next ticked (monotonic): a setpoint period after the last setpoint
+        or the last tick, whichever is later."""
+        return max(self._last_sent, self._last_tick) + self.setpoint_period_s
 
     def ping(self) -> None:
         """WATCHDOG=1 when one is due (from the loop itself: a stalled loop stops them)."""

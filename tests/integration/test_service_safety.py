@@ -568,8 +568,11 @@ async def test_garbage_on_the_service_port_changes_nothing(tmp_path: Path) -> No
 
 
 class FakePx4:
-    """A PX4 autopilot that hovers at the path start: heartbeat, IN_AIR, position at 20 Hz,
-    and an ACCEPTED for every command. It switches to OFFBOARD when asked."""
+    """A PX4 autopilot that hovers at the path start heading ``YAW_RAD``: heartbeat, IN_AIR,
+    position and attitude at 20 Hz, and an ACCEPTED for every command. It switches to OFFBOARD
+    when asked."""
+
+    YAW_RAD = 1.0
 
     def __init__(self, service_port: int, pos_ned_m: tuple[float, float, float]) -> None:
         self.addr = (LOOPBACK, service_port)
@@ -612,6 +615,9 @@ class FakePx4:
             t_ms = int((time.monotonic() - self._t0) * 1000.0)
             n, e, d = self.pos
             self._send(mavlink2.MAVLink_local_position_ned_message(t_ms, n, e, d, 0.0, 0.0, 0.0))
+            self._send(
+                mavlink2.MAVLink_attitude_message(t_ms, 0.0, 0.0, self.YAW_RAD, 0.0, 0.0, 0.0)
+            )
             if k % 10 == 0:
                 base = c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | c.MAV_MODE_FLAG_SAFETY_ARMED
                 self._send(
@@ -692,6 +698,9 @@ async def test_px4_streams_setpoints_before_asking_for_offboard(tmp_path: Path) 
     gaps = [b - a for a, b in itertools.pairwise(before)]
     assert max(gaps) < 0.15
     assert (t_mode - before[-1]) < 0.15
+    # Guidance has no heading yet: the pre-stream keeps the vehicle's own (ATTITUDE), not north.
+    pre = [m for t, m in fake.setpoints if t < t_mode]
+    assert all(m.yaw == pytest.approx(FakePx4.YAW_RAD) for m in pre), [m.yaw for m in pre[:5]]
     for _, m in fake.setpoints:
         assert m.coordinate_frame == c.MAV_FRAME_LOCAL_NED
         assert all(math.isfinite(v) for v in (m.vx, m.vy, m.vz, m.yaw))
