@@ -37,7 +37,7 @@ class TelemetrySink(Protocol):
 
 
 class Notifier(Protocol):
-    """What the service needs of the systemd notifier (``telemetry.notify`` implements it)."""
+    """What the service needs of the systemd notifier (``service.notify`` implements it)."""
 
     def ready(self) -> None:
         """READY=1."""
