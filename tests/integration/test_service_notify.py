@@ -8,7 +8,7 @@ STOPPING=1 once and last (never between the flights of the cycle), WATCHDOG=1 th
 no gap above 1 s (half of WatchdogSec: systemd's watchdog runs on wall time, so wall time is
 right here; the loop pings every 0.25 s, a 4x margin), and exit 0.
 
-``run --mission`` flies the short cycle (take-off, flight, landing, walk, lift-off) at 10x and
+``run --mission`` flies the short cycle (take-off, flight, landing, walk, lift-off) at 5x and
 exits by itself; ``run`` flies a short path at 2x, holds, and is stopped with SIGTERM.
 """
 
@@ -38,7 +38,10 @@ from tests.integration.waits import wait_until_blocking
 pytestmark = pytest.mark.integration
 
 SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
-SPEEDUP = 10.0
+#: 5x: ``run --mission`` exits 0 only with the cycle's setpoint gap within 0.5 s of vehicle
+#: time, 100 ms of wall time here (at 10x, 50 ms, a loaded two-core machine did not always give
+#: the process: 0.55-0.65 s measured at a load of 9); and the longer run checks more pings.
+SPEEDUP = 5.0
 #: The path of ``run`` is short: at 2x its flight lasts seconds of wall time, tens of pings.
 PATH_SPEEDUP = 2.0
 WATCHDOG_USEC = 2_000_000
