@@ -40,7 +40,7 @@ class TelemetrySink(Protocol):
 
 
 class Notifier(Protocol):
-    """What the service needs of the systemd notifier (``telemetry.notify`` implements it)."""
+    """What the service needs of the systemd notifier (``service.notify`` implements it)."""
 
     def ready(self) -> None:
         """READY=1."""
@@ -50,6 +50,13 @@ class Notifier(Protocol):
 
     def watchdog(self) -> None:
         """WATCHDOG=1."""
+
+    def extend_timeout(self, timeout_s: float) -> None:
+        """EXTEND_TIMEOUT_USEC=... (the start may take ``timeout_s`` more)."""
+
+    @property
+    def watchdog_interval_s(self) -> float | None:
+        """The unit's WatchdogSec from ``WATCHDOG_USEC`` (s), or None."""
 
     def stopping(self) -> None:
         """STOPPING=1."""
