@@ -308,6 +308,15 @@ class MissionLogic:
         if self.phase in (Phase.WAIT_LINK, Phase.WAIT_HANDOVER) and math.isfinite(yaw_rad):
             self._hold_yaw_rad = yaw_rad
 
+    def on_reboot(self, now_s: float, reason: str) -> None:
+        """The autopilot rebooted (its ``time_boot_ms`` went back, or its heartbeat came back
+        after a gap): guidance's dt starts again from the next position instead of being read
+        across the reboot (a negative step, wrapped, was a 0.5 s step: up to 1 rad of turn);
+        the hand-over test forgets the positions before it. An event says so."""
+        self._last_step_ms = None
+        self._last_pos = None
+        self._event(now_s, "autopilot_reboot", f"autopilot rebooted ({reason}): dt restarts")
+
     def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
         """A fresh LOCAL_POSITION_NED: maybe take over, step guidance, answer a setpoint."""
         if not all(math.isfinite(x) for x in (*lp.pos_ned_m, *lp.vel_ned_m_s)):

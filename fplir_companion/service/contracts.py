@@ -38,6 +38,13 @@ class TelemetrySink(Protocol):
     def set_status(self, status: dict[str, Any]) -> None:
         """Update what the status queryable answers."""
 
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        """Update what the plan queryable answers (``telemetry.plan.plan_payload``)."""
+
+    def set_command_handler(self, handler: Callable[[Any], None] | None) -> None:
+        """Hand the ground's commands to ``handler`` (``service.commands``); None refuses
+        them."""
+
 
 class Notifier(Protocol):
     """What the service needs of the systemd notifier (``service.notify`` implements it)."""

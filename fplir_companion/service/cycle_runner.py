@@ -27,7 +27,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Coroutine, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -126,6 +126,14 @@ class _CycleTelemetry:
 
     def set_status(self, status: dict[str, Any]) -> None:
         self.sink.set_status(self._stamp(status))
+
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        self.sink.set_plan(plan)
+
+    def set_command_handler(self, handler: Callable[[Any], None] | None) -> None:
+        # The commands are the path service's (MissionLogic): taken during the cycle's
+        # flights, refused on the line, where no handler is set.
+        self.sink.set_command_handler(handler)
 
 
 async def run_cycle(

@@ -83,6 +83,7 @@ def open_service_link(
         command_timeout_s=m.command_timeout_s,
         command_retries=m.command_retries,
         heartbeat_rate_hz=m.heartbeat_rate_hz,
+        heartbeat_timeout_s=m.heartbeat_timeout_s,
         signing_key=key,
         timestamp_file=stamps,
     )

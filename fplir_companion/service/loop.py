@@ -44,6 +44,7 @@ from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink
 from fplir_companion.mavlink.messages import (
     Attitude,
+    AutopilotReboot,
     Heartbeat,
     LocalPosition,
     Message,
@@ -216,6 +217,11 @@ class ServiceLoop:
                         continue
                     if isinstance(msg, Attitude):
                         self.attitude = msg
+                    elif isinstance(msg, AutopilotReboot):
+                        # Its clock started again: no dt, rate or deadline across the reboot.
+                        log.warning("autopilot rebooted (%s): its clock starts again", msg.reason)
+                        self.clock = VehicleClock()
+                        self._state_due_s = None
                     elif isinstance(msg, StatusText):
                         log.info("autopilot: %s", msg.text)
                     if self.watch is not None:
@@ -267,14 +273,21 @@ class ServiceLoop:
     # --- the pieces ------------------------------------------------------------------------------
 
     def send(self, sp: Setpoint) -> bool:
-        """Send one setpoint; whether it went out (a non-finite one is logged, never sent)."""
+        """Send one setpoint; whether it went out (a non-finite one is logged, never sent; a
+        send error is counted by the link)."""
+        stats = self.link.stats
+        before = stats.setpoints_sent
         try:
             self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
         except ValueError as exc:  # non-finite: never reaches the autopilot
             log.error("setpoint refused: %s", exc)
             return False
-        self.sent += 1
+        # The stream's clock runs on what was tried; ``sent`` counts what went out (a send
+        # error is the link's, counted and logged there, never an end of the run).
         self._last_sent = time.monotonic()
+        if stats.setpoints_sent == before:
+            return False
+        self.sent += 1
         return True
 
     def _tick_due_s(self) -> float:

@@ -56,6 +56,7 @@ from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink
 from fplir_companion.mavlink.messages import (
     Attitude,
+    AutopilotReboot,
     ExtendedSysState,
     Heartbeat,
     LocalPosition,
@@ -63,13 +64,14 @@ from fplir_companion.mavlink.messages import (
 )
 from fplir_companion.mission.logic import Event, MissionLogic, Phase, Setpoint
 from fplir_companion.service.collector import steady_collector
+from fplir_companion.service.commands import ServiceCommands
 from fplir_companion.service.contracts import (
     Notifier,
     ServiceOptions,
     ServiceReport,
     TelemetrySink,
 )
-from fplir_companion.service.link import open_service_link
+from fplir_companion.service.link import open_service_link, request_mode
 from fplir_companion.service.loop import HEARTBEAT_LOG_PERIOD_S, ServiceLoop, Step
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.payloads import (
@@ -79,6 +81,7 @@ from fplir_companion.service.payloads import (
     status_payload,
 )
 from fplir_companion.service.tasks import first_failure
+from fplir_companion.telemetry.plan import plan_payload
 from fplir_companion.telemetry.publisher import NullTelemetry, OutageLog
 
 log = logging.getLogger("fplir_companion.service.path_service")
@@ -150,6 +153,7 @@ class PathService:
         self.conductors = conductors
         self.done = asyncio.Event()
         self.logic: MissionLogic | None = None
+        self.commands: ServiceCommands | None = None
         self.sent = 0
         self.prestream = False
         # Set once auto_start has commanded the vehicle: from then on a stop hands it over to
@@ -209,6 +213,12 @@ class PathService:
         if self.opts.tracker is not None:
             await loop.during(self.opts.tracker.resume_flight(self.link, self.ntf, self.logic))
         loop.ready()
+        # What the flight flies through, for a ground station's 3-D view and the flight log.
+        self.tel.set_plan(
+            plan_payload(self.path, self.conductors, self.cfg.vehicle_id, loop.vehicle_s())
+        )
+        self.commands = ServiceCommands(self.cfg, self.conductors, asyncio.get_running_loop())
+        self.tel.set_command_handler(self.commands.handler)
         self._flush_events()
         try:
             with steady_collector():
@@ -220,6 +230,7 @@ class PathService:
             # One task failed and the group cancelled the others: raise that failure itself.
             raise first_failure(eg) from eg
         finally:
+            self.tel.set_command_handler(None)
             await self._shutdown(loop)
         return self._report()
 
@@ -544,11 +555,17 @@ class _PathStep(Step):
         elif isinstance(msg, Attitude):
             self.svc.last_attitude = msg
             self.logic.on_attitude(msg.yaw_rad)
+        elif isinstance(msg, AutopilotReboot):
+            self.logic.on_reboot(now_s, msg.reason)
 
     def on_position(self, now_s: float, lp: LocalPosition) -> Setpoint | None:
         svc = self.svc
         svc.last_position = lp
         sp = self.logic.on_position(now_s, lp)
+        # --- progress (service.progress): saved on a segment change ---
+        if svc.opts.tracker is not None:
+            svc.opts.tracker.on_flight(self.logic, lp.time_boot_ms)
+        sp = self._commanded(now_s) or sp
         t_sim = lp.time_boot_ms / 1000.0
         if svc.opts.progress is not None and t_sim >= self.next_progress_s:
             self.next_progress_s = t_sim + 2.0
@@ -567,7 +584,32 @@ class _PathStep(Step):
         sp = self.logic.on_tick(now_s)
         if sp is None and self.svc.prestream:
             sp = self.logic.hold_setpoint()
-        return sp
+        return self._commanded(now_s) or sp
+
+    def _commanded(self, now_s: float) -> Setpoint | None:
+        """A ground station's commands that arrived (``service.commands``), applied here, on
+        the loop: the setpoint one asks for (an abort's brake), the hold mode requested
+        without waiting (a pilot's mode change still wins: nothing asks for GUIDED), a new
+        path flown from now on."""
+        svc = self.svc
+        commands = svc.commands
+        if commands is None:
+            return None
+        act = commands.apply(self.logic, now_s)
+        fl = svc.link.flavour
+        if act.hold_mode and fl is not None:
+            with contextlib.suppress(LinkError, ValueError):
+                request_mode(svc.link, fl, fl.hold_mode)
+        if act.path is not None and act.params is not None:
+            svc.path, svc.params = act.path, act.params
+            svc.tel.set_plan(
+                plan_payload(act.path, svc.conductors, svc.cfg.vehicle_id, self.loop.vehicle_s())
+            )
+            # The saved progress is of the path the service was started with: a restart
+            # must not resume the new path's segment on it.
+            if svc.opts.tracker is not None:
+                svc.opts.tracker.complete()
+        return act.setpoint
 
     def after(self, now_s: float) -> None:
         svc = self.svc

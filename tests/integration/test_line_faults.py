@@ -81,6 +81,12 @@ class PhaseSink:
     def set_status(self, status: dict[str, Any]) -> None:
         pass
 
+    def set_plan(self, plan: dict[str, Any]) -> None:
+        pass
+
+    def set_command_handler(self, handler: Any) -> None:
+        pass
+
 
 class VehicleTime:
     """Wall time of the relay -> vehicle time, from every SITL position (delivered or not)."""
