@@ -17,9 +17,12 @@ from typing import IO, Any
 from fplir_companion.cli.argtypes import positive
 from fplir_companion.cli.format import format_vehicles
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import TlsConfig
+from fplir_companion.files.tlsfiles import check_tls_files, unencrypted_endpoint
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.telemetry.ground import (
     DEFAULT_ENDPOINT,
+    DEFAULT_TLS_ENDPOINT,
     GroundStation,
     Recorder,
     VehicleTable,
@@ -46,7 +49,14 @@ def cmd_watch(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise ConfigError("--record", "", f"cannot write {args.record}: {exc}") from exc
     recorder = Recorder(record) if record is not None else None
-    endpoints = args.connect or [DEFAULT_ENDPOINT]
+    tls = _watch_tls(args)
+    endpoints = args.connect or [DEFAULT_ENDPOINT if tls is None else DEFAULT_TLS_ENDPOINT]
+    if tls is not None:
+        bad = unencrypted_endpoint(endpoints)
+        if bad is not None:
+            raise ConfigError(
+                "--connect", "", f"{bad[1]!r} is not encrypted: with --tls-cert use tls/HOST:PORT"
+            )
     where = ", ".join(endpoints)
     said: list[bool] = []
 
@@ -65,6 +75,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
             recorder,
             timeout_s=limit_s,
             on_waiting=say_waiting,
+            tls=tls,
         )
         if station is None:
             if args.once:
@@ -82,6 +93,23 @@ def cmd_watch(args: argparse.Namespace) -> int:
     finally:
         if record is not None:
             record.close()
+
+
+_TLS_OPTIONS = ("--tls-ca", "--tls-cert", "--tls-key")
+
+
+def _watch_tls(args: argparse.Namespace) -> TlsConfig | None:
+    """The station's certificate from ``--tls-ca/--tls-cert/--tls-key`` (all three or none),
+    checked like ``[zenoh.tls]`` (``files.tlsfiles``); None without them."""
+    given = (args.tls_ca, args.tls_cert, args.tls_key)
+    if all(v is None for v in given):
+        return None
+    for option, value in zip(_TLS_OPTIONS, given, strict=True):
+        if value is None:
+            raise ConfigError(option, "", "missing: give --tls-ca, --tls-cert and --tls-key")
+    files = (Path(args.tls_ca), Path(args.tls_cert), Path(args.tls_key))
+    check_tls_files(files, "watch", _TLS_OPTIONS)
+    return TlsConfig(ca=files[0], certificate=files[1], key=files[2])
 
 
 def _print_snapshot(snapshot: dict[str, Any], args: argparse.Namespace) -> None:
@@ -147,6 +175,23 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--refresh-hz", type=_positive, default=2.0, help="redraws per second (default 2)"
     )
     p.add_argument("--duration", type=_positive, help="stop after this many seconds")
+    p.add_argument(
+        "--tls-ca",
+        metavar="FILE",
+        help="CA certificate (PEM) that signed the router's: connect over mutual TLS, with "
+        f"--tls-cert and --tls-key (default endpoint then {DEFAULT_TLS_ENDPOINT})",
+    )
+    p.add_argument(
+        "--tls-cert",
+        metavar="FILE",
+        help="this ground station's certificate (PEM); its common name is who it is to the "
+        "router's access control",
+    )
+    p.add_argument(
+        "--tls-key",
+        metavar="FILE",
+        help="the private key of --tls-cert (PEM), readable by no other user",
+    )
     p.set_defaults(func=cmd_watch)
     return p
 

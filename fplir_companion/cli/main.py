@@ -1,4 +1,4 @@
-"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan and bench.
+"""Command line of fplir-companion: run, demo, compare, check, watch, plot, router, plan and bench.
 
 User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
 stderr naming the file and key, and exit code 2, never a traceback.
@@ -642,6 +642,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_watch_parser(sub)
     add_plot_parser(sub)
+
+    from fplir_companion.cli.router import add_router_parser
+
+    add_router_parser(sub)
 
     from fplir_companion.cli.plan import add_plan_parser
 

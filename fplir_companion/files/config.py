@@ -17,7 +17,8 @@ schema is the dataclasses below: each field's bounds are on its type, read by ``
                  max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m
     [mission]    auto_start, takeoff_altitude_m, on_done, path, conductors
     [service]    state_directory
-    [zenoh]      enabled, mode, listen, connect, multicast_scouting, [zenoh.tls]
+    [zenoh]      enabled, mode, listen, connect, multicast_scouting, access_control,
+                 [zenoh.tls] ca, certificate, key, verify_name_on_connect
 
 Degrees, centimetres and "altitude up" never appear here except where a name says so
 (``takeoff_altitude_m`` is a height above the take-off point, converted to NED by the service).
@@ -35,7 +36,9 @@ from typing import Annotated, Any, Literal
 from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
+from fplir_companion.files.aclfile import AccessControl, load_access_control
 from fplir_companion.files.schema import Check, Says, convert, keys, one_of, wrong_kind
+from fplir_companion.files.tlsfiles import check_tls_files, unencrypted_endpoint
 from fplir_companion.files.tomlfile import read_toml
 from fplir_companion.guidance.params import AUTOPILOTS, METHODS, GuidanceParams, method_params
 
@@ -75,7 +78,6 @@ _Endpoint = Annotated[
     str, Meta(pattern=r"^[a-z]+/\S+$"), Says("{value!r}: use an endpoint like tcp/127.0.0.1:7447")
 ]
 _Endpoints = Annotated[tuple[_Endpoint, ...], Says("must be a list of endpoints, got {kind}")]
-_TlsValue = Annotated[str | int | bool, Says("must be a string, integer or boolean")]
 
 
 @dataclass(frozen=True, slots=True)
@@ -284,6 +286,35 @@ class ServiceConfig:
     state_directory: Annotated[str, Check(_absolute_dir)] | None = None
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TlsConfig:
+    """Mutual TLS of the zenoh session: ``[zenoh.tls]`` (docs/deploy.md, TLS and access control).
+
+    Every file is resolved against the config file's folder and checked at load
+    (``files.tlsfiles``): readable PEM, the key open to no other user, the certificate the
+    key's own.
+
+    Attributes
+    ----------
+    ca:
+        The certificate of the CA that signs every certificate of the fleet (PEM); a peer
+        whose certificate it did not sign is refused.
+    certificate:
+        This node's certificate (PEM), shown both when it listens and when it connects; its
+        common name is who the node is to the access control.
+    key:
+        The certificate's private key (PEM), readable by the service's user only.
+    verify_name_on_connect:
+        When connecting, the router's certificate must name the host of the endpoint
+        (``tls/ground.local:7447``: ``ground.local``).
+    """
+
+    ca: Path
+    certificate: Path
+    key: Path
+    verify_name_on_connect: bool = True
+
+
 @dataclass(frozen=True, slots=True)
 class ZenohConfig:
     """The zenoh session (docs/architecture.md, Zenoh).
@@ -295,11 +326,17 @@ class ZenohConfig:
     mode:
         ``peer`` or ``client``.
     listen, connect:
-        Zenoh endpoints (``tcp/127.0.0.1:7447``).
+        Zenoh endpoints (``tcp/127.0.0.1:7447``; ``tls/HOST:PORT`` with ``tls``).
     multicast_scouting:
         Discover peers by multicast (off on a robot: explicit endpoints only).
+    access_control:
+        An access-control file (``files.aclfile``), resolved against the config file's
+        folder: which certificate common names may publish, subscribe, query and reply on
+        which keys, enforced by this session on the sessions connected to it. Needs ``tls``.
     tls:
-        The ``[zenoh.tls]`` table, passed to zenoh as ``transport/link/tls`` unchanged.
+        ``[zenoh.tls]``: mutual TLS; every endpoint must then be ``tls/`` (or ``quic/``).
+    acl:
+        The parsed ``access_control`` file (not a key of its own).
     """
 
     enabled: bool = True
@@ -307,10 +344,47 @@ class ZenohConfig:
     listen: _Endpoints = ("tcp/127.0.0.1:7447",)
     connect: _Endpoints = ()
     multicast_scouting: bool = False
-    tls: Mapping[str, _TlsValue] = field(default_factory=lambda: MappingProxyType({}))
+    access_control: Path | None = None
+    tls: TlsConfig | None = None
+    acl: AccessControl | None = field(default=None, metadata=keys())
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "tls", MappingProxyType(dict(self.tls)))  # read-only
+
+def check_zenoh_security(z: ZenohConfig, source: str) -> ZenohConfig:
+    """``z`` with its access-control file read, once its TLS files and endpoints are checked.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``source`` and the key: a TLS file that zenoh could not use or that leaks its
+        key (``files.tlsfiles``), an unencrypted endpoint with TLS on, an access-control file
+        without TLS (common names come from certificates); naming the access-control file for
+        a mistake in it.
+    """
+    if z.tls is not None:
+        t = z.tls
+        check_tls_files(
+            (t.ca, t.certificate, t.key),
+            source,
+            ("zenoh.tls.ca", "zenoh.tls.certificate", "zenoh.tls.key"),
+        )
+        for name, endpoints in (("listen", z.listen), ("connect", z.connect)):
+            bad = unencrypted_endpoint(endpoints)
+            if bad is not None:
+                i, ep = bad
+                raise ConfigError(
+                    source,
+                    f"zenoh.{name}[{i}]",
+                    f"{ep!r} is not encrypted: with [zenoh.tls] use tls/HOST:PORT",
+                )
+    if z.access_control is None:
+        return z
+    if z.tls is None:
+        raise ConfigError(
+            source,
+            "zenoh.access_control",
+            "needs [zenoh.tls]: the access control knows sessions by their certificate",
+        )
+    return replace(z, acl=load_access_control(z.access_control))
 
 
 @dataclass(frozen=True, slots=True)
@@ -383,7 +457,8 @@ def parse_config(
     overrides: dict[str, GuidanceOverride] = {k: getattr(typed, k) for k in table}
     params = _guidance_params(g.method, g.speed_m_s, overrides, source)
     guidance = replace(g, overrides=MappingProxyType(overrides), params=params)
-    return replace(cfg, guidance=guidance, source=source)
+    zenoh = check_zenoh_security(cfg.zenoh, source)
+    return replace(cfg, guidance=guidance, zenoh=zenoh, source=source)
 
 
 def _guidance_params(

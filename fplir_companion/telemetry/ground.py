@@ -46,9 +46,11 @@ from pathlib import Path
 from typing import IO, Any
 
 from fplir_companion.errors import ConfigError, LinkError
-from fplir_companion.files.config import ZenohConfig
+from fplir_companion.files.config import TlsConfig, ZenohConfig
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: The default endpoint with a certificate: the router's name, as its certificate gives it.
+DEFAULT_TLS_ENDPOINT = "tls/localhost:7447"
 EXIT_USAGE = 2
 _KINDS = ("state", "guidance", "events")
 #: Pause between two attempts to reach an endpoint where nothing listens yet (s).
@@ -258,6 +260,8 @@ class GroundStation:
         ``client`` (default: one connection to the given endpoint) or ``peer``.
     recorder:
         Where to write every sample, if anywhere.
+    tls:
+        The station's own certificate (mutual TLS), checked by the caller; ``None``: none.
 
     Raises
     ------
@@ -276,6 +280,7 @@ class GroundStation:
         mode: str = "client",
         recorder: Recorder | None = None,
         clock: Callable[[], float] = time.monotonic,
+        tls: TlsConfig | None = None,
     ) -> None:
         import zenoh
 
@@ -290,6 +295,7 @@ class GroundStation:
             listen=(),
             connect=tuple(connect),
             multicast_scouting=False,
+            tls=tls,
         )
         conf = zenoh_config(cfg)
         # Typed loosely: zenoh's stubs leave close() unannotated.
@@ -380,12 +386,13 @@ def open_station(
     timeout_s: float | None = None,
     on_waiting: Callable[[], None] | None = None,
     retry_s: float = CONNECT_RETRY_S,
+    tls: TlsConfig | None = None,
 ) -> GroundStation | None:
     """A ``GroundStation`` on ``connect``, retried while nothing listens there (client mode).
 
     Parameters
     ----------
-    connect, vehicle, mode, recorder:
+    connect, vehicle, mode, recorder, tls:
         As for ``GroundStation``.
     timeout_s:
         Give up after this long (s) and return None; None retries until interrupted.
@@ -403,7 +410,7 @@ def open_station(
     waiting = False
     while True:
         try:
-            return GroundStation(connect, vehicle, mode, recorder)
+            return GroundStation(connect, vehicle, mode, recorder, tls=tls)
         except NothingListening:
             if not waiting:
                 waiting = True

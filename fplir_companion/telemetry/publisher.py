@@ -51,6 +51,7 @@ from typing import Any, Protocol
 
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import ZenohConfig
+from fplir_companion.telemetry.zenoh_config import security_items
 
 log = logging.getLogger("fplir_companion.telemetry.publisher")
 
@@ -576,7 +577,8 @@ def zenoh_config(cfg: ZenohConfig) -> Any:
     """The ``zenoh.Config`` for ``cfg``.
 
     Keys set: ``mode``, ``listen/endpoints``, ``connect/endpoints``,
-    ``scouting/multicast/enabled`` and each ``[zenoh.tls]`` entry under ``transport/link/tls``.
+    ``scouting/multicast/enabled``, and with ``[zenoh.tls]`` and ``access_control``
+    zenoh's ``transport/link/tls`` and ``access_control`` (``telemetry.zenoh_config``).
 
     Raises
     ------
@@ -597,7 +599,7 @@ def zenoh_config(cfg: ZenohConfig) -> Any:
         ("connect", "connect/endpoints", list(cfg.connect)),
         ("multicast_scouting", "scouting/multicast/enabled", cfg.multicast_scouting),
     ]
-    items += [(f"tls.{k}", f"transport/link/tls/{k}", v) for k, v in cfg.tls.items()]
+    items += security_items(cfg.tls, cfg.acl)
     for key, path, value in items:
         try:
             conf.insert_json5(path, json.dumps(value))
@@ -640,6 +642,8 @@ def _zenoh_reason(exc: BaseException, value: Any = None) -> str:
 def _open_error_key(message: str, cfg: ZenohConfig) -> str:
     """Which ``[zenoh]`` key an error of ``zenoh.open`` is most likely about."""
     lowered = message.lower()
+    if "address already in use" in lowered:
+        return "listen"
     for ep in cfg.listen:
         if ep in message:
             return "listen"
@@ -783,7 +787,26 @@ class ZenohTelemetry(QueuedTelemetry):
 
 
 def open_telemetry(cfg: ZenohConfig, vehicle_id: str) -> Telemetry:
-    """``ZenohTelemetry.open`` when ``cfg.enabled``, else a ``NullTelemetry``."""
+    """``ZenohTelemetry.open`` when ``cfg.enabled``, else a ``NullTelemetry``.
+
+    Says in one INFO line whether the telemetry is encrypted (``[zenoh.tls]``) and who may
+    read it (``access_control``), so that an open link is never a surprise in the journal.
+    """
     if not cfg.enabled:
         return NullTelemetry()
+    log.info("%s", security_line(cfg))
     return ZenohTelemetry.open(cfg, vehicle_id)
+
+
+def security_line(cfg: ZenohConfig) -> str:
+    """One line: the session's TLS and access control, or that it has neither."""
+    if cfg.tls is None:
+        return (
+            "zenoh telemetry is unencrypted and unauthenticated (no [zenoh.tls]): anyone "
+            "on the network can read it and query the vehicle"
+        )
+    who = f"certificate {cfg.tls.certificate}"
+    if cfg.acl is None:
+        return f"zenoh telemetry over mutual TLS ({who}); no access_control file"
+    names = ", ".join(cfg.acl.common_names())
+    return f"zenoh telemetry over mutual TLS ({who}); access control {cfg.acl.source} ({names})"

@@ -88,8 +88,6 @@ path = "paths/p.toml"
 [zenoh]
 mode = "client"
 connect = ["tcp/127.0.0.1:7448"]
-[zenoh.tls]
-root_ca_certificate = "/etc/ca.pem"
 """,
     )
     cfg = load_config(f)
@@ -108,7 +106,7 @@ root_ca_certificate = "/etc/ca.pem"
     assert cfg.mission.path == tmp_path / "paths" / "p.toml"
     assert cfg.zenoh.mode == "client"
     assert cfg.zenoh.connect == ("tcp/127.0.0.1:7448",)
-    assert dict(cfg.zenoh.tls) == {"root_ca_certificate": "/etc/ca.pem"}
+    assert cfg.zenoh.tls is None and cfg.zenoh.access_control is None
 
 
 def test_params_for_keeps_overrides(tmp_path: Path) -> None:
@@ -129,6 +127,7 @@ BAD: list[tuple[str, str]] = [
     ("[mavlink]\nsysidd = 1", "mavlink.sysidd"),
     ("[safety]\nmax_speed = 1.0", "safety.max_speed"),
     ("[zenoh]\ntls_ca = 'x'", "zenoh.tls_ca"),
+    ("[zenoh.tls]\nroot_ca_certificate = 'x'", "zenoh.tls.root_ca_certificate"),
     ("[guidance]\nmethod_name = 'paper'", "guidance.method_name"),
     ("[bogus]\nx = 1", "bogus"),
     ("mavlink = 3", "mavlink"),
@@ -145,7 +144,10 @@ BAD: list[tuple[str, str]] = [
     ("[zenoh]\nlisten = 'tcp/127.0.0.1:7447'", "zenoh.listen"),
     ("[zenoh]\nlisten = [7447]", "zenoh.listen[0]"),
     ("[zenoh]\nconnect = ['127.0.0.1:7447']", "zenoh.connect[0]"),
-    ("[zenoh.tls]\nx = [1]", "zenoh.tls.x"),
+    ("[zenoh.tls]\nca = [1]\ncertificate = 'c.pem'\nkey = 'k.pem'", "zenoh.tls.ca"),
+    ("[zenoh.tls]\nca = 'ca.pem'", "zenoh.tls.certificate"),
+    ("[zenoh.tls]\nca = 'no.pem'\ncertificate = 'no.pem'\nkey = 'no.pem'", "zenoh.tls.ca"),
+    ("[zenoh]\naccess_control = 7", "zenoh.access_control"),
     ("[guidance]\ncorner_speed = 1", "guidance.corner_speed"),
     ("[guidance]\nswitcher = 3", "guidance.switcher"),
     # non-finite

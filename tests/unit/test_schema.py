@@ -14,7 +14,7 @@ import pytest
 from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, PathFileError
-from fplir_companion.files.config import CompanionConfig, ZenohConfig, load_config, parse_config
+from fplir_companion.files.config import CompanionConfig, load_config, parse_config
 from fplir_companion.files.pathfile import parse_path
 from fplir_companion.files.schema import Check, NedPoint, Says, convert, keys
 
@@ -141,12 +141,6 @@ def test_overrides_keep_the_field_order_and_are_read_only() -> None:
     assert list(cfg.guidance.overrides) == ["lookahead_m", "r0_m"]
     assert cfg.guidance.overrides["r0_m"] == 1.0
     assert isinstance(cfg.guidance.overrides, MappingProxyType)
-
-
-def test_zenoh_tls_is_read_only_however_made() -> None:
-    cfg = parse_config({"zenoh": {"tls": {"root_ca_certificate": "/ca.pem"}}}, source="c.toml")
-    assert isinstance(cfg.zenoh.tls, MappingProxyType)
-    assert isinstance(ZenohConfig(tls={"a": "b"}).tls, MappingProxyType)
 
 
 def test_config_stays_a_plain_frozen_dataclass() -> None:

@@ -15,7 +15,7 @@ import pytest
 from fplir_companion.cli.format import format_vehicles
 from fplir_companion.cli.main import main as cli_main
 from fplir_companion.errors import ConfigError
-from fplir_companion.files.config import ZenohConfig
+from fplir_companion.files.config import TlsConfig, ZenohConfig
 from fplir_companion.telemetry import ground
 from fplir_companion.telemetry.publisher import (
     NullTelemetry,
@@ -296,7 +296,11 @@ def test_zenoh_config_passes_the_section_through() -> None:
             listen=(),
             connect=("tcp/127.0.0.1:7447",),
             multicast_scouting=False,
-            tls={"root_ca_certificate": "/etc/fplir/ca.pem"},
+            tls=TlsConfig(
+                ca=Path("/etc/fplir/ca.pem"),
+                certificate=Path("/etc/fplir/v.pem"),
+                key=Path("/etc/fplir/v-key.pem"),
+            ),
         )
     )
     assert json.loads(conf.get_json("mode")) == "client"
@@ -305,6 +309,7 @@ def test_zenoh_config_passes_the_section_through() -> None:
     assert json.loads(conf.get_json("transport/link/tls/root_ca_certificate")) == (
         "/etc/fplir/ca.pem"
     )
+    assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
 
 
 @pytest.mark.parametrize(
@@ -313,7 +318,6 @@ def test_zenoh_config_passes_the_section_through() -> None:
         (ZenohConfig(listen=("tcp/127.0.0.1:notaport",)), r"\[zenoh\]: listen\[0\]: .*port"),
         (ZenohConfig(connect=("tcp/127.0.0.1:99999",)), r"\[zenoh\]: connect\[0\]: .*0\.\.65535"),
         (ZenohConfig(listen=("tcp/7447",)), r"listen\[0\]: .*HOST:PORT"),
-        (ZenohConfig(tls={"no_such_key": "x"}), r"\[zenoh\]: tls\.no_such_key: .*zenoh rejected"),
     ],
 )
 def test_zenoh_config_errors_name_the_key(cfg: ZenohConfig, match: str) -> None:
