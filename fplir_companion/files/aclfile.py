@@ -112,7 +112,7 @@ def load_access_control(path: str | Path) -> AccessControl:
     """
     src = str(path)
     doc = convert(read_toml(path), _AclFile, src)
-    for i, a in enumerate(doc.allow):
+    for i, a in enumerate(doc.allow, start=1):
         if len(set(a.actions)) != len(a.actions):
             raise ConfigError(src, f"allow[{i}].actions", "lists an action twice")
     if not doc.allow:

@@ -68,7 +68,7 @@ def access_control_json(acl: AccessControl) -> dict[str, Any]:
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for i, allow in enumerate(acl.allow):
+    for i, allow in enumerate(acl.allow, start=1):
         subject = f"allow[{i}]"
         subjects.append({"id": subject, "cert_common_names": list(allow.common_names)})
         keys = list(allow.key_exprs)

@@ -1,0 +1,287 @@
+"""Mutual TLS and access control of the zenoh sessions, without a network: the certificate
+checks at load (``files.tlsfiles``), the access-control file (``files.aclfile``), their
+translation into zenoh's config (``telemetry.zenoh_config``), the start-up line, and the
+``watch --tls-*`` options' one-line errors.
+
+Certificates are made with the openssl command (``tests.certs``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import pytest
+
+from fplir_companion.cli.main import main as cli_main
+from fplir_companion.errors import ConfigError
+from fplir_companion.files.aclfile import load_access_control
+from fplir_companion.files.config import CompanionConfig, TlsConfig, ZenohConfig, load_config
+from fplir_companion.telemetry.publisher import open_telemetry, security_line, zenoh_config
+from fplir_companion.telemetry.zenoh_config import access_control_json, tls_json
+from tests.certs import Cert, make_ca, make_cert
+
+ACL = """\
+[[allow]]
+common_names = ["fplir1", "fplir2"]
+key_exprs = ["fplir/fplir1/**", "fplir/fplir2/**"]
+actions = ["put", "reply"]
+
+[[allow]]
+common_names = ["ground"]
+key_exprs = ["fplir/**"]
+actions = ["declare_subscriber", "query"]
+"""
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Cert]:
+    ca = make_ca(tmp_path_factory.mktemp("pki"))
+    return {"ca": ca, "fplir1": make_cert(ca, "fplir1"), "ground": make_cert(ca, "ground")}
+
+
+def write_config(folder: Path, ca: Path, cert: Path, key: Path, extra: str = "") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "companion.toml"
+    path.write_text(
+        f'[zenoh]\nlisten = ["tls/127.0.0.1:7447"]\n{extra}'
+        f'[zenoh.tls]\nca = "{ca}"\ncertificate = "{cert}"\nkey = "{key}"\n'
+    )
+    return path
+
+
+def load_error(path: Path) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    return info.value
+
+
+# --- the certificate files, checked at load ------------------------------------------------
+
+
+def test_a_good_triple_and_acl_load(tmp_path: Path, certs: dict[str, Cert]) -> None:
+    (tmp_path / "access.toml").write_text(ACL)
+    v = certs["fplir1"]
+    cfg = load_config(
+        write_config(tmp_path, certs["ca"].cert, v.cert, v.key, 'access_control = "access.toml"\n')
+    ).zenoh
+    assert cfg.tls == TlsConfig(ca=certs["ca"].cert, certificate=v.cert, key=v.key)
+    assert cfg.acl is not None and cfg.acl.common_names() == ("fplir1", "fplir2", "ground")
+
+
+def test_a_key_readable_by_others_is_refused_naming_the_key(
+    tmp_path: Path, certs: dict[str, Cert]
+) -> None:
+    v = certs["fplir1"]
+    key = tmp_path / "open-key.pem"
+    key.write_bytes(v.key.read_bytes())
+    key.chmod(0o644)
+    path = write_config(tmp_path, certs["ca"].cert, v.cert, key)
+    err = load_error(path)
+    assert (err.source, err.key) == (str(path), "zenoh.tls.key")
+    assert "open to other users (mode 0644)" in err.reason and str(key) in err.reason
+
+
+def test_a_certificate_that_is_not_the_keys_is_refused_naming_the_key(
+    tmp_path: Path, certs: dict[str, Cert]
+) -> None:
+    path = write_config(tmp_path, certs["ca"].cert, certs["fplir1"].cert, certs["ground"].key)
+    err = load_error(path)
+    assert err.key == "zenoh.tls.key"
+    assert err.reason == (
+        f"{certs['ground'].key} is not the key of the certificate {certs['fplir1'].cert}"
+    )
+    assert "\n" not in str(err)
+
+
+@pytest.mark.parametrize(
+    ("which", "key", "reason"),
+    [
+        ("ca", "zenoh.tls.ca", "is not a PEM certificate"),
+        ("certificate", "zenoh.tls.certificate", "is not a PEM certificate"),
+        ("key", "zenoh.tls.key", "is not a PEM private key"),
+    ],
+)
+def test_a_file_that_is_not_pem_is_named(
+    tmp_path: Path, certs: dict[str, Cert], which: str, key: str, reason: str
+) -> None:
+    junk = tmp_path / "junk.pem"
+    junk.write_text("not a certificate\n")
+    junk.chmod(0o600)
+    files = {"ca": certs["ca"].cert, "certificate": certs["fplir1"].cert}
+    files["key"] = certs["fplir1"].key
+    files[which] = junk
+    err = load_error(write_config(tmp_path, files["ca"], files["certificate"], files["key"]))
+    assert err.key == key and reason in err.reason
+
+
+def test_an_unreadable_file_is_named(tmp_path: Path, certs: dict[str, Cert]) -> None:
+    err = load_error(write_config(tmp_path, tmp_path, certs["fplir1"].cert, certs["fplir1"].key))
+    assert err.key == "zenoh.tls.ca"
+
+
+def test_with_tls_every_endpoint_must_be_encrypted(tmp_path: Path, certs: dict[str, Cert]) -> None:
+    v = certs["fplir1"]
+    err = load_error(
+        write_config(tmp_path, certs["ca"].cert, v.cert, v.key, 'connect = ["tcp/10.0.0.1:7447"]\n')
+    )
+    assert err.key == "zenoh.connect[0]" and "not encrypted" in err.reason
+
+
+def test_access_control_without_tls_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "access.toml").write_text(ACL)
+    path = tmp_path / "companion.toml"
+    path.write_text('[zenoh]\naccess_control = "access.toml"\n')
+    err = load_error(path)
+    assert err.key == "zenoh.access_control" and "needs [zenoh.tls]" in err.reason
+
+
+# --- the access-control file ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ("[[allow]\ncommon_names = [", ""),  # not TOML
+        ("allow = []\n", "allow"),
+        ("[[allow]]\ncommon_names = ['a']\nkey_exprs = ['fplir/**']\n", "allow[1].actions"),
+        (
+            "[[allow]]\ncommon_names = ['a']\nkey_exprs = ['fplir/**']\nactions = ['get']\n",
+            "allow[1].actions[0]",
+        ),
+        (
+            "[[allow]]\ncommon_names = []\nkey_exprs = ['fplir/**']\nactions = ['put']\n",
+            "allow[1].common_names",
+        ),
+        (
+            "[[allow]]\ncommon_names = ['a']\nkey_exprs = ['/fplir//x']\nactions = ['put']\n",
+            "allow[1].key_exprs[0]",
+        ),
+        (
+            "[[allow]]\ncommon_names = ['a']\nkey_exprs = ['f/**']\nactions = ['put', 'put']\n",
+            "allow[1].actions",
+        ),
+        ("[[allow]]\ncommon_names = ['a']\nkeys = ['f/**']\nactions = ['put']\n", "allow[1].keys"),
+        ("[[deny]]\nx = 1\n", "deny"),
+    ],
+)
+def test_an_acl_mistake_is_one_line_naming_the_file(tmp_path: Path, text: str, key: str) -> None:
+    path = tmp_path / "access.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_access_control(path)
+    assert info.value.source == str(path)
+    assert info.value.key == key, str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_the_acl_becomes_zenohs_rules_subjects_and_policies(tmp_path: Path) -> None:
+    path = tmp_path / "access.toml"
+    path.write_text(ACL)
+    out = access_control_json(load_access_control(path))
+    assert out["enabled"] is True and out["default_permission"] == "deny"
+    assert out["subjects"] == [
+        {"id": "allow[1]", "cert_common_names": ["fplir1", "fplir2"]},
+        {"id": "allow[2]", "cert_common_names": ["ground"]},
+    ]
+    rules = {r["id"]: r for r in out["rules"]}
+    vehicle_keys = ["fplir/fplir1/**", "fplir/fplir2/**"]
+    assert rules["allow[1].ingress"] == {
+        "id": "allow[1].ingress",
+        "permission": "allow",
+        "flows": ["ingress"],
+        "messages": ["put", "liveliness_token", "declare_queryable", "reply"],
+        "key_exprs": vehicle_keys,
+    }
+    assert rules["allow[1].egress-any"]["messages"] == ["declare_subscriber", "query"]
+    assert rules["allow[1].egress-any"]["key_exprs"] == ["**"]
+    assert "allow[1].egress" not in rules  # a vehicle is sent nothing else
+    assert rules["allow[2].ingress"]["messages"] == [
+        "declare_subscriber",
+        "declare_liveliness_subscriber",
+        "liveliness_query",
+        "query",
+    ]
+    assert rules["allow[2].egress"]["messages"] == ["put", "liveliness_token", "reply"]
+    assert rules["allow[2].egress"]["key_exprs"] == ["fplir/**"]
+    assert out["policies"] == [
+        {
+            "id": "allow[1]",
+            "rules": ["allow[1].ingress", "allow[1].egress-any"],
+            "subjects": ["allow[1]"],
+        },
+        {
+            "id": "allow[2]",
+            "rules": ["allow[2].ingress", "allow[2].egress"],
+            "subjects": ["allow[2]"],
+        },
+    ]
+
+
+def test_zenoh_takes_the_tls_and_acl_config(tmp_path: Path, certs: dict[str, Cert]) -> None:
+    (tmp_path / "access.toml").write_text(ACL)
+    v = certs["fplir1"]
+    cfg = load_config(
+        write_config(tmp_path, certs["ca"].cert, v.cert, v.key, 'access_control = "access.toml"\n')
+    ).zenoh
+    conf = zenoh_config(cfg)
+    assert cfg.tls is not None and cfg.acl is not None
+    given = json.loads(conf.get_json("transport/link/tls"))
+    assert {k: given[k] for k in tls_json(cfg.tls)} == tls_json(cfg.tls)
+    assert given["listen_certificate"] == given["connect_certificate"] == str(v.cert)
+    assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
+    assert json.loads(conf.get_json("transport/link/protocols")) == ["tls", "quic"]
+    acl = json.loads(conf.get_json("access_control"))
+    assert acl["default_permission"] == "deny" and len(acl["policies"]) == 2
+
+
+# --- the start-up line -----------------------------------------------------------------------
+
+
+def test_the_log_says_once_that_telemetry_is_unencrypted_without_tls(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    caplog.set_level(logging.INFO, "fplir_companion.telemetry.publisher")
+    tel = open_telemetry(ZenohConfig(enabled=False), "fplir1")  # nothing opened, nothing said
+    tel.close()
+    assert caplog.records == []
+    line = security_line(CompanionConfig().zenoh)
+    assert line.startswith("zenoh telemetry is unencrypted")
+
+
+# --- watch --tls-* -----------------------------------------------------------------------------
+
+
+def test_watch_needs_all_three_tls_options(
+    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert]
+) -> None:
+    rc = cli_main(["watch", "--once", "--tls-ca", str(certs["ca"].cert)])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["fplir-companion: --tls-cert: missing: give --tls-ca, --tls-cert and --tls-key"]
+
+
+def test_watch_with_a_mismatched_key_is_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert]
+) -> None:
+    g = certs["ground"]
+    rc = cli_main(
+        ["watch", "--once", "--tls-ca", str(certs["ca"].cert), "--tls-cert", str(g.cert),
+         "--tls-key", str(certs["fplir1"].key)]
+    )  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fplir-companion: watch: --tls-key: ")
+
+
+def test_watch_with_a_certificate_refuses_an_unencrypted_endpoint(
+    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert]
+) -> None:
+    g = certs["ground"]
+    rc = cli_main(
+        ["watch", "--once", "--connect", "tcp/127.0.0.1:7447", "--tls-ca", str(certs["ca"].cert),
+         "--tls-cert", str(g.cert), "--tls-key", str(g.key)]
+    )  # fmt: skip
+    assert rc == 2
+    assert "is not encrypted" in capsys.readouterr().err
