@@ -285,3 +285,11 @@ def test_watch_with_a_certificate_refuses_an_unencrypted_endpoint(
     )  # fmt: skip
     assert rc == 2
     assert "is not encrypted" in capsys.readouterr().err
+
+
+def test_the_shipped_access_control_file_parses() -> None:
+    from fplir_companion.files.pathfile import config_dir
+
+    acl = load_access_control(config_dir() / "access-control.toml")
+    assert acl.common_names() == ("fplir1", "ground")
+    assert access_control_json(acl)["default_permission"] == "deny"
