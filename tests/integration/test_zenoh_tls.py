@@ -15,6 +15,7 @@ intruder are a subscription to ``state``, a query of ``status`` and a put on
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -30,7 +31,7 @@ import zenoh
 
 from fplir_companion.files.config import TlsConfig, ZenohConfig, load_config
 from fplir_companion.telemetry.ground import GroundStation
-from fplir_companion.telemetry.publisher import ZenohTelemetry
+from fplir_companion.telemetry.publisher import ZenohTelemetry, open_telemetry
 from fplir_companion.telemetry.router import Router
 from tests.certs import Cert, make_ca, make_cert
 from tests.integration.sitl_helpers import free_tcp_port
@@ -360,3 +361,51 @@ def test_router_with_an_acl_file_that_does_not_parse_is_one_line_exit_2(
     lines = done.stderr.strip().splitlines()
     where = tmp_path / "bad" / "access.toml"
     assert len(lines) == 1 and lines[0].startswith(f"fplir-companion: {where}: bad TOML"), lines
+
+
+def test_a_peer_vehicle_holding_the_acl_serves_the_ground_station_and_not_the_intruder(
+    tmp_path: Path, pki: Pki, endpoint: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    # No router: the ground connects to the vehicle, which enforces the same file itself.
+    caplog.set_level(logging.INFO, "fplir_companion.telemetry.publisher")
+    keys = f'mode = "peer"\nlisten = ["{endpoint}"]'
+    tel = open_telemetry(zenoh_section(tmp_path / "peer", pki, pki.vehicle, keys, True), VEHICLE)
+    assert isinstance(tel, ZenohTelemetry)
+    stop = threading.Event()
+    thread = publish_until(tel, stop, STATE, GUIDANCE)
+    ground = raw_session(endpoint, pki, pki.ground)
+    intruder = raw_session(endpoint, pki, pki.intruder)
+    try:
+        stolen, seen = Received(), Received()
+        intruder_sub = intruder.declare_subscriber("fplir/*/state", stolen)
+        ground_sub = ground.declare_subscriber("fplir/*/state", seen)
+        wait_until_blocking(lambda: seen.count() >= 41, WAIT_S, "the ground station's samples")
+        assert stolen.count() == 0
+        replies = list(ground.get(f"fplir/{VEHICLE}/status", timeout=5.0))
+        assert [r.ok is not None for r in replies] == [True]
+        assert list(intruder.get(f"fplir/{VEHICLE}/status", timeout=2.0)) == []
+        intruder_sub.undeclare()
+        ground_sub.undeclare()
+    finally:
+        intruder.close()
+        ground.close()
+        stop.set()
+        thread.join(5.0)
+        tel.close()
+    said = [r.getMessage() for r in caplog.records if "zenoh telemetry" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith("zenoh telemetry over mutual TLS"), said
+    assert "(fplir1, ground)" in said[0]
+
+
+def test_without_tls_the_log_says_once_that_telemetry_is_unencrypted(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    caplog.set_level(logging.INFO, "fplir_companion.telemetry.publisher")
+    plain = f"tcp/127.0.0.1:{free_tcp_port()}"
+    tel = open_telemetry(ZenohConfig(listen=(plain,)), VEHICLE)
+    tel.close()
+    said = [r.getMessage() for r in caplog.records if "zenoh telemetry" in r.getMessage()]
+    assert said == [
+        "zenoh telemetry is unencrypted and unauthenticated (no [zenoh.tls]): anyone on the "
+        "network can read it and query the vehicle"
+    ]

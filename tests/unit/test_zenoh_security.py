@@ -239,15 +239,15 @@ def test_zenoh_takes_the_tls_and_acl_config(tmp_path: Path, certs: dict[str, Cer
 # --- the start-up line -----------------------------------------------------------------------
 
 
-def test_the_log_says_once_that_telemetry_is_unencrypted_without_tls(
+def test_with_zenoh_disabled_nothing_is_said_about_encryption(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
+    # The line with zenoh on is tested where a session opens (tests/integration/test_zenoh_tls).
     caplog.set_level(logging.INFO, "fplir_companion.telemetry.publisher")
     tel = open_telemetry(ZenohConfig(enabled=False), "fplir1")  # nothing opened, nothing said
     tel.close()
     assert caplog.records == []
-    line = security_line(CompanionConfig().zenoh)
-    assert line.startswith("zenoh telemetry is unencrypted")
+    assert security_line(CompanionConfig().zenoh).startswith("zenoh telemetry is unencrypted")
 
 
 # --- watch --tls-* -----------------------------------------------------------------------------
