@@ -58,5 +58,7 @@ def telemetry_line(cfg: CompanionConfig, config_file: str | None) -> str:
     else:
         where = "multicast scouting" if z.multicast_scouting else "no endpoint"
         watch = ""
-    see = f" (fplir-companion watch --connect {watch})" if watch else ""
-    return f"telemetry: zenoh {z.mode} {where}, keys fplir/{cfg.vehicle_id}/*{see}"
+    tls = " --tls-ca CA --tls-cert CERT --tls-key KEY" if z.tls is not None else ""
+    see = f" (fplir-companion watch --connect {watch}{tls})" if watch else ""
+    over = ", mutual TLS" if z.tls is not None else ""
+    return f"telemetry: zenoh {z.mode} {where}{over}, keys fplir/{cfg.vehicle_id}/*{see}"

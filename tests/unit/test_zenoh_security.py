@@ -293,3 +293,15 @@ def test_the_shipped_access_control_file_parses() -> None:
     acl = load_access_control(config_dir() / "access-control.toml")
     assert acl.common_names() == ("fplir1", "ground")
     assert access_control_json(acl)["default_permission"] == "deny"
+
+
+def test_the_demo_line_says_mutual_tls_and_how_watch_connects() -> None:
+    from dataclasses import replace
+
+    from fplir_companion.cli.session import telemetry_line
+
+    tls = TlsConfig(ca=Path("ca.pem"), certificate=Path("v.pem"), key=Path("v-key.pem"))
+    cfg = replace(CompanionConfig(), zenoh=ZenohConfig(listen=("tls/localhost:17447",), tls=tls))
+    line = telemetry_line(cfg, "c.toml")
+    assert "listening on tls/localhost:17447, mutual TLS, keys fplir/fplir1/*" in line
+    assert "watch --connect tls/localhost:17447 --tls-ca CA --tls-cert CERT --tls-key KEY" in line
