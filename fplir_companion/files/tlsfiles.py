@@ -4,8 +4,9 @@ Zenoh reads its certificate files only when a link is opened, and says little ab
 one: a client retries for ever as if the router were down. So a TLS triple (the CA that signs
 every certificate of the fleet, this node's certificate and its private key) is checked when
 the config is loaded: each file exists and is readable PEM, the key is not open to other users
-of the computer, and the certificate is the key's own. Every mistake is one ``ConfigError``
-naming the file the user gave and the file at fault.
+of the computer, the certificate is the key's own, and the CA accepts it (signed by it, not
+expired). Every mistake is one ``ConfigError`` naming the key the user gave and the file at
+fault. Python's own ``ssl`` does the checks: no other package is needed.
 """
 
 from __future__ import annotations
@@ -71,6 +72,57 @@ def check_tls_files(
         else:
             reason = f"{key} is not a PEM private key"
         raise ConfigError(source, keys[2], reason) from exc
+    problem = _chain_problem(ca, certificate, key)
+    if problem:
+        raise ConfigError(source, keys[1], f"{certificate} {problem}")
+
+
+#: OpenSSL's verify code for a certificate signed as it should be but not for this use.
+_X509_V_ERR_INVALID_PURPOSE = 26
+#: Handshake rounds between the two in-memory ends; TLS 1.3 needs about three.
+_HANDSHAKE_ROUNDS = 10
+
+
+def _chain_problem(ca: Path, certificate: Path, key: Path) -> str:
+    """Why a peer trusting ``ca`` would refuse ``certificate``, or ``""``.
+
+    A TLS handshake in memory (no socket) between a server showing the certificate and a
+    client trusting the CA only: the CA's own verification, so an unsigned, foreign or
+    expired certificate is found at load rather than as a link that never comes up.
+    """
+    server_ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    server_ctx.load_cert_chain(str(certificate), str(key))
+    client_ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    client_ctx.check_hostname = False  # names are zenoh's to check, per endpoint
+    client_ctx.load_verify_locations(cafile=str(ca))
+    to_server, to_client = ssl.MemoryBIO(), ssl.MemoryBIO()
+    from_server, from_client = ssl.MemoryBIO(), ssl.MemoryBIO()
+    server = server_ctx.wrap_bio(to_server, from_server, server_side=True)
+    client = client_ctx.wrap_bio(to_client, from_client, server_side=False)
+    done = {"client": False, "server": False}
+    for _ in range(_HANDSHAKE_ROUNDS):
+        for name, end in (("client", client), ("server", server)):
+            if done[name]:
+                continue
+            try:
+                end.do_handshake()
+                done[name] = True
+            except ssl.SSLWantReadError:
+                pass
+            except ssl.SSLCertVerificationError as exc:
+                if exc.verify_code == _X509_V_ERR_INVALID_PURPOSE:
+                    # Signed by the CA; whether it may serve or connect is zenoh's to judge
+                    # per link (a ground station's certificate may be for connecting only).
+                    return ""
+                return f"is not accepted by the CA {ca}: {exc.verify_message}"
+            except ssl.SSLError:
+                # The server end sees the client give up; the client's reason is reported.
+                done[name] = True
+        to_server.write(from_client.read())
+        to_client.write(from_server.read())
+        if all(done.values()):
+            return ""
+    return ""
 
 
 def unencrypted_endpoint(endpoints: tuple[str, ...] | list[str]) -> tuple[int, str] | None:

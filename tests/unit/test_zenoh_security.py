@@ -305,3 +305,16 @@ def test_the_demo_line_says_mutual_tls_and_how_watch_connects() -> None:
     line = telemetry_line(cfg, "c.toml")
     assert "listening on tls/localhost:17447, mutual TLS, keys fplir/fplir1/*" in line
     assert "watch --connect tls/localhost:17447 --tls-ca CA --tls-cert CERT --tls-key KEY" in line
+
+
+def test_a_certificate_another_ca_signed_is_refused_naming_the_certificate(
+    tmp_path: Path, certs: dict[str, Cert]
+) -> None:
+    stranger = make_cert(make_ca(tmp_path / "other", "other-ca"), "fplir1")
+    path = write_config(tmp_path, certs["ca"].cert, stranger.cert, stranger.key)
+    err = load_error(path)
+    assert err.key == "zenoh.tls.certificate"
+    assert err.reason == (
+        f"{stranger.cert} is not accepted by the CA {certs['ca'].cert}: "
+        "unable to get local issuer certificate"
+    )
