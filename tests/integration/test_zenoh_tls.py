@@ -14,6 +14,7 @@ intruder are a subscription to ``state``, a query of ``status`` and a put on
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
@@ -30,7 +31,7 @@ import pytest
 import zenoh
 
 from fplir_companion.files.config import TlsConfig, ZenohConfig, load_config
-from fplir_companion.telemetry.ground import GroundStation
+from fplir_companion.telemetry.ground import GroundStation, Recorder
 from fplir_companion.telemetry.publisher import ZenohTelemetry, open_telemetry
 from fplir_companion.telemetry.router import Router
 from tests.certs import Cert, make_ca, make_cert
@@ -157,31 +158,38 @@ class Received:
         with self.lock:
             return len(self.payloads)
 
-    def t_s(self) -> list[float]:
-        with self.lock:
-            return [p["t_s"] for p in self.payloads if "t_s" in p]
-
 
 def test_the_permitted_ground_station_gets_the_state_at_10_hz_of_vehicle_time(
     pki: Pki, endpoint: str, vehicle: ZenohTelemetry
 ) -> None:
-    station = GroundStation([endpoint], VEHICLE, tls=tls_of(pki, pki.ground))
+    stream = io.StringIO()
+    station = GroundStation(
+        [endpoint], VEHICLE, recorder=Recorder(stream), tls=tls_of(pki, pki.ground)
+    )
     try:
-        got = Received()
-        sub = station._session.declare_subscriber(f"fplir/{VEHICLE}/state", got)
-        # Two seconds of vehicle time, whatever the wall clock does meanwhile.
-        wait_until_blocking(lambda: got.count() >= 41, WAIT_S, "41 state samples")
-        sub.undeclare()
-        t = got.t_s()
-        window_s = t[-1] - t[0]
-        rate_hz = (len(t) - 1) / window_s
-        print(
-            f"state through the TLS router: {len(t)} samples in {window_s:.2f} s of t_s, {rate_hz:.1f} Hz"
+        # Two seconds of vehicle time (41 samples at 20 Hz), whatever the wall clock does.
+        wait_until_blocking(
+            lambda: (
+                station.table.snapshot(0.0)["vehicles"]
+                .get(VEHICLE, {})
+                .get("samples", {})
+                .get("state", 0)
+                >= 41
+            ),
+            WAIT_S,
+            "41 state samples at the ground station",
         )
-        assert rate_hz >= 10.0
         assert station.table.snapshot(0.0)["vehicles"][VEHICLE]["alive"] is True
     finally:
         station.close()
+    records = [json.loads(line) for line in stream.getvalue().splitlines()]
+    t = [r["payload"]["t_s"] for r in records if r["key"] == f"fplir/{VEHICLE}/state"]
+    window_s = t[-1] - t[0]
+    rate_hz = (len(t) - 1) / window_s
+    print(
+        f"state through the TLS router: {len(t)} samples in {window_s:.2f} s of t_s, {rate_hz:.1f} Hz"
+    )
+    assert rate_hz >= 10.0
 
 
 def test_a_client_without_a_certificate_cannot_connect(
@@ -191,7 +199,7 @@ def test_a_client_without_a_certificate_cannot_connect(
     # client's open fails when no router would have it) and sees nothing of the vehicle.
     with pytest.raises(zenoh.ZError, match=r"(?i)unable to connect"):
         raw_session(endpoint, pki, None)
-    # Nor plain TCP on the TLS port, nor TLS from a CA the router does not trust.
+    # Nor plain TCP on the TLS port (a certificate of a foreign CA: the next test).
     with pytest.raises(zenoh.ZError, match=r"(?i)unable to connect"):
         raw_session(endpoint.replace("tls/", "tcp/"), pki, None)
 
@@ -231,16 +239,13 @@ def test_an_unlisted_common_name_can_neither_subscribe_nor_query_nor_put(
         # the vehicle's has arrived, the intruder's would have too.
         intruder.put(f"fplir/{VEHICLE}/command", json.dumps({"command": "abort", "by": "intruder"}))
         owner = raw_session(endpoint, pki, pki.vehicle)
+
+        def owner_put_arrived() -> bool:
+            owner.put(f"fplir/{VEHICLE}/command", json.dumps({"by": VEHICLE}))
+            return commands.count() > 0
+
         try:
-            wait_until_blocking(
-                lambda: (
-                    owner.put(f"fplir/{VEHICLE}/command", json.dumps({"by": VEHICLE})),
-                    commands.count(),
-                )[1],
-                WAIT_S,
-                "the vehicle's own put on command",
-                poll_s=0.1,
-            )
+            wait_until_blocking(owner_put_arrived, WAIT_S, "the vehicle's own put", poll_s=0.1)
         finally:
             owner.close()
         assert {p["by"] for p in commands.payloads} == {VEHICLE}
