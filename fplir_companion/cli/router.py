@@ -46,8 +46,9 @@ def add_router_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--config",
         required=True,
-        help="config file whose [zenoh] section gives listen, connect, [zenoh.tls] and "
-        "access_control (other sections are ignored)",
+        metavar="FILE",
+        help="config file (TOML) whose [zenoh] section gives listen, connect, [zenoh.tls] and "
+        "access_control; its other sections are checked but not used",
     )
     p.set_defaults(func=cmd_router)
     return p
