@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 from fplir_companion.errors import ConfigError, LinkError
-from fplir_companion.files.config import ZenohConfig
+from fplir_companion.files.config import TlsConfig, ZenohConfig
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: Where ``watch --foxglove`` serves by default (Foxglove's own default address).
@@ -62,6 +62,8 @@ FOXGLOVE_HOST = "127.0.0.1"
 FOXGLOVE_PORT = 8765
 #: Longest wait for one ``query_plan`` (s).
 PLAN_QUERY_TIMEOUT_S = 1.0
+#: The default endpoint with a certificate: the router's name, as its certificate gives it.
+DEFAULT_TLS_ENDPOINT = "tls/localhost:7447"
 EXIT_USAGE = 2
 _KINDS = ("state", "guidance", "events")
 #: Pause between two attempts to reach an endpoint where nothing listens yet (s).
@@ -296,6 +298,8 @@ class GroundStation:
         Where to write every sample, if anywhere.
     listener:
         Handed every sample and liveliness change too, if given.
+    tls:
+        The station's own certificate (mutual TLS), checked by the caller; ``None``: none.
 
     Raises
     ------
@@ -315,6 +319,7 @@ class GroundStation:
         recorder: SampleRecorder | None = None,
         clock: Callable[[], float] = time.monotonic,
         listener: Listener | None = None,
+        tls: TlsConfig | None = None,
     ) -> None:
         import zenoh
 
@@ -330,6 +335,7 @@ class GroundStation:
             listen=(),
             connect=tuple(connect),
             multicast_scouting=False,
+            tls=tls,
         )
         conf = zenoh_config(cfg)
         # Typed loosely: zenoh's stubs leave close() unannotated.
@@ -450,12 +456,13 @@ def open_station(
     timeout_s: float | None = None,
     on_waiting: Callable[[], None] | None = None,
     retry_s: float = CONNECT_RETRY_S,
+    tls: TlsConfig | None = None,
 ) -> GroundStation | None:
     """A ``GroundStation`` on ``connect``, retried while nothing listens there (client mode).
 
     Parameters
     ----------
-    connect, vehicle, mode, recorder, listener:
+    connect, vehicle, mode, recorder, listener, tls:
         As for ``GroundStation``.
     timeout_s:
         Give up after this long (s) and return None; None retries until interrupted.
@@ -473,7 +480,7 @@ def open_station(
     waiting = False
     while True:
         try:
-            return GroundStation(connect, vehicle, mode, recorder, listener=listener)
+            return GroundStation(connect, vehicle, mode, recorder, listener=listener, tls=tls)
         except NothingListening:
             if not waiting:
                 waiting = True
