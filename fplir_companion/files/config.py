@@ -11,7 +11,7 @@ schema is the dataclasses below: each field's bounds are on its type, read by ``
     [mavlink]    connection, sysid, compid, target_sysid, target_compid, flavour,
                  heartbeat_rate_hz, stream_rate_hz, command_timeout_s, command_retries,
                  heartbeat_timeout_s, signing_key_file
-    [guidance]   method, speed_m_s, and any GuidanceParams field as an override
+    [guidance]   method, speed_m_s, profile, and any GuidanceParams field as an override
     [rates]      setpoint_rate_hz, telemetry_rate_hz
     [safety]     telemetry_timeout_s, max_following_error_m, min_clearance_m,
                  max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m
@@ -37,9 +37,16 @@ from msgspec import Meta
 
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.files.keyfile import key_file_problem
+from fplir_companion.files.profilefile import ProfileValue, profile_problem, resolve_profile
 from fplir_companion.files.schema import Check, Says, convert, keys, one_of, wrong_kind
 from fplir_companion.files.tomlfile import read_toml
-from fplir_companion.guidance.params import AUTOPILOTS, METHODS, GuidanceParams, method_params
+from fplir_companion.guidance.params import (
+    METHODS,
+    VEHICLE_PROFILES,
+    GuidanceParams,
+    for_vehicle,
+    method_params,
+)
 
 Flavour = Literal["auto", "ardupilot", "px4"]
 OnDone = Literal["hold", "land"]
@@ -140,9 +147,13 @@ class GuidanceConfig:
     speed_m_s:
         Cruise speed (m/s) used when the path file gives none.
     profile:
-        The autopilot whose measured response sets ``improved``'s vehicle profile
-        (``guidance.params.for_vehicle``): ``ardupilot`` for ArduCopter's GUIDED, ``builtin``
-        for the built-in SITL.
+        ``improved``'s vehicle profile (``guidance.params.for_vehicle``): ``ardupilot`` for
+        ArduCopter's GUIDED, ``builtin`` for the built-in SITL (each measured against that
+        autopilot), another NAME for ``profiles/NAME.toml`` beside the config file, or a
+        ``FILE.toml`` relative to the config file's folder (``files.profilefile``; ``tune``
+        writes such files).
+    profile_values:
+        The profile's values, read at load (not a key of the file).
     overrides:
         ``GuidanceParams`` fields set in the file (as keys of ``[guidance]``), applied on top
         of the method's preset.
@@ -152,7 +163,11 @@ class GuidanceConfig:
 
     method: Annotated[str, one_of(METHODS)] = "improved"
     speed_m_s: Annotated[float, Meta(gt=0.0, le=10.0)] = 0.2
-    profile: Annotated[str, one_of(AUTOPILOTS)] = "builtin"
+    profile: Annotated[str, Check(profile_problem)] = "builtin"
+    profile_values: Mapping[str, ProfileValue] = field(
+        default_factory=lambda: MappingProxyType(dict(VEHICLE_PROFILES["builtin"])),
+        metadata=keys(),
+    )
     overrides: Mapping[str, GuidanceOverride] = field(
         default_factory=lambda: MappingProxyType({}),
         metadata=keys(*(f.name for f in fields(GuidanceParams))),
@@ -173,6 +188,17 @@ class GuidanceConfig:
             self.method if method is None else method,
             self.speed_m_s if speed_m_s is None else speed_m_s,
             **dict(self.overrides),
+        )
+
+    def vehicle_params(
+        self, method: str | None = None, speed_m_s: float | None = None
+    ) -> GuidanceParams:
+        """``params_for`` with the vehicle profile on ``improved`` (``for_vehicle``), except
+        where the config sets a value itself: what the service flies."""
+        return for_vehicle(
+            self.params_for(method, speed_m_s),
+            keep=frozenset(self.overrides),
+            values=self.profile_values,
         )
 
 
@@ -436,7 +462,13 @@ def parse_config(
     typed = convert(table, GuidanceParams, source, key="guidance")
     overrides: dict[str, GuidanceOverride] = {k: getattr(typed, k) for k in table}
     params = _guidance_params(g.method, g.speed_m_s, overrides, source)
-    guidance = replace(g, overrides=MappingProxyType(overrides), params=params)
+    profile = resolve_profile(g.profile, base_dir or Path("."), source)
+    guidance = replace(
+        g,
+        overrides=MappingProxyType(overrides),
+        params=params,
+        profile_values=MappingProxyType(profile),
+    )
     return replace(cfg, guidance=guidance, source=source)
 
 

@@ -9,6 +9,7 @@ at a time.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -233,7 +234,10 @@ VEHICLE_PROFILES: dict[str, dict[str, float | bool]] = {
 
 
 def for_vehicle(
-    p: GuidanceParams, keep: frozenset[str] = frozenset(), autopilot: Autopilot = "builtin"
+    p: GuidanceParams,
+    keep: frozenset[str] = frozenset(),
+    autopilot: Autopilot = "builtin",
+    values: Mapping[str, float | bool] | None = None,
 ) -> GuidanceParams:
     """``improved`` as the service flies it on a real vehicle (other methods unchanged).
 
@@ -244,7 +248,9 @@ def for_vehicle(
     (latency compensation) and a faster settling time. ``autopilot`` picks the profile measured
     against it: ``builtin`` (``VEHICLE_PROFILE``, fplir-sitl's ArduCopter-like autopilot) or
     ``ardupilot`` (``ARDUPILOT_PROFILE``, ArduCopter's GUIDED, tuned on the FPLIR model under
-    ArduCopter SITL). Fields named in ``keep`` stay as the user set them.
+    ArduCopter SITL). ``values``, when given, is the profile instead (a profile file's, read
+    by ``files.profilefile``; ``autopilot`` is then not used). Fields named in ``keep`` stay
+    as the user set them.
 
     How each value was measured and chosen, and what was tried and not kept: docs/tuning.md.
 
@@ -256,17 +262,19 @@ def for_vehicle(
         Field names the user set explicitly (config overrides), left as they are.
     autopilot:
         Whose profile: ``builtin`` or ``ardupilot``.
+    values:
+        A profile's values (``GuidanceParams`` fields), used instead of ``autopilot``'s.
 
     Raises
     ------
     GuidanceError
         An unknown autopilot.
     """
-    if autopilot not in VEHICLE_PROFILES:
+    if values is None and autopilot not in VEHICLE_PROFILES:
         raise GuidanceError(f"unknown autopilot {autopilot!r}: use {', '.join(AUTOPILOTS)}")
     if p.method != "improved":
         return p
-    profile = VEHICLE_PROFILES[autopilot]
+    profile = VEHICLE_PROFILES[autopilot] if values is None else values
     changes = {k: v for k, v in profile.items() if k not in keep}
     out = replace(p, **changes)  # type: ignore[arg-type]
     out.validate()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.missionfile import Mission, load_mission
-from fplir_companion.guidance.params import GuidanceParams, for_vehicle
+from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.mission.plan import PlanLimits, PlannedStep, plan_mission
 
 
@@ -15,14 +15,9 @@ def service_params(
     cfg: CompanionConfig, method: str | None, speed_m_s: float | None
 ) -> GuidanceParams:
     """Guidance parameters the service flies with: the config's, ``improved`` with the vehicle
-    profile of ``guidance.profile`` (``guidance.params.for_vehicle``) except where the config
-    sets a value itself."""
-    params = cfg.guidance.params_for(method, speed_m_s)
-    return for_vehicle(
-        params,
-        keep=frozenset(cfg.guidance.overrides),
-        autopilot=cfg.guidance.profile,  # type: ignore[arg-type]  # checked by the schema
-    )
+    profile of ``guidance.profile`` (``guidance.params.for_vehicle``, a built-in profile or a
+    profile file's) except where the config sets a value itself."""
+    return cfg.guidance.vehicle_params(method, speed_m_s)
 
 
 def plan_mission_file(
