@@ -1,4 +1,5 @@
-"""Command line of fplir-companion: run, demo, compare, check, watch, plot, plan, signing and bench.
+"""Command line of fplir-companion: run, demo, compare, tune, check, watch, plot, plan, signing and
+bench.
 
 User mistakes (bad file, bad key, NaN, unknown method, unreachable link) end with one line on
 stderr naming the file and key, and exit code 2, never a traceback.
@@ -592,6 +593,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")
     p.set_defaults(func=cmd_compare)
+
+    from fplir_companion.cli.tune import add_tune_parser
+
+    add_tune_parser(sub)
 
     p = sub.add_parser("run", help="the companion service")
     p.add_argument("--config", required=True, help="companion config file (TOML)")

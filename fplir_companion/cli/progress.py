@@ -428,8 +428,9 @@ class CountProgress:
     """Things done out of all (``compare``'s runs, ``bench``'s rounds): a bar on a live
     console, ETA from the wall time per thing so far; off a terminal, with ``plain``, a line
     as each starts (``compare x (sitl): improved (2/5)``: a SITL run takes minutes), else
-    nothing (the command prints its results when done). ``refresh_s`` None redraws the bar
-    only when it changes, from the caller's thread (``bench``: no thread beside the timing).
+    nothing (the command prints its results when done); with ``plain_eta`` the line ends with
+    the ETA (``tune``: a trial of SITL flights takes minutes). ``refresh_s`` None redraws the
+    bar only when it changes, from the caller's thread (``bench``: no thread beside the timing).
     """
 
     def __init__(
@@ -440,11 +441,13 @@ class CountProgress:
         *,
         plain: bool = False,
         refresh_s: float | None = 0.1,
+        plain_eta: bool = False,
     ) -> None:
         self.label = label
         self.total = total
         self.console = console
         self.plain = plain
+        self.plain_eta = plain_eta
         self._manual = refresh_s is None
         self._bar = _bar(console, refresh_s) if is_live(console) else None
         self._task: TaskID | None = None
@@ -474,7 +477,15 @@ class CountProgress:
         if self._bar is not None and self._task is not None:
             self._bar.update(self._task, description=f"{self.label}  {what}", refresh=self._manual)
         elif self.plain:
-            write_line(self.console, f"{self.label}: {what} ({self._done + 1}/{self.total})")
+            eta = f", ETA {clock_text(self.eta_s())}" if self.plain_eta and self._done else ""
+            write_line(self.console, f"{self.label}: {what} ({self._done + 1}/{self.total}{eta})")
+
+    def eta_s(self) -> float:
+        """Wall time (s) still to go at the pace so far (0 before anything is done)."""
+        if not self._done:
+            return 0.0
+        per = (time.monotonic() - self._t0) / self._done
+        return per * max(0, self.total - self._done)
 
     def advance(self) -> None:
         """One more done."""

@@ -225,7 +225,9 @@ def test_the_command_line_of_run_loads_no_simulator_nor_plotting() -> None:
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
     ).stdout.split()
-    loaded = [m for m in out if m.split(".")[0] in ("sitl", "matplotlib", "control", "scipy")]
+    loaded = [
+        m for m in out if m.split(".")[0] in ("sitl", "matplotlib", "control", "scipy", "optuna")
+    ]
     loaded += [m for m in out if m.startswith("fplir_companion.sim")]
     assert loaded == []
 
