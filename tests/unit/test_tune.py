@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import optuna
 import pytest
 
 from fplir_companion.cli.main import main
@@ -24,8 +25,6 @@ from fplir_companion.sim.tuning import (
     objective,
     score_case,
 )
-
-optuna = pytest.importorskip("optuna")
 
 ROOT = Path(__file__).resolve().parents[2]
 PATH = str(ROOT / "config" / "paths" / "short-segment.toml")
