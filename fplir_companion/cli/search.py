@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fplir_companion.errors import ConfigError
 from fplir_companion.files.profilefile import format_profile
 from fplir_companion.guidance.params import VEHICLE_PROFILES
 from fplir_companion.sim.tuning import (
@@ -124,7 +125,10 @@ class Search:
             f"made by fplir-companion tune (best of {len(study.trials)} trials, "
             f'{before} before this run);\n[guidance] profile = "{out.name}" flies it.'
         )
-        out.write_text(format_profile(values, record, note), encoding="utf-8")
+        try:
+            out.write_text(format_profile(values, record, note), encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(str(out), "", f"cannot write: {exc.strerror or exc}") from exc
         print(f"wrote {out}")
         return 0
 

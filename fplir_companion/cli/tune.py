@@ -170,6 +170,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".toml":
         raise ConfigError("--out", "", f"{args.out!r}: a profile file ends in .toml")
+    for option, file in (("--out", out), ("--study", args.study)):
+        if file is not None and not Path(file).resolve().parent.is_dir():
+            raise ConfigError(option, "", f"{file}: no such folder")
     files = _list(args.path, "--path")
     cases = [Case(load_any_path(f), f, v) for f in files for v in speeds]
     check_cases(cases)
@@ -180,8 +183,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
     )
     setup = _setup(args, cases, knobs, air, scoring)
 
-    import optuna  # only here: the search's library is the ground's alone
-
+    try:
+        import optuna  # only here: the search's library is the ground's alone
+    except ImportError:
+        raise ConfigError("tune", "", "needs optuna: install the tune extra (.[tune])") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = _study(optuna, args.study, setup, seed)
     before = len(study.trials)
@@ -203,7 +208,10 @@ def _study(optuna: Any, file: str | None, setup: dict[str, Any], seed: int) -> A
         from optuna.storages import JournalStorage
         from optuna.storages.journal import JournalFileBackend
 
-        storage = JournalStorage(JournalFileBackend(file))
+        try:
+            storage = JournalStorage(JournalFileBackend(file))
+        except OSError as exc:
+            raise ConfigError("--study", "", f"{file}: {exc.strerror or exc}") from exc
     study = optuna.create_study(
         study_name=STUDY_NAME, storage=storage, direction="minimize", load_if_exists=True
     )

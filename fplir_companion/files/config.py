@@ -153,7 +153,8 @@ class GuidanceConfig:
         ``FILE.toml`` relative to the config file's folder (``files.profilefile``; ``tune``
         writes such files).
     profile_values:
-        The profile's values, read at load (not a key of the file).
+        The profile's values, read at load with ``profile`` (not a key of the file; code that
+        replaces ``profile`` replaces these with it).
     overrides:
         ``GuidanceParams`` fields set in the file (as keys of ``[guidance]``), applied on top
         of the method's preset.

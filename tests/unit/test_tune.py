@@ -148,6 +148,9 @@ def test_the_score_is_the_worst_corner_over_autos_with_the_time_as_a_penalty() -
         (["--budget-min", "0"], "--budget-min: must be a finite number"),
         (["--physics", "hexa"], "--physics: use it with --model ardupilot"),
         (["--model", "ardupilot"], "ARDUCOPTER_BIN: not set"),
+        (["--study", "/nonexistent/s.journal"], "--study: /nonexistent/s.journal: no such folder"),
+        (["--out", "/nonexistent/p.toml"], "--out: /nonexistent/p.toml: no such folder"),
+        (["--out", "p.txt"], "--out: 'p.txt': a profile file ends in .toml"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(
