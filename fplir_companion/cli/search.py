@@ -94,7 +94,7 @@ class Search:
         d = self.default_objective
         print(f"objective (lower is better): default profile {d:.4f}")
         if not done:
-            print("no trial completed: no profile written")
+            print("no trial was flown on every case (refused or failed): no profile written")
             return 1
         best = min(done, key=lambda t: (t.value, t.number))
         tuned = [Flown((w,), t, w is not None) for w, t in best.user_attrs["flights"]]

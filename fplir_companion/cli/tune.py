@@ -187,7 +187,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         import optuna  # only here: the search's library is the ground's alone
     except ImportError:
         raise ConfigError("tune", "", "needs optuna: install the tune extra (.[tune])") from None
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    # Its per-trial log (a traceback for a failed trial) is not for the user: tune says it.
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     study = _study(optuna, args.study, setup, seed)
     before = len(study.trials)
     if args.study is not None:
@@ -195,8 +196,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from fplir_companion.cli.search import Search
 
     search = Search(flyer, cases, knobs, scoring)
-    search.fly_references(print)
-    _optimise(optuna, study, search, trials, budget_s, args)
+    try:
+        search.fly_references(print)
+        _optimise(optuna, study, search, trials, budget_s, args)
+    except KeyboardInterrupt:
+        # The flight under way has stopped its simulator; the trials done are in the study.
+        kept = f"; the trials done are kept in {args.study}" if args.study else ""
+        print(f"tune: interrupted, no profile written{kept}", flush=True)
+        return 130
     return search.finish(study, out, setup, seed, before)
 
 
@@ -246,6 +253,10 @@ def _optimise(
             counter.doing(f"trial {trial.number}")
             try:
                 return float(search.trial(trial))
+            except (LinkError, MissionError) as exc:
+                # A simulator's failure, not the profile's: the trial is left out, the run goes on.
+                print(f"{label}: trial {trial.number} not scored: {exc}", flush=True)
+                raise
             finally:
                 counter.advance()
 
