@@ -20,13 +20,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from fplir_companion.cli.argtypes import wind_ned_m_s
+from fplir_companion.cli.argtypes import checked_air
 from fplir_companion.errors import ConfigError, LinkError, MissionError
 
 #: The study's name inside its file (one study per file).
 STUDY_NAME = "tune"
-#: Largest gust standard deviation (m/s): the SITL's SIM_WIND_GUST range.
-MAX_GUST_M_S = 10.0
 
 
 def add_tune_parser(sub: Any) -> None:
@@ -50,10 +48,14 @@ def add_tune_parser(sub: Any) -> None:
     p.add_argument(
         "--wind",
         metavar="N,E,D",
-        help="steady wind, m/s NED (--model sitl; default 0,0,0); a negative north needs the "
+        help="steady wind, m/s NED (every model, AUTO too; default 0,0,0); a negative north needs the "
         "= form: --wind=-5,0,0",
     )
-    p.add_argument("--gust", metavar="SIGMA", help="gust standard deviation, m/s (--model sitl)")
+    p.add_argument(
+        "--gust",
+        metavar="SIGMA",
+        help="gust intensity, m/s (Dryden, horizontal standard deviation; every model)",
+    )
     p.add_argument("--trials", default="20", help="trials in this run (default 20, at least 1)")
     p.add_argument("--budget-min", help="stop starting trials after this many minutes of wall time")
     p.add_argument("--study", help="journal file keeping the study: a second run with it goes on")
@@ -108,7 +110,7 @@ def _list(text: str, option: str) -> list[str]:
     return items
 
 
-def _ardupilot(args: argparse.Namespace, speedup: float) -> Any:
+def _ardupilot(args: argparse.Namespace, speedup: float, air: Any) -> Any:
     """``flights.ArduPilotSitl`` for ``--model ardupilot`` (as ``compare``'s), else None."""
     if args.model != "ardupilot":
         if args.physics is not None:
@@ -121,20 +123,25 @@ def _ardupilot(args: argparse.Namespace, speedup: float) -> Any:
     if found is None:
         raise ConfigError(ARDUCOPTER_BIN_ENV, "", "not set: point it at an ArduCopter SITL binary")
     binary, defaults = found
-    return ArduPilotSitl(binary, tuple(defaults), speedup=speedup, physics=args.physics or "fplir")
+    return ArduPilotSitl(
+        binary,
+        tuple(defaults),
+        speedup=speedup,
+        physics=args.physics or "fplir",
+        wind_ned_m_s=air.wind_ned_m_s,
+        gust_m_s=air.gust_m_s,
+    )
 
 
 def _air(args: argparse.Namespace, seed: int) -> Any:
-    """The air of every flight; wind and gusts only where this tree flies them (``sitl``)."""
+    """The air of every flight, on every model (AUTO's too): ``--wind`` and ``--gust`` as
+    ``compare`` reads them, refused (one line) beyond the built-in ``safety.max_wind_m_s``."""
+    from fplir_companion.files.config import CompanionConfig
     from fplir_companion.sim.tuning import Air
 
-    wind = (0.0, 0.0, 0.0) if args.wind is None else wind_ned_m_s(args.wind)
-    gust = 0.0 if args.gust is None else _number(args.gust, "--gust", 0.0, MAX_GUST_M_S)
-    air = Air(wind, gust, seed)
-    if not air.calm and args.model != "sitl":
-        option = "--wind" if any(wind) else "--gust"
-        raise ConfigError(option, "", f"not flown on the {args.model} model yet: use --model sitl")
-    return air
+    cfg = CompanionConfig()
+    wind, gust = checked_air(args.wind, args.gust, cfg.safety, cfg.source)
+    return Air(wind, gust, seed)
 
 
 def _setup(
@@ -176,7 +183,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     files = _list(args.path, "--path")
     cases = [Case(load_any_path(f), f, v) for f in files for v in speeds]
     check_cases(cases)
-    sitl = _ardupilot(args, speedup)
+    sitl = _ardupilot(args, speedup, air)
     scoring = Scoring(None if args.model == "ardupilot" else target, ratio)
     flyer = Flyer(
         args.model, "ardupilot" if args.model == "ardupilot" else "builtin", air, speedup, sitl

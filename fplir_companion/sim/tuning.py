@@ -287,7 +287,10 @@ class Flyer:
     def fly(self, case: Case, params: GuidanceParams) -> Flown:
         """One flight of ``params`` on the case."""
         if self.model == "kinematic":
-            return flown(simulate_kinematic(case.path, params))
+            from sitl.wind import Wind
+
+            air = Wind(self.air.wind_ned_m_s, self.air.gust_m_s, self.air.seed)
+            return flown(simulate_kinematic(case.path, params, wind=air))
         return flown(asyncio.run(self._fly_sitl(case, params)))
 
     def fly_auto(self, case: Case) -> Flown:
@@ -309,9 +312,9 @@ class Flyer:
         cfg = CompanionConfig()
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
         if self.model == "sitl":
-            args = wind_args(self.air.wind_ned_m_s)
+            args = wind_args(self.air.wind_ned_m_s, self.air.gust_m_s)
             if self.air.gust_m_s > 0.0:
-                args += (f"--gust={self.air.gust_m_s!r}", f"--seed={self.air.seed}")
+                args += (f"--seed={self.air.seed}",)
             report = await fly_in_sitl(cfg, case.path, params, speedup=self.speedup, sitl_args=args)
             return report_to_run(report, case.path, params)
         path = ardupilot_path(case.path)

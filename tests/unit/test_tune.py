@@ -142,7 +142,7 @@ def test_the_score_is_the_worst_corner_over_autos_with_the_time_as_a_penalty() -
         (["--knobs", "m_1_m,lookahead"], "--knobs: lookahead: unknown knob"),
         (["--knobs", "lead_time_s"], "--knobs: lead_time_s: does nothing on the kinematic model"),
         (["--wind", "40,0,0"], "--wind: '40,0,0' outside the SITL's wind range"),
-        (["--wind", "5,0,0"], "--wind: not flown on the kinematic model yet"),
+        (["--wind", "9,0,0", "--gust", "1"], "--wind: 9,0,0 is 9 m/s + 3 × 1 m/s gust = 12 m/s"),
         (["--gust", "-1", "--model", "sitl"], "--gust: must be a finite number from 0 to 10"),
         (["--speeds", "0.5,5"], "--speeds: 5 m/s exceeds safety.max_speed_m_s"),
         (["--budget-min", "0"], "--budget-min: must be a finite number"),
