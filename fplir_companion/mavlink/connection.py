@@ -294,6 +294,9 @@ class MavlinkLink:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.reopen_period_s = reopen_period_s
         self.stats = LinkStats()
+        #: Called with every whole frame received (any sender, before the filters) and every
+        #: frame sent, on the event loop: the flight log's tlog. It must not block.
+        self.raw_tap: Callable[[bytes], None] | None = None
         self._clock = clock
         self._flavour: Flavour | None = FLAVOURS[flavour] if flavour != "auto" else None  # type: ignore[index]
         self._rx_fd = -1  # the descriptor the event loop watches for reading, -1 when none
@@ -783,6 +786,8 @@ class MavlinkLink:
             return False
         st.sent += 1
         st.setpoints_sent += setpoint
+        if self.raw_tap is not None:
+            self.raw_tap(buf)
         if t.wants_write and self._tx_fd < 0 and self._loop is not None:
             self._tx_fd = t.fileno()
             self._loop.add_writer(self._tx_fd, self._on_writable)
@@ -1002,11 +1007,14 @@ class MavlinkLink:
         out: list[Message] = []
         heartbeat = False
         sysid, compid = self.target_sysid, self.target_compid
+        tap = self.raw_tap
         for m in msgs:
             if m.get_type() == "BAD_DATA":
                 st.bad_data += 1
                 continue
             st.received += 1
+            if tap is not None:
+                tap(bytes(m.get_msgbuf()))
             if m.get_srcSystem() != sysid or m.get_srcComponent() != compid:
                 st.foreign += 1
                 continue

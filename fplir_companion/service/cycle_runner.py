@@ -172,6 +172,7 @@ async def run_cycle(
     url = connection or cfg.mavlink.connection
     auto_cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
     async with open_service_link(cfg, url) as link:
+        link.raw_tap = getattr(tel, "on_raw", None)  # the flight log's tlog, when it keeps one
         params = cycle_params or CycleParams(
             min_clearance_m=cfg.safety.min_clearance_m,
             max_speed_m_s=cfg.safety.max_speed_m_s,

@@ -119,6 +119,7 @@ async def run_service(
     ntf: Notifier = notifier if notifier is not None else SystemdNotifier(env={})
     url = connection or cfg.mavlink.connection
     async with open_service_link(cfg, url) as link:
+        link.raw_tap = getattr(tel, "on_raw", None)  # the flight log's tlog, when it keeps one
         svc = PathService(cfg, path, params, link, stop, tel, ntf, opts, tuple(conductors))
         return await svc.run()
 

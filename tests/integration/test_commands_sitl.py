@@ -1,13 +1,10 @@
 """An abort and a pause from the ground during a real flight: ``fplir-sitl`` on loopback, the
 path service in-process (auto_start, zenoh on a free port), the ``command`` client in a thread.
 
-The service's loop does not take commands yet (``service/commands.py`` is wired into it
-separately): here a task on the service's own event loop does what the loop will do, with the
-service's own objects: it registers ``ServiceCommands.handler`` with the service's telemetry,
-and when a command arrives it calls ``apply`` with the service's ``MissionLogic``, sends the
-setpoint through the service's link and requests the hold mode as the stop's hand-over does
-(``service.link.request_mode``). Everything else is the service as it flies. Every wait is
-bounded, on vehicle state.
+The service takes the commands on its own loop (``service.commands``, applied by the path
+step): the test only listens, to the vehicle's positions and modes on the link and to the
+``command`` events the service publishes (their vehicle time is when each was applied). Every
+wait is bounded, on vehicle state.
 """
 
 from __future__ import annotations
@@ -26,9 +23,8 @@ from fplir_companion.files.config import parse_config
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.messages import Heartbeat, LocalPosition
 from fplir_companion.mission.logic import Phase
-from fplir_companion.service.commands import Applied, ServiceCommands
 from fplir_companion.service.contracts import ServiceOptions
-from fplir_companion.service.link import open_service_link, request_mode
+from fplir_companion.service.link import open_service_link
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.path_service import PathService
 from fplir_companion.service.planning import service_params
@@ -93,7 +89,7 @@ async def _fly(tmp_path: Path, udp: int, endpoint: str, figures: list[str]) -> N
 
     path = load_path(path_file)
     params = service_params(cfg, None, path.speed_m_s)
-    tel = ZenohTelemetry.open(peer_config(endpoint), cfg.vehicle_id)
+    tel = EventTap(ZenohTelemetry.open(peer_config(endpoint), cfg.vehicle_id))
     stop = asyncio.Event()
     try:
         async with open_service_link(cfg, cfg.mavlink.connection) as link:
@@ -119,9 +115,25 @@ async def _fly(tmp_path: Path, udp: int, endpoint: str, figures: list[str]) -> N
         tel.close()
 
 
+class EventTap:
+    """The service's telemetry, unchanged, keeping the ``command`` events it publishes."""
+
+    def __init__(self, tel: ZenohTelemetry) -> None:
+        self.tel = tel
+        self.commands: list[dict[str, Any]] = []
+
+    def publish_event(self, payload: dict[str, Any]) -> None:
+        if payload.get("event") == "command":
+            self.commands.append(dict(payload))
+        self.tel.publish_event(payload)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.tel, name)
+
+
 async def _commands(
     svc: PathService,
-    tel: ZenohTelemetry,
+    tel: EventTap,
     task: asyncio.Task[Any],
     endpoint: str,
     figures: list[str],
@@ -134,26 +146,14 @@ async def _commands(
     link = svc.link
     fl = link.flavour
     assert fl is not None
-    commands = ServiceCommands(svc.cfg, (), asyncio.get_running_loop())
-    tel.set_command_handler(commands.handler)
-    applied_at: list[tuple[int, Applied]] = []
     positions: list[LocalPosition] = []
     modes: list[int] = []
     q = link.subscribe(maxsize=100_000)
 
-    async def loop_stand_in() -> None:
-        # What the service's loop will do with a command, once per iteration.
-        while True:
-            await commands.arrived.wait()
-            applied = commands.apply(logic, svc._now())
-            lp = svc.last_position
-            assert lp is not None
-            if applied.setpoint is not None:
-                sp = applied.setpoint
-                link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
-            if applied.hold_mode:
-                request_mode(link, fl, fl.hold_mode)
-            applied_at.append((lp.time_boot_ms, applied))
+    def applied_ms(word: str) -> int:
+        """Vehicle time (ms) the service applied the last command ``word`` at."""
+        ev = [e for e in tel.commands if f" {word} by " in f" {e['detail']}"][-1]
+        return round(1000.0 * ev["t_s"])
 
     async def record() -> None:
         while True:
@@ -163,7 +163,7 @@ async def _commands(
             elif isinstance(msg, Heartbeat):
                 modes.append(msg.custom_mode)
 
-    helpers = [asyncio.create_task(loop_stand_in()), asyncio.create_task(record())]
+    helpers = [asyncio.create_task(record())]
     try:
         # Along the leg at cruise speed first.
         await wait_until(
@@ -174,7 +174,8 @@ async def _commands(
         )
         base = ["--vehicle", "cmd1", "--connect", endpoint, "--operator", "ops"]
         assert await command(["pause", *base]) == 0
-        t_pause_ms = applied_at[-1][0]
+        await wait_until(lambda: tel.commands, 5.0, "the pause's event", task)
+        t_pause_ms = applied_ms("pause")
         # Held: 5 s of vehicle time later, within 5 cm of where the pause was taken.
         at_pause = next(p for p in positions if p.time_boot_ms >= t_pause_ms)
         await wait_until(
@@ -198,9 +199,11 @@ async def _commands(
             "cruise again after resume",
             task,
         )
+        n_before = len(tel.commands)
         assert await command(["abort", *base]) == 0
-        t_abort_ms, applied = applied_at[-1]
-        assert applied.hold_mode and applied.setpoint is not None and applied.setpoint.brake
+        await wait_until(lambda: len(tel.commands) > n_before, 5.0, "the abort's event", task)
+        t_abort_ms = applied_ms("abort")
+        assert logic.phase in (Phase.HOLD, Phase.WAIT_HANDOVER)
         v0 = speed(next(p for p in positions if p.time_boot_ms >= t_abort_ms))
         await wait_until(
             lambda: positions[-1].time_boot_ms >= t_abort_ms + 1000 * BRAKE_WITHIN_S,

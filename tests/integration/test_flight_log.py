@@ -26,10 +26,14 @@ mcap_reader = pytest.importorskip("mcap.reader")
 WAYPOINTS = [(0.0, 0.0, -2.0), (1.5, 0.0, -2.0), (1.5, 1.5, -2.0)]
 
 
-def demo(tmp_path: Path, state_directory: Path) -> subprocess.CompletedProcess[str]:
+def demo(
+    tmp_path: Path, state_directory: Path, config: Path | None = None
+) -> subprocess.CompletedProcess[str]:
     path = write_path(tmp_path, WAYPOINTS, 0.5, name="short-l")
     env = {**os.environ, "STATE_DIRECTORY": str(state_directory)}
     argv = ["demo", "--path", str(path), "--json", "--speedup", "20"]
+    if config is not None:
+        argv += ["--config", str(config)]
     return subprocess.run(
         [sys.executable, "-m", "fplir_companion", *argv],
         capture_output=True,
@@ -51,7 +55,12 @@ def test_a_demo_flight_leaves_a_log_that_plot_draws(tmp_path: Path) -> None:
     with file.open("rb") as f:
         reader = mcap_reader.make_reader(f)
         stats = reader.get_summary().statistics
-        messages = [(ch.topic, json.loads(m.data)) for _, ch, m in reader.iter_messages()]
+        every = [(ch, m) for _, ch, m in reader.iter_messages()]
+    messages = [(ch.topic, json.loads(m.data)) for ch, m in every if ch.message_encoding == "json"]
+    # Beside them the live view's 3-D scene: the plan the service published (its path drawn)
+    # and a pose per state.
+    scene = [ch.topic for ch, _ in every if ch.message_encoding != "json"]
+    assert scene.count("/fplir/fplir1/scene") >= 1
     topics = {t for t, _ in messages}
     assert topics >= {"/fplir/fplir1/path", "/fplir/fplir1/state", "/fplir/fplir1/guidance"}
     assert "/fplir/fplir1/events" in topics
@@ -65,7 +74,8 @@ def test_a_demo_flight_leaves_a_log_that_plot_draws(tmp_path: Path) -> None:
     assert {"phase", "waypoint"} <= set(events)
     guid = [p for t, p in messages if t == "/fplir/fplir1/guidance"]
     assert all(len(g["vel_sp_ned_m_s"]) == 3 for g in guid)
-    assert stats.message_count == len(messages)
+    assert scene.count("/fplir/fplir1/pose") == len(states)
+    assert stats.message_count == len(every)
     assert stats.message_start_time <= stats.message_end_time
     out = tmp_path / "figs"
     assert cli_main(["plot", str(file), "--out", str(out)]) == 0
@@ -110,7 +120,11 @@ def test_watch_records_a_vehicle_as_mcap(tmp_path: Path) -> None:
     with record.open("rb") as f:
         reader = mcap_reader.make_reader(f)
         summary = reader.get_summary()
-        messages = [(ch.topic, json.loads(m.data)) for _, ch, m in reader.iter_messages()]
+        messages = [
+            (ch.topic, json.loads(m.data))
+            for _, ch, m in reader.iter_messages()
+            if ch.message_encoding == "json"
+        ]
     names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert names["/fplir/rec1/state"] == "fplir.State"
     assert names["/fplir/rec1/alive"] == "fplir.Alive"
@@ -122,3 +136,27 @@ def test_watch_records_a_vehicle_as_mcap(tmp_path: Path) -> None:
     assert cli_main(["watch", "--connect", endpoint, "--once", "--record", str(record)]) == 2
     assert cli_main(["plot", str(record), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "ground-rec1.png").stat().st_size > 0
+
+
+@pytest.mark.timeout(180)
+def test_with_tlog_the_raw_mavlink_traffic_is_kept_beside_the_log(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    config = tmp_path / "companion.toml"
+    config.write_text("[zenoh]\nenabled = false\n\n[log]\ntlog = true\n", encoding="utf-8")
+    logs = tmp_path / "state"
+    proc = demo(tmp_path, logs, config)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    duration_s = json.loads(proc.stdout.strip().splitlines()[-1])["duration_s"]
+    (tlog,) = sorted(logs.glob("fplir1-*-001.tlog"))
+    mlog = mavutil.mavlink_connection(str(tlog))
+    types: dict[str, int] = {}
+    sources: set[tuple[int, int]] = set()
+    while (m := mlog.recv_match()) is not None:
+        types[m.get_type()] = types.get(m.get_type(), 0) + 1
+        sources.add((m.get_srcSystem(), m.get_srcComponent()))
+    # Both ways: the autopilot's stream in, the service's setpoints and heartbeat out.
+    assert types.get("LOCAL_POSITION_NED", 0) >= 10 * duration_s
+    assert types.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 5 * duration_s
+    assert (1, 1) in sources and (1, 191) in sources
+    assert "BAD_DATA" not in types
