@@ -1,4 +1,4 @@
-"""A ``run`` SIGKILLed mid-flight and started again resumes where it was (issue 19, item 5).
+"""A ``run`` SIGKILLed mid-flight and started again resumes where it was.
 
 The service runs as on the robot: ``fplir-companion run`` processes against the real
 ``fplir-sitl`` over loopback, ``$STATE_DIRECTORY`` set as systemd sets it. Between the kill

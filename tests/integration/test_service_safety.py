@@ -1,4 +1,4 @@
-"""The service's safety behaviour (issue 4 "Must show") against the real SITL over loopback.
+"""The service's safety behaviour against the real SITL over loopback.
 
 Each test starts ``fplir-sitl`` on free 127.0.0.1 ports and the service either in-process
 (``run_service``, zenoh off) or as a real ``fplir-companion run`` process (SIGTERM). A
