@@ -41,7 +41,7 @@ from fplir_companion.guidance.metrics import following_error
 from fplir_companion.guidance.params import Autopilot, GuidanceParams, for_vehicle, method_params
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
-from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from fplir_companion.sim.experiments import Run
 from fplir_companion.sim.flights import (
     ARDUPILOT_PHYSICS,

@@ -49,7 +49,7 @@ from fplir_companion.files.pathfile import config_dir
 from fplir_companion.files.pathimport import load_any_path
 from fplir_companion.mavlink.groundstation import GroundStation
 from fplir_companion.service.planning import service_params
-from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from fplir_companion.sim.experiments import Run
 from fplir_companion.sim.flights import (
     ArduPilotSitl,

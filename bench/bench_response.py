@@ -48,7 +48,8 @@ from typing import Any, Protocol
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fplir_companion.mavlink.groundstation import GroundStation
-from fplir_companion.sim.arducopter import arducopter_from_env, start_arducopter
+from fplir_companion.sim.ardupilot_binary import arducopter_from_env
+from fplir_companion.sim.ardupilot_process import start_arducopter
 from fplir_companion.sim.sitl_process import start_sitl
 from sitl.autopilot import FRAME_LOCAL_NED as AP_FRAME_LOCAL_NED
 from sitl.autopilot import Mode, decode_position_target

@@ -259,7 +259,7 @@ def _ardupilot_sitl(
     other models. ConfigError (one line) when ARDUCOPTER_BIN is unset or bad, or ``--physics``
     is given without ``--model ardupilot``."""
     from fplir_companion.errors import ConfigError
-    from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+    from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
     from fplir_companion.sim.flights import ArduPilotSitl
 
     if model != "ardupilot":

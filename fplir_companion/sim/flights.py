@@ -5,7 +5,7 @@ below the path's start), one ``run_service`` with ``auto_start`` on, ended when 
 complete (or a bound on wall time runs out), the child stopped on every exit path.
 
 ArduCopter SITL (``fly_in_ardupilot``, ``fly_auto_in_ardupilot``): one flight = one fresh
-ArduCopter (``sim.arducopter``, flying ArduPilot's built-in hexa, or ``fplir-sitl --autopilot
+ArduCopter (``sim.ardupilot_process``, flying ArduPilot's built-in hexa, or ``fplir-sitl --autopilot
 ardupilot``, flying the FPLIR model: ``ArduPilotSitl.physics``) and a ground station on its
 second link. The same start for
 every method: the ground station waits until ArduCopter is ready to arm, switches to GUIDED,
@@ -392,7 +392,7 @@ class ArduPilotSitl:
     """Which ArduCopter SITL to start, and how.
 
     ``physics`` ``hexa`` starts ArduCopter with its built-in hexarotor
-    (``sim.arducopter.start_arducopter``); ``fplir`` starts ``fplir-sitl --autopilot
+    (``sim.ardupilot_process.start_arducopter``); ``fplir`` starts ``fplir-sitl --autopilot
     ardupilot`` (ArduCopter flying the FPLIR model over its JSON interface), a child process
     that sends the same two links to the service's and the ground station's ports.
     ``extra_params`` (parameters loaded at start) are only for ``hexa``: ``fplir`` loads
@@ -400,7 +400,7 @@ class ArduPilotSitl:
 
     The air, ``wind_ned_m_s`` (NED m/s) and ``gust_m_s``, is the same for every flight started
     from this (the service's and AUTO's): for ``hexa`` ArduCopter's own SIM_WIND_* parameters
-    (``sim.arducopter.ardupilot_wind_params``, loaded at start with ``extra_params``), for
+    (``sim.ardupilot_params.ardupilot_wind_params``, loaded at start with ``extra_params``), for
     ``fplir`` ``fplir-sitl``'s ``--wind`` and ``--gust`` (its JSON physics' Dryden model).
     """
 
@@ -428,7 +428,7 @@ class ArduPilotSitl:
         ConfigError
             ``extra_params`` set a SIM_WIND_* parameter that the air sets too.
         """
-        from fplir_companion.sim.arducopter import ardupilot_wind_params
+        from fplir_companion.sim.ardupilot_params import ardupilot_wind_params
 
         out = dict(self.extra_params or {})
         air = ardupilot_wind_params(self.wind_ned_m_s, self.gust_m_s)
@@ -511,7 +511,7 @@ def start_fplir_arducopter(sitl: ArduPilotSitl) -> FplirArduCopter:
 def _start(sitl: ArduPilotSitl) -> _Autopilot:
     if sitl.physics == "fplir":
         return start_fplir_arducopter(sitl)
-    from fplir_companion.sim.arducopter import start_arducopter
+    from fplir_companion.sim.ardupilot_process import start_arducopter
 
     return start_arducopter(
         binary=sitl.binary,

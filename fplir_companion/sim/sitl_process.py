@@ -3,14 +3,10 @@
 The SITL prints one ready line once it serves; every wait here is bounded, and ``stop`` ends
 the process on every exit path (SIGTERM, a bounded wait, then SIGKILL).
 
-Also the bookkeeping of the network namespaces ArduCopter runs in (``sim.arducopter``, also
-inside ``fplir-sitl --autopilot ardupilot``). Each is named ``fplir-ac-<pid>-<n>`` after the
-process that made it, which deletes it when it stops. A process killed with SIGKILL cannot, so:
-``stop`` deletes the namespaces of a child it had to kill (anything still running in them is
-killed first), and making a namespace first deletes every one whose maker is gone
-(:func:`remove_stale_netns`). ArduCopter's working directories (``eeprom.bin``, logs) are kept
-the same way: named ``fplir-arducopter-<pid>-*`` in the temporary directory after the process
-that made them, removed by ``stop`` for a child it had to kill, and swept when a new one is
+``stop`` of a child it had to kill also deletes the network namespaces that child made for
+ArduCopter (``netns.remove_netns_of``). ArduCopter's working directories (``eeprom.bin``,
+logs) are kept the same way as its namespaces (``netns``): named ``fplir-arducopter-<pid>-*``
+in the temporary directory after the process that made them, removed by ``stop`` for a child it had to kill, and swept when a new one is
 made (:func:`remove_stale_workdirs`).
 """
 
@@ -34,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from fplir_companion.errors import LinkError
+from fplir_companion.sim.netns import pid_gone, remove_netns_of
 
 READY_PREFIX = "fplir-sitl ready"
 _SERVE_RE = re.compile(r"serve=tcpin:[\d.]+:(\d+)")
@@ -41,10 +38,6 @@ _PR_SET_PDEATHSIG = 1
 #: Bound on the wait after SIGTERM before SIGKILL when a start failed: ``fplir-sitl
 #: --autopilot ardupilot`` stops ArduCopter (5 s bound) and deletes its namespace first.
 FAILED_START_STOP_S = 15.0
-#: Network namespaces of ArduCopter are named ``NETNS_PREFIX-<pid of their maker>-<n>``.
-NETNS_PREFIX = "fplir-ac"
-_NETNS_NAME_RE = re.compile(rf"^{re.escape(NETNS_PREFIX)}-(\d+)-\d+$")
-_IP_TIMEOUT_S = 5.0
 #: ArduCopter's working directories are ``<tempdir>/WORKDIR_PREFIX-<pid of their maker>-*``.
 WORKDIR_PREFIX = "fplir-arducopter"
 _WORKDIR_NAME_RE = re.compile(rf"^{re.escape(WORKDIR_PREFIX)}-(\d+)-[^/]+$")
@@ -101,96 +94,6 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
-# --- network namespaces (ArduCopter's) ---
-
-
-def can_use_netns() -> bool:
-    """Root and ``ip`` available: ArduCopter can run in a private namespace."""
-    return os.geteuid() == 0 and shutil.which("ip") is not None
-
-
-def run_ip(*args: str) -> subprocess.CompletedProcess[str]:
-    """Run ``ip ARGS`` (bounded), its output captured."""
-    return subprocess.run(
-        ["ip", *args], capture_output=True, text=True, timeout=_IP_TIMEOUT_S, check=False
-    )
-
-
-def netns_names() -> list[str]:
-    """The names ``ip netns list`` lists ([] when it cannot be run)."""
-    try:
-        out = run_ip("netns", "list").stdout
-    except (subprocess.SubprocessError, OSError):
-        return []
-    return [line.split()[0] for line in out.splitlines() if line.strip()]
-
-
-def delete_netns(name: str) -> bool:
-    """Kill whatever still runs in ``name`` (SIGKILL), then delete it; whether it was deleted."""
-    with contextlib.suppress(subprocess.SubprocessError, OSError):
-        for pid in run_ip("netns", "pids", name).stdout.split():
-            with contextlib.suppress(ProcessLookupError, ValueError, PermissionError):
-                os.kill(int(pid), signal.SIGKILL)
-    try:
-        return run_ip("netns", "del", name).returncode == 0
-    except (subprocess.SubprocessError, OSError):
-        return False
-
-
-def netns_maker_pid(name: str) -> int | None:
-    """The pid in one of our namespace names (``fplir-ac-<pid>-<n>``); None for other names."""
-    m = _NETNS_NAME_RE.match(name)
-    return int(m.group(1)) if m else None
-
-
-def _pid_gone(pid: int) -> bool:
-    """Whether no process ``pid`` runs (a zombie, dead but not yet reaped, counts as gone)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
-        return False
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[-1].split()[:1] == ["Z"]
-
-
-def remove_netns_of(pid: int) -> list[str]:
-    """Delete the namespaces process ``pid`` made (it must have ended); their names."""
-    if not can_use_netns():
-        return []
-    removed = []
-    for name in netns_names():
-        if netns_maker_pid(name) == pid and delete_netns(name):
-            log.warning("removed network namespace %s left by process %d", name, pid)
-            removed.append(name)
-    return removed
-
-
-def remove_stale_netns() -> list[str]:
-    """Delete our namespaces whose maker is gone (killed before it could); their names.
-
-    One log line (WARNING) per namespace removed. A maker pid that is alive, or reused by
-    another process, keeps its namespace.
-    """
-    if not can_use_netns():
-        return []
-    removed = []
-    for name in netns_names():
-        pid = netns_maker_pid(name)
-        if pid is None or pid == os.getpid() or not _pid_gone(pid):
-            continue
-        if delete_netns(name):
-            log.warning(
-                "removed stale network namespace %s (process %d that made it is gone)", name, pid
-            )
-            removed.append(name)
-    return removed
-
-
 def make_workdir() -> Path:
     """A new working directory for ArduCopter, named after this process (module doc); the
     ones whose maker is gone are removed first (:func:`remove_stale_workdirs`)."""
@@ -227,11 +130,11 @@ def remove_workdirs_of(pid: int) -> list[Path]:
 def remove_stale_workdirs() -> list[Path]:
     """Remove our working directories whose maker is gone (killed before it could); which.
 
-    One log line (WARNING) per directory, as :func:`remove_stale_netns`.
+    One log line (WARNING) per directory, as ``netns.remove_stale_netns``.
     """
     removed = []
     for path, pid in _workdirs():
-        if pid == os.getpid() or not _pid_gone(pid):
+        if pid == os.getpid() or not pid_gone(pid):
             continue
         shutil.rmtree(path, ignore_errors=True)
         log.warning(
@@ -245,7 +148,7 @@ def remove_stale_workdirs() -> list[Path]:
 
 def sitl_command() -> list[str]:
     """The command that runs the SITL with this interpreter."""
-    return [sys.executable, "-m", "sitl.server"]
+    return [sys.executable, "-m", "fplir_companion.sim.sitl_main"]
 
 
 @dataclass

@@ -1,5 +1,5 @@
 """Run as a user other than root, inside a private network namespace the test made: start
-ArduCopter with ``sim.arducopter.start_arducopter`` (no namespace of its own is possible), serve
+ArduCopter with ``sim.ardupilot_process.start_arducopter`` (no namespace of its own is possible), serve
 its SERIAL2 to a TCP client, read one HEARTBEAT there, stop it, and print one JSON line of what
 was seen (``test_arducopter_nonroot.py`` judges it).
 
@@ -15,7 +15,8 @@ import socket
 import time
 
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.sim.arducopter import arducopter_from_env, start_arducopter
+from fplir_companion.sim.ardupilot_binary import arducopter_from_env
+from fplir_companion.sim.ardupilot_process import start_arducopter
 from tests.integration.processes import alive
 
 HEARTBEAT_WAIT_S = 30.0

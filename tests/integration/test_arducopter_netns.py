@@ -17,13 +17,17 @@ from pathlib import Path
 import pytest
 
 from fplir_companion.errors import LinkError
-from fplir_companion.sim.arducopter import NETNS_PREFIX, _create_netns, _delete_netns
+from fplir_companion.sim.netns import (
+    NETNS_PREFIX,
+    can_use_netns,
+    create_netns,
+    delete_netns,
+    netns_names,
+)
 from fplir_companion.sim.sitl_process import (
     WORKDIR_PREFIX,
     SitlProcess,
-    can_use_netns,
     free_udp_port,
-    netns_names,
     sitl_command,
     start_sitl,
 )
@@ -70,7 +74,7 @@ def made() -> Iterator[list[str]]:
     yield names
     for name in names:
         if name in netns_names():
-            _delete_netns(name)
+            delete_netns(name)
 
 
 def _add(name: str, made: list[str]) -> None:
@@ -90,7 +94,7 @@ def test_making_a_namespace_deletes_those_whose_maker_is_gone(
     assert {stale, live} <= set(netns_names())
 
     with caplog.at_level(logging.WARNING):
-        new = _create_netns()
+        new = create_netns()
     made.append(new)
 
     names = netns_names()

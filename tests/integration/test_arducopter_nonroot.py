@@ -1,6 +1,6 @@
 """ArduCopter started by a user other than root: no namespace of its own, served all the same.
 
-``sim.arducopter`` runs ArduCopter in a private namespace only as root; otherwise directly, with
+``sim.ardupilot_process`` runs ArduCopter in a private namespace only as root; otherwise directly, with
 a free instance number. Ports it binds then are on all interfaces, so this test first makes a
 private network namespace with only ``lo`` (``unshare -n``, as root) and drops to ``nobody``
 (``setpriv``) inside it: ``nonroot_arducopter.py`` starts ArduCopter, reads a HEARTBEAT from
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
 
 ROOT = Path(__file__).resolve().parents[2]
 TOOLS = ("unshare", "setpriv", "ip")

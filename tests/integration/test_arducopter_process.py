@@ -1,4 +1,4 @@
-"""The real ArduCopter SITL, started by ``fplir_companion.sim.arducopter``, over loopback.
+"""The real ArduCopter SITL, started by ``fplir_companion.sim.ardupilot_process``, over loopback.
 
 Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (``ARDUPILOT_DEFAULTS`` or the
 ``params/`` folder beside its ``bin/`` gives the defaults). The service side is played by
@@ -22,16 +22,11 @@ import pytest
 
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
-from fplir_companion.sim.arducopter import (
-    ARDUCOPTER_BIN_ENV,
-    GCS,
-    NETNS_PREFIX,
-    SERVICE,
-    ArduCopterProcess,
-    arducopter_from_env,
-    ardupilot_wind_params,
-    start_arducopter,
-)
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_bridges import GCS, SERVICE
+from fplir_companion.sim.ardupilot_params import ardupilot_wind_params
+from fplir_companion.sim.ardupilot_process import ArduCopterProcess, start_arducopter
+from fplir_companion.sim.netns import NETNS_PREFIX
 
 FOUND = arducopter_from_env()
 

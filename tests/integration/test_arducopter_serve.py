@@ -1,4 +1,4 @@
-"""``sim.arducopter.TcpServeBridge``: one ArduCopter serial port (UDP) served to TCP clients.
+"""``sim.ardupilot_bridges.TcpServeBridge``: one ArduCopter serial port (UDP) served to TCP clients.
 
 No ArduCopter here: a UDP socket on loopback plays its serial port (the bridge's inner socket
 is in the root namespace, ``netns=None``), and raw TCP sockets play the clients, so every frame
@@ -16,7 +16,7 @@ from collections.abc import Iterator
 import pytest
 
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.sim.arducopter import TcpServeBridge, split_mavlink_frames
+from fplir_companion.sim.ardupilot_bridges import TcpServeBridge, split_mavlink_frames
 from tests.integration.waits import wait_until_blocking
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]

@@ -1,4 +1,4 @@
-"""The service against the real ArduCopter SITL firmware (``fplir_companion.sim.arducopter``).
+"""The service against the real ArduCopter SITL firmware (``fplir_companion.sim.ardupilot_process``).
 
 Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (``ARDUPILOT_DEFAULTS`` or the
 ``params/`` folder beside its ``bin/`` gives the defaults); a variable that is set but wrong fails
@@ -48,12 +48,8 @@ from fplir_companion.guidance.metrics import following_error
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.groundstation import GroundStation
 from fplir_companion.service.contracts import ServiceOptions, ServiceReport
-from fplir_companion.sim.arducopter import (
-    ARDUCOPTER_BIN_ENV,
-    ArduCopterProcess,
-    arducopter_from_env,
-    start_arducopter,
-)
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_process import ArduCopterProcess, start_arducopter
 from tests.integration.relay import LOOPBACK, Record, UdpRelay
 from tests.integration.sitl_helpers import free_udp_port, write_path
 from tests.integration.test_service_safety import service_task

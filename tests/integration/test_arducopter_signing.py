@@ -30,7 +30,8 @@ from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.groundstation import GroundStation
 from fplir_companion.mavlink.signing import TimestampStore
 from fplir_companion.service.link import SIGNING_TIMESTAMP_FILE, open_service_link
-from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env, start_arducopter
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_process import start_arducopter
 
 try:
     FOUND = arducopter_from_env()

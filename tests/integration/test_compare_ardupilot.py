@@ -17,7 +17,7 @@ import pytest
 
 from fplir_companion.cli.main import main
 from fplir_companion.errors import ConfigError
-from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from tests.contract import CORNER_KEYS, SUMMARY_KEYS
 
 try:

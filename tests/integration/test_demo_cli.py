@@ -191,7 +191,7 @@ def test_ctrl_c_mid_flight_exits_and_leaves_no_sitl_behind() -> None:
             if "FOLLOW" in line or not line:
                 break
         assert "FOLLOW" in line, proc.stderr.read() if proc.stderr else ""
-        kids = children(proc.pid, "sitl.server")
+        kids = children(proc.pid, "fplir_companion.sim.sitl_main")
         assert len(kids) == 1
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30.0)

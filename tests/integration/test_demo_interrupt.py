@@ -65,7 +65,7 @@ def test_ctrl_c_of_demo_ends_within_a_second_without_waiting_for_loiter() -> Non
                 seen.append(lines.get(timeout=0.5))
             except queue.Empty:
                 continue
-        kids = children(proc.pid, "sitl.server")
+        kids = children(proc.pid, "fplir_companion.sim.sitl_main")
         assert len(kids) == 1
         t_sigint = time.monotonic()
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the demo and its SITL

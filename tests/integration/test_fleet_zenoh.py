@@ -554,7 +554,7 @@ async def test_five_vehicles_through_a_router_keep_10_hz(tmp_path: Path) -> None
 
 
 def sitl_children() -> list[int]:
-    """Pids of this process's ``sitl.server`` children (Linux /proc)."""
+    """Pids of this process's ``fplir-sitl`` children (``fplir_companion.sim.sitl_main``) (Linux /proc)."""
     pids = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -566,7 +566,7 @@ def sitl_children() -> list[int]:
             continue
         # ppid is the 2nd field after the parenthesised command name.
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == os.getpid() and b"sitl.server" in cmdline:
+        if ppid == os.getpid() and b"fplir_companion.sim.sitl_main" in cmdline:
             pids.append(int(entry))
     return pids
 

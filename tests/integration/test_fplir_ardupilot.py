@@ -35,13 +35,9 @@ from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2, mavutil
 from fplir_companion.mavlink.groundstation import GroundStation
 from fplir_companion.sim import flights
-from fplir_companion.sim.arducopter import (
-    ARDUCOPTER_BIN_ENV,
-    NETNS_PREFIX,
-    _has_autopilot_heartbeat,
-    _with_sysid,
-    arducopter_from_env,
-)
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_bridges import has_autopilot_heartbeat
+from fplir_companion.sim.ardupilot_params import ardupilot_run_params, with_sysid
 from fplir_companion.sim.flights import (
     ArduPilotSitl,
     FplirArduCopter,
@@ -49,8 +45,8 @@ from fplir_companion.sim.flights import (
     fly_in_ardupilot,
     start_fplir_arducopter,
 )
+from fplir_companion.sim.netns import NETNS_PREFIX
 from fplir_companion.sim.sitl_process import free_udp_port
-from sitl.server import ardupilot_run_params
 
 FOUND = arducopter_from_env()
 
@@ -95,7 +91,7 @@ def _command(*args: str) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "sitl.server",
+        "fplir_companion.sim.sitl_main",
         "--autopilot",
         "ardupilot",
         "--serve",
@@ -466,21 +462,21 @@ def test_the_bridge_counts_only_the_given_systems_heartbeat() -> None:
         msg = mav.heartbeat_encode(mavlink2.MAV_TYPE_HEXAROTOR, 3, 0, 0, 0)
         return bytes(msg.pack(mav))
 
-    assert _has_autopilot_heartbeat(heartbeat(1))
-    assert not _has_autopilot_heartbeat(heartbeat(SYSID))
-    assert _has_autopilot_heartbeat(heartbeat(SYSID), SYSID)
-    assert not _has_autopilot_heartbeat(heartbeat(1), SYSID)
-    assert not _has_autopilot_heartbeat(b"\x00garbage", SYSID)
+    assert has_autopilot_heartbeat(heartbeat(1))
+    assert not has_autopilot_heartbeat(heartbeat(SYSID))
+    assert has_autopilot_heartbeat(heartbeat(SYSID), SYSID)
+    assert not has_autopilot_heartbeat(heartbeat(1), SYSID)
+    assert not has_autopilot_heartbeat(b"\x00garbage", SYSID)
 
 
 def test_the_sysid_becomes_arducopters_mav_sysid() -> None:
-    assert _with_sysid({"GUID_TIMEOUT": 2.0}, 1) == {"GUID_TIMEOUT": 2.0}
-    assert _with_sysid({}, SYSID) == {"MAV_SYSID": float(SYSID)}
-    assert _with_sysid({"MAV_SYSID": 7.0}, 7) == {"MAV_SYSID": 7.0}
+    assert with_sysid({"GUID_TIMEOUT": 2.0}, 1) == {"GUID_TIMEOUT": 2.0}
+    assert with_sysid({}, SYSID) == {"MAV_SYSID": float(SYSID)}
+    assert with_sysid({"MAV_SYSID": 7.0}, 7) == {"MAV_SYSID": 7.0}
     with pytest.raises(ConfigError, match="MAV_SYSID: is 3, but sysid is 7"):
-        _with_sysid({"MAV_SYSID": 3.0}, 7)
+        with_sysid({"MAV_SYSID": 3.0}, 7)
     with pytest.raises(ConfigError, match=r"must be 1\.\.255"):
-        _with_sysid({}, 0)
+        with_sysid({}, 0)
     assert ardupilot_run_params(400.0, SYSID)["MAV_SYSID"] == SYSID
 
 

@@ -25,7 +25,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from fplir_companion.mavlink.groundstation import EKF_CONST_POS_MODE, EKF_POS_HORIZ_ABS
-from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from fplir_companion.sim.sitl_process import SitlProcess
 from fplir_companion.sim.sitl_process import start_sitl as start_sitl_process
 from tests.integration.sitl_helpers import free_udp_port, start_sitl

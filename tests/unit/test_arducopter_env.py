@@ -8,12 +8,12 @@ from pathlib import Path
 import pytest
 
 from fplir_companion.errors import ConfigError
-from fplir_companion.sim.arducopter import (
+from fplir_companion.sim.ardupilot_binary import (
     ARDUCOPTER_BIN_ENV,
     ARDUPILOT_DEFAULTS_ENV,
-    _parm_text,
     arducopter_from_env,
 )
+from fplir_companion.sim.ardupilot_params import parm_text
 
 pytestmark = pytest.mark.timeout(10)
 
@@ -126,9 +126,9 @@ def test_missing_explicit_default(tmp_path: Path) -> None:
 
 
 def test_parm_text() -> None:
-    text = _parm_text({"SIM_WIND_SPD": 3, "GUID_TIMEOUT": 2.5, "WPNAV_SPEED": 250.0})
+    text = parm_text({"SIM_WIND_SPD": 3, "GUID_TIMEOUT": 2.5, "WPNAV_SPEED": 250.0})
     assert text == "SIM_WIND_SPD 3\nGUID_TIMEOUT 2.5\nWPNAV_SPEED 250\n"
-    assert _parm_text({}) == ""
+    assert parm_text({}) == ""
 
 
 @pytest.mark.parametrize(
@@ -143,6 +143,6 @@ def test_parm_text() -> None:
 )
 def test_parm_text_refuses_bad_entries(params: dict[str, float], key: str) -> None:
     with pytest.raises(ConfigError) as err:
-        _parm_text(params)
+        parm_text(params)
     assert err.value.source == "extra_params"
     assert err.value.key == key

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.sim.arducopter import split_mavlink_frames
+from fplir_companion.sim.ardupilot_bridges import split_mavlink_frames
 
 pytestmark = pytest.mark.timeout(10)
 

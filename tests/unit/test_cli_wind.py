@@ -17,8 +17,8 @@ from fplir_companion.cli.main import build_parser, main
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.pathfile import config_dir
-from fplir_companion.sim import arducopter, flights
-from fplir_companion.sim.arducopter import ardupilot_wind_params
+from fplir_companion.sim import ardupilot_process, flights
+from fplir_companion.sim.ardupilot_params import ardupilot_wind_params
 from fplir_companion.sim.flights import ArduPilotSitl, wind_args
 from sitl import kinematic
 from sitl.wind import SAMPLE_S, Wind
@@ -252,7 +252,7 @@ def test_compare_hexa_starts_arducopter_with_the_same_sim_wind_for_every_method(
         seen.append(dict(kwargs["extra_params"]))
         raise _Recorded("recorded")
 
-    monkeypatch.setattr(arducopter, "start_arducopter", record)
+    monkeypatch.setattr(ardupilot_process, "start_arducopter", record)
     argv = ["compare", "--model", "ardupilot", "--physics", "hexa", "--methods", method]
     assert main([*argv, "--wind", "0,5,0", "--gust", "1"]) == 2
     assert "recorded" in capsys.readouterr().err

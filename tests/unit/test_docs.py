@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from fplir_companion.cli.main import build_parser
-from sitl.server import parse_args as sitl_parse_args
+from sitl.cli import parse_args as sitl_parse_args
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"

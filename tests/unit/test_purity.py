@@ -8,6 +8,7 @@ copy with a deliberate violation (broken, the offending chain named).
 
 from __future__ import annotations
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -117,3 +118,56 @@ def test_a_deliberate_violation_breaks_a_contract(
         assert chain in out.stdout
     if "law" in code:
         assert "No cycles are allowed in fplir_companion.guidance" in out.stdout
+
+
+def test_the_sitl_importing_its_launcher_breaks_the_contract(tmp_path: Path) -> None:
+    """The ArduPilot mode's launcher is in fplir_companion.sim: an import of it from sitl/ (here
+    a module nothing pure imports, so only this contract can break) points the arrow up."""
+    root = copy_of_the_project(tmp_path)
+    (root / "sitl" / "_probe.py").write_text(
+        "from fplir_companion.sim import ardupilot_sitl\n", encoding="utf-8"
+    )
+    out = lint(root)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "sitl._probe -> fplir_companion.sim.ardupilot_sitl" in out.stdout
+    verdicts = " ".join(out.stdout.split())
+    assert (
+        "the SITL never imports the simulations above it (its ArduPilot launcher lives there) BROKEN"
+        in verdicts
+    )
+
+
+#: The only modules that import pymavlink themselves: the companion's MAVLink layer, and the
+#: SITL's links, telemetry streams, command handling and server loop.
+PYMAVLINK_IMPORTERS = {
+    "sitl/links.py",
+    "sitl/streams.py",
+    "sitl/commands.py",
+    "sitl/server.py",
+}
+
+
+def _imports_pymavlink(path: Path) -> bool:
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        else:
+            continue
+        if any(n == "pymavlink" or n.startswith("pymavlink.") for n in names):
+            return True
+    return False
+
+
+def test_pymavlink_is_imported_only_by_the_mavlink_layer_and_the_sitl_links() -> None:
+    importers = {
+        p.relative_to(ROOT).as_posix()
+        for pkg in ("fplir_companion", "sitl")
+        for p in (ROOT / pkg).rglob("*.py")
+        if _imports_pymavlink(p)
+    }
+    outside = {p for p in importers if not p.startswith("fplir_companion/mavlink/")}
+    assert outside == PYMAVLINK_IMPORTERS
+    assert any(p.startswith("fplir_companion/mavlink/") for p in importers)
