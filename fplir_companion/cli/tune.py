@@ -116,7 +116,7 @@ def _ardupilot(args: argparse.Namespace, speedup: float, air: Any) -> Any:
         if args.physics is not None:
             raise ConfigError("--physics", "", "use it with --model ardupilot")
         return None
-    from fplir_companion.sim.arducopter import ARDUCOPTER_BIN_ENV, arducopter_from_env
+    from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
     from fplir_companion.sim.flights import ArduPilotSitl
 
     found = arducopter_from_env()

@@ -17,7 +17,7 @@ from optuna.storages.journal import JournalFileBackend
 
 from fplir_companion.cli.main import main
 from fplir_companion.errors import ConfigError
-from fplir_companion.sim.arducopter import arducopter_from_env
+from fplir_companion.sim.ardupilot_binary import arducopter_from_env
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
