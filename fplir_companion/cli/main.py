@@ -539,7 +539,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         b.sort()
         print(
             f"guidance step {name:<17} {b[0]:6.2f} µs/step best of {BENCH_ROUNDS}, "
-            f"median {b[mid]:.2f}; best {b[0] / ref_us[0]:.1f} x the reference (target <= 5 µs)"
+            f"median {b[mid]:.2f}; best {b[0] / ref_us[0]:.1f} x the reference (target <= 10 µs)"
         )
     t0 = time.perf_counter()
     _compare(path, None, METHODS)
