@@ -95,10 +95,14 @@ class GuidanceState(NamedTuple):
         Index of the current segment (0-based; segment i runs from waypoint i to i + 1).
     done:
         True once the last waypoint is reached.
+    integral_sigma:
+        σ of the cross-track integral (``cross_track_integral``); 0 when it is off, at the
+        start, after a hand-over (a new state) and after every switch.
     """
 
     segment: int
     done: bool = False
+    integral_sigma: float = 0.0
 
 
 class GuidanceOutput(NamedTuple):
@@ -257,7 +261,10 @@ def step(
     next_seg = segments[i + 1] if p.los_next_segment and i + 1 < len(segments) else None
     los_ned_m = los_point(p, seg, next_seg, prog, frame, ref_ned_m, pos_ned_m)
     psi_ref, gamma_ref = reference_angles_rad(p, frame, los_ned_m, pos_ned_m, d_e, h_e)
-    n_des = desired_direction(g, frame, psi_ref, gamma_ref, d_e, h_e)
+    # Integral LOS: κ σ is added to d_e as a LOS offset (σ reset on a switch).
+    sigma = state.integral_sigma if switched_at < 0 else 0.0
+    integral_m = p.integral_kappa_m * sigma if p.cross_track_integral else 0.0
+    n_des = desired_direction(g, frame, psi_ref, gamma_ref, d_e, h_e, integral_m)
 
     # n: the current direction (n_des while the robot has none).
     moving = speed_now > MIN_DIRECTION_SPEED_M_S
@@ -267,7 +274,9 @@ def step(
         else n_des
     )
     v = _commanded_speed_m_s(g, prog)
-    n_new, accel = turn(g, frame, v, dt_s, n, n_des)
+    n_new, accel, saturated = turn(g, frame, v, dt_s, n, n_des)
+    if p.cross_track_integral and frame.arc_point_ned_m is None and not saturated:
+        sigma = _integrated_sigma(p, sigma, d_e, d_e + integral_m, v, dt_s)
     if moving and v != speed_now:
         # The speed profile's along-track acceleration, along the current direction n = v/|v|.
         a_x = along_track_accel_m_s2(p, v, speed_now, dt_s)
@@ -290,7 +299,21 @@ def step(
         acceptance_radius_m=prog.acceptance_radius_m,
         dist_to_wp_m=prog.dist_to_wp_m,
     )
-    return (state if switched_at < 0 else GuidanceState(segment=i)), out
+    if switched_at < 0 and sigma == state.integral_sigma:
+        return state, out
+    return GuidanceState(segment=i, integral_sigma=sigma), out
+
+
+def _integrated_sigma(
+    p: GuidanceParams, sigma: float, d_e_m: float, d_law_m: float, v_m_s: float, dt_s: float
+) -> float:
+    """σ after ``dt_s``: σ̇ = V d_e / ((d_e + κ σ)² + Δ²) (integral LOS, Børhaug, Pettersen and
+    Fossen 2008), the denominator slowing the integration far from the path; |κ σ| bounded
+    by ``integral_max_m``."""
+    delta = p.lookahead_m
+    sigma += dt_s * v_m_s * d_e_m / (d_law_m * d_law_m + delta * delta)
+    bound = p.integral_max_m / p.integral_kappa_m
+    return max(-bound, min(bound, sigma))
 
 
 def _progress(g: Guidance, segment: int, pos_ned_m: Vec3, speed_m_s: float) -> Progress:
@@ -351,18 +374,31 @@ def desired_angle_rad(
 
 
 def desired_direction(
-    g: Guidance, frame: Frame, psi_ref_rad: float, gamma_ref_rad: float, d_e_m: float, h_e_m: float
+    g: Guidance,
+    frame: Frame,
+    psi_ref_rad: float,
+    gamma_ref_rad: float,
+    d_e_m: float,
+    h_e_m: float,
+    integral_m: float = 0.0,
 ) -> Vec3:
     """n_des: the unit direction at ψ_des in the lateral plane and γ_des in the normal one (NED).
 
     n_des = cos γ_des (cos ψ_des u + sin ψ_des l) + sin γ_des w, with each angle from
     ``desired_angle_rad`` and its plane's k1/k2 (``gains``: the vertical plane has the same
-    two-gain design as the lateral one, where the paper's Eq. 13 has one gain).
+    two-gain design as the lateral one, where the paper's Eq. 13 has one gain). With the
+    cross-track integral, κ σ = ``integral_m`` offsets the lateral error as in integral LOS,
+    atan((d_e + κ σ)/Δ): κ σ/Δ is added to tan ψ_des, and the side the sum is kept on is that
+    of d_e + κ σ.
     """
     max_angle = g.params.max_approach_angle_rad
     lateral = g.horizontal.k_d_rad_s_m / g.horizontal.k_angle_1_s
     normal = g.vertical.k_d_rad_s_m / g.vertical.k_angle_1_s
-    psi = desired_angle_rad(psi_ref_rad, lateral * d_e_m, d_e_m, max_angle)
+    if integral_m == 0.0:
+        psi = desired_angle_rad(psi_ref_rad, lateral * d_e_m, d_e_m, max_angle)
+    else:
+        term = lateral * d_e_m + integral_m / g.params.lookahead_m
+        psi = desired_angle_rad(psi_ref_rad, term, d_e_m + integral_m, max_angle)
     gamma = desired_angle_rad(gamma_ref_rad, normal * h_e_m, h_e_m, max_angle)
     cg = math.cos(gamma)
     a_u, a_l, a_w = cg * math.cos(psi), cg * math.sin(psi), math.sin(gamma)
@@ -376,9 +412,10 @@ def desired_direction(
 
 def turn(
     g: Guidance, frame: Frame, v_m_s: float, dt_s: float, n: Vec3, n_des: Vec3
-) -> tuple[Vec3, Vec3]:
+) -> tuple[Vec3, Vec3, bool]:
     """The two planes' laws as one turn of the direction n towards n_des: the new direction
-    after ``dt_s`` and the acceleration of the velocity V·n, V (Ω × n).
+    after ``dt_s``, the acceleration of the velocity V·n, V (Ω × n), and whether the law's
+    rate was at its bound.
 
     The rate is k2 times the angle between them, bounded to ``max_turn_rate_rad_s``, about
     n × n_des. Near the path this is exactly ω = k2 (ψ_des - ψ) in the lateral plane and
@@ -394,7 +431,8 @@ def turn(
     sin_a = math.sqrt(cx * cx + cy * cy + cz * cz)
     rate = g.horizontal.k_angle_1_s * math.atan2(sin_a, cos_a)
     max_rate = g.params.max_turn_rate_rad_s
-    rate = max_rate if rate > max_rate else rate
+    saturated = rate >= max_rate
+    rate = max_rate if saturated else rate
     if sin_a > _PARALLEL_SIN:
         kx, ky, kz = cx / sin_a, cy / sin_a, cz / sin_a
     elif cos_a < 0.0:
@@ -408,9 +446,9 @@ def turn(
     accel = (v_m_s * (oy * nz - oz * ny), v_m_s * (oz * nx - ox * nz), v_m_s * (ox * ny - oy * nx))
     om = math.sqrt(ox * ox + oy * oy + oz * oz)
     if om == 0.0:
-        return n, accel
+        return n, accel, saturated
     turned = rotate(n, (ox / om, oy / om, oz / om), math.cos(om * dt_s), math.sin(om * dt_s))
-    return turned, accel
+    return turned, accel, saturated
 
 
 def _angle_errors_rad(

@@ -77,6 +77,17 @@ class GuidanceParams:
         a few of the vehicle's own time constants on a real vehicle.
     end_radius_m:
         Acceptance radius of the last waypoint (m); None: the switcher's.
+    cross_track_integral:
+        Integral action on the lateral cross-track error (integral LOS, Børhaug, Pettersen and
+        Fossen 2008): the law's cross-track term acts on d_e + κ σ, with
+        σ̇ = V d_e / ((d_e + κ σ)² + Δ²), so a steady crosswind (a drift the law must lean
+        into) leaves no standing offset on a straight leg. Anti-windup: σ starts at 0 on a
+        hand-over, is reset on every segment switch, and frozen on a corner arc and while the
+        turn rate is at its bound.
+    integral_kappa_m:
+        κ (m): the integral's weight in the cross-track term.
+    integral_max_m:
+        Bound on |κ σ| (m).
     lead_time_s:
         The service steps guidance at the position the vehicle will have this much later
         (from its measured velocity), compensating the autopilot's response lag (s); 0 in the
@@ -109,6 +120,9 @@ class GuidanceParams:
     fillet_min_radius_m: float = 0.02
     fillet_min_arc_s: float = 0.5
     end_radius_m: float | None = None
+    cross_track_integral: bool = False
+    integral_kappa_m: float = 0.5
+    integral_max_m: float = 0.3
     lead_time_s: float = 0.0
 
     def validate(self) -> None:
@@ -132,6 +146,8 @@ class GuidanceParams:
             ("fillet_lateral_accel_m_s2", 0.0 < self.fillet_lateral_accel_m_s2 <= 20.0),
             ("fillet_min_radius_m", 0.0 < self.fillet_min_radius_m <= 50.0),
             ("fillet_min_arc_s", 0.0 < self.fillet_min_arc_s <= 60.0),
+            ("integral_kappa_m", 0.0 < self.integral_kappa_m <= 10.0),
+            ("integral_max_m", 0.0 < self.integral_max_m <= 5.0),
             ("lead_time_s", 0.0 <= self.lead_time_s <= 2.0),
         ]
         for name, ok in checks:

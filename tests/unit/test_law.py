@@ -324,3 +324,57 @@ def test_properties_of_every_step(
         cos_t = sum(a * b for a, b in zip(n, out.vel_ned_m_s, strict=True)) / out.speed_m_s
         turned = math.acos(max(-1.0, min(1.0, cos_t)))
         assert turned <= g.params.max_turn_rate_rad_s * DT + 1e-9
+
+
+def _drift_offsets(integral: bool, drift_m_s: float) -> list[float]:
+    """|d| on a straight leg flown from its start in the kinematic model (the commanded
+    velocity, integrated) with a steady crosswind drift east added to every position step."""
+    v, dt = 0.5, 0.05
+    path = WaypointPath("s", ((0.0, 0.0, 0.0), (30.0, 0.0, 0.0)))
+    g = make_guidance(path, method_params("improved", v, cross_track_integral=integral))
+    state, pos, vel = initial_state(g), (0.0, 0.0, 0.0), (v, 0.0, 0.0)
+    offsets = []
+    for _ in range(int(20.0 / dt)):
+        state, out = step(g, state, pos, vel, dt)
+        vel = out.vel_ned_m_s
+        pos = (pos[0] + dt * vel[0], pos[1] + dt * (vel[1] + drift_m_s), pos[2] + dt * vel[2])
+        offsets.append(abs(pos[1]))
+    return offsets
+
+
+def test_cross_track_integral_removes_the_standing_offset_in_a_crosswind() -> None:
+    # A drift of 20 % of the cruise speed across the leg: without the integral the law leans
+    # into it only as far as a standing offset makes it (about 6.5 cm); with it, the offset is
+    # within 2 cm from 5 s after the leg starts, and goes to zero.
+    after_5_s = int(5.0 / 0.05)
+    without = _drift_offsets(False, 0.1)
+    with_integral = _drift_offsets(True, 0.1)
+    assert min(without[after_5_s:]) > 0.05
+    assert max(with_integral[after_5_s:]) <= 0.02
+    assert with_integral[-1] < 0.001
+
+
+def test_cross_track_integral_winds_up_on_a_leg_and_resets_on_a_switch() -> None:
+    g = make_guidance(ZIGZAG, method_params("paper", 0.3, cross_track_integral=True))
+    state = initial_state(g)
+    assert state.integral_sigma == 0.0  # a hand-over (a new state) starts at zero
+    # 5 cm east of the first leg, flying along it: σ grows by dt V d_e / (d_e² + Δ²) a step.
+    state, _ = step(g, state, (1.0, 0.05, 0.0), (0.3, 0.0, 0.0), DT)
+    delta = g.params.lookahead_m
+    assert state.integral_sigma == pytest.approx(DT * 0.3 * -0.05 / (0.05**2 + delta**2))
+    for _ in range(200):
+        state, _ = step(g, state, (1.0, 0.05, 0.0), (0.3, 0.0, 0.0), DT)
+    # Bounded: |κ σ| <= integral_max_m.
+    bound = g.params.integral_max_m / g.params.integral_kappa_m
+    assert state.integral_sigma == pytest.approx(-bound)
+    # A switch (inside waypoint 1's circle) resets it.
+    state, out = step(g, state, (3.7, 0.0, 0.0), (0.3, 0.0, 0.0), DT)
+    assert out.switched_at == 1
+    assert abs(state.integral_sigma) < 1e-3
+
+
+def test_cross_track_integral_is_frozen_while_the_turn_is_saturated() -> None:
+    g = make_guidance(LEG, method_params("traditional", 0.5, cross_track_integral=True))
+    state = GuidanceState(segment=0, integral_sigma=0.1)
+    new, _ = step(g, state, (5.0, 3.0, 0.0), (0.0, 0.5, 0.0), DT)
+    assert new.integral_sigma == 0.1
