@@ -86,5 +86,8 @@ def along_track_accel_m_s2(
     The speed difference over the control period (at least ``MIN_SPEED_RESPONSE_S``), bounded
     to ±``max_accel_m_s2``.
     """
-    a = (commanded_m_s - speed_now_m_s) / max(dt_s, MIN_SPEED_RESPONSE_S)
-    return min(max(a, -p.max_accel_m_s2), p.max_accel_m_s2)
+    a = (commanded_m_s - speed_now_m_s) / (
+        dt_s if dt_s > MIN_SPEED_RESPONSE_S else MIN_SPEED_RESPONSE_S
+    )
+    a_max = p.max_accel_m_s2
+    return a_max if a > a_max else (-a_max if a < -a_max else a)

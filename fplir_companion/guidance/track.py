@@ -185,8 +185,12 @@ def los_point(
     root s >= 0 of |P_i + s·u_next - P| = Δ (P_i is inside the sphere there), at most the next
     segment's length.
     """
-    d = sub(ref_ned_m, pos_ned_m)
-    d_sq = dot(d, d)
+    dx, dy, dz = (
+        ref_ned_m[0] - pos_ned_m[0],
+        ref_ned_m[1] - pos_ned_m[1],
+        ref_ned_m[2] - pos_ned_m[2],
+    )
+    d_sq = dx * dx + dy * dy + dz * dz
     delta_sq = p.lookahead_m * p.lookahead_m
     ahead = math.sqrt(delta_sq - d_sq) if d_sq < delta_sq else 0.0
     if frame.arc_point_ned_m is not None:
