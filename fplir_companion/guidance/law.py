@@ -29,6 +29,11 @@ turns applied as one rotation of the direction (``turn``). ψ_des is bounded to
 the path while moving forward, from any offset. Near the path (the linear region) the law is
 exactly the placed one. The vertical plane is the same with (h_e, γ_e).
 
+Not in the paper, optional (``cross_track_integral``, off by default): integral action on d_e as
+in integral LOS (Børhaug, Pettersen and Fossen 2008), so a steady crosswind leaves no standing
+offset on a straight leg; its σ is the one value of ``GuidanceState`` besides the segment, reset
+on a switch and frozen on an arc and while the turn is at its bound (``_integrated_sigma``).
+
 What is derived once, when the ``Guidance`` is built: the gains (pole placement, ``gains``), the
 corner arcs (``fillet``) and each waypoint's switching radius and corner speed
 (``tables.corner_table``).
