@@ -55,10 +55,15 @@ def eq6_angles_rad(m_1_m: float, d_e_m: float, h_e_m: float) -> tuple[float, flo
 def reference_angles_rad(
     p: GuidanceParams, frame: Frame, los_ned_m: Vec3, pos_ned_m: Vec3, d_e_m: float, h_e_m: float
 ) -> tuple[float, float]:
-    """(ψ_ref, γ_ref) for the method's ``heading``: LOS, or Eq. 6 blended with it (rad)."""
-    psi_los, gamma_los = los_angles_rad(frame, los_ned_m, pos_ned_m)
+    """(ψ_ref, γ_ref) for the method's ``heading``: LOS, or Eq. 6 blended with it (rad).
+
+    Eq. 6 as written (b = 1) does not look at the LOS vector at all.
+    """
     if p.heading != "adaptive":
-        return psi_los, gamma_los
+        return los_angles_rad(frame, los_ned_m, pos_ned_m)
     psi_6, gamma_6 = eq6_angles_rad(p.m_1_m, d_e_m, h_e_m)
     b = p.heading_blend
+    if b == 1.0:
+        return psi_6, gamma_6
+    psi_los, gamma_los = los_angles_rad(frame, los_ned_m, pos_ned_m)
     return b * psi_6 + (1.0 - b) * psi_los, b * gamma_6 + (1.0 - b) * gamma_los
