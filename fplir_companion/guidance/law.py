@@ -145,6 +145,38 @@ class GuidanceOutput(NamedTuple):
     """Distance from the robot to that waypoint (m)."""
 
 
+def held_output(
+    pos_ned_m: Vec3,
+    point_ned_m: Vec3,
+    vel_ned_m_s: Vec3,
+    yaw_rad: float,
+    segment: int,
+    *,
+    switched_at: int = -1,
+    done: bool = False,
+) -> GuidanceOutput:
+    """The output of a step that holds the robot at ``point_ned_m`` rather than following the
+    path (the end of the path, a timed hold at a waypoint, an operator's pause): ``vel_ned_m_s``
+    towards the point, no turn, the point as P' and P_LOS, no error terms."""
+    return GuidanceOutput(
+        vel_ned_m_s=vel_ned_m_s,
+        accel_ned_m_s2=_ZERO,
+        yaw_rad=yaw_rad,
+        speed_m_s=math.sqrt(sum(v * v for v in vel_ned_m_s)),
+        segment=segment,
+        switched_at=switched_at,
+        done=done,
+        proj_ned_m=point_ned_m,
+        los_ned_m=point_ned_m,
+        d_e_m=0.0,
+        h_e_m=0.0,
+        psi_e_rad=0.0,
+        gamma_e_rad=0.0,
+        acceptance_radius_m=0.0,
+        dist_to_wp_m=dist(pos_ned_m, point_ned_m),
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class Guidance:
     """A path with its parameters and designed gains; build it with ``make_guidance``.
@@ -333,23 +365,8 @@ def _hold(
 ) -> tuple[GuidanceState, GuidanceOutput]:
     """The path is complete: zero velocity at the last waypoint, and ``done`` from now on."""
     seg = g.path.segments[segment]
-    end = seg.end_ned_m
-    out = GuidanceOutput(
-        vel_ned_m_s=_ZERO,
-        accel_ned_m_s2=_ZERO,
-        yaw_rad=seg.yaw_rad,
-        speed_m_s=0.0,
-        segment=segment,
-        switched_at=switched_at,
-        done=True,
-        proj_ned_m=end,
-        los_ned_m=end,
-        d_e_m=0.0,
-        h_e_m=0.0,
-        psi_e_rad=0.0,
-        gamma_e_rad=0.0,
-        acceptance_radius_m=0.0,
-        dist_to_wp_m=dist(pos_ned_m, end),
+    out = held_output(
+        pos_ned_m, seg.end_ned_m, _ZERO, seg.yaw_rad, segment, switched_at=switched_at, done=True
     )
     return GuidanceState(segment=segment, done=True), out
 

@@ -37,6 +37,17 @@ OnDone = Literal["hold", "land"]
 ON_DONE_CHOICES: tuple[OnDone, ...] = ("hold", "land")
 
 
+def corner_letter(index: int) -> str:
+    """The letter of corner ``index`` (1-based, waypoint ``index`` being the corner): 1 → a,
+    26 → z, 27 → aa; the names the figures, the 3-D view and the tables give the corners."""
+    letters = ""
+    n = index
+    while n > 0:
+        n, r = divmod(n - 1, 26)
+        letters = chr(ord("a") + r) + letters
+    return letters
+
+
 @dataclass(frozen=True, slots=True)
 class Segment:
     """One straight segment P_start -> P_end with its path frame.

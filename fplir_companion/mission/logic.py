@@ -80,6 +80,7 @@ from fplir_companion.guidance.law import (
     Guidance,
     GuidanceOutput,
     GuidanceState,
+    held_output,
     initial_state,
     make_guidance,
     step,
@@ -566,23 +567,7 @@ class MissionLogic:
             self.params.speed_m_s,
         )
         seg = self.current_segment
-        out = GuidanceOutput(
-            vel_ned_m_s=vel,
-            accel_ned_m_s2=(0.0, 0.0, 0.0),
-            yaw_rad=self._hold_yaw_rad,
-            speed_m_s=math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2),
-            segment=0 if seg is None else seg,
-            switched_at=-1,
-            done=False,
-            proj_ned_m=q,
-            los_ned_m=q,
-            d_e_m=0.0,
-            h_e_m=0.0,
-            psi_e_rad=0.0,
-            gamma_e_rad=0.0,
-            acceptance_radius_m=0.0,
-            dist_to_wp_m=math.dist(p, q),
-        )
+        out = held_output(p, q, vel, self._hold_yaw_rad, 0 if seg is None else seg)
         self._last_out = out
         # Guidance starts its next step afresh at ``resume``; positions here are no steps.
         self._last_step_ms = None
@@ -769,23 +754,7 @@ class MissionLogic:
             (k * (q[0] - p_lead[0]), k * (q[1] - p_lead[1]), k * (q[2] - p_lead[2])),
             self.params.speed_m_s,
         )
-        return GuidanceOutput(
-            vel_ned_m_s=vel,
-            accel_ned_m_s2=(0.0, 0.0, 0.0),
-            yaw_rad=self.path.segments[seg].yaw_rad,
-            speed_m_s=math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2),
-            segment=seg,
-            switched_at=-1,
-            done=False,
-            proj_ned_m=q,
-            los_ned_m=q,
-            d_e_m=0.0,
-            h_e_m=0.0,
-            psi_e_rad=0.0,
-            gamma_e_rad=0.0,
-            acceptance_radius_m=0.0,
-            dist_to_wp_m=math.dist(pos, q),
-        )
+        return held_output(pos, q, vel, self.path.segments[seg].yaw_rad, seg)
 
     def _hold_step(
         self, now_s: float, lp: LocalPosition, t_s: float, p_lead: Vec3

@@ -18,14 +18,13 @@ from typing import Any
 import numpy as np
 
 from fplir_companion.errors import ConfigError
-from fplir_companion.guidance.path import WaypointPath
+from fplir_companion.guidance.path import WaypointPath, corner_letter
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.plotting.geometry import (
     ZOOM_MIN_SPAN_M,
     AlongTrack,
     Corner,
     bounds,
-    corner_letter,
     densify,
     enu,
     path_corners,

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from fplir_companion.guidance.path import corner_letter
 from fplir_companion.guidance.vec import Vec3
 
 Array = npt.NDArray[np.float64]
@@ -60,16 +61,6 @@ class Corner:
     def name(self) -> str:
         """``corner b, 81°``: the title of its panels."""
         return f"corner {self.letter}, {self.angle_deg:.0f}°"
-
-
-def corner_letter(index: int) -> str:
-    """The letter of waypoint ``index`` (1-based): 1 → a, 26 → z, 27 → aa."""
-    letters = ""
-    n = index
-    while n > 0:
-        n, r = divmod(n - 1, 26)
-        letters = chr(ord("a") + r) + letters
-    return letters
 
 
 class AlongTrack:

@@ -11,7 +11,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from fplir_companion.guidance.law import GuidanceOutput, initial_state, make_guidance, step
+from fplir_companion.guidance.law import (
+    GuidanceOutput,
+    held_output,
+    initial_state,
+    make_guidance,
+    step,
+)
 from fplir_companion.guidance.metrics import RunMetrics, following_error, run_metrics, summary_of
 from fplir_companion.guidance.params import GuidanceParams
 from fplir_companion.guidance.path import WaypointPath, split_at_holds
@@ -260,23 +266,7 @@ def _held_output(
     start); ``done`` at the end of a hold at the last waypoint."""
     q = path.waypoints_ned_m[waypoint]
     seg = max(waypoint - 1, 0)
-    return GuidanceOutput(
-        vel_ned_m_s=vel_ned_m_s,
-        accel_ned_m_s2=(0.0, 0.0, 0.0),
-        yaw_rad=path.segments[seg].yaw_rad,
-        speed_m_s=math.sqrt(sum(x * x for x in vel_ned_m_s)),
-        segment=seg,
-        switched_at=-1,
-        done=done,
-        proj_ned_m=q,
-        los_ned_m=q,
-        d_e_m=0.0,
-        h_e_m=0.0,
-        psi_e_rad=0.0,
-        gamma_e_rad=0.0,
-        acceptance_radius_m=0.0,
-        dist_to_wp_m=math.dist(pos_ned_m, q),
-    )
+    return held_output(pos_ned_m, q, vel_ned_m_s, path.segments[seg].yaw_rad, seg, done=done)
 
 
 def summary(run: Run) -> dict[str, Any]:

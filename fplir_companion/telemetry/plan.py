@@ -22,23 +22,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from fplir_companion.guidance.conductors import Conductor, Obstacle, Tower, point_along
-from fplir_companion.guidance.path import WaypointPath
+from fplir_companion.guidance.path import WaypointPath, corner_letter
 from fplir_companion.guidance.vec import Vec3
 
 #: Largest distance between two drawn points of a catenary, along its arc (m).
 CATENARY_STEP_M = 0.5
 #: Fewest points a catenary is drawn with, however short.
 CATENARY_MIN_POINTS = 16
-
-
-def corner_letter(index: int) -> str:
-    """The letter of corner ``index`` (1-based): 1 → a, 26 → z, 27 → aa."""
-    letters = ""
-    n = index
-    while n > 0:
-        n, r = divmod(n - 1, 26)
-        letters = chr(ord("a") + r) + letters
-    return letters
 
 
 def waypoint_labels(n_waypoints: int) -> list[str]:
