@@ -219,8 +219,9 @@ async def test_arducopter_follows_signed_setpoints_and_ignores_unsigned_ones(
                 await signed.wait_heartbeat(timeout_s=10.0)
                 signed_m = await north_moved_m(signed, gcs)
         # 3 s at 1 m/s asked for each time: the unsigned stream moves nothing (ArduCopter
-        # holds), the signed one moves the vehicle most of the way (it accelerates first).
+        # holds), the signed one moves the vehicle (it accelerates first: 1.4-2.3 m seen, the
+        # less the busier the host; a bound well clear of the unsigned one).
         assert abs(unsigned_m) < 0.3, unsigned_m
-        assert signed_m > 1.5, signed_m
+        assert signed_m > 1.0, signed_m
     finally:
         ac.stop()

@@ -152,9 +152,12 @@ def test_with_tlog_the_raw_mavlink_traffic_is_kept_beside_the_log(tmp_path: Path
     mlog = mavutil.mavlink_connection(str(tlog))
     types: dict[str, int] = {}
     sources: set[tuple[int, int]] = set()
-    while (m := mlog.recv_match()) is not None:
-        types[m.get_type()] = types.get(m.get_type(), 0) + 1
-        sources.add((m.get_srcSystem(), m.get_srcComponent()))
+    try:
+        while (m := mlog.recv_match()) is not None:
+            types[m.get_type()] = types.get(m.get_type(), 0) + 1
+            sources.add((m.get_srcSystem(), m.get_srcComponent()))
+    finally:
+        mlog.close()
     # Both ways: the autopilot's stream in, the service's setpoints and heartbeat out.
     assert types.get("LOCAL_POSITION_NED", 0) >= 10 * duration_s
     assert types.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 5 * duration_s

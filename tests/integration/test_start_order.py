@@ -187,7 +187,8 @@ def test_run_on_a_taken_port_exits_2_with_one_line(tmp_path: Path) -> None:
         holder.close()
     err = err_path.read_text(encoding="utf-8")
     assert rc == 2, err
-    lines = err.strip().splitlines()
+    # One line says what is wrong; the service's INFO log lines of its start may precede it.
+    lines = [ln for ln in err.strip().splitlines() if " INFO " not in ln]
     assert len(lines) == 1, err
     assert f"udpin:{LOOPBACK}:{port}" in lines[0]
     assert "already bound by another process" in lines[0]
