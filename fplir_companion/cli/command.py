@@ -15,7 +15,7 @@ import re
 import sys
 from typing import Any
 
-from fplir_companion.cli.argtypes import positive
+from fplir_companion.cli.argtypes import add_session_args, positive
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.tomlfile import read_text
 from fplir_companion.mission.commands import (
@@ -45,18 +45,7 @@ def add_command_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("file", nargs="?", metavar="FILE", help="path: the TOML path file to fly")
     p.add_argument("--vehicle", required=True, metavar="ID", help="the vehicle's vehicle_id")
-    p.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"zenoh endpoint of a vehicle or router, repeatable (default {DEFAULT_ENDPOINT})",
-    )
-    p.add_argument(
-        "--mode",
-        choices=("client", "peer"),
-        default="client",
-        help="zenoh session mode (default client)",
-    )
+    add_session_args(p)
     p.add_argument(
         "--operator",
         metavar="NAME",

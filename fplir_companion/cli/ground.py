@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from fplir_companion.cli.argtypes import host_port, positive
+from fplir_companion.cli.argtypes import add_session_args, host_port, positive
 from fplir_companion.cli.format import format_vehicles
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import TlsConfig
@@ -197,19 +197,8 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
         "watch", help="ground station: every vehicle's telemetry live"
     )
-    p.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"zenoh endpoint of a vehicle or router, repeatable (default {DEFAULT_ENDPOINT})",
-    )
+    add_session_args(p)
     p.add_argument("--vehicle", metavar="ID", help="show this vehicle only")
-    p.add_argument(
-        "--mode",
-        choices=("client", "peer"),
-        default="client",
-        help="zenoh session mode (default client)",
-    )
     p.add_argument(
         "--record",
         metavar="FILE",
