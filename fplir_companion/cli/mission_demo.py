@@ -15,8 +15,9 @@ over the config's connection (``cmd_mission_run``). The cycle arms, takes off an
 landing on the line (disarmed there), arms and lifts off again by itself, so it flies only when
 the config says the service may do that: ``[mission] auto_start = true``; otherwise one line
 naming the config file and that key, exit 2, nothing sent. It ends at DONE (exit 0), at a stop
-(SIGTERM/SIGINT: braked, hold mode, exit 0) or at a failure (collision, failsafe, a goal missed:
-one line per reason, exit 1).
+(SIGTERM/SIGINT: braked, hold mode, exit 0), at a ground station's abort on the line (as a
+stop; the report's ``aborted`` line names the operator, exit 0) or at a failure (collision,
+failsafe, a goal missed: one line per reason, exit 1).
 """
 
 from __future__ import annotations
@@ -165,6 +166,11 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
     print(_table(report))
     if stop.is_set() and not report.completed:
         print(f"stopped in phase {report.phase}")
+        return 0
+    if report.aborted:
+        # An operator's abort is a stop asked for, not a failure: exit 0, so that systemd's
+        # Restart=on-failure does not start the cycle again (and lift it off the line).
+        print(report.aborted)
         return 0
     return 0 if not _judged(report, plan) else 1
 

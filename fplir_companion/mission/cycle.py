@@ -77,6 +77,33 @@ wind on the wire).
   every 50 ms of vehicle time between the wheels letting go and the first setpoint costs
   centimetres, so the runner acts on a new landed state at once.
 
+**Ground-station commands on the line** (``on_abort``, ``on_pause``, ``on_resume``,
+``on_path``; the request and its answer are ``service.commands``'; in a flight they are
+``MissionLogic``'s):
+
+- **abort** stops every motion at once and ends the cycle (FAILED, ``aborted`` naming the
+  operator): in a landing or a lift-off a zero-velocity setpoint (no descent, no climb), in
+  every phase the wheels commanded to 0. What follows is what a stop does (the runner): an
+  armed vehicle (in the air, or touched down before its disarm) is braked and handed over to
+  the hold mode; a robot standing disarmed on the conductor (ON_LINE, WALK, a lift-off not yet
+  armed) keeps its wheels stopped and nothing else: no arming and no hold-mode request, which
+  would only make sense in the air, and rotors started next to an energised conductor by a
+  command meant to stop the robot would be the opposite of what the operator asked.
+- **pause** holds the phase until ``on_resume``: walking, the wheels commanded to 0 (the walk
+  is not ended; the position along the line is still measured); a landing holds its height
+  (the vertical speed pulls back to the height at the pause, ``vertical_gain_1_s``, at most
+  ``slow_descent_m_s``), its lateral law still holding it over the landing point; ON_LINE
+  waits before the next step. A landing paused after its touchdown lets the disarm finish
+  (the robot rests on its wheels), then holds on the line. A lift-off paused before its arm
+  sends neither arm nor take-off; once the take-off is commanded it climbs until the CG is
+  ``min_clearance_m`` from the conductor (a hover with the wire in the body's slot is the
+  worst place to wait) and holds that height, its lateral law (with the wind reference) going
+  on. ``pause`` (``mission.pause.LinePause``) counts the paused vehicle time per phase, which
+  the runner takes off the phase's deadline.
+- **resume** goes on from where the pause held: the walk commanded again from the measured
+  position, the descent or the climb from the held height.
+- **path** is refused with one reason: a new path is taken only in flight.
+
 Everything is a function of the decoded messages and the time: the caller (``service.cycle_runner``)
 sends the setpoints and commands and publishes the events.
 """
@@ -96,6 +123,7 @@ from fplir_companion.mavlink.constants import (
     MAV_LANDED_STATE_TAKEOFF,
 )
 from fplir_companion.mission.logic import Event
+from fplir_companion.mission.pause import LinePause
 from fplir_companion.mission.plan import (
     PlannedFlight,
     PlannedLanding,
@@ -119,6 +147,10 @@ class CyclePhase(StrEnum):
     DONE = "DONE"
     FAILED = "FAILED"
 
+
+#: The phases between two flights, where ``WorkCycle`` (not ``MissionLogic``) takes the
+#: ground station's commands.
+LINE_PHASES = frozenset({CyclePhase.LAND, CyclePhase.ON_LINE, CyclePhase.WALK, CyclePhase.LIFT_OFF})
 
 CommandKind = Literal["arm", "disarm", "takeoff", "walk"]
 
@@ -239,6 +271,21 @@ class CycleOutput:
 
     setpoint: CycleSetpoint | None = None
     commands: tuple[Command, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class LineCommandOutcome:
+    """What a ground-station command did on the line (``WorkCycle.on_abort``, ``on_pause``,
+    ``on_resume``, ``on_path``): accepted (``ok``) or refused, why in one line, a setpoint to
+    send at once (a landing's or a lift-off's brake), whether to command the wheels to 0 at once
+    (without waiting for an acknowledgement), and whether the cycle has ended (an abort: the
+    runner then leaves the vehicle as a stop does)."""
+
+    ok: bool
+    detail: str
+    setpoint: CycleSetpoint | None = None
+    stop_wheels: bool = False
+    ended: bool = False
 
 
 def _wrap_pi(a: float) -> float:
@@ -416,6 +463,13 @@ class WorkCycle:
     _drift_done: bool = False
     _armed_sent: bool = False
     _resumed_walk: bool = False
+    #: A ground station's pause of the line phase (``on_pause``), and the operator's abort
+    #: ("" unless the cycle ended so; then also its ``failure``).
+    pause: LinePause = field(default_factory=LinePause)
+    aborted: str = ""
+    _armed: bool = False
+    _yaw_rad: float = 0.0
+    _held_d_m: float = math.nan
 
     def __post_init__(self) -> None:
         self._enter(0.0)
@@ -466,10 +520,11 @@ class WorkCycle:
         """One position and velocity of the vehicle, with its latest attitude (ATTITUDE's roll,
         pitch and yaw), landed state and arming."""
         s = self.step
+        self._armed, self._yaw_rad = armed, attitude_rad[2]
         if isinstance(s, PlannedLanding) and self.phase == CyclePhase.LAND:
             return self._land(now_s, s, pos_ned_m, vel_ned_m_s, attitude_rad, landed_state, armed)
         if self.phase == CyclePhase.ON_LINE:
-            if not armed and landed_state == MAV_LANDED_STATE_ON_GROUND:
+            if not armed and landed_state == MAV_LANDED_STATE_ON_GROUND and not self.pause.paused:
                 self._next(now_s)
             return CycleOutput()
         if isinstance(s, PlannedWalk) and self.phase == CyclePhase.WALK:
@@ -477,6 +532,84 @@ class WorkCycle:
         if isinstance(s, PlannedLiftOff) and self.phase == CyclePhase.LIFT_OFF:
             return self._lift(now_s, s, pos_ned_m, vel_ned_m_s, attitude_rad, landed_state, armed)
         return CycleOutput()
+
+    # --- ground-station commands (module doc; service.commands takes and answers them) -----
+
+    def on_abort(self, now_s: float, operator: str) -> LineCommandOutcome:
+        """``operator`` aborts: every motion stopped and the cycle ended (FAILED) (module doc)."""
+        if self.phase not in LINE_PHASES:
+            return LineCommandOutcome(False, f"not on the line ({self._where()})")
+        phase, where = self.phase, self._where()
+        sp: CycleSetpoint | None = None
+        if phase in (CyclePhase.LAND, CyclePhase.LIFT_OFF):
+            sp = CycleSetpoint((0.0, 0.0, 0.0), self._brake_yaw_rad())
+        if self._armed:
+            how = "braking (no descent, no climb), then the hold mode"
+        else:
+            how = "wheels stopped, standing on the line disarmed: no arming, no hold mode"
+        self.aborted = f"aborted by operator {operator} in {where}"
+        self._event(now_s, "aborted", f"by {operator} in {where}: {how}")
+        self.fail(now_s, self.aborted)
+        return LineCommandOutcome(True, f"{how} ({where})", sp, stop_wheels=True, ended=True)
+
+    def on_pause(self, now_s: float, operator: str) -> LineCommandOutcome:
+        """``operator`` pauses the line phase until ``on_resume`` (module doc)."""
+        where = self._where()
+        if self.phase not in LINE_PHASES:
+            return LineCommandOutcome(False, f"not on the line ({where})")
+        if self.pause.paused:
+            return LineCommandOutcome(True, f"already paused by {self.pause.operator} ({where})")
+        self.pause.start(now_s, operator)
+        self._walk_cmd = math.nan  # the paused walk's next command is the wheels' 0
+        self._held_d_m = math.nan
+        s = self.step
+        sp: CycleSetpoint | None = None
+        stop = False
+        if self.phase == CyclePhase.WALK and isinstance(s, PlannedWalk):
+            at = s.from_m if math.isnan(self._at_m) else self._at_m
+            how = f"wheels stopped at {at:.2f} m on {s.conductor}"
+            stop = True
+        elif self.phase == CyclePhase.LAND and not self._touched:
+            how = "holding the height: no descent"
+            sp = CycleSetpoint((0.0, 0.0, 0.0), self._brake_yaw_rad())
+        elif self.phase == CyclePhase.LAND:
+            how = "touched down: the disarm goes on, then the cycle holds on the line"
+        elif self.phase == CyclePhase.ON_LINE:
+            how = "on the line: the next step waits"
+        elif not self._armed_sent:
+            how = "on the line: no arming, no take-off"
+        elif not self._drift_done:
+            how = (
+                f"climbing until {self.params.min_clearance_m:g} m clear of the conductor, "
+                "then holding that height"
+            )
+        else:
+            how = "holding the height: no climb"
+            sp = CycleSetpoint((0.0, 0.0, 0.0), self._brake_yaw_rad())
+        self._event(now_s, "paused", f"by {operator} in {where}: {how}")
+        return LineCommandOutcome(True, f"{how} ({where}) until resume", sp, stop_wheels=stop)
+
+    def on_resume(self, now_s: float) -> LineCommandOutcome:
+        """Go on with the paused phase from where the pause held it (module doc)."""
+        where = self._where()
+        if self.phase not in LINE_PHASES:
+            return LineCommandOutcome(False, f"not on the line ({where})")
+        if not self.pause.paused:
+            return LineCommandOutcome(False, f"not paused ({where})")
+        length_s = self.pause.end(now_s)
+        self._walk_cmd = math.nan  # the walk commanded again from where the robot is
+        self._held_d_m = math.nan
+        self._event(now_s, "unpaused", f"going on with {where} after {length_s:.1f} s")
+        return LineCommandOutcome(True, f"going on with {where} after {length_s:.1f} s paused")
+
+    def on_path(self, now_s: float) -> LineCommandOutcome:
+        """A new path: refused on the line (one reason; the path is not even read)."""
+        where = self._where()
+        if self.phase in LINE_PHASES:
+            return LineCommandOutcome(
+                False, f"on the line ({where}): a new path is taken only in flight"
+            )
+        return LineCommandOutcome(False, f"not flying a path ({where})")
 
     def resume(
         self,
@@ -545,7 +678,12 @@ class WorkCycle:
                 self._disarm_sent = True
                 return CycleOutput(commands=(Command("disarm"),))
             return CycleOutput()
-        if abs(yaw_err) > p.max_yaw_error_rad and not self._touched:
+        if self.pause.paused and not self._touched:
+            # Paused: the height at the pause held, the lateral law going on (module doc).
+            if math.isnan(self._held_d_m):
+                self._held_d_m = pos[2]
+            vd = _clip(p.vertical_gain_1_s * (self._held_d_m - pos[2]), p.slow_descent_m_s)
+        elif abs(yaw_err) > p.max_yaw_error_rad and not self._touched:
             vd = 0.0
         elif wire[2] - wheel[2] > p.slow_band_m:
             vd = p.descent_m_s
@@ -589,6 +727,11 @@ class WorkCycle:
         togo = s.to_m - at
         sign = 1.0 if togo > 0.0 else -1.0
         past = (sign > 0) != (s.to_m > s.from_m)
+        if self.pause.paused:
+            # Paused: the wheels at 0, sent once; the walk goes on at the resume.
+            out0 = () if self._walk_cmd == 0.0 else (Command("walk", 0.0),)
+            self._walk_cmd = 0.0
+            return CycleOutput(commands=out0)
         if abs(togo) <= p.walk_stop_m or (past and not self._resumed_walk):
             # Past ``to_m`` in a walk flown from its start: the brake's overshoot, measured as
             # the walk's end error. A walk resumed after a restart may find the robot carried
@@ -627,6 +770,8 @@ class WorkCycle:
         p = self.params
         if self._lift_start is None:
             self._lift_start, self._lift_yaw_rad = pos, att[2]
+        if not self._armed_sent and self.pause.paused:
+            return CycleOutput()  # paused before the arm: nothing is started
         if not self._armed_sent and (
             not armed or landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR)
         ):
@@ -646,8 +791,17 @@ class WorkCycle:
                 )
         if landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR):
             return CycleOutput()  # the take-off has not started: nothing to steer yet
-        err_d = s.to_ned_m[2] - pos[2]
-        if self._drift_done and landed_state == MAV_LANDED_STATE_IN_AIR and abs(err_d) < 0.05:
+        # Paused once clear of the conductor: the height there held (module doc).
+        hold = self.pause.paused and self._drift_done
+        if hold and math.isnan(self._held_d_m):
+            self._held_d_m = pos[2]
+        err_d = (self._held_d_m if hold else s.to_ned_m[2]) - pos[2]
+        if (
+            not hold
+            and self._drift_done
+            and landed_state == MAV_LANDED_STATE_IN_AIR
+            and abs(err_d) < 0.05
+        ):
             # At the hover height: stop there (GUIDED holds where a zero velocity stops it)
             # until the next flight's setpoints come.
             self._next(now_s)
@@ -688,7 +842,21 @@ class WorkCycle:
 
     def _set(self, now_s: float, phase: CyclePhase, detail: str) -> None:
         self.phase = phase
+        self.pause.new_phase(now_s)
         self._event(now_s, "phase", f"{phase}: {detail}")
+
+    def _where(self) -> str:
+        s = self.step
+        return str(self.phase) if s is None else f"{self.phase} of {s.key} {s.label}"
+
+    def _brake_yaw_rad(self) -> float:
+        """A brake's yaw: the landing's heading, the lift-off's held one, else the vehicle's."""
+        s = self.step
+        if self.phase == CyclePhase.LAND and isinstance(s, PlannedLanding):
+            return s.heading_rad
+        if self.phase == CyclePhase.LIFT_OFF and self._lift_start is not None:
+            return self._lift_yaw_rad
+        return self._yaw_rad
 
     def _next(self, now_s: float) -> None:
         self.index += 1
@@ -699,7 +867,7 @@ class WorkCycle:
         self._touched = self._disarm_sent = self._armed_sent = self._drift_done = False
         self._lift_start, self._drift_m, self._ref = None, 0.0, None
         self._last_vel, self._hover_t_s = None, math.nan
-        self._at_m, self._walk_cmd = math.nan, math.nan
+        self._at_m, self._walk_cmd, self._held_d_m = math.nan, math.nan, math.nan
         self._resumed_walk = False
         if s is None:
             self._set(now_s, CyclePhase.DONE, "work cycle complete")

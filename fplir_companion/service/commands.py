@@ -7,7 +7,9 @@ control loop calls ``apply`` once per iteration: each command that arrived since
 checked (``mission.commands``), given to ``MissionLogic`` (``abort``, ``pause``, ``resume``,
 ``new_path``), answered (``{"ok", "detail"}``) and told as an event ``command`` naming the
 command, the operator and the answer; ``apply`` returns what the loop must do: send a
-setpoint at once, hand over to the hold mode, fly another path.
+setpoint at once, hand over to the hold mode, fly another path. In the work cycle's line phases
+(landing, on the line, walking, lift-off) ``apply_line`` gives the same commands, with the same
+parsing, age check, events and answers, to ``WorkCycle`` (``mission.cycle``) instead.
 
 A command that waited longer than ``COMMAND_MAX_AGE_S`` (a stalled loop) is refused unapplied:
 the desk answers one unanswered after ``COMMAND_REPLY_TIMEOUT_S`` (longer) with a refusal, and
@@ -21,6 +23,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, TypeVar
 
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import CompanionConfig
@@ -35,12 +38,26 @@ from fplir_companion.mission.commands import (
     key_operator,
     parse_request,
 )
+from fplir_companion.mission.cycle import LineCommandOutcome, WorkCycle
 from fplir_companion.mission.logic import CommandOutcome, Event, MissionLogic, Setpoint
 from fplir_companion.service.planning import service_params
 from fplir_companion.telemetry.publisher import COMMAND_REPLY_TIMEOUT_S, CommandQuery
 
 #: A command older than this when the loop takes it (s, monotonic) is refused unapplied.
 COMMAND_MAX_AGE_S = 0.5 * COMMAND_REPLY_TIMEOUT_S
+
+
+class _Answer(Protocol):
+    """What every command's outcome tells the querier."""
+
+    @property
+    def ok(self) -> bool: ...
+
+    @property
+    def detail(self) -> str: ...
+
+
+_A = TypeVar("_A", bound=_Answer)
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,47 +132,87 @@ class ServiceCommands:
         commands in one call the last setpoint and the last path win, and a hold-mode
         request by any of them stands.
         """
-        if not self._inbox:
+        paths: list[tuple[WaypointPath, GuidanceParams]] = []
+
+        def run(cmd: Command) -> CommandOutcome:
+            out, new = self._run(cmd, logic, now_s)
+            if new is not None:
+                paths.append(new)
+            return out
+
+        outs = self._take(logic.events, now_s, run, lambda why: CommandOutcome(False, why))
+        if not outs:
             return NOTHING
-        self.arrived.clear()
         setpoint: Setpoint | None = None
-        hold_mode = False
-        path: tuple[WaypointPath, GuidanceParams] | None = None
-        while self._inbox:
-            query = self._inbox.popleft()
-            out, new = self._apply_one(query, logic, now_s)
+        for out in outs:
             setpoint = out.setpoint or setpoint
-            hold_mode = hold_mode or out.hold_mode
-            path = new or path
-        if path is None:
+        hold_mode = any(out.hold_mode for out in outs)
+        if not paths:
             return Applied(setpoint, hold_mode)
-        return Applied(setpoint, hold_mode, path[0], path[1])
+        return Applied(setpoint, hold_mode, paths[-1][0], paths[-1][1])
+
+    def apply_line(self, cycle: WorkCycle, now_s: float) -> list[LineCommandOutcome]:
+        """Apply every command that arrived to the work cycle's line phase (``WorkCycle``'s
+        ``on_abort``, ``on_pause``, ``on_resume``, ``on_path``), in order; their outcomes, for
+        the runner to act on (a brake, the wheels, the cycle's end). ``now_s`` is vehicle time,
+        the cycle's clock. A new path is refused unread: the line takes none."""
+
+        def run(cmd: Command) -> LineCommandOutcome:
+            if cmd.name == CommandName.ABORT:
+                return cycle.on_abort(now_s, cmd.operator)
+            if cmd.name == CommandName.PAUSE:
+                return cycle.on_pause(now_s, cmd.operator)
+            if cmd.name == CommandName.RESUME:
+                return cycle.on_resume(now_s)
+            return cycle.on_path(now_s)
+
+        return self._take(cycle.events, now_s, run, lambda why: LineCommandOutcome(False, why))
+
+    def _take(
+        self,
+        events: list[Event],
+        now_s: float,
+        run: Callable[[Command], _A],
+        refuse: Callable[[str], _A],
+    ) -> list[_A]:
+        """Every command that arrived, in order: parsed, checked for age, given to ``run``
+        (or refused with ``refuse``), told as an event in ``events`` and answered."""
+        if not self._inbox:
+            return []
+        self.arrived.clear()
+        outs: list[_A] = []
+        while self._inbox:
+            outs.append(self._apply_one(self._inbox.popleft(), events, now_s, run, refuse))
+        return outs
 
     def _apply_one(
-        self, query: CommandQuery, logic: MissionLogic, now_s: float
-    ) -> tuple[CommandOutcome, tuple[WaypointPath, GuidanceParams] | None]:
+        self,
+        query: CommandQuery,
+        events: list[Event],
+        now_s: float,
+        run: Callable[[Command], _A],
+        refuse: Callable[[str], _A],
+    ) -> _A:
         age_s = self._clock() - query.received_s
         cmd: Command | None = None
-        new: tuple[WaypointPath, GuidanceParams] | None = None
         try:
             cmd = parse_request(query.payload, key_operator(query.key_expr, query.command_key))
         except RequestError as exc:
-            out = CommandOutcome(False, f"bad request: {exc}")
+            out = refuse(f"bad request: {exc}")
         else:
             if age_s > COMMAND_MAX_AGE_S:
-                out = CommandOutcome(
-                    False,
+                out = refuse(
                     f"taken {age_s:.2f} s after it arrived, above {COMMAND_MAX_AGE_S:g} s"
-                    ": not applied",
+                    ": not applied"
                 )
             else:
-                out, new = self._run(cmd, logic, now_s)
+                out = run(cmd)
         name = "?" if cmd is None else str(cmd.name)
         who = "an unnamed operator" if cmd is None else cmd.operator
         verdict = "accepted" if out.ok else "refused"
-        logic.events.append(Event(now_s, "command", f"{name} by {who}: {verdict}: {out.detail}"))
+        events.append(Event(now_s, "command", f"{name} by {who}: {verdict}: {out.detail}"))
         query.reply({"ok": out.ok, "detail": out.detail})
-        return out, new
+        return out
 
     def _run(
         self, cmd: Command, logic: MissionLogic, now_s: float

@@ -162,6 +162,9 @@ class CycleReport:
         Vehicle time the cycle was in control between the flights (streaming setpoints, s).
     longest_gap_s:
         The longest vehicle-time gap between two of those setpoints (s).
+    aborted:
+        ``aborted by operator NAME in PHASE of STEP`` when a ground station's abort ended the
+        cycle on the line (then also its ``failure``), else "".
     """
 
     completed: bool
@@ -175,6 +178,7 @@ class CycleReport:
     setpoints_sent: int = 0
     control_s: float = 0.0
     longest_gap_s: float = 0.0
+    aborted: str = ""
 
     @property
     def setpoint_rate_hz(self) -> float:

@@ -18,6 +18,17 @@ measured on the vehicle clock (``service.clock``) and fires whether positions co
 The stop event (SIGTERM/SIGINT) ends it as a collision does: whatever step flies is halted,
 the wheels are braked, and, if the vehicle is armed, it is braked and handed over to the hold
 mode (``ServiceLoop.brake_and_hand_over``). Steps are shown and published by their plan keys.
+
+Ground-station commands (``fplir/<id>/command``) are taken in every phase: in a flight by the
+path service (``MissionLogic``), in the line phases by the cycle (``service.commands``'
+``apply_line``: ``WorkCycle.on_abort``, ``on_pause``, ``on_resume``, ``on_path``), applied at
+the end of every wake-up of the line step (``_LineStep.after``). What the cycle answers is acted
+on at once: a landing's or lift-off's brake sent, the wheels commanded to 0 without waiting; an
+abort ends the cycle as a stop does (above), its report's ``aborted`` naming the operator. A
+paused phase's deadline does not count the pause (``WorkCycle.pause``). A command that arrives
+between two steps (a flight's start or end, a mode change) waits for the next line step, where
+one older than ``COMMAND_MAX_AGE_S`` is refused unapplied; what is still waiting at the cycle's
+end is refused.
 """
 
 from __future__ import annotations
@@ -45,6 +56,7 @@ from fplir_companion.mavlink.messages import (
     StatusText,
 )
 from fplir_companion.mission.cycle import (
+    LINE_PHASES,
     Command,
     CycleParams,
     CyclePhase,
@@ -56,6 +68,7 @@ from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
 from fplir_companion.mission.stale import StaleWatch
 from fplir_companion.service.clock import PhaseDeadline
 from fplir_companion.service.collector import steady_collector
+from fplir_companion.service.commands import ServiceCommands
 from fplir_companion.service.contracts import (
     HANDOVER_TIMEOUT_S,
     CycleReport,
@@ -91,9 +104,6 @@ COLLISION_PREFIX = "collision"
 WHEELS_REPEAT_S = 1.0
 #: How often the cycle's own progress line is given, in vehicle time (s).
 _CYCLE_PROGRESS_S = 2.0
-_LINE_PHASES = frozenset(
-    {CyclePhase.LAND, CyclePhase.ON_LINE, CyclePhase.WALK, CyclePhase.LIFT_OFF}
-)
 
 
 class _CycleTelemetry:
@@ -106,6 +116,8 @@ class _CycleTelemetry:
     def __init__(self, sink: TelemetrySink, cycle: WorkCycle) -> None:
         self.sink = sink
         self.cycle = cycle
+        #: The cycle's own command handler (the line phases'), set whenever no flight's is.
+        self.line_handler: Callable[[Any], None] | None = None
 
     def _stamp(self, payload: dict[str, Any]) -> dict[str, Any]:
         step = self.cycle.step
@@ -131,9 +143,9 @@ class _CycleTelemetry:
         self.sink.set_plan(plan)
 
     def set_command_handler(self, handler: Callable[[Any], None] | None) -> None:
-        # The commands are the path service's (MissionLogic): taken during the cycle's
-        # flights, refused on the line, where no handler is set.
-        self.sink.set_command_handler(handler)
+        # A flight's handler (MissionLogic's) while it flies; when it ends (None), the
+        # cycle's own again, so the line phases take commands too.
+        self.sink.set_command_handler(handler if handler is not None else self.line_handler)
 
 
 async def run_cycle(
@@ -221,6 +233,8 @@ class _CycleRunner:
         self._last_sp_t: float | None = None
         self._next_progress_s = 0.0
         self._t0 = time.monotonic()
+        #: The line phases' commands (``run`` makes them, on the running event loop).
+        self.commands: ServiceCommands | None = None
         self.loop = ServiceLoop(
             link,
             ntf,
@@ -231,6 +245,9 @@ class _CycleRunner:
 
     async def run(self) -> CycleReport:
         self._flush()
+        self.commands = ServiceCommands(self.cfg, self.obstacles, asyncio.get_running_loop())
+        self.tel.line_handler = self.commands.handler
+        self.tel.set_command_handler(None)  # the cycle's own: no flight yet
         try:
             try:
                 with steady_collector():
@@ -241,6 +258,9 @@ class _CycleRunner:
                 raise first_failure(eg) from eg
             await self._finish()
         finally:
+            self.tel.line_handler = None
+            self.tel.set_command_handler(None)
+            self._refuse_waiting()
             self.loop.close()
         cyc = self.cycle
         return CycleReport(
@@ -255,6 +275,7 @@ class _CycleRunner:
             self.sent,
             self.control_s,
             self.longest_gap_s,
+            cyc.aborted,
         )
 
     # --- tasks ---------------------------------------------------------------------------------
@@ -351,7 +372,7 @@ class _CycleRunner:
             self.cycle.fail(t, f"{flight.key} {flight.kind}: not completed")
         else:
             self.cycle.flight_done(t)
-            if self.cycle.phase in _LINE_PHASES:
+            if self.cycle.phase in LINE_PHASES:
                 fl = self.link.flavour
                 assert fl is not None  # the flight learnt it
                 try:
@@ -440,6 +461,13 @@ class _CycleRunner:
         await self.loop.brake_and_hand_over(yaw, self.opts.stop_handover, wheels=True)
 
     # --- helpers -------------------------------------------------------------------------------
+
+    def _refuse_waiting(self) -> None:
+        """Commands still waiting at the cycle's end: refused (``WorkCycle`` answers, its
+        phase no longer a line phase), told as events."""
+        if self.commands is not None:
+            self.commands.apply_line(self.cycle, self._vehicle_s())
+            self._flush()
 
     def _note(self, msg: StatusText) -> None:
         """A STATUSTEXT (the loop logs it): the first CRITICAL ``collision ...`` halts the
@@ -566,7 +594,7 @@ class _LineStep(Step):
             return None
         sp = out.setpoint
         r._count(t)
-        if cyc.phase in _LINE_PHASES:
+        if cyc.phase in LINE_PHASES:
             self.last_sp = sp
         else:
             # The step's last setpoint (a lift-off's stop at the hover height): the next
@@ -635,15 +663,38 @@ class _LineStep(Step):
         self.r._count(t)
         return Setpoint((0.0, 0.0, 0.0), None, self.last_sp.yaw_rad, brake=True)
 
+    def _commanded(self) -> None:
+        """A ground station's commands that arrived, given to the cycle (``apply_line``) and
+        acted on at once: the wheels commanded to 0 (sent without waiting; a paused walk's own
+        acknowledged 0 follows with the next position), a landing's or lift-off's brake sent
+        and repeated until the next position is stepped, an abort's end of the cycle."""
+        r = self.r
+        if r.commands is None:
+            return
+        t = self.loop.vehicle_s()
+        for out in r.commands.apply_line(self.cyc, t):
+            if out.stop_wheels:
+                self.loop.stop_wheels()
+            if out.setpoint is not None:
+                sp = out.setpoint
+                self.last_sp = sp
+                r._count(t)
+                self.loop.send(Setpoint(sp.vel_ned_m_s, None, sp.yaw_rad, brake=True))
+            if out.ended:
+                r.halt.set()
+
     def _expired(self, t: float) -> bool:
         """The phase's deadline at vehicle time ``t``: when passed, the cycle fails."""
         cyc = self.cyc
-        if not self.deadline.expired((cyc.index, cyc.phase), t, self.r._budget_s()):
+        # The phase's own time: a ground station's pause does not count (mission.pause).
+        own_s = t - cyc.pause.paused_s(t)
+        if not self.deadline.expired((cyc.index, cyc.phase), own_s, self.r._budget_s()):
             return False
         cyc.fail(t, f"{cyc.phase} of {self.r._step_key()} not done in time")
         return True
 
     def after(self, now_s: float) -> None:
+        self._commanded()
         self.r._flush()
         shown = (self.cyc.index, self.cyc.phase)
         if shown != self.shown:
@@ -652,4 +703,4 @@ class _LineStep(Step):
             self.r.ntf.status(f"{self.cyc.phase} {self.r._step_key()}")
 
     def done(self) -> bool:
-        return self.r.halt.is_set() or self.cyc.phase not in _LINE_PHASES
+        return self.r.halt.is_set() or self.cyc.phase not in LINE_PHASES
