@@ -164,12 +164,21 @@ def cmd_mission_run(args: argparse.Namespace) -> int:
         # Once, as the process exits: never between the flights of the cycle.
         notifier.stopping()
     print(_table(report))
-    if stop.is_set() and not report.completed:
+    return run_exit(report, plan, stop.is_set())
+
+
+def run_exit(report: CycleReport, plan: tuple[PlannedStep, ...], stopped: bool) -> int:
+    """``run --mission``'s last lines and exit code: 0 at DONE with every goal met, at a stop
+    (``stopped``) and at an operator's abort, 1 otherwise.
+
+    An abort is a stop an operator asked for, not a failure: with exit 1 systemd's
+    ``Restart=on-failure`` would start the service again, which resumes the cycle at the step
+    it was aborted in (``service.progress``) and flies on, or lifts the robot off the line.
+    """
+    if stopped and not report.completed:
         print(f"stopped in phase {report.phase}")
         return 0
     if report.aborted:
-        # An operator's abort is a stop asked for, not a failure: exit 0, so that systemd's
-        # Restart=on-failure does not start the cycle again (and lift it off the line).
         print(report.aborted)
         return 0
     return 0 if not _judged(report, plan) else 1

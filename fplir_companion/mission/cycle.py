@@ -602,6 +602,15 @@ class WorkCycle:
         self._event(now_s, "unpaused", f"going on with {where} after {length_s:.1f} s")
         return LineCommandOutcome(True, f"going on with {where} after {length_s:.1f} s paused")
 
+    def flight_aborted(self, now_s: float, operator: str) -> None:
+        """``operator`` aborted the flight of the current step (``MissionLogic.abort``: braked,
+        the hold mode requested): the cycle ends there as at an abort on the line."""
+        if self.phase == CyclePhase.FLY:
+            where = self._where()
+            self.aborted = f"aborted by operator {operator} in {where}"
+            self._event(now_s, "aborted", f"by {operator} in {where}: braked, the hold mode")
+            self.fail(now_s, self.aborted)
+
     def on_path(self, now_s: float) -> LineCommandOutcome:
         """A new path: refused on the line (one reason; the path is not even read)."""
         where = self._where()

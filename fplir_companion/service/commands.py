@@ -111,6 +111,9 @@ class ServiceCommands:
         self._loop = loop
         self._clock = clock
         self._inbox: deque[CommandQuery] = deque()
+        #: The operator of the first abort accepted ("" before one): the work cycle ends a
+        #: flight aborted so, and nothing after it flies.
+        self.aborted_by = ""
         #: Set when a command arrives, so that a loop waiting for messages may wake for it.
         self.arrived = asyncio.Event()
 
@@ -207,6 +210,8 @@ class ServiceCommands:
                 )
             else:
                 out = run(cmd)
+                if cmd.name == CommandName.ABORT and out.ok and not self.aborted_by:
+                    self.aborted_by = cmd.operator
         name = "?" if cmd is None else str(cmd.name)
         who = "an unnamed operator" if cmd is None else cmd.operator
         verdict = "accepted" if out.ok else "refused"

@@ -24,7 +24,9 @@ path service (``MissionLogic``), in the line phases by the cycle (``service.comm
 ``apply_line``: ``WorkCycle.on_abort``, ``on_pause``, ``on_resume``, ``on_path``), applied at
 the end of every wake-up of the line step (``_LineStep.after``). What the cycle answers is acted
 on at once: a landing's or lift-off's brake sent, the wheels commanded to 0 without waiting; an
-abort ends the cycle as a stop does (above), its report's ``aborted`` naming the operator. A
+abort ends the cycle as a stop does (above), its report's ``aborted`` naming the operator. An
+abort accepted in a flight (``MissionLogic``: braked, the hold mode asked) ends that flight and
+the cycle the same way (``ServiceCommands.aborted_by``): nothing after it flies. A
 paused phase's deadline does not count the pause (``WorkCycle.pause``). A command that arrives
 between two steps (a flight's start or end, a mode change) waits for the next line step, where
 one older than ``COMMAND_MAX_AGE_S`` is refused unapplied; what is still waiting at the cycle's
@@ -336,9 +338,11 @@ class _CycleRunner:
         )
 
         async def relay() -> None:
-            # The flight's own stop: the cycle's halt (a collision, the operator) or a failsafe.
+            # The flight's own stop: the cycle's halt (a collision, the operator), a failsafe, or
+            # a ground station's abort of the flight (MissionLogic braked, the hold mode asked).
             while not fstop.is_set():
-                if self.halt.is_set() or (svc.logic is not None and svc.logic.failsafes):
+                aborted = svc.commands is not None and svc.commands.aborted_by
+                if self.halt.is_set() or aborted or (svc.logic is not None and svc.logic.failsafes):
                     fstop.set()
                     return
                 with contextlib.suppress(TimeoutError):
@@ -362,6 +366,11 @@ class _CycleRunner:
             self.flights.append(report)
             self.failsafes += report.failsafes
         if self.halt.is_set():
+            return
+        if svc.commands is not None and svc.commands.aborted_by:
+            self.cycle.flight_aborted(t, svc.commands.aborted_by)
+            self._flush()
+            self.halt.set()
             return
         if error:
             self.cycle.fail(t, f"{flight.key} {flight.kind}: {error}")

@@ -349,3 +349,58 @@ async def _through_desk(cycle: WorkCycle) -> list[dict[str, Any]]:
     desk.close()
     assert not math.isnan(cycle.pause.paused_s(20.0))
     return replies
+
+
+def test_an_abort_accepted_in_a_flight_ends_the_cycle_naming_the_operator() -> None:
+    from tests.unit.test_service_commands import flying
+
+    # The flight's commands (MissionLogic's) remember who aborted it ...
+    v = flying()
+    svc, applied = asyncio.run(_abort_in_flight(v, "carol"))
+    assert applied.hold_mode and svc.aborted_by == "carol"
+    # ... and the cycle ends there, as at an abort on the line.
+    full, _ = _plan(SHORT)
+    cycle = WorkCycle(full.steps, full.conductors)
+    assert cycle.phase == CyclePhase.FLY
+    cycle.flight_aborted(30.0, "carol")
+    reason = "aborted by operator carol in FLY of leg[1] land_on_line A1 at 20 m"
+    assert (cycle.phase, cycle.failure, cycle.aborted) == (CyclePhase.FAILED, reason, reason)
+    assert (
+        "aborted",
+        "by carol in FLY of leg[1] land_on_line A1 at 20 m: braked, the hold mode",
+    ) in [(e.event, e.detail) for e in cycle.take_events()]
+
+
+async def _abort_in_flight(v: Any, operator: str) -> tuple[ServiceCommands, Any]:
+    from fplir_companion.telemetry.publisher import CommandDesk
+
+    loop = asyncio.get_running_loop()
+    svc = ServiceCommands(CompanionConfig(), (), loop, clock=loop.time)
+    desk = CommandDesk("fplir1", timeout_s=5.0, clock=loop.time)
+    desk.set_handler(svc.handler)
+    body = json.dumps(request_body("abort", operator)).encode()
+    key = f"fplir/fplir1/command/{operator}"
+    await asyncio.to_thread(desk.on_query, key, body, lambda data: None)
+    async with asyncio.timeout(5.0):
+        await svc.arrived.wait()
+    assert svc.aborted_by == ""  # arrived, not yet applied
+    applied = svc.apply(v.logic, v.t_s)
+    desk.close()
+    return svc, applied
+
+
+def test_run_mission_exits_0_after_an_operator_s_abort_and_1_after_a_failure(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from fplir_companion.cli.mission_demo import run_exit
+    from fplir_companion.service.contracts import CycleReport
+
+    reason = "aborted by operator ops in WALK of leg[2] walk A1 to 23 m"
+    aborted = CycleReport(False, "FAILED", reason, "", [], [], [], aborted=reason)
+    assert run_exit(aborted, (), stopped=False) == 0
+    assert capsys.readouterr().out == f"{reason}\n"
+    failed = CycleReport(False, "FAILED", "LAND of leg[1] not done in time", "", [], [], [])
+    assert run_exit(failed, (), stopped=False) == 1
+    assert capsys.readouterr().out == "failed: cycle failed: LAND of leg[1] not done in time\n"
+    assert run_exit(failed, (), stopped=True) == 0
+    assert capsys.readouterr().out == "stopped in phase FAILED\n"
