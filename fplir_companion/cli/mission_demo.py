@@ -320,6 +320,7 @@ def as_json(name: str, report: CycleReport, failed: list[str]) -> dict[str, Any]
         "phase": report.phase,
         "failure": report.failure,
         "collision": report.collision,
+        "aborted": report.aborted,
         "failsafes": report.failsafes,
         "failed": failed,
         "legs": [
