@@ -149,22 +149,3 @@ def air_text(wind: tuple[float, float, float], gust: float) -> str:
     if gust > 0.0:
         out += f", gust {gust:g} m/s"
     return out
-
-
-def add_session_args(p: argparse.ArgumentParser) -> None:
-    """``--connect ENDPOINT ...`` and ``--mode client|peer``: the zenoh session of a ground
-    tool (``watch``, ``command``)."""
-    from fplir_companion.telemetry.ground import DEFAULT_ENDPOINT
-
-    p.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"zenoh endpoint of a vehicle or router, repeatable (default {DEFAULT_ENDPOINT})",
-    )
-    p.add_argument(
-        "--mode",
-        choices=("client", "peer"),
-        default="client",
-        help="zenoh session mode (default client)",
-    )

@@ -3,8 +3,13 @@
 The zenoh side is ``telemetry.commander``; the request and what the vehicle does with it are
 ``mission.commands`` and ``MissionLogic``. Prints the vehicle's answer; exit 0 when it
 accepted, 1 when it refused or no vehicle answered within ``--timeout``, 2 for a mistake of the
-user's (a path file that does not load, a malformed vehicle or operator name), checked before
-anything is sent.
+user's (a path file that does not load, a malformed vehicle or operator name, the session's
+options: ``cli.sessionargs``), checked before anything is sent.
+
+The operator is the last chunk of the key the query goes to (``mission.commands``), which a
+router's access control binds to a certificate's common name. Over mutual TLS it is therefore
+the certificate's common name unless ``--operator`` says otherwise (a certificate whose rules let
+it query for other names, such as a shared ground station's); without TLS the login name.
 """
 
 from __future__ import annotations
@@ -15,8 +20,11 @@ import re
 import sys
 from typing import Any
 
-from fplir_companion.cli.argtypes import add_session_args, positive
+from fplir_companion.cli.argtypes import positive
+from fplir_companion.cli.sessionargs import add_session_args, session_of
 from fplir_companion.errors import ConfigError
+from fplir_companion.files.config import TlsConfig
+from fplir_companion.files.tlsfiles import common_name
 from fplir_companion.files.tomlfile import read_text
 from fplir_companion.mission.commands import (
     OPERATOR_RE,
@@ -25,7 +33,6 @@ from fplir_companion.mission.commands import (
     request_body,
 )
 from fplir_companion.telemetry.commander import send_command
-from fplir_companion.telemetry.ground import DEFAULT_ENDPOINT
 
 _positive = positive()
 #: As the config's ``vehicle_id``.
@@ -50,7 +57,7 @@ def add_command_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--operator",
         metavar="NAME",
         help="who commands, in the key a router's access control binds to a certificate's "
-        "common name (default: the login name)",
+        "common name (default: the common name of --tls-cert; without TLS the login name)",
     )
     p.add_argument(
         "--timeout",
@@ -63,15 +70,34 @@ def add_command_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _operator(name: str | None) -> str:
-    if name is None:
+def command_operator(name: str | None, tls: TlsConfig | None) -> str:
+    """``--operator``, or by default the certificate's common name (TLS) or the login name."""
+    if name is not None:
+        source = "--operator"
+    elif tls is not None:
+        source = "--tls-cert"
+        try:
+            cn = common_name(tls.certificate)
+        except ValueError as exc:
+            raise ConfigError(source, "", f"{exc}: give --operator NAME") from exc
+        if cn is None:
+            raise ConfigError(
+                source, "", f"{tls.certificate} names no common name: give --operator NAME"
+            )
+        if not OPERATOR_RE.match(cn):
+            raise ConfigError(
+                source,
+                "",
+                f"common name {cn!r} of {tls.certificate} is not an operator name (1-64 "
+                "letters, digits, '_', '.', '@' or '-'): give --operator NAME",
+            )
+        return cn
+    else:
         try:
             name = getpass.getuser()
         except (KeyError, OSError) as exc:
             raise ConfigError("--operator", "", "no login name: give --operator NAME") from exc
         source = "--operator (the login name)"
-    else:
-        source = "--operator"
     if not OPERATOR_RE.match(name):
         raise ConfigError(source, "", f"{name!r}: use 1-64 letters, digits, '_', '.', '@' or '-'")
     return name
@@ -84,7 +110,8 @@ def cmd_command(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--vehicle", "", f"{args.vehicle!r}: use 1-64 letters, digits, '_' or '-'"
         )
-    operator = _operator(args.operator)
+    endpoints, tls = session_of(args, "command")
+    operator = command_operator(args.operator, tls)
     text: str | None = None
     if name == CommandName.PATH:
         if args.file is None:
@@ -94,14 +121,20 @@ def cmd_command(args: argparse.Namespace) -> int:
     elif args.file is not None:
         raise ConfigError(args.file, "", f"only the path command takes a file, not {name}")
     body = request_body(name, operator, text, args.file)
-    endpoints = args.connect or [DEFAULT_ENDPOINT]
-    answer = send_command(endpoints, args.mode, args.vehicle, operator, body, args.timeout)
+    answer = send_command(endpoints, args.mode, args.vehicle, operator, body, args.timeout, tls=tls)
     if answer.reply is None:
         where = ", ".join(endpoints)
-        what = "no vehicle" if answer.connected else "nothing listening"
+        if answer.connected:
+            what = f"no vehicle on {where}"
+            # A query the access control denies is dropped: it looks like no vehicle at all.
+            hint = "" if tls is None else f" (or the access control denies {operator!r})"
+        else:
+            # A router that refuses the station's certificate looks like none at all.
+            what = f"no session on {where} (nothing listening, or not letting this station in)"
+            hint = ""
         print(
-            f"fplir-companion: {what} on {where}: no answer from {args.vehicle} to {name} "
-            f"within {args.timeout:g} s",
+            f"fplir-companion: {what}: no answer from {args.vehicle} to {name} "
+            f"within {args.timeout:g} s{hint}",
             file=sys.stderr,
         )
         return 1

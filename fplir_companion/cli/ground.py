@@ -15,15 +15,12 @@ import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from fplir_companion.cli.argtypes import add_session_args, host_port, positive
+from fplir_companion.cli.argtypes import host_port, positive
 from fplir_companion.cli.format import format_vehicles
+from fplir_companion.cli.sessionargs import add_session_args, session_of
 from fplir_companion.errors import ConfigError
-from fplir_companion.files.config import TlsConfig
-from fplir_companion.files.tlsfiles import check_tls_files, unencrypted_endpoint
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.telemetry.ground import (
-    DEFAULT_ENDPOINT,
-    DEFAULT_TLS_ENDPOINT,
     FOXGLOVE_HOST,
     FOXGLOVE_PORT,
     PLAN_QUERY_TIMEOUT_S,
@@ -91,14 +88,7 @@ def _watch_with(args: argparse.Namespace, bridge: FoxgloveBridge | None) -> int:
         except OSError as exc:
             raise ConfigError("--record", "", f"cannot write {args.record}: {exc}") from exc
         recorder = Recorder(record)
-    tls = _watch_tls(args)
-    endpoints = args.connect or [DEFAULT_ENDPOINT if tls is None else DEFAULT_TLS_ENDPOINT]
-    if tls is not None:
-        bad = unencrypted_endpoint(endpoints)
-        if bad is not None:
-            raise ConfigError(
-                "--connect", "", f"{bad[1]!r} is not encrypted: with --tls-cert use tls/HOST:PORT"
-            )
+    endpoints, tls = session_of(args, "watch")
     where = ", ".join(endpoints)
     said: list[bool] = []
 
@@ -141,23 +131,6 @@ def _watch_with(args: argparse.Namespace, bridge: FoxgloveBridge | None) -> int:
             record.close()
         if mcap is not None:
             mcap.close()
-
-
-_TLS_OPTIONS = ("--tls-ca", "--tls-cert", "--tls-key")
-
-
-def _watch_tls(args: argparse.Namespace) -> TlsConfig | None:
-    """The station's certificate from ``--tls-ca/--tls-cert/--tls-key`` (all three or none),
-    checked like ``[zenoh.tls]`` (``files.tlsfiles``); None without them."""
-    given = (args.tls_ca, args.tls_cert, args.tls_key)
-    if all(v is None for v in given):
-        return None
-    for option, value in zip(_TLS_OPTIONS, given, strict=True):
-        if value is None:
-            raise ConfigError(option, "", "missing: give --tls-ca, --tls-cert and --tls-key")
-    files = (Path(args.tls_ca), Path(args.tls_cert), Path(args.tls_key))
-    check_tls_files(files, "watch", _TLS_OPTIONS)
-    return TlsConfig(ca=files[0], certificate=files[1], key=files[2])
 
 
 def _print_snapshot(snapshot: dict[str, Any], args: argparse.Namespace) -> None:
@@ -225,23 +198,6 @@ def add_watch_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help=f"also serve the 3-D scene and time series to Foxglove over WebSocket "
         f"(default {FOXGLOVE_HOST}:{FOXGLOVE_PORT}; layout {LAYOUT_FILE})",
-    )
-    p.add_argument(
-        "--tls-ca",
-        metavar="FILE",
-        help="CA certificate (PEM) that signed the router's: connect over mutual TLS, with "
-        f"--tls-cert and --tls-key (default endpoint then {DEFAULT_TLS_ENDPOINT})",
-    )
-    p.add_argument(
-        "--tls-cert",
-        metavar="FILE",
-        help="this ground station's certificate (PEM); its common name is who it is to the "
-        "router's access control",
-    )
-    p.add_argument(
-        "--tls-key",
-        metavar="FILE",
-        help="the private key of --tls-cert (PEM), readable by no other user",
     )
     p.set_defaults(func=cmd_watch)
     return p

@@ -11,7 +11,9 @@ fault. Python's own ``ssl`` does the checks: no other package is needed.
 
 from __future__ import annotations
 
+import base64
 import os
+import re
 import ssl
 import stat
 from pathlib import Path
@@ -131,3 +133,78 @@ def unencrypted_endpoint(endpoints: tuple[str, ...] | list[str]) -> tuple[int, s
         if ep.partition("/")[0] not in ENCRYPTED_PROTOCOLS:
             return i, ep
     return None
+
+
+#: The X.509 attribute type of a common name (2.5.4.3), DER-encoded.
+_OID_COMMON_NAME = bytes((0x55, 0x04, 0x03))
+#: DER string tags an X.509 name may use, and their encodings.
+_STRING_ENCODINGS = {
+    0x0C: "utf-8",  # UTF8String
+    0x13: "ascii",  # PrintableString
+    0x16: "ascii",  # IA5String
+    0x14: "latin-1",  # TeletexString, as OpenSSL reads it
+    0x1E: "utf-16-be",  # BMPString
+}
+_PEM_CERTIFICATE = re.compile(
+    rb"-----BEGIN CERTIFICATE-----\s*(.+?)\s*-----END CERTIFICATE-----", re.DOTALL
+)
+
+
+def common_name(certificate: Path) -> str | None:
+    """The first common name (CN) in the subject of the first certificate in ``certificate``
+    (PEM), as zenoh's access control reads it; None when the subject names none.
+
+    Python's ``ssl`` decodes a certificate only once a handshake has verified it, so the
+    subject is read here from the DER encoding (RFC 5280: Certificate, tbsCertificate, its
+    fifth field, or sixth after an explicit version). ``check_tls_files`` has read the file as
+    PEM first.
+
+    Raises
+    ------
+    ValueError
+        No PEM certificate in the file, or a DER encoding that is not a certificate's.
+    """
+    match = _PEM_CERTIFICATE.search(certificate.read_bytes())
+    if match is None:
+        raise ValueError(f"{certificate}: no PEM certificate")
+    try:
+        der = base64.b64decode(match.group(1), validate=False)
+        _, start, end = _tlv(der, 0)  # Certificate
+        _, start, end = _tlv(der, start)  # tbsCertificate
+        fields = _children(der, start, end)
+        subject = fields[5] if fields[0][0] == 0xA0 else fields[4]
+        for _, set_start, set_end in _children(der, subject[1], subject[2]):
+            for _, seq_start, seq_end in _children(der, set_start, set_end):
+                (oid_tag, oid_start, oid_end), value = _children(der, seq_start, seq_end)[:2]
+                if oid_tag == 0x06 and der[oid_start:oid_end] == _OID_COMMON_NAME:
+                    encoding = _STRING_ENCODINGS.get(value[0])
+                    if encoding is None:
+                        raise ValueError(f"{certificate}: common name of tag {value[0]:#x}")
+                    return der[value[1] : value[2]].decode(encoding)
+    except (IndexError, ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{certificate}: not an X.509 certificate: {exc}") from exc
+    return None
+
+
+def _tlv(der: bytes, at: int) -> tuple[int, int, int]:
+    """The DER element at ``at``: (tag, start of its content, end of its content)."""
+    tag, length = der[at], der[at + 1]
+    start = at + 2
+    if length & 0x80:
+        size = length & 0x7F
+        length = int.from_bytes(der[start : start + size], "big")
+        start += size
+    end = start + length
+    if end > len(der):
+        raise ValueError("element longer than the encoding")
+    return tag, start, end
+
+
+def _children(der: bytes, start: int, end: int) -> list[tuple[int, int, int]]:
+    """The DER elements one after another from ``start`` to ``end``."""
+    out: list[tuple[int, int, int]] = []
+    while start < end:
+        element = _tlv(der, start)
+        out.append(element)
+        start = element[2]
+    return out

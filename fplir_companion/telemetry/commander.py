@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fplir_companion.errors import LinkError
-from fplir_companion.files.config import ZenohConfig
+from fplir_companion.files.config import TlsConfig, ZenohConfig
 from fplir_companion.telemetry.publisher import COMMAND, _zenoh_reason, key_expr, zenoh_config
 
 #: Pause between two attempts while no vehicle answers (s).
@@ -43,9 +43,11 @@ def send_command(
     body: Mapping[str, Any],
     timeout_s: float,
     retry_s: float = COMMAND_RETRY_S,
+    tls: TlsConfig | None = None,
 ) -> Answer:
     """Send ``body`` (``mission.commands.request_body``) to ``vehicle_id`` as ``operator``;
-    the first reply, within ``timeout_s`` (s) in all.
+    the first reply, within ``timeout_s`` (s) in all; over mutual TLS with ``tls`` (the
+    station's certificate, checked by the caller).
 
     A reply that is not a JSON object with ``ok`` and ``detail`` (or a zenoh error reply) is
     returned as a refusal naming what came.
@@ -65,6 +67,7 @@ def send_command(
         listen=(),
         connect=tuple(connect),
         multicast_scouting=False,
+        tls=tls,
     )
     conf = zenoh_config(cfg)
     end_s = time.monotonic() + timeout_s

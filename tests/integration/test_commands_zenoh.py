@@ -182,8 +182,8 @@ def test_nothing_listening_is_one_line_and_exit_1(capsys: pytest.CaptureFixture[
     )
     assert (rc, out) == (1, "")
     assert err == (
-        f"fplir-companion: nothing listening on {endpoint}: no answer from {VEHICLE} to abort "
-        "within 0.5 s\n"
+        f"fplir-companion: no session on {endpoint} (nothing listening, or not letting this "
+        f"station in): no answer from {VEHICLE} to abort within 0.5 s\n"
     )
 
 

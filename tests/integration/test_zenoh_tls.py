@@ -1,15 +1,17 @@
 """Zenoh over mutual TLS with access control, through the ground station's own router.
 
 Certificates are made at test time (``tests.certs``, the openssl command): a CA, the router's,
-the vehicle's (CN fplir1), the ground station's (CN ground) and one the access-control file
-does not list (CN intruder). The router (``telemetry.router``) listens on a free loopback TLS
+the vehicle's (CN fplir1), the ground station's (CN ground), an operator's (CN alice, who may
+send commands under her own name only) and one the access-control file does not list (CN
+intruder). The router (``telemetry.router``) listens on a free loopback TLS
 port with the ACL of ``ACL``; the vehicle is a ``ZenohTelemetry`` in client mode with its
 certificate, publishing state at 20 Hz of its own time. Every wait is bounded and waits on
 what a session received, never on wall-clock sleeps.
 
-The vehicle's ``command`` queryable is not there yet: the denied actions tested for the
-intruder are a subscription to ``state``, a query of ``status`` and a put on
-``fplir/fplir1/command``.
+The denied actions tested for the intruder are a subscription to ``state``, a query of
+``status`` and a put on ``fplir/fplir1/command``. The ``command`` client goes through the
+router as the service's command adapter answers it (``ServiceCommands`` on a loop of its own,
+``tests.integration.test_commands_zenoh.ServiceLoop``).
 """
 
 from __future__ import annotations
@@ -30,14 +32,21 @@ from typing import Any
 import pytest
 import zenoh
 
-from fplir_companion.files.config import TlsConfig, ZenohConfig, load_config
+from fplir_companion.cli.main import main as cli_main
+from fplir_companion.files.config import CompanionConfig, TlsConfig, ZenohConfig, load_config
+from fplir_companion.mavlink.flavour import ARDUPILOT
+from fplir_companion.mission.logic import MissionLogic, Phase
+from fplir_companion.service.planning import service_params
 from fplir_companion.telemetry.ground import GroundStation, Recorder
 from fplir_companion.telemetry.publisher import ZenohTelemetry, open_telemetry
 from fplir_companion.telemetry.router import Router
 from tests.certs import Cert, make_ca, make_cert
 from tests.integration.sitl_helpers import free_tcp_port
+from tests.integration.test_commands_zenoh import ServiceLoop
 from tests.integration.waits import wait_until_blocking
 from tests.integration.zenoh_helpers import publish_until
+from tests.unit.autopilot_messages import heartbeat
+from tests.unit.test_commands import IN_AIR, PATH, Vehicle
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -52,6 +61,11 @@ actions = ["put", "reply"]
 common_names = ["ground"]
 key_exprs = ["fplir/**"]
 actions = ["declare_subscriber", "query"]
+
+[[allow]]
+common_names = ["alice"]
+key_exprs = ["fplir/*/command/alice"]
+actions = ["query"]
 """
 STATE = {"pos_ned_m": [0.1, 5.0, -2.0], "vel_ned_m_s": [0.2, 0.0, 0.0], "phase": "FOLLOW"}
 GUIDANCE = {"segment": 1, "d_e_m": 0.01, "h_e_m": 0.0}
@@ -66,6 +80,7 @@ class Pki:
     vehicle: Cert
     ground: Cert
     intruder: Cert
+    alice: Cert
 
 
 @pytest.fixture(scope="module")
@@ -77,6 +92,7 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Pki:
         make_cert(ca, VEHICLE),
         make_cert(ca, "ground"),
         make_cert(ca, "intruder"),
+        make_cert(ca, "alice"),
     )
 
 
@@ -399,7 +415,7 @@ def test_a_peer_vehicle_holding_the_acl_serves_the_ground_station_and_not_the_in
         tel.close()
     said = [r.getMessage() for r in caplog.records if "zenoh telemetry" in r.getMessage()]
     assert len(said) == 1 and said[0].startswith("zenoh telemetry over mutual TLS"), said
-    assert "(fplir1, ground)" in said[0]
+    assert "(alice, fplir1, ground)" in said[0]
 
 
 def test_without_tls_the_log_says_once_that_telemetry_is_unencrypted(
@@ -414,3 +430,127 @@ def test_without_tls_the_log_says_once_that_telemetry_is_unencrypted(
         "zenoh telemetry is unencrypted and unauthenticated (no [zenoh.tls]): anyone on the "
         "network can read it and query the vehicle"
     ]
+
+
+# --- the command line: command, through the router --------------------------------------
+
+
+def flying_vehicle() -> Vehicle:
+    """The mission logic of a vehicle following ``PATH``, as the service's loop holds it."""
+    cfg = CompanionConfig(vehicle_id=VEHICLE)
+    logic = MissionLogic(PATH, service_params(cfg, None, None), cfg.safety, ARDUPILOT.in_control)
+    logic.on_heartbeat(0.0, heartbeat())
+    logic.on_extended_sys_state(IN_AIR)
+    v = Vehicle(logic, PATH.waypoints_ned_m[0])
+    v.fly(100)
+    assert logic.phase == Phase.FOLLOW
+    return v
+
+
+@dataclass
+class Commanded:
+    """The router (``fplir-companion router``), the vehicle's command adapter behind it, and
+    the events it published, as the permitted ground station receives them."""
+
+    endpoint: str
+    vehicle: Vehicle
+    events: Received
+
+
+@pytest.fixture
+def commanded(tmp_path: Path, pki: Pki, endpoint: str) -> Iterator[Commanded]:
+    config = write_config(tmp_path / "router", pki, pki.router, f'listen = ["{endpoint}"]', True)
+    proc, _ = start_router(config)
+    keys = f'mode = "client"\nlisten = []\nconnect = ["{endpoint}"]'
+    tel = ZenohTelemetry.open(
+        zenoh_section(tmp_path / "vehicle", pki, pki.vehicle, keys, False), VEHICLE
+    )
+    vehicle = flying_vehicle()
+    loop = ServiceLoop(tel, vehicle)
+    ground = raw_session(endpoint, pki, pki.ground)
+    events = Received()
+    sub = ground.declare_subscriber(f"fplir/{VEHICLE}/events", events)
+    try:
+        yield Commanded(endpoint, vehicle, events)
+    finally:
+        sub.undeclare()
+        ground.close()
+        loop.close()
+        tel.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=10.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10.0)
+            for stream in (proc.stdout, proc.stderr):
+                if stream:
+                    stream.close()
+
+
+def command(
+    capsys: pytest.CaptureFixture[str], name: str, endpoint: str, *more: str
+) -> tuple[int, str, list[str]]:
+    rc = cli_main(["command", name, "--vehicle", VEHICLE, "--connect", endpoint, *more])
+    out = capsys.readouterr()
+    return rc, out.out, out.err.strip().splitlines()
+
+
+def certificate_args(pki: Pki, cert: Cert) -> list[str]:
+    return ["--tls-ca", str(pki.ca.cert), "--tls-cert", str(cert.cert), "--tls-key", str(cert.key)]
+
+
+def test_abort_with_the_permitted_certificate_is_acknowledged_and_told_under_its_name(
+    commanded: Commanded, pki: Pki, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # No --operator: over TLS the operator is the certificate's common name, the name the
+    # router lets alice's certificate command under.
+    rc, out, err = command(capsys, "abort", commanded.endpoint, *certificate_args(pki, pki.alice))
+    assert (rc, err) == (0, []), err
+    assert out.startswith(f"{VEHICLE}: abort: ok: "), out
+    assert commanded.vehicle.logic.phase == Phase.HOLD
+
+    def told() -> list[str]:
+        with commanded.events.lock:
+            return [p["detail"] for p in commanded.events.payloads if p["event"] == "command"]
+
+    wait_until_blocking(lambda: told() != [], WAIT_S, "the command event at the ground station")
+    (detail,) = told()
+    assert detail.startswith("abort by alice: accepted: "), detail
+
+
+def test_the_certificate_cannot_command_under_another_name(
+    commanded: Commanded, pki: Pki, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc, out, err = command(
+        capsys,
+        "pause",
+        commanded.endpoint,
+        *certificate_args(pki, pki.alice),
+        "--operator",
+        "bob",
+        "--timeout",
+        "2",
+    )
+    assert (rc, out) == (1, "")
+    assert len(err) == 1 and err[0].startswith("fplir-companion: no vehicle on "), err
+    assert not commanded.vehicle.logic.paused
+
+
+def test_command_without_a_certificate_is_one_line_and_nothing_is_applied(
+    commanded: Commanded, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # To the TLS endpoint: refused before anything is sent (the router would refuse it).
+    rc, out, err = command(capsys, "abort", commanded.endpoint)
+    assert (rc, out) == (2, "")
+    assert err == [
+        f"fplir-companion: --connect: {commanded.endpoint!r} is mutual TLS: give this "
+        "station's --tls-ca, --tls-cert and --tls-key"
+    ]
+    # Plain TCP to the TLS port: no session opens, one line, exit 1.
+    plain = commanded.endpoint.replace("tls/", "tcp/")
+    rc, out, err = command(capsys, "abort", plain, "--timeout", "2")
+    assert (rc, out) == (1, "")
+    assert len(err) == 1 and err[0].startswith(f"fplir-companion: no session on {plain}"), err
+    assert commanded.vehicle.logic.phase == Phase.FOLLOW

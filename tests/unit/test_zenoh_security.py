@@ -1,23 +1,30 @@
 """Mutual TLS and access control of the zenoh sessions, without a network: the certificate
 checks at load (``files.tlsfiles``), the access-control file (``files.aclfile``), their
-translation into zenoh's config (``telemetry.zenoh_config``), the start-up line, and the
-``watch --tls-*`` options' one-line errors.
+translation into zenoh's config (``telemetry.zenoh_config``), the start-up line, the ground
+tools' ``--tls-*`` options' one-line errors (``watch`` and ``command`` alike) and the
+operator ``command`` names over TLS (the certificate's common name).
 
 Certificates are made with the openssl command (``tests.certs``).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
+import subprocess
 from pathlib import Path
 
 import pytest
 
+from fplir_companion.cli.command import command_operator
 from fplir_companion.cli.main import main as cli_main
+from fplir_companion.cli.sessionargs import add_session_args, session_of
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.aclfile import load_access_control
 from fplir_companion.files.config import CompanionConfig, TlsConfig, ZenohConfig, load_config
+from fplir_companion.files.tlsfiles import common_name
+from fplir_companion.telemetry.ground import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT
 from fplir_companion.telemetry.publisher import open_telemetry, security_line, zenoh_config
 from fplir_companion.telemetry.zenoh_config import access_control_json, tls_json
 from tests.certs import Cert, make_ca, make_cert
@@ -250,41 +257,178 @@ def test_with_zenoh_disabled_nothing_is_said_about_encryption(
     assert security_line(CompanionConfig().zenoh).startswith("zenoh telemetry is unencrypted")
 
 
-# --- watch --tls-* -----------------------------------------------------------------------------
+# --- the ground tools' --tls-* (watch, command: cli.sessionargs) ------------------------------
+
+#: Each ground tool's arguments before the session's, as far as its checks need them.
+TOOLS = {"watch": ["watch", "--once"], "command": ["command", "abort", "--vehicle", "fplir1"]}
 
 
-def test_watch_needs_all_three_tls_options(
-    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert]
+def tool_error(capsys: pytest.CaptureFixture[str], tool: str, *argv: str) -> str:
+    """The one line a ground tool prints for a mistake (asserted: exit 2, nothing else)."""
+    rc = cli_main([*TOOLS[tool], *argv])
+    out = capsys.readouterr()
+    lines = out.err.strip().splitlines()
+    assert (rc, out.out, len(lines)) == (2, "", 1), (rc, out)
+    return lines[0]
+
+
+def tls_args(ca: Path, cert: Path, key: Path) -> list[str]:
+    return ["--tls-ca", str(ca), "--tls-cert", str(cert), "--tls-key", str(key)]
+
+
+@pytest.mark.parametrize("tool", sorted(TOOLS))
+@pytest.mark.parametrize(
+    ("given", "missing"),
+    [(("--tls-ca",), "--tls-cert"), (("--tls-ca", "--tls-cert"), "--tls-key"),
+     (("--tls-key",), "--tls-ca")],
+)  # fmt: skip
+def test_a_ground_tool_needs_all_three_tls_options(
+    capsys: pytest.CaptureFixture[str],
+    certs: dict[str, Cert],
+    tool: str,
+    given: tuple[str, ...],
+    missing: str,
 ) -> None:
-    rc = cli_main(["watch", "--once", "--tls-ca", str(certs["ca"].cert)])
-    assert rc == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["fplir-companion: --tls-cert: missing: give --tls-ca, --tls-cert and --tls-key"]
+    files = {"--tls-ca": certs["ca"].cert, "--tls-cert": certs["ground"].cert,
+             "--tls-key": certs["ground"].key}  # fmt: skip
+    argv = [a for option in given for a in (option, str(files[option]))]
+    assert tool_error(capsys, tool, *argv) == (
+        f"fplir-companion: {missing}: missing: give --tls-ca, --tls-cert and --tls-key"
+    )
 
 
-def test_watch_with_a_mismatched_key_is_one_line_exit_2(
-    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert]
+@pytest.mark.parametrize("tool", sorted(TOOLS))
+def test_a_ground_tool_with_an_unreadable_file_names_the_tool_and_option(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], certs: dict[str, Cert], tool: str
 ) -> None:
     g = certs["ground"]
-    rc = cli_main(
-        ["watch", "--once", "--tls-ca", str(certs["ca"].cert), "--tls-cert", str(g.cert),
-         "--tls-key", str(certs["fplir1"].key)]
-    )  # fmt: skip
-    assert rc == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("fplir-companion: watch: --tls-key: ")
+    absent = tmp_path / "absent.pem"
+    line = tool_error(capsys, tool, *tls_args(absent, g.cert, g.key))
+    assert line == (
+        f"fplir-companion: {tool}: --tls-ca: cannot read {absent}: No such file or directory"
+    )
 
 
-def test_watch_with_a_certificate_refuses_an_unencrypted_endpoint(
-    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert]
+@pytest.mark.parametrize("tool", sorted(TOOLS))
+def test_a_ground_tool_refuses_a_key_other_users_may_read(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], certs: dict[str, Cert], tool: str
 ) -> None:
     g = certs["ground"]
-    rc = cli_main(
-        ["watch", "--once", "--connect", "tcp/127.0.0.1:7447", "--tls-ca", str(certs["ca"].cert),
-         "--tls-cert", str(g.cert), "--tls-key", str(g.key)]
+    key = tmp_path / "ground-key.pem"
+    key.write_bytes(g.key.read_bytes())
+    key.chmod(0o644)
+    line = tool_error(capsys, tool, *tls_args(certs["ca"].cert, g.cert, key))
+    assert line == (
+        f"fplir-companion: {tool}: --tls-key: {key} is open to other users (mode 0644): a "
+        f"private key must not be; chmod o-rwx {key}"
+    )
+
+
+@pytest.mark.parametrize("tool", sorted(TOOLS))
+def test_a_ground_tool_with_a_mismatched_key_is_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert], tool: str
+) -> None:
+    g = certs["ground"]
+    line = tool_error(capsys, tool, *tls_args(certs["ca"].cert, g.cert, certs["fplir1"].key))
+    assert line == (
+        f"fplir-companion: {tool}: --tls-key: {certs['fplir1'].key} is not the key of the "
+        f"certificate {g.cert}"
+    )
+
+
+@pytest.mark.parametrize("tool", sorted(TOOLS))
+def test_a_ground_tool_with_a_certificate_refuses_an_unencrypted_endpoint(
+    capsys: pytest.CaptureFixture[str], certs: dict[str, Cert], tool: str
+) -> None:
+    g = certs["ground"]
+    line = tool_error(
+        capsys, tool, "--connect", "tcp/127.0.0.1:7447", *tls_args(certs["ca"].cert, g.cert, g.key)
+    )
+    assert line == (
+        "fplir-companion: --connect: 'tcp/127.0.0.1:7447' is not encrypted: with --tls-cert use "
+        "tls/HOST:PORT"
+    )
+
+
+@pytest.mark.parametrize("tool", sorted(TOOLS))
+def test_a_ground_tool_without_a_certificate_refuses_a_tls_endpoint(
+    capsys: pytest.CaptureFixture[str], tool: str
+) -> None:
+    line = tool_error(capsys, tool, "--connect", "tls/127.0.0.1:7447")
+    assert line == (
+        "fplir-companion: --connect: 'tls/127.0.0.1:7447' is mutual TLS: give this station's "
+        "--tls-ca, --tls-cert and --tls-key"
+    )
+
+
+def session_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_session_args(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_the_default_endpoint_is_tls_with_a_certificate_and_tcp_without(
+    certs: dict[str, Cert],
+) -> None:
+    g = certs["ground"]
+    endpoints, tls = session_of(session_args(*tls_args(certs["ca"].cert, g.cert, g.key)), "watch")
+    assert (endpoints, tls) == (
+        [DEFAULT_TLS_ENDPOINT],
+        TlsConfig(ca=certs["ca"].cert, certificate=g.cert, key=g.key),
+    )
+    assert session_of(session_args(), "watch") == ([DEFAULT_ENDPOINT], None)
+    given = session_args("--connect", "tcp/10.0.0.1:7447", "--connect", "tcp/10.0.0.2:7447")
+    assert session_of(given, "watch") == (["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"], None)
+
+
+# --- command's operator over TLS ---------------------------------------------------------------
+
+
+def test_the_common_name_is_read_from_the_certificate(
+    tmp_path: Path, certs: dict[str, Cert]
+) -> None:
+    assert common_name(certs["ground"].cert) == "ground"
+    assert common_name(certs["ca"].cert) == "fplir-test-ca"
+    # Among other attributes, and non-ASCII (UTF8String).
+    other = self_signed(tmp_path, "/O=Réseau/CN=opérateur.1/OU=lines")
+    assert common_name(other) == "opérateur.1"
+    assert common_name(self_signed(tmp_path, "/O=fplir")) is None
+    junk = tmp_path / "junk.pem"
+    junk.write_text("-----BEGIN CERTIFICATE-----\nAAAA\n-----END CERTIFICATE-----\n")
+    with pytest.raises(ValueError, match=r"not an X\.509 certificate"):
+        common_name(junk)
+
+
+def self_signed(folder: Path, subject: str) -> Path:
+    """A self-signed certificate with ``subject`` (openssl's -subj form)."""
+    out = folder / f"self-signed-{len(list(folder.glob('*.pem')))}.pem"
+    subprocess.run(
+        ["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
+         "-nodes", "-keyout", str(out.with_suffix(".key")), "-out", str(out), "-days", "1",
+         "-utf8", "-subj", subject],
+        check=True, capture_output=True, timeout=30.0,
     )  # fmt: skip
-    assert rc == 2
-    assert "is not encrypted" in capsys.readouterr().err
+    return out
+
+
+def test_the_operator_over_tls_is_the_certificates_common_name(certs: dict[str, Cert]) -> None:
+    g = certs["ground"]
+    tls = TlsConfig(ca=certs["ca"].cert, certificate=g.cert, key=g.key)
+    assert command_operator(None, tls) == "ground"
+    assert command_operator("alice", tls) == "alice"  # a station its rules let speak for others
+
+
+def test_a_certificate_without_an_operator_name_needs_operator(tmp_path: Path) -> None:
+    for subject, reason in (
+        ("/O=fplir", "names no common name"),
+        ("/CN=Ground Station", "common name 'Ground Station' of "),
+    ):
+        cert = self_signed(tmp_path, subject)
+        tls = TlsConfig(ca=cert, certificate=cert, key=cert.with_suffix(".key"))
+        with pytest.raises(ConfigError) as info:
+            command_operator(None, tls)
+        assert info.value.source == "--tls-cert"
+        assert reason in info.value.reason and info.value.reason.endswith("give --operator NAME")
 
 
 def test_the_shipped_access_control_file_parses() -> None:
