@@ -71,6 +71,8 @@ bench: $(STAMP)
 	$(PY) bench/bench_sitl.py
 	$(PY) bench/bench_latency.py
 	$(PY) bench/bench_signing.py
+	$(PY) bench/bench_tls.py
+	$(PY) bench/bench_commands.py
 	$(PY) bench/bench_service.py
 	$(PY) bench/bench_flightlog.py
 	$(PY) bench/bench_ardupilot.py

@@ -36,7 +36,8 @@ def _best_us(fn: Callable[[], object]) -> float:
     return best
 
 
-def main() -> None:
+def main() -> float:
+    """Measure and print; the share of a core signing takes at those rates (%)."""
     plain = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
     signed = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
     Signer(KEY).install(signed)
@@ -69,6 +70,7 @@ def main() -> None:
         f"signing at {OUT_HZ:g} frames/s out and {IN_HZ:g} in: {share:.4f} % of a core "
         "(goal <= 0.3 %)"
     )
+    return share
 
 
 if __name__ == "__main__":

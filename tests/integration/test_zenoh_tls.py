@@ -535,6 +535,7 @@ def test_the_certificate_cannot_command_under_another_name(
     )
     assert (rc, out) == (1, "")
     assert len(err) == 1 and err[0].startswith("fplir-companion: no vehicle on "), err
+    assert err[0].endswith("(or the access control denies 'bob')"), err
     assert not commanded.vehicle.logic.paused
 
 
