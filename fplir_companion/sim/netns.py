@@ -29,7 +29,6 @@ from fplir_companion.errors import LinkError
 LOOPBACK = "127.0.0.1"
 #: Network namespaces of ArduCopter are named ``NETNS_PREFIX-<pid of their maker>-<n>``.
 NETNS_PREFIX = "fplir-ac"
-_NETNS_NAME_RE = re.compile(rf"^{re.escape(NETNS_PREFIX)}-(\d+)-\d+$")
 _IP_TIMEOUT_S = 5.0
 _CLONE_NEWNET = 0x40000000
 _NETNS_DIR = Path("/run/netns")
@@ -71,9 +70,9 @@ def delete_netns(name: str) -> bool:
         return False
 
 
-def netns_maker_pid(name: str) -> int | None:
-    """The pid in one of our namespace names (``fplir-ac-<pid>-<n>``); None for other names."""
-    m = _NETNS_NAME_RE.match(name)
+def netns_maker_pid(name: str, prefix: str = NETNS_PREFIX) -> int | None:
+    """The pid in one of our namespace names (``<prefix>-<pid>-<n>``); None for other names."""
+    m = re.fullmatch(rf"{re.escape(prefix)}-(\d+)-\d+", name)
     return int(m.group(1)) if m else None
 
 
@@ -104,8 +103,9 @@ def remove_netns_of(pid: int) -> list[str]:
     return removed
 
 
-def remove_stale_netns() -> list[str]:
-    """Delete our namespaces whose maker is gone (killed before it could); their names.
+def remove_stale_netns(prefix: str = NETNS_PREFIX) -> list[str]:
+    """Delete our namespaces (named after ``prefix``) whose maker is gone (killed before it
+    could); their names.
 
     One log line (WARNING) per namespace removed. A maker pid that is alive, or reused by
     another process, keeps its namespace.
@@ -114,7 +114,7 @@ def remove_stale_netns() -> list[str]:
         return []
     removed = []
     for name in netns_names():
-        pid = netns_maker_pid(name)
+        pid = netns_maker_pid(name, prefix)
         if pid is None or pid == os.getpid() or not pid_gone(pid):
             continue
         if delete_netns(name):
@@ -130,16 +130,17 @@ def netns_exists(name: str) -> bool:
     return name in netns_names()
 
 
-def create_netns() -> str:
-    """A new loopback-only network namespace with ``lo`` up; its name.
+def create_netns(prefix: str = NETNS_PREFIX) -> str:
+    """A new loopback-only network namespace with ``lo`` up, named ``<prefix>-<pid>-<n>``.
 
-    Namespaces of ours whose maker is gone (a process killed before it could delete its own)
-    are deleted first, one log line each (:func:`remove_stale_netns`).
+    Namespaces of that prefix whose maker is gone (a process killed before it could delete its
+    own) are deleted first, one log line each (:func:`remove_stale_netns`). Another prefix
+    keeps a sweep of its own: no other maker's sweep touches its namespaces.
     """
-    remove_stale_netns()
+    remove_stale_netns(prefix)
     last = ""
     for _ in range(5):
-        name = f"{NETNS_PREFIX}-{os.getpid()}-{next(_netns_counter)}"
+        name = f"{prefix}-{os.getpid()}-{next(_netns_counter)}"
         r = run_ip("netns", "add", name)
         if r.returncode != 0:
             last = (r.stderr or r.stdout).strip()

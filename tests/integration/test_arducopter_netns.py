@@ -86,19 +86,25 @@ def _add(name: str, made: list[str]) -> None:
 def test_making_a_namespace_deletes_those_whose_maker_is_gone(
     made: list[str], caplog: pytest.LogCaptureFixture
 ) -> None:
+    # A prefix of this test's own: an ArduCopter started meanwhile by another test (its sweep
+    # is of NETNS_PREFIX's names only) can neither delete the stale one first nor log it.
+    prefix = f"{NETNS_PREFIX}t{os.getpid()}"
     dead = _dead_pid()
-    stale = f"{NETNS_PREFIX}-{dead}-0"
-    live = f"{NETNS_PREFIX}-1-{dead}"  # pid 1 is always there: its namespace must stay
+    stale = f"{prefix}-{dead}-0"
+    live = f"{prefix}-1-{dead}"  # pid 1 is always there: its namespace must stay
+    other = f"{NETNS_PREFIX}x-{dead}-0"  # another prefix's: not this sweep's to delete
     _add(stale, made)
     _add(live, made)
-    assert {stale, live} <= set(netns_names())
+    _add(other, made)
+    assert {stale, live, other} <= set(netns_names())
 
     with caplog.at_level(logging.WARNING):
-        new = create_netns()
+        new = create_netns(prefix)
     made.append(new)
 
     names = netns_names()
-    assert new in names and new.startswith(f"{NETNS_PREFIX}-{os.getpid()}-")
+    assert new in names and new.startswith(f"{prefix}-{os.getpid()}-")
+    assert other in names
     assert stale not in names
     assert live in names
     lines = [r.getMessage() for r in caplog.records if stale in r.getMessage()]
