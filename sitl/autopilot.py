@@ -657,6 +657,16 @@ class Autopilot:
             elif now_s - self._landed_since_s >= self.params.disarm_delay_s:
                 self._disarm("Disarming: auto-disarm after landing")
 
+    def streamed(self, now_s: float) -> bool:
+        """Whether a companion flies the vehicle by a setpoint stream at ``now_s``: GUIDED,
+        armed, and its last setpoint within GUID_TIMEOUT (the SITL's ``--lockstep`` waits for
+        the next one only then)."""
+        return (
+            self.mode == Mode.GUIDED
+            and self.armed
+            and now_s - self._last_target_s <= self.params.guid_timeout_s
+        )
+
     def _position_controller(
         self, st: RigidBodyState, now_s: float, dt_s: float
     ) -> tuple[Vec3, float]:

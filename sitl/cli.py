@@ -86,6 +86,7 @@ class ServerConfig:
     ardupilot_bin: str | None = None
     ardupilot_defaults: str | None = None
     signing_key: bytes | None = field(default=None, repr=False)
+    lockstep: bool = False
 
 
 def parse_args(argv: list[str] | None) -> ServerConfig:
@@ -140,6 +141,13 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
         help="file of a 32-byte MAVLink 2 key: sign, and on the --out links take only frames "
         "signed with it (builtin only)",
     )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="while a companion streams setpoints (GUIDED, armed), wait after each position "
+        "for its setpoint before simulating on (at most --speedup; builtin only): flights "
+        "alike however loaded the host",
+    )
     ns = p.parse_args(argv)
     if not 1 <= ns.sysid <= 255:
         raise UsageError(f"--sysid must be 1..255, got {ns.sysid}")
@@ -155,6 +163,8 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     outs = tuple(_host_port(u, ("udpout", "udp")) for u in (ns.out or DEFAULT_OUTS))
     if ns.autopilot == "ardupilot":
         _check_ardupilot_args(ns, outs)
+        if ns.lockstep:
+            raise UsageError("--lockstep needs --autopilot builtin (ArduCopter keeps its own pace)")
     else:
         if ns.ardupilot_bin is not None:
             raise UsageError("--ardupilot-bin needs --autopilot ardupilot")
@@ -180,6 +190,7 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
         ns.ardupilot_bin,
         ns.ardupilot_defaults,
         signing_key,
+        ns.lockstep,
     )
 
 

@@ -46,6 +46,10 @@ from sitl.streams import Streams
 
 #: The module that runs ``fplir-sitl`` for every autopilot (``--autopilot ardupilot`` too).
 FPLIR_SITL_MAIN = "fplir_companion.sim.sitl_main"
+#: How long ``--lockstep`` holds the physics for a companion's setpoint (s of wall time): far
+#: above a companion's answer on a loaded host (milliseconds), short enough that one that has
+#: stopped streaming is flown on at about its pace.
+LOCKSTEP_WAIT_S = 0.25
 
 
 class SitlServer:
@@ -62,6 +66,10 @@ class SitlServer:
         self._udp: list[Link] = []
         self._listen: socket.socket | None = None
         self.tcp_port: int | None = None
+        #: ``--lockstep``: a position went out and its setpoint has not come back (since when,
+        #: monotonic s; None once the pace has started again).
+        self._awaiting = False
+        self._awaiting_since: float | None = None
         self.streams = Streams(self.sim, self.mav, self.sysid, config.home_lat_lon_alt)
         self.commands = Commands(self.sim, self.mav, self.sysid, self.streams, self.use_signing_key)
 
@@ -103,26 +111,49 @@ class SitlServer:
     # -------------------------------------------------------------- main loop
 
     def run(self, max_wall_s: float = math.inf) -> None:
-        """Run until ``stop_requested`` (signal) or ``max_wall_s`` of wall time."""
+        """Run until ``stop_requested`` (signal) or ``max_wall_s`` of wall time.
+
+        The physics keeps pace with the wall clock times ``speedup``. With ``lockstep``, while
+        a companion streams setpoints (``Autopilot.streamed``), each LOCAL_POSITION_NED sent
+        holds the physics until a SET_POSITION_TARGET_LOCAL_NED arrives (or
+        ``LOCKSTEP_WAIT_S`` of wall time passes: a companion that stopped answering is then
+        flown as without lockstep), and the pace starts again from there, never catching up
+        in a burst: the companion's answer is in the same simulated instant however long the
+        host took to schedule it, so a flight is the same on a loaded host as on an idle one.
+        """
         sim = self.sim
         streams = self.streams
         rate = 1.0 / sim.dt_s
         speedup = self.config.speedup
-        t0 = time.monotonic()
+        lockstep = self.config.lockstep
+        start = time.monotonic()
+        t0 = start
         # Bounded batches keep commands flowing even when the physics has to catch up.
         max_batch = max(1, round(0.02 * rate))
         while not self.stop_requested:
-            elapsed = time.monotonic() - t0
-            if elapsed > max_wall_s:
+            now = time.monotonic()
+            if now - start > max_wall_s:
                 break
-            target = math.floor(elapsed * speedup * rate)
+            if self._awaiting_since is not None:
+                if self._awaiting and now - self._awaiting_since < LOCKSTEP_WAIT_S:
+                    self._poll(LOCKSTEP_WAIT_S - (now - self._awaiting_since))
+                    continue
+                # Answered (or given up on): the pace goes on from this simulated instant.
+                self._awaiting, self._awaiting_since = False, None
+                t0 = time.monotonic() - sim.steps / (rate * speedup)
+            target = math.floor((time.monotonic() - t0) * speedup * rate)
             n = 0
             while sim.steps < target and n < max_batch:
                 sim.step()
                 n += 1
-                if sim.time_s >= streams.next_any_s:
-                    streams.send_due()
+                due = sim.time_s >= streams.next_any_s
+                # Sent first, always: the lockstep only decides whether to wait after it.
+                if due and streams.send_due() and lockstep and sim.autopilot.streamed(sim.time_s):
+                    self._awaiting, self._awaiting_since = True, time.monotonic()
+                    break
             streams.flush_statustexts()
+            if self._awaiting_since is not None:
+                continue
             wait = (sim.steps + 1) / (rate * speedup) - (time.monotonic() - t0)
             self._poll(min(max(wait, 0.0), 0.05) if sim.steps >= target else 0.0)
 
@@ -142,6 +173,8 @@ class SitlServer:
                 if link.sock is sock:
                     for msg in link.receive():
                         self.commands.handle(msg)
+                        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                            self._awaiting = False
         dead = [link for link in self.fanout.links if not link.alive]
         for link in dead:
             link.sock.close()

@@ -89,12 +89,16 @@ class Streams:
         """Simulated milliseconds since boot."""
         return int(self.sim.time_s * 1000.0) & 0xFFFFFFFF
 
-    def send_due(self) -> None:
+    def send_due(self) -> bool:
+        """Send every stream due at the simulated time; whether a LOCAL_POSITION_NED went out
+        (what a companion steers by: ``--lockstep`` waits for its answer)."""
         t = self.sim.time_s
         nxt = math.inf
+        position = False
         for msg_id, due in self._next_due_s.items():
             if t >= due:
                 self.senders[msg_id]()
+                position |= msg_id == _M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
                 interval = self._intervals_s[msg_id]
                 due += interval
                 if due <= t:  # behind (e.g. rate raised): skip, never burst
@@ -102,6 +106,7 @@ class Streams:
                 self._next_due_s[msg_id] = due
             nxt = min(nxt, self._next_due_s[msg_id])
         self.next_any_s = nxt
+        return position
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         if msg_id not in self.senders or msg_id == _M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:

@@ -457,10 +457,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return cmd_mission_demo(args)
 
     from fplir_companion.errors import ConfigError
-    from fplir_companion.sim.flights import fly_in_sitl, wind_args
+    from fplir_companion.sim.flights import fly_in_sitl, lockstep_args, wind_args
 
     air_of(args.wind, args.gust)  # a malformed value first, before any file is read
-    for option, given in (("--wind", args.wind), ("--gust", args.gust)):
+    for option, given in (
+        ("--wind", args.wind),
+        ("--gust", args.gust),
+        ("--lockstep", args.lockstep or None),
+    ):
         if given is not None and args.vehicles > 1:
             raise ConfigError(option, "", "not with --vehicles: one vehicle's SITL only")
     cfg = _load_config(args.config)
@@ -487,7 +491,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         stop = asyncio.Event()
         install_stop(stop)
         print(
-            f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g})"
+            f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g}"
+            f"{', lockstep' if args.lockstep else ''})"
             f"{air_text(wind, gust)}",
             flush=True,
         )
@@ -501,7 +506,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 stop=stop,
                 telemetry=tel,
                 progress=shown.line,
-                sitl_args=wind_args(wind, gust),
+                sitl_args=wind_args(wind, gust) + lockstep_args(args.lockstep),
             )
             shown.finish(report.completed)
             return report
@@ -679,6 +684,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--method", choices=METHODS, default="improved", help="guidance method (default improved)"
     )
     p.add_argument("--speedup", type=_factor, default=10.0, help="SITL speed-up (default 10)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="the SITL waits after each position for the service's setpoint (fplir-sitl "
+        "--lockstep; --speedup is then at most): the same flight however loaded the machine",
+    )
     add_air_args(p, "the SITL")
     from fplir_companion.cli.fleet import add_fleet_args
 

@@ -99,12 +99,14 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
                 progress=shown.line,
                 wind_ned_m_s=wind,
                 gust_m_s=gust,
+                lockstep=args.lockstep,
             )
             shown.finish(report.completed)
         return report
 
     stop = asyncio.Event()
-    where = f"in the SITL (x{args.speedup:g}{calm}) "
+    lockstep = ", lockstep" if args.lockstep else ""
+    where = f"in the SITL (x{args.speedup:g}{lockstep}{calm}) "
     report = asyncio.run(_fly(cfg, mission, plan, where, stop, fly))
     print(_table(report))
     failed = _judged(report, plan)

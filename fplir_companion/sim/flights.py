@@ -79,6 +79,13 @@ def flight_budget_s(path: WaypointPath, params: GuidanceParams, speedup: float) 
     return 3.0 * (path.length_m / params.speed_m_s) / speedup + 60.0
 
 
+def lockstep_args(lockstep: bool) -> tuple[str, ...]:
+    """``fplir-sitl --lockstep`` when ``lockstep``: the SITL holds its physics after each
+    position until the service's setpoint for it arrives, so a flight is the same on a loaded
+    host (``--speedup`` then a cap, not a promise)."""
+    return ("--lockstep",) if lockstep else ()
+
+
 async def fly_in_sitl(
     cfg: CompanionConfig,
     path: WaypointPath,
@@ -193,10 +200,11 @@ async def fly_cycle_in_sitl(
     progress: Callable[[str], None] | None = None,
     wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
     gust_m_s: float = 0.0,
+    lockstep: bool = False,
 ) -> CycleReport:
     """Start a SITL with the line (``--conductors``), the robot on the ground below
     ``start_ned_m``, a steady wind of ``wind_ned_m_s`` (N, E, D m/s: the air's velocity) and
-    Dryden gusts of intensity ``gust_m_s``;
+    Dryden gusts of intensity ``gust_m_s``, and ``lockstep`` (``lockstep_args``);
     fly the planned work cycle with ``run_cycle``; stop the SITL; report.
 
     Each flight has the wall-time bound of ``flight_budget_s`` (the longest of them), the whole
@@ -223,7 +231,7 @@ async def fly_cycle_in_sitl(
         speedup=speedup,
         start_ned_m=start_ned_m,
         conductors=conductors_file,
-        extra_args=wind_args(wind_ned_m_s, gust_m_s),
+        extra_args=wind_args(wind_ned_m_s, gust_m_s) + lockstep_args(lockstep),
         signing_key_file=cfg.mavlink.signing_key_file,
     )
     try:
