@@ -19,10 +19,12 @@ from fplir_companion.service.planning import service_params
 from fplir_companion.sim.flights import fly_in_sitl
 from tests.integration.sitl_helpers import write_path
 
-#: The SITL runs about 40x free here, so at 25x it alone takes most of a core and a scheduling
-#: hiccup on two cores shows as corner error (one flight measured 10.5 cm at 25x); at 10x both
-#: the SITL and the service keep half their time spare.
+#: The SITL runs about 40x free here; at 10x both it and the service keep half their time
+#: spare. Every flight is in lockstep (``fplir-sitl --lockstep``): paced by the wall clock, a
+#: scheduling hiccup on a loaded host is ten times as long in vehicle time and shows as corner
+#: error (13 cm instead of 2 on paper-abc with three busy processes on two cores).
 SPEEDUP = 10.0
+LOCKSTEP = ("--lockstep",)
 PATHS = sorted((config_dir() / "paths").glob("*.toml"))
 
 pytestmark = pytest.mark.integration
@@ -33,7 +35,7 @@ def _fly(path_file: Path, method: str, speed: float | None = None) -> dict[str, 
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     path = load_path(path_file)
     params = service_params(cfg, method, speed if speed is not None else path.speed_m_s)
-    report = asyncio.run(fly_in_sitl(cfg, path, params, speedup=SPEEDUP))
+    report = asyncio.run(fly_in_sitl(cfg, path, params, speedup=SPEEDUP, sitl_args=LOCKSTEP))
     s = dict(report.summary)
     s["failsafes"] = report.failsafes
     s["setpoints"] = report.setpoints_sent
@@ -44,31 +46,51 @@ def _worst(s: dict[str, Any]) -> float:
     return max(c["max_error_m"] for c in s["corners"])
 
 
+#: The paths traditional LOS is flown on too, beside improved: the paper's, and the sharpest.
+#: On every shipped path improved beats it in the kinematic model (tests/unit/test_methods.py);
+#: these two show the same in the SITL.
+AGAINST_TRADITIONAL = ("paper-abc", "zigzag-sharp")
+
+
+def _check_flight(s: dict[str, Any]) -> None:
+    assert s["completed"], s
+    assert s["failsafes"] == [], s
+    assert s["model"] == "sitl"
+    assert all(c["switch_time_s"] is not None for c in s["corners"])  # every corner reached
+    # At least 10 setpoints per second of flight (vehicle time).
+    assert s["setpoints"] >= 10.0 * s["duration_s"]
+
+
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("path_file", PATHS, ids=[p.stem for p in PATHS])
-def test_every_path_flown_with_improved_and_traditional(path_file: Path) -> None:
+def test_every_path_flown_with_improved(path_file: Path) -> None:
     imp = _fly(path_file, "improved")
-    trad = _fly(path_file, "traditional")
-    for s in (imp, trad):
-        assert s["completed"], s
-        assert s["failsafes"] == [], s
-        assert s["model"] == "sitl"
-        assert all(c["switch_time_s"] is not None for c in s["corners"])  # every corner reached
-        # At least 10 setpoints per second of flight (vehicle time).
-        assert s["setpoints"] >= 10.0 * s["duration_s"]
-    assert _worst(imp) < _worst(trad)
+    _check_flight(imp)
     assert _worst(imp) < 0.05
+    if path_file.stem in AGAINST_TRADITIONAL:
+        trad = _fly(path_file, "traditional")
+        _check_flight(trad)
+        assert _worst(imp) < _worst(trad)
+
+
+def test_the_traditional_comparison_paths_are_shipped() -> None:
+    assert set(AGAINST_TRADITIONAL) <= {p.stem for p in PATHS}
 
 
 @pytest.mark.timeout(120)
-def test_a_flight_at_speedup_10_matches_the_same_flight_at_1x(tmp_path: Path) -> None:
-    # Guidance steps on the autopilot's time_boot_ms, so wall-clock speed must not matter.
+def test_a_flight_at_speedup_10_matches_the_same_flight_at_2x(tmp_path: Path) -> None:
+    # Guidance steps on the autopilot's time_boot_ms, so wall-clock speed must not matter (the
+    # service runs five times as fast in one as in the other; the lockstep keeps the SITL's
+    # pace from mattering).
     f = write_path(tmp_path, [(0.0, 0.0, -1.0), (3.0, 0.0, -1.0), (3.0, 3.0, -1.0)], 0.5, "l")
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     path = load_path(f)
     params = service_params(cfg, "improved", None)
-    reports = [asyncio.run(fly_in_sitl(cfg, path, params, speedup=s)) for s in (1.0, 10.0)]
+    reports = [
+        asyncio.run(fly_in_sitl(cfg, path, params, speedup=s, sitl_args=LOCKSTEP))
+        for s in (2.0, 10.0)
+    ]
     for r in reports:
         assert r.completed and r.failsafes == []
     slow, fast = (r.summary for r in reports)

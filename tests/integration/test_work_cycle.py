@@ -43,11 +43,12 @@ TWO_SPANS = config_dir() / "missions" / "two-spans.toml"
 
 
 def _demo_mission(mission: Path, *extra: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
-    """``fplir-companion demo --mission MISSION --speedup SPEEDUP --json`` as a user runs it."""
+    """``fplir-companion demo --mission MISSION --speedup SPEEDUP --lockstep --json`` as a user
+    runs it (in lockstep: the goals are judged on the flight, not on the host's load)."""
     return subprocess.run(
         [
             *(sys.executable, "-m", "fplir_companion", "demo", "--mission", str(mission)),
-            *("--speedup", f"{SPEEDUP:g}", *extra, "--json"),
+            *("--speedup", f"{SPEEDUP:g}", "--lockstep", *extra, "--json"),
         ],
         capture_output=True,
         text=True,
@@ -116,6 +117,7 @@ def _fly(
             mission.start_ned_m,
             speedup=SPEEDUP,
             wind_ned_m_s=wind_ned_m_s,
+            lockstep=True,
         )
     )
 
