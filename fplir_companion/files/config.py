@@ -40,7 +40,7 @@ from msgspec import Meta
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.files.aclfile import AccessControl, load_access_control
 from fplir_companion.files.keyfile import key_file_problem
-from fplir_companion.files.profilefile import ProfileValue, profile_problem, resolve_profile
+from fplir_companion.files.profilefile import profile_problem, resolve_profile
 from fplir_companion.files.schema import Check, Says, convert, keys, one_of, wrong_kind
 from fplir_companion.files.tlsfiles import check_tls_files, unencrypted_endpoint
 from fplir_companion.files.tomlfile import read_toml
@@ -48,6 +48,7 @@ from fplir_companion.guidance.params import (
     METHODS,
     VEHICLE_PROFILES,
     GuidanceParams,
+    ProfileValue,
     for_vehicle,
     method_params,
 )

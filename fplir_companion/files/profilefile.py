@@ -12,6 +12,7 @@ A profile is the set of ``GuidanceParams`` values that ``guidance.params.for_veh
 ::
 
     [profile]            # GuidanceParams fields (not method, not speed_m_s)
+    setpoints = "trajectory"
     corner_speed = true
     fillet_min_arc_s = 1.4
     ...
@@ -35,9 +36,12 @@ from typing import Any
 from fplir_companion.errors import ConfigError, GuidanceError
 from fplir_companion.files.schema import convert
 from fplir_companion.files.tomlfile import read_toml
-from fplir_companion.guidance.params import VEHICLE_PROFILES, GuidanceParams, method_params
-
-ProfileValue = float | bool
+from fplir_companion.guidance.params import (
+    VEHICLE_PROFILES,
+    GuidanceParams,
+    ProfileValue,
+    method_params,
+)
 
 #: The keys of a profile's ``[profile]`` table: every ``GuidanceParams`` field a profile may
 #: set (the method and the cruise speed are the config's and the path's, not a vehicle's).
@@ -129,8 +133,8 @@ def load_profile(file: str | Path) -> dict[str, ProfileValue]:
     typed = convert(dict(table), GuidanceParams, src, key="profile")
     values: dict[str, ProfileValue] = {k: getattr(typed, k) for k in table}
     for k, v in values.items():
-        if not isinstance(v, bool) and not isinstance(v, float | int):
-            raise ConfigError(src, f"profile.{k}", "must be a number or a boolean")
+        if not isinstance(v, bool | float | int | str):
+            raise ConfigError(src, f"profile.{k}", "must be a number, a boolean or a string")
         try:
             method_params("improved", 0.2, **{k: v})
         except GuidanceError as exc:

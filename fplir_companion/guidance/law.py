@@ -75,6 +75,7 @@ __all__ = [
     "GuidanceOutput",
     "GuidanceState",
     "acceptance_radius_m",
+    "commanded_speed_m_s",
     "corner_speed_m_s",
     "desired_angle_rad",
     "initial_state",
@@ -143,6 +144,9 @@ class GuidanceOutput(NamedTuple):
     """Acceptance radius of the waypoint ending the current segment (m)."""
     dist_to_wp_m: float
     """Distance from the robot to that waypoint (m)."""
+    target_ned_m: Vec3 | None = None
+    """With ``trajectory`` setpoints, the position target sent with the velocity (the
+    reference point of ``reference``, or the point a hold holds at); None: velocity only."""
 
 
 def held_output(
@@ -310,7 +314,7 @@ def step(
         if moving
         else n_des
     )
-    v = _commanded_speed_m_s(g, prog)
+    v = commanded_speed_m_s(g, prog.segment, prog.along_m)
     n_new, accel, saturated = turn(g, frame, v, dt_s, n, n_des)
     if p.cross_track_integral and frame.arc_point_ned_m is None and not saturated:
         sigma = _integrated_sigma(p, sigma, d_e, d_e + integral_m, v, dt_s)
@@ -496,19 +500,21 @@ def _angle_errors_rad(
     return e, gamma_ref_rad - gamma
 
 
-def _commanded_speed_m_s(g: Guidance, prog: Progress) -> float:
+def commanded_speed_m_s(g: Guidance, segment: int, along_m: float) -> float:
     """Cruise, or with ``corner_speed`` the profile (``speed.profile_speed_m_s``) between the
-    corners at the segment's two ends: braking to the next corner's speed by its arc's entry
-    (a crawl at the last waypoint) and speeding up from the previous one's after its arc."""
+    corners at the segment's two ends, at ``along_m`` from the start of ``segment``: braking
+    to the next corner's speed by its arc's entry (a crawl at the last waypoint) and speeding
+    up from the previous one's after its arc. The law's speed, and the trajectory
+    reference's (``reference``)."""
     p = g.params
     if not p.corner_speed:
         return p.speed_m_s
-    i = prog.segment
+    i = segment
     start, end = g.corners[i], g.corners[i + 1]
     last = i + 1 == len(g.path.segments)
     return profile_speed_m_s(
         p,
-        along_m=prog.along_m,
+        along_m=along_m,
         brake_along_m=g.path.segments[i].length_m - end.tangent_m,
         end_speed_m_s=end_crawl_m_s(p) if last else end.speed_m_s,
         start_tangent_m=start.tangent_m,

@@ -17,6 +17,10 @@ from fplir_companion.errors import GuidanceError
 
 Switcher = Literal["fixed", "adaptive"]
 Heading = Literal["los", "adaptive"]
+Setpoints = Literal["velocity", "trajectory"]
+
+#: The setpoint modes (``GuidanceParams.setpoints``).
+SETPOINT_MODES: tuple[str, ...] = ("velocity", "trajectory")
 
 METHODS: tuple[str, ...] = ("traditional", "adaptive-heading", "paper", "improved")
 
@@ -93,6 +97,19 @@ class GuidanceParams:
         The service steps guidance at the position the vehicle will have this much later
         (from its measured velocity), compensating the autopilot's response lag (s); 0 in the
         kinematic model, which has none.
+    setpoints:
+        What the service sends the autopilot (the kinematic model flies the law's velocity
+        either way). ``velocity``: the law's velocity and acceleration feed-forward, the
+        autopilot's velocity loop closing the corner. ``trajectory``: the reference the
+        guidance plans (``reference``: the point moving along the filleted path at the speed
+        profile) as position, velocity and acceleration together, the velocity corrected by
+        the law's cross-track terms, so the autopilot's position controller tracks it as it
+        tracks its own AUTO reference. Needs ``fillet`` (a path without arcs has no
+        acceleration a vehicle can fly at its corners).
+    trajectory_lead_max_m:
+        With ``trajectory`` setpoints: the reference is never farther ahead of the vehicle
+        along the path than this (m), so a vehicle held back (wind, a limit) is pulled on
+        gently instead of chasing a point running away from it.
     """
 
     method: str = "traditional"
@@ -125,6 +142,8 @@ class GuidanceParams:
     integral_kappa_m: float = 0.5
     integral_max_m: float = 0.3
     lead_time_s: float = 0.0
+    setpoints: Setpoints = "velocity"
+    trajectory_lead_max_m: float = 0.3
 
     def validate(self) -> None:
         """Raise ``GuidanceError`` naming the first out-of-range parameter."""
@@ -150,6 +169,7 @@ class GuidanceParams:
             ("integral_kappa_m", 0.0 < self.integral_kappa_m <= 10.0),
             ("integral_max_m", 0.0 < self.integral_max_m <= 5.0),
             ("lead_time_s", 0.0 <= self.lead_time_s <= 2.0),
+            ("trajectory_lead_max_m", 0.01 <= self.trajectory_lead_max_m <= 5.0),
         ]
         for name, ok in checks:
             if not ok:
@@ -170,6 +190,15 @@ class GuidanceParams:
         if self.heading not in ("los", "adaptive"):
             raise GuidanceError(
                 f"guidance parameter heading = {self.heading!r}: use los or adaptive"
+            )
+        if self.setpoints not in SETPOINT_MODES:
+            raise GuidanceError(
+                f"guidance parameter setpoints = {self.setpoints!r}: use velocity or trajectory"
+            )
+        if self.setpoints == "trajectory" and not self.fillet:
+            raise GuidanceError(
+                f"guidance parameter setpoints = 'trajectory' needs corner arcs (fillet = true, "
+                f"the improved method); {self.method} flies velocity setpoints"
             )
 
 
@@ -217,7 +246,10 @@ Autopilot = Literal["builtin", "ardupilot"]
 AUTOPILOTS: tuple[str, ...] = ("builtin", "ardupilot")
 
 #: ``improved`` on a real vehicle (the service): values measured against the SITL's autopilot.
-VEHICLE_PROFILE: dict[str, float | bool] = {
+#: A value of a vehicle profile: a number, a switch, or a choice (``setpoints``).
+ProfileValue = float | bool | str
+
+VEHICLE_PROFILE: dict[str, ProfileValue] = {
     "corner_speed": True,
     "corner_speed_min_ratio": 0.3,
     "max_accel_m_s2": 0.25,
@@ -231,7 +263,7 @@ VEHICLE_PROFILE: dict[str, float | bool] = {
 #: paper-abc: 2.0-2.1 / 2.3-2.5 / 2.4-2.8 cm in 134.5-134.6 s at 0.2 m/s (AUTO 3.2-3.6 /
 #: 4.9-5.0 / 5.4-5.5 cm, 134.8 s), 5.7-5.8 / 5.8 / 4.4-4.7 cm in 55.4 s at 0.5 m/s (AUTO
 #: 6.2-6.6 / 8.1 / 8.0-8.2 cm, 55.6 s).
-ARDUPILOT_PROFILE: dict[str, float | bool] = {
+ARDUPILOT_PROFILE: dict[str, ProfileValue] = {
     "corner_speed": True,
     "corner_speed_min_ratio": 0.2,  # was 0.05 (hexa): buys the path time
     "max_accel_m_s2": 0.5,
@@ -243,7 +275,7 @@ ARDUPILOT_PROFILE: dict[str, float | bool] = {
 }
 
 #: The vehicle profile of each autopilot.
-VEHICLE_PROFILES: dict[str, dict[str, float | bool]] = {
+VEHICLE_PROFILES: dict[str, dict[str, ProfileValue]] = {
     "builtin": VEHICLE_PROFILE,
     "ardupilot": ARDUPILOT_PROFILE,
 }
@@ -253,7 +285,7 @@ def for_vehicle(
     p: GuidanceParams,
     keep: frozenset[str] = frozenset(),
     autopilot: Autopilot = "builtin",
-    values: Mapping[str, float | bool] | None = None,
+    values: Mapping[str, ProfileValue] | None = None,
 ) -> GuidanceParams:
     """``improved`` as the service flies it on a real vehicle (other methods unchanged).
 

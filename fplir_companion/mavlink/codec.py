@@ -141,6 +141,13 @@ TYPEMASK_VELOCITY_YAW: int = (
 )
 #: Velocity + acceleration feed-forward + yaw: position and yaw rate ignored (0x807 = 2055).
 TYPEMASK_VELOCITY_ACCEL_YAW: int = c.TYPEMASK_POSITION_IGNORE | c.TYPEMASK_YAW_RATE_IGNORE
+#: Position + velocity + yaw (a trajectory setpoint without acceleration): acceleration and yaw
+#: rate ignored (0x9C0 = 2496).
+TYPEMASK_POSITION_VELOCITY_YAW: int = c.TYPEMASK_ACCEL_IGNORE | c.TYPEMASK_YAW_RATE_IGNORE
+#: Position + velocity + acceleration + yaw (a trajectory setpoint): only the yaw rate ignored
+#: (0x800 = 2048). ArduCopter's GUIDED takes it as set_destination_posvelaccel, PX4's
+#: OFFBOARD as a position setpoint with velocity and acceleration feed-forward.
+TYPEMASK_POSITION_VELOCITY_ACCEL_YAW: int = c.TYPEMASK_YAW_RATE_IGNORE
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +160,8 @@ class PositionTarget:
         Sender time (ms); the autopilot does not use it for GUIDED but logs it.
     type_mask:
         POSITION_TARGET_TYPEMASK built from the named constants.
+    pos_ned_m:
+        Position target (m, local NED); zeros when ignored.
     vel_ned_m_s:
         Velocity target (m/s, local NED).
     accel_ned_m_s2:
@@ -168,6 +177,7 @@ class PositionTarget:
     accel_ned_m_s2: Vec3
     yaw_rad: float
     coordinate_frame: int = c.MAV_FRAME_LOCAL_NED
+    pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
 
 
 def _vec3(name: str, v: Sequence[float]) -> Vec3:
@@ -184,8 +194,10 @@ def setpoint(
     yaw_rad: float,
     accel_ned_m_s2: Sequence[float] | None = None,
     time_boot_ms: int = 0,
+    pos_ned_m: Sequence[float] | None = None,
 ) -> PositionTarget:
-    """A velocity (+ acceleration feed-forward) + yaw setpoint in local NED.
+    """A velocity (+ acceleration feed-forward) + yaw setpoint in local NED, with a position
+    target when ``pos_ned_m`` is given (a trajectory setpoint).
 
     Parameters
     ----------
@@ -197,6 +209,8 @@ def setpoint(
         Acceleration feed-forward (m/s², local NED), or ``None`` to send velocity only.
     time_boot_ms:
         Sender time (ms), wrapped to uint32.
+    pos_ned_m:
+        Position target (m, local NED), or ``None``: position ignored.
 
     Raises
     ------
@@ -206,17 +220,30 @@ def setpoint(
     vel = _vec3("vel_ned_m_s", vel_ned_m_s)
     if not math.isfinite(yaw_rad):
         raise ValueError(f"yaw_rad must be finite, got {yaw_rad!r}")
+    pos: Vec3 = (0.0, 0.0, 0.0) if pos_ned_m is None else _vec3("pos_ned_m", pos_ned_m)
     if accel_ned_m_s2 is None:
         accel: Vec3 = (0.0, 0.0, 0.0)
-        mask = TYPEMASK_VELOCITY_YAW
+        mask = TYPEMASK_VELOCITY_YAW if pos_ned_m is None else TYPEMASK_POSITION_VELOCITY_YAW
     else:
         accel = _vec3("accel_ned_m_s2", accel_ned_m_s2)
-        mask = TYPEMASK_VELOCITY_ACCEL_YAW
-    return PositionTarget(int(time_boot_ms) & 0xFFFFFFFF, mask, vel, accel, wrap_pi(float(yaw_rad)))
+        mask = (
+            TYPEMASK_VELOCITY_ACCEL_YAW
+            if pos_ned_m is None
+            else TYPEMASK_POSITION_VELOCITY_ACCEL_YAW
+        )
+    return PositionTarget(
+        int(time_boot_ms) & 0xFFFFFFFF,
+        mask,
+        vel,
+        accel,
+        wrap_pi(float(yaw_rad)),
+        pos_ned_m=pos,
+    )
 
 
 def setpoint_message(sp: PositionTarget, target_sysid: int, target_compid: int) -> Any:
     """The pymavlink SET_POSITION_TARGET_LOCAL_NED message of a setpoint."""
+    x, y, z = sp.pos_ned_m
     vx, vy, vz = sp.vel_ned_m_s
     ax, ay, az = sp.accel_ned_m_s2
     return mavlink2.MAVLink_set_position_target_local_ned_message(
@@ -225,9 +252,9 @@ def setpoint_message(sp: PositionTarget, target_sysid: int, target_compid: int) 
         target_compid,
         sp.coordinate_frame,
         sp.type_mask,
-        0.0,
-        0.0,
-        0.0,
+        x,
+        y,
+        z,
         vx,
         vy,
         vz,
@@ -248,6 +275,7 @@ def decode_setpoint(msg: Any) -> PositionTarget:
         accel_ned_m_s2=(msg.afx, msg.afy, msg.afz),
         yaw_rad=msg.yaw,
         coordinate_frame=msg.coordinate_frame,
+        pos_ned_m=(msg.x, msg.y, msg.z),
     )
 
 

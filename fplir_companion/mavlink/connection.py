@@ -580,8 +580,10 @@ class MavlinkLink:
         vel_ned_m_s: Sequence[float],
         yaw_rad: float,
         accel_ned_m_s2: Sequence[float] | None = None,
+        pos_ned_m: Sequence[float] | None = None,
     ) -> codec.PositionTarget:
-        """Send one SET_POSITION_TARGET_LOCAL_NED (velocity [+ accel] + yaw, LOCAL_NED).
+        """Send one SET_POSITION_TARGET_LOCAL_NED ([position +] velocity [+ accel] + yaw,
+        LOCAL_NED; ``codec.setpoint``).
 
         Whether it went out is counted in ``stats.setpoints_sent`` / ``stats.setpoints_unsent``
         (a send error never raises).
@@ -593,7 +595,7 @@ class MavlinkLink:
         LinkError
             If the link is closed or its receive path failed.
         """
-        sp = codec.setpoint(vel_ned_m_s, yaw_rad, accel_ned_m_s2, self.time_boot_ms())
+        sp = codec.setpoint(vel_ned_m_s, yaw_rad, accel_ned_m_s2, self.time_boot_ms(), pos_ned_m)
         self._check_alive()
         msg = codec.setpoint_message(sp, self.target_sysid, self.target_compid)
         self._send_frame(self._pack(msg), setpoint=True)

@@ -99,6 +99,7 @@ from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.messages import ExtendedSysState, Heartbeat, LocalPosition
 from fplir_companion.mission.stale import StaleWatch
+from fplir_companion.mission.trajectory import TrajectorySetpoints, held_at
 
 #: dt below which a position is a duplicate, above which guidance restarts its turn (s).
 _MIN_DT_S = 1e-3
@@ -144,12 +145,15 @@ class Event:
 
 @dataclass(frozen=True, slots=True)
 class Setpoint:
-    """A velocity setpoint to send (NED, SI), with the acceleration feed-forward and yaw."""
+    """A setpoint to send (NED, SI): a velocity with the acceleration feed-forward and yaw,
+    and with ``trajectory`` setpoints the position target they go with (None: velocity
+    only; every brake is a velocity setpoint)."""
 
     vel_ned_m_s: Vec3
     accel_ned_m_s2: Vec3 | None
     yaw_rad: float
     brake: bool = False
+    pos_ned_m: Vec3 | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -280,6 +284,8 @@ class MissionLogic:
         self._error_check_armed = False
         # A ground station's pause: where the vehicle holds (None when not paused).
         self._paused_at: Vec3 | None = None
+        # ``trajectory`` setpoints: the reference of the guidance being flown.
+        self._trajectory = TrajectorySetpoints()
 
     # --- inputs --------------------------------------------------------------------------------
 
@@ -568,6 +574,8 @@ class MissionLogic:
         )
         seg = self.current_segment
         out = held_output(p, q, vel, self._hold_yaw_rad, 0 if seg is None else seg)
+        if self._trajectory_mode:
+            out = held_at(out, q)
         self._last_out = out
         # Guidance starts its next step afresh at ``resume``; positions here are no steps.
         self._last_step_ms = None
@@ -576,6 +584,10 @@ class MissionLogic:
 
     def _flying_allowed(self) -> bool:
         return self._armed and self._mode_ok
+
+    @property
+    def _trajectory_mode(self) -> bool:
+        return self.params.setpoints == "trajectory"
 
     def _can_fly(self, lp: LocalPosition, prev: LocalPosition | None) -> bool:
         if not self._flying_allowed():
@@ -754,7 +766,8 @@ class MissionLogic:
             (k * (q[0] - p_lead[0]), k * (q[1] - p_lead[1]), k * (q[2] - p_lead[2])),
             self.params.speed_m_s,
         )
-        return held_output(pos, q, vel, self.path.segments[seg].yaw_rad, seg)
+        out = held_output(pos, q, vel, self.path.segments[seg].yaw_rad, seg)
+        return held_at(out, q) if self._trajectory_mode else out
 
     def _hold_step(
         self, now_s: float, lp: LocalPosition, t_s: float, p_lead: Vec3
@@ -841,6 +854,7 @@ class MissionLogic:
     def _follow(self, now_s: float, lp: LocalPosition) -> Setpoint:
         if self._last_step_ms is None:
             dt_s = 1.0 / 20.0
+            self._trajectory.restart()
         else:
             dt_s = ((lp.time_boot_ms - self._last_step_ms) & 0xFFFFFFFF) / 1000.0
             if dt_s < _MIN_DT_S:
@@ -861,6 +875,10 @@ class MissionLogic:
         joining = self._join is not None
         g = self._join if self._join is not None else self._piece_guidance[self._piece]
         self._gstate, out = step(g, self._gstate, p_lead, self._vel_ref, dt_s)
+        law_vel: Vec3 | None = None
+        if self._trajectory_mode and not out.done:
+            law_vel = out.vel_ned_m_s
+            out = self._trajectory.output(g, self._gstate.segment, out, p, v, dt_s)
         err = following_error(self.path, lp.pos_ned_m).error_m
         hold_at: int | None = None
         if joining:
@@ -877,6 +895,7 @@ class MissionLogic:
             out, hold_at = self._path_output(out)
         if hold_at is not None:
             out = self._hold_output(hold_at, p_lead, p)._replace(switched_at=out.switched_at)
+            law_vel = None
         self._last_out = out
         if self.record:
             self.samples.append(Sample(t_s, lp.pos_ned_m, err, out))
@@ -892,12 +911,21 @@ class MissionLogic:
             self.completed = True
             self._set_phase(now_s, Phase.DONE, "last waypoint reached")
             return self._brake()
-        return self._checked(now_s, lp, err, out)
+        return self._checked(now_s, lp, err, out, law_vel)
 
     def _checked(
-        self, now_s: float, lp: LocalPosition, err: float, out: GuidanceOutput
+        self,
+        now_s: float,
+        lp: LocalPosition,
+        err: float,
+        out: GuidanceOutput,
+        law_vel: Vec3 | None = None,
     ) -> Setpoint:
-        """The failsafe checks on this position, then ``out`` as a limited setpoint."""
+        """The failsafe checks on this position, then ``out`` as a limited setpoint.
+
+        ``law_vel``: the law's own velocity where ``out`` sends another (a trajectory
+        setpoint's); the law's next step turns from it, as it turns from its own setpoint in
+        velocity mode."""
         self._min_error_m = min(self._min_error_m, err)
         if err <= self.safety.max_following_error_m and self._join is None:
             self._error_check_armed = True
@@ -917,7 +945,9 @@ class MissionLogic:
         sp = self._limited(out)
         if sp is None:
             return self._fault(now_s, "non_finite", "guidance output not finite")
-        self._vel_ref = sp.vel_ned_m_s
+        self._vel_ref = (
+            sp.vel_ned_m_s if law_vel is None else _clip_norm(law_vel, self.safety.max_speed_m_s)
+        )
         return sp
 
     def _repeat(self) -> Setpoint:
@@ -931,10 +961,14 @@ class MissionLogic:
         vals = (*out.vel_ned_m_s, *out.accel_ned_m_s2, out.yaw_rad)
         if not all(math.isfinite(x) for x in vals):
             return None
+        target = out.target_ned_m
+        if target is not None and not all(math.isfinite(x) for x in target):
+            return None
         return Setpoint(
             _clip_norm(out.vel_ned_m_s, self.safety.max_speed_m_s),
             _clip_norm(out.accel_ned_m_s2, self.safety.max_accel_m_s2),
             out.yaw_rad,
+            pos_ned_m=target,
         )
 
     def _fault(self, now_s: float, name: str, detail: str) -> Setpoint:

@@ -278,7 +278,7 @@ class ServiceLoop:
         stats = self.link.stats
         before = stats.setpoints_sent
         try:
-            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2)
+            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2, sp.pos_ned_m)
         except ValueError as exc:  # non-finite: never reaches the autopilot
             log.error("setpoint refused: %s", exc)
             return False
