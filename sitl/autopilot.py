@@ -694,11 +694,23 @@ class Autopilot:
             v_des = self._vel_ff
             acc_in = self._acc_ff
         elif mode == Mode.GUIDED and sub == Submode.POSVEL:
-            ff = ZERO3 if timed_out else self._vel_ff
+            # ArduCopter's posvelaccel_control_run: the target position moves on with the
+            # target velocity, and the velocity with the acceleration, between setpoints
+            # (input_pos_vel_accel's update_pos_vel_accel); past GUID_TIMEOUT both are zeroed
+            # and the position is held.
+            if timed_out:
+                self._vel_ff = self._acc_ff = ZERO3
+            ff, af = self._vel_ff, self._acc_ff
             d = self._dest
-            self._dest = (d[0] + ff[0] * dt_s, d[1] + ff[1] * dt_s, d[2] + ff[2] * dt_s)
+            h = 0.5 * dt_s * dt_s
+            self._dest = (
+                d[0] + ff[0] * dt_s + af[0] * h,
+                d[1] + ff[1] * dt_s + af[1] * h,
+                d[2] + ff[2] * dt_s + af[2] * h,
+            )
             v_des = self._toward(self._dest, pt, ff)
-            acc_in = ZERO3 if timed_out else self._acc_ff
+            acc_in = af
+            self._vel_ff = (ff[0] + af[0] * dt_s, ff[1] + af[1] * dt_s, ff[2] + af[2] * dt_s)
         else:
             v_des = self._toward(self._dest, pt)
             if mode == Mode.RTL:

@@ -184,6 +184,9 @@ BAD: list[tuple[str, str]] = [
     ("[guidance]\nmethod = 'pure-pursuit'", "guidance.method"),
     ("[guidance]\nprofile = 'px4'", "guidance.profile"),
     ("[guidance]\nswitcher = 'sometimes'", "guidance.switcher"),
+    ("[guidance]\nsetpoints = 'position'", "guidance.setpoints"),
+    ("[guidance]\nmethod = 'paper'\nsetpoints = 'trajectory'", "guidance.setpoints"),
+    ("[guidance]\ntrajectory_lead_max_m = 0", "guidance.trajectory_lead_max_m"),
     ("[mission]\non_done = 'rtl'", "mission.on_done"),
     ("[zenoh]\nmode = 'router'", "zenoh.mode"),
     # GuidanceError from method_params becomes a ConfigError naming the key

@@ -106,6 +106,10 @@ def test_type_mask_groups_are_hand_computed() -> None:
     assert codec.TYPEMASK_VELOCITY_YAW == 2503 == 0x9C7
     # velocity + accel + yaw: ignore position (7) + yaw rate (2048)
     assert codec.TYPEMASK_VELOCITY_ACCEL_YAW == 2055 == 0x807
+    # position + velocity + yaw: ignore accel (448) + yaw rate (2048)
+    assert codec.TYPEMASK_POSITION_VELOCITY_YAW == 2496 == 0x9C0
+    # position + velocity + accel + yaw (a trajectory setpoint): ignore the yaw rate only
+    assert codec.TYPEMASK_POSITION_VELOCITY_ACCEL_YAW == 2048 == 0x800
 
 
 # --- setpoint encoding ------------------------------------------------------------------------
@@ -138,6 +142,50 @@ def test_velocity_accel_setpoint_round_trip() -> None:
     assert (msg.afx, msg.afy, msg.afz) == pytest.approx((0.1, 0.2, -0.3))
     assert msg.yaw == pytest.approx(3.5 - 2 * math.pi)  # wrapped to [-π, π)
     assert (msg.x, msg.y, msg.z, msg.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_trajectory_setpoint_round_trip() -> None:
+    sp = codec.setpoint(
+        (0.5, 0.1, -0.2), 0.3, accel_ned_m_s2=(0.0, 0.25, 0.0), pos_ned_m=(6.0, 8.0, -1.5)
+    )
+    msg = wire(codec.setpoint_message(sp, 1, 1))
+    assert msg.type_mask == 2048
+    # Each group used, read as ArduCopter reads it (any bit of a group ignores it).
+    assert msg.type_mask & 0x007 == 0  # position
+    assert msg.type_mask & 0x038 == 0  # velocity
+    assert msg.type_mask & 0x1C0 == 0  # acceleration
+    assert msg.type_mask & 0x200 == 0  # acceleration, not force
+    assert msg.type_mask & 0x400 == 0  # yaw
+    assert (msg.x, msg.y, msg.z) == pytest.approx((6.0, 8.0, -1.5))
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((0.5, 0.1, -0.2))
+    assert (msg.afx, msg.afy, msg.afz) == pytest.approx((0.0, 0.25, 0.0))
+    back = codec.decode_setpoint(msg)
+    assert back.pos_ned_m == pytest.approx(sp.pos_ned_m)
+    without_accel = codec.setpoint((0.5, 0.0, 0.0), 0.0, pos_ned_m=(1.0, 2.0, -3.0))
+    assert without_accel.type_mask == 2496
+    with pytest.raises(ValueError, match="pos_ned_m must be finite"):
+        codec.setpoint((0.0, 0.0, 0.0), 0.0, pos_ned_m=(math.nan, 0.0, 0.0))
+
+
+def test_our_sitl_reads_a_trajectory_setpoint_as_position_velocity_acceleration() -> None:
+    from sitl.autopilot import decode_position_target
+    from sitl.dynamics import RigidBodyState
+
+    sp = codec.setpoint((0.5, 0.0, 0.0), 0.0, (0.0, 0.25, 0.0), pos_ned_m=(6.0, 8.0, -1.5))
+    target = decode_position_target(
+        sp.coordinate_frame,
+        sp.type_mask,
+        sp.pos_ned_m,
+        sp.vel_ned_m_s,
+        sp.accel_ned_m_s2,
+        sp.yaw_rad,
+        0.0,
+        RigidBodyState(),
+    )
+    assert target.kind == "posvel"
+    assert target.pos_ned_m == (6.0, 8.0, -1.5)
+    assert target.acc_ned_m_s2 == (0.0, 0.25, 0.0)
+    assert target.yaw_rad == 0.0 and target.yaw_rate_rad_s is None
 
 
 @pytest.mark.parametrize(

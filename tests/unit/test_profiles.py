@@ -103,6 +103,24 @@ def test_a_missing_or_malformed_profile_name_names_the_config(
     assert info.value.key == "guidance.profile"
 
 
+def test_a_profile_may_choose_trajectory_setpoints_for_improved_only(tmp_path: Path) -> None:
+    (tmp_path / "traj.toml").write_text(
+        format_profile({"setpoints": "trajectory", "trajectory_lead_max_m": 0.2})
+    )
+    cfg = load_config(_config(tmp_path, "traj.toml"))
+    improved = service_params(cfg, None, None)
+    assert (improved.setpoints, improved.trajectory_lead_max_m) == ("trajectory", 0.2)
+    # The paper's methods have no corner arcs: they fly velocity setpoints.
+    assert service_params(cfg, "paper", None).setpoints == "velocity"
+
+
+def test_a_bad_setpoint_mode_in_a_profile_names_the_file_and_the_key(tmp_path: Path) -> None:
+    (tmp_path / "bad.toml").write_text("[profile]\nsetpoints = 'position'\n")
+    with pytest.raises(ConfigError, match="velocity, trajectory") as info:
+        load_profile(tmp_path / "bad.toml")
+    assert info.value.key == "profile.setpoints"
+
+
 def test_a_bad_profile_file_is_one_line_and_exit_2(tmp_path: Path) -> None:
     (tmp_path / "bad.toml").write_text("[profile]\nfillet_min_arc = 1.0\n")
     done = subprocess.run(

@@ -414,3 +414,56 @@ def test_nan_setpoint_brakes_along_the_shaped_profile_and_holds() -> None:
     assert 0.4 < n_stop - n0 < 1.0
     sim.run_for(5.0)
     assert sim.state.pos_ned_m[0] == pytest.approx(n_stop, abs=0.03)
+
+
+def _circle_error_m(
+    accel_feed_forward: bool, radius_m: float = 1.0, speed_m_s: float = 0.5
+) -> float:
+    """Fly a position + velocity (+ acceleration) target round a level circle, sent at 20 Hz
+    as ArduCopter's set_destination_posvelaccel; the worst radial error after 8 s (m)."""
+    sim = _airborne()
+    ap = sim.autopilot
+    p0 = sim.state.pos_ned_m
+    centre = (p0[0] - radius_m, p0[1], p0[2])
+    w = speed_m_s / radius_m
+    worst = 0.0
+    t0 = sim.time_s
+    for i in range(round(16.0 * 400)):
+        t = sim.time_s - t0
+        if i % 20 == 0:
+            c, s = math.cos(w * t), math.sin(w * t)
+            pos = (centre[0] + radius_m * c, centre[1] + radius_m * s, centre[2])
+            vel = (-speed_m_s * s, speed_m_s * c, 0.0)
+            a = speed_m_s * w if accel_feed_forward else 0.0
+            target = GuidedTarget("posvel", pos, vel, (-a * c, -a * s, 0.0), yaw_rad=0.0)
+            assert ap.set_position_target(target, sim.time_s)
+        sim.step()
+        if t > 8.0:
+            p = sim.state.pos_ned_m
+            worst = max(worst, abs(math.hypot(p[0] - centre[0], p[1] - centre[1]) - radius_m))
+    return worst
+
+
+def test_position_velocity_acceleration_target_tracks_a_circle() -> None:
+    # The centripetal v²/r = 0.25 m/s² fed forward: the position controller leans into the
+    # turn before the position error grows; without it the error must build up first.
+    with_ff = _circle_error_m(True)
+    without_ff = _circle_error_m(False)
+    assert with_ff < 0.01
+    assert without_ff > 5.0 * with_ff
+
+
+def test_position_velocity_target_moves_on_between_setpoints_and_holds_at_timeout() -> None:
+    # One setpoint, then silence: the target position moves on with the velocity (and the
+    # velocity with the acceleration) until GUID_TIMEOUT, then the position is held.
+    sim = _airborne()
+    ap = sim.autopilot
+    p0 = sim.state.pos_ned_m
+    target = GuidedTarget("posvel", p0, (0.2, 0.0, 0.0), (0.05, 0.0, 0.0), yaw_rad=0.0)
+    assert ap.set_position_target(target, sim.time_s)
+    sim.run_for(3.0)  # GUID_TIMEOUT: 3 s
+    # Where the target was when it stopped: 0.2·3 + 0.05·3²/2 = 0.825 m on.
+    assert ap.position_target().pos_ned_m[0] - p0[0] == pytest.approx(0.825, abs=0.05)
+    sim.run_for(6.0)
+    assert sim.state.pos_ned_m[0] - p0[0] == pytest.approx(0.825, abs=0.1)
+    assert abs(sim.state.vel_ned_m_s[0]) < 0.02
