@@ -34,7 +34,7 @@ from fplir_companion.cli.session import (
     telemetry_line,
 )
 from fplir_companion.errors import FplirError
-from fplir_companion.guidance.params import METHODS, method_params
+from fplir_companion.guidance.params import METHODS, SETPOINT_MODES, method_params
 from fplir_companion.guidance.path import WaypointPath
 
 if TYPE_CHECKING:
@@ -100,11 +100,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--methods", AUTO_METHOD, "is ArduCopter's own AUTO mode: use it with --model ardupilot"
         )
+    if args.setpoints is not None and args.model == "kinematic":
+        raise ConfigError(
+            "--setpoints",
+            args.setpoints,
+            "the kinematic model flies the law's velocity itself: use --model sitl or ardupilot",
+        )
     wind, gust = _air(args, None)
     sitl = _ardupilot_sitl(args.model, args.speedup, args.physics, wind, gust)
     path_file = _path_file(args.path)
     path = _load(path_file)
-    v, flown_params = _compare_params(args.model, path, path_file, args.speed, methods)
+    v, flown_params = _compare_params(
+        args.model, path, path_file, args.speed, methods, args.setpoints
+    )
     if sitl is not None:
         from fplir_companion.sim.flights import ardupilot_path
 
@@ -174,15 +182,24 @@ def _air(args: argparse.Namespace, cfg: Any) -> tuple[tuple[float, float, float]
 
 
 def _compare_params(
-    model: str, path: WaypointPath, path_file: str, speed: float | None, methods: Sequence[str]
+    model: str,
+    path: WaypointPath,
+    path_file: str,
+    speed: float | None,
+    methods: Sequence[str],
+    setpoints: str | None = None,
 ) -> tuple[float, list[Any]]:
     """The cruise speed and the parameters each method flies with on ``model`` (None: AUTO),
-    refused (``files.limits``) when beyond the built-in safety limits.
+    refused (``files.limits``) when beyond the built-in safety limits. ``setpoints`` (None:
+    the profile's) is the setpoint mode of the methods with corner arcs (``improved``); the
+    paper's methods fly velocity setpoints.
 
     The kinematic model is checked for speed only: nothing clips its acceleration, so it flies
     the arcs it plans (the paper comparison's ``improved`` uses 2 m/s² on its arcs); the SITL
     models fly the service, whose setpoints are clipped, and are checked for corners and join.
     """
+    from dataclasses import replace
+
     from fplir_companion.files.config import CompanionConfig
     from fplir_companion.files.limits import (
         check_accel,
@@ -211,6 +228,8 @@ def _compare_params(
         else:
             keep = frozenset(cfg.guidance.overrides)
             params = for_vehicle(cfg.guidance.params_for(m, v), keep, autopilot="ardupilot")
+        if setpoints is not None and params.fillet:
+            params = replace(params, setpoints=setpoints)
         check_accel(path, path_file, params, origin, cfg.safety, cfg.source)
         out.append(params)
     return v, out
@@ -645,6 +664,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_air_args(
         p,
         "every method on every model: a drift on the kinematic model; AUTO flies in the same air",
+    )
+    p.add_argument(
+        "--setpoints",
+        choices=SETPOINT_MODES,
+        default=None,
+        help="what the service sends the autopilot (--model sitl, ardupilot), for the methods "
+        "with corner arcs (improved): velocity, or trajectory (position + velocity + "
+        "acceleration of the planned reference); default: the vehicle profile's",
     )
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")

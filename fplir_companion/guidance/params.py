@@ -110,6 +110,16 @@ class GuidanceParams:
         With ``trajectory`` setpoints: the reference is never farther ahead of the vehicle
         along the path than this (m), so a vehicle held back (wind, a limit) is pulled on
         gently instead of chasing a point running away from it.
+    trajectory_cross_track_weight:
+        With ``trajectory`` setpoints: the share of the law's cross-track correction added to
+        the reference's velocity (0: none, the autopilot's position controller alone pulls
+        the vehicle onto the path; 1: all of it, on top of that pull). All of it pulls
+        twice, and overshoots: on paper-abc at 0.5 m/s under ArduCopter, 8.5 / 10.2 / 7.9 cm
+        at the corners against 3.8 / 4.9 / 4.4 cm with half (docs/benchmarks.md).
+    trajectory_accel_lead_s:
+        With ``trajectory`` setpoints: the centripetal acceleration sent is the reference's
+        this much later along the path (s), so that it reaches the rotors, through the
+        autopilot's attitude and thrust lags, as the reference enters the arc, not after.
     """
 
     method: str = "traditional"
@@ -144,6 +154,8 @@ class GuidanceParams:
     lead_time_s: float = 0.0
     setpoints: Setpoints = "velocity"
     trajectory_lead_max_m: float = 0.3
+    trajectory_cross_track_weight: float = 0.5
+    trajectory_accel_lead_s: float = 0.0
 
     def validate(self) -> None:
         """Raise ``GuidanceError`` naming the first out-of-range parameter."""
@@ -170,6 +182,8 @@ class GuidanceParams:
             ("integral_max_m", 0.0 < self.integral_max_m <= 5.0),
             ("lead_time_s", 0.0 <= self.lead_time_s <= 2.0),
             ("trajectory_lead_max_m", 0.01 <= self.trajectory_lead_max_m <= 5.0),
+            ("trajectory_cross_track_weight", 0.0 <= self.trajectory_cross_track_weight <= 1.0),
+            ("trajectory_accel_lead_s", 0.0 <= self.trajectory_accel_lead_s <= 2.0),
         ]
         for name, ok in checks:
             if not ok:
@@ -256,6 +270,9 @@ VEHICLE_PROFILE: dict[str, ProfileValue] = {
     "fillet_min_arc_s": 1.0,
     "settling_time_s": 1.5,
     "lead_time_s": 0.1,
+    # Trajectory setpoints: its position controller pulls hard enough alone (paper-abc at
+    # 0.5 m/s: 4.6 / 4.3 / 2.9 cm, and 7.9 / 7.2 / 5.9 cm with half the law's correction).
+    "trajectory_cross_track_weight": 0.0,
 }
 
 #: ``improved`` behind ArduCopter's GUIDED: tuned on the FPLIR model under ArduCopter SITL
@@ -272,6 +289,10 @@ ARDUPILOT_PROFILE: dict[str, ProfileValue] = {
     "corner_deviation_m": 0.03,  # was 0.015 (hexa): keeps 0.2 m/s corners fast with long arcs
     "settling_time_s": 1.5,
     "lead_time_s": 0.2,
+    # Trajectory setpoints: the arc's acceleration sent 0.25 s early, through the FPLIR's
+    # attitude and rotor lags (paper-abc at 0.5 m/s: 3.5-4.6 / 4.8-5.9 / 2.8-4.7 cm with
+    # 0.2-0.3 s, 4.2 / 5.8 / 6.6 cm without; docs/benchmarks.md).
+    "trajectory_accel_lead_s": 0.25,
 }
 
 #: The vehicle profile of each autopilot.

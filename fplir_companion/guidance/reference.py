@@ -236,6 +236,13 @@ def step_reference(
     a_t = min(max((new_speed - speed) / dt_s, -a_max), a_max)
     pc = pieces[k]
     point, tangent, normal, curvature = _geometry(pc, min(max(s - pc.s0_m, 0.0), pc.length_m))
+    lead_s = p.trajectory_accel_lead_s
+    if lead_s > 0.0:
+        # The centripetal term of the point ``lead_s`` on: the vehicle's lags absorbed.
+        s_ahead = min(s + new_speed * lead_s, rp.length_m)
+        ka = _piece_at(rp, s_ahead, k)
+        pa = pieces[ka]
+        _, _, normal, curvature = _geometry(pa, min(max(s_ahead - pa.s0_m, 0.0), pa.length_m))
     a_c = new_speed * new_speed * curvature
     accel = (
         a_t * tangent[0] + a_c * normal[0],
@@ -249,13 +256,14 @@ def step_reference(
     return ReferenceState(s, new_speed, k), ref
 
 
-def trajectory_velocity(ref: Reference, law_vel_ned_m_s: Vec3) -> Vec3:
-    """The velocity sent with the reference: V t plus the law's cross-track correction, the
-    law's velocity less its component along the path's tangent at the vehicle."""
+def trajectory_velocity(ref: Reference, law_vel_ned_m_s: Vec3, weight: float = 1.0) -> Vec3:
+    """The velocity sent with the reference: V t plus ``weight`` times the law's cross-track
+    correction, the law's velocity less its component along the path's tangent at the
+    vehicle (``trajectory_cross_track_weight``)."""
     t = ref.vehicle_tangent
     along = dot(law_vel_ned_m_s, t)
     return (
-        ref.vel_ned_m_s[0] + law_vel_ned_m_s[0] - along * t[0],
-        ref.vel_ned_m_s[1] + law_vel_ned_m_s[1] - along * t[1],
-        ref.vel_ned_m_s[2] + law_vel_ned_m_s[2] - along * t[2],
+        ref.vel_ned_m_s[0] + weight * (law_vel_ned_m_s[0] - along * t[0]),
+        ref.vel_ned_m_s[1] + weight * (law_vel_ned_m_s[1] - along * t[1]),
+        ref.vel_ned_m_s[2] + weight * (law_vel_ned_m_s[2] - along * t[2]),
     )

@@ -62,7 +62,9 @@ class TrajectorySetpoints:
         self._state, ref = step_reference(rp, self._state, pos_ned_m, dt_s)
         self._last_pos_ned_m = ref.pos_ned_m
         return out._replace(
-            vel_ned_m_s=trajectory_velocity(ref, out.vel_ned_m_s),
+            vel_ned_m_s=trajectory_velocity(
+                ref, out.vel_ned_m_s, g.params.trajectory_cross_track_weight
+            ),
             accel_ned_m_s2=ref.accel_ned_m_s2,
             target_ned_m=ref.pos_ned_m,
         )

@@ -89,3 +89,24 @@ def test_a_flight_at_speedup_10_matches_the_same_flight_at_1x(tmp_path: Path) ->
     # The RMS includes the join from that slightly different hand-over (on this 6 m path, most
     # of it); the corner itself is flown alike to 2 mm.
     assert fast["rms_error_m"] == pytest.approx(slow["rms_error_m"], abs=0.005)
+
+
+@pytest.mark.timeout(120)
+def test_paper_abc_flown_with_trajectory_setpoints() -> None:
+    # Position + velocity + acceleration of the planned reference, tracked by fplir-sitl's
+    # position controller (its GUIDED posvelaccel). At 0.5 m/s: a 55 s flight.
+    cfg = CompanionConfig()
+    cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    path = load_path(config_dir() / "paths" / "paper-abc.toml")
+    params = replace(service_params(cfg, "improved", 0.5), setpoints="trajectory")
+    report = asyncio.run(fly_in_sitl(cfg, path, params, speedup=SPEEDUP))
+    assert report.completed, report.summary
+    assert report.failsafes == []
+    s = report.summary
+    assert all(c["switch_time_s"] is not None for c in s["corners"])
+    assert report.setpoints_sent >= 10.0 * s["duration_s"]
+    # Every guidance step on the path sent a position target, on the filleted path.
+    followed = [x.output for x in report.samples if x.output.acceptance_radius_m > 0.0]
+    assert followed and all(o.target_ned_m is not None for o in followed)
+    # Measured 4.6 / 4.3 / 2.9 cm (2026-12-21); velocity setpoints 5.3 / 5.4 / 3.8 cm.
+    assert _worst(s) < 0.07

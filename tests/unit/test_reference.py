@@ -157,6 +157,37 @@ def test_the_law_corrects_only_across_the_path() -> None:
     assert trajectory_velocity(ref, (0.3, 0.2, -0.1)) == pytest.approx((V, 0.2, -0.1))
 
 
+def test_a_share_of_the_law_s_correction() -> None:
+    ref = Reference(
+        (1.0, 0.0, 0.0), (V, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0, V, 1.0, (1.0, 0.0, 0.0)
+    )
+    assert trajectory_velocity(ref, (0.3, 0.2, -0.1), 0.5) == pytest.approx((V, 0.1, -0.05))
+    assert trajectory_velocity(ref, (0.3, 0.2, -0.1), 0.0) == pytest.approx((V, 0.0, 0.0))
+
+
+def test_the_arc_s_acceleration_is_sent_its_lead_time_early() -> None:
+    g, rp = _guidance(CORNER, trajectory_accel_lead_s=0.4)
+    arc = g.corners[1].fillet
+    assert arc is not None
+    # 0.1 m before the arc's entry at 0.5 m/s: the arc is 0.2 s ahead, within the 0.4 s.
+    before = (10.0 - arc.tangent_m - 0.1 - V * DT_S, 0.0, LEVEL)
+    state = start_reference(rp, before, (V, 0.0, 0.0), 0)
+    _, ref = step_reference(rp, state, before, DT_S)
+    assert rp.pieces[_piece_of(rp, ref.s_m)].fillet is None  # still on the straight part
+    # The centripetal term of the arc's point 0.2 m on (0.1 m into it, at φ = 0.1 m / r):
+    # V²/r towards the centre there, (-sin φ, cos φ, 0) on a turn from north to east.
+    phi = 0.1 / arc.radius_m
+    a_c = V * V / arc.radius_m
+    assert ref.accel_ned_m_s2 == pytest.approx((-a_c * math.sin(phi), a_c * math.cos(phi), 0.0))
+    _, rp0 = _guidance(CORNER)
+    _, ref0 = step_reference(rp0, start_reference(rp0, before, (V, 0.0, 0.0), 0), before, DT_S)
+    assert ref0.accel_ned_m_s2 == pytest.approx((0.0, 0.0, 0.0))
+
+
+def _piece_of(rp: ReferencePath, s_m: float) -> int:
+    return next(k for k, pc in enumerate(rp.pieces) if pc.s0_m <= s_m <= pc.s0_m + pc.length_m)
+
+
 def test_trajectory_setpoints_need_corner_arcs() -> None:
     with pytest.raises(GuidanceError, match="setpoints = 'trajectory' needs corner arcs"):
         method_params("paper", V, setpoints="trajectory")
