@@ -34,7 +34,7 @@ from fplir_companion.cli.session import (
     telemetry_line,
 )
 from fplir_companion.errors import FplirError
-from fplir_companion.guidance.params import METHODS, SETPOINT_MODES, method_params
+from fplir_companion.guidance.params import METHODS, SETPOINT_MODES, Setpoints, method_params
 from fplir_companion.guidance.path import WaypointPath
 
 if TYPE_CHECKING:
@@ -187,7 +187,7 @@ def _compare_params(
     path_file: str,
     speed: float | None,
     methods: Sequence[str],
-    setpoints: str | None = None,
+    setpoints: Setpoints | None = None,
 ) -> tuple[float, list[Any]]:
     """The cruise speed and the parameters each method flies with on ``model`` (None: AUTO),
     refused (``files.limits``) when beyond the built-in safety limits. ``setpoints`` (None:

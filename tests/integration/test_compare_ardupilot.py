@@ -197,3 +197,33 @@ def test_improved_follows_paper_abc_tighter_than_auto_in_no_more_time(
     assert worst_imp < worst_auto, (imp["corners"], auto["corners"])
     # In no more time: the path's duration within one position period per corner of AUTO's.
     assert imp["duration_s"] <= auto["duration_s"] + 0.15, (imp["duration_s"], auto["duration_s"])
+
+
+#: paper-abc at 0.5 m/s on the FPLIR under ArduCopter (2026-12-21, docs/benchmarks.md): AUTO's
+#: worst corner 8.0-8.1 cm in 55.6 s of path time; improved with trajectory setpoints 4.4-5.9
+#: cm in 53.7-54.2 s. The bound is AUTO's worst: a trajectory flight that loses to it fails.
+TRAJECTORY_CORNER_MAX_M = 0.08
+
+
+@pytest.mark.timeout(120)
+def test_improved_flies_paper_abc_with_trajectory_setpoints(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # ArduCopter's GUIDED takes position + velocity + acceleration (type_mask 0x800) as
+    # set_destination_posvelaccel: its position controller tracks the planned reference.
+    if FOUND_ERROR is not None:
+        pytest.fail(str(FOUND_ERROR), pytrace=False)
+    paper_abc = Path(__file__).resolve().parents[2] / "config" / "paths" / "paper-abc.toml"
+    argv = ["compare", "--model", "ardupilot", "--physics", "fplir", "--methods", "improved"]
+    rc = main([*argv, "--setpoints", "trajectory", "--path", str(paper_abc), "--speed", "0.5",
+               "--json"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    (r,) = json.loads(out.strip().splitlines()[-1])["runs"]
+    assert r["completed"] is True and r["method"] == "improved"
+    assert [c["index"] for c in r["corners"]] == [1, 2, 3]
+    assert all(c["switch_time_s"] is not None for c in r["corners"])
+    worst = max(c["max_error_m"] for c in r["corners"])
+    assert worst < TRAJECTORY_CORNER_MAX_M, r["corners"]
+    # 26.4 m of filleted path at 0.5 m/s with the corners slowed: about 54 s, never much more.
+    assert r["duration_s"] < 60.0, r["duration_s"]

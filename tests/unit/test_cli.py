@@ -112,6 +112,17 @@ def test_every_shipped_path_checks(capsys: pytest.CaptureFixture[str]) -> None:
         assert main(["check", "--path", str(f)]) == 0, f
 
 
+def test_trajectory_setpoints_are_refused_on_the_kinematic_model(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["compare", "--setpoints", "trajectory"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "--setpoints" in line and "use --model sitl or ardupilot" in line
+    with pytest.raises(SystemExit) as exc:
+        main(["compare", "--model", "sitl", "--setpoints", "position"])
+    assert exc.value.code == 2
+
+
 def test_nan_speed_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["compare", "--speed", "nan"])

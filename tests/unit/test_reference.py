@@ -158,9 +158,7 @@ def test_the_law_corrects_only_across_the_path() -> None:
 
 
 def test_a_share_of_the_law_s_correction() -> None:
-    ref = Reference(
-        (1.0, 0.0, 0.0), (V, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0, V, 1.0, (1.0, 0.0, 0.0)
-    )
+    ref = Reference((1.0, 0.0, 0.0), (V, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0, V, 1.0, (1.0, 0.0, 0.0))
     assert trajectory_velocity(ref, (0.3, 0.2, -0.1), 0.5) == pytest.approx((V, 0.1, -0.05))
     assert trajectory_velocity(ref, (0.3, 0.2, -0.1), 0.0) == pytest.approx((V, 0.0, 0.0))
 
