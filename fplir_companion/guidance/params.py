@@ -115,7 +115,7 @@ class GuidanceParams:
         the reference's velocity (0: none, the autopilot's position controller alone pulls
         the vehicle onto the path; 1: all of it, on top of that pull). All of it pulls
         twice, and overshoots: on paper-abc at 0.5 m/s under ArduCopter, 8.5 / 10.2 / 7.9 cm
-        at the corners against 3.8 / 4.9 / 4.4 cm with half (docs/benchmarks.md).
+        at the corners against 3.8 / 4.9 / 4.4 cm with half (docs/tuning.md).
     trajectory_accel_lead_s:
         With ``trajectory`` setpoints: the centripetal acceleration sent is the reference's
         this much later along the path (s), so that it reaches the rotors, through the
@@ -271,7 +271,8 @@ VEHICLE_PROFILE: dict[str, ProfileValue] = {
     "settling_time_s": 1.5,
     "lead_time_s": 0.1,
     # Trajectory setpoints: its position controller pulls hard enough alone (paper-abc at
-    # 0.5 m/s: 4.6 / 4.3 / 2.9 cm, and 7.9 / 7.2 / 5.9 cm with half the law's correction).
+    # 0.5 m/s: 4.6-5.0 / 4.3-4.6 / 2.9 cm, and 5.5 / 5.3 / 4.5 cm with all the law's
+    # correction; docs/tuning.md).
     "trajectory_cross_track_weight": 0.0,
 }
 
@@ -290,8 +291,8 @@ ARDUPILOT_PROFILE: dict[str, ProfileValue] = {
     "settling_time_s": 1.5,
     "lead_time_s": 0.2,
     # Trajectory setpoints: the arc's acceleration sent 0.25 s early, through the FPLIR's
-    # attitude and rotor lags (paper-abc at 0.5 m/s: 3.5-4.6 / 4.8-5.9 / 2.8-4.7 cm with
-    # 0.2-0.3 s, 4.2 / 5.8 / 6.6 cm without; docs/benchmarks.md).
+    # attitude and rotor lags (paper-abc at 0.5 m/s, with half the law's correction:
+    # 3.7 / 5.6 / 3.4 cm; neither: 4.2 / 5.8 / 6.6 cm; docs/tuning.md).
     "trajectory_accel_lead_s": 0.25,
 }
 

@@ -44,6 +44,11 @@ so every safety rule is a unit test:
   ``min_clearance_m``: brake and hold (zero-velocity setpoints) until the pilot takes over.
 - **Limits**: every setpoint is finite, its speed at most ``max_speed_m_s`` and its
   acceleration at most ``max_accel_m_s2``; a non-finite guidance output brakes instead.
+- **Trajectory setpoints** (``setpoints = "trajectory"``, ``mission.trajectory``): each step's
+  setpoint is the planned reference (``guidance.reference``) as position, velocity and
+  acceleration, restarted from the vehicle whenever the steps restart (a hand-over, stale
+  telemetry, a reboot, a pause); a hold or a pause sends the point held, at rest. The law's next
+  step turns from its own velocity, not the one sent. Brakes are velocity setpoints.
 - **Timed holds** (``WaypointPath.hold_s``, a mission's NAV_LOITER_TIME): the path is flown as
   consecutive pieces cut at its hold waypoints (``guidance.path.split_at_holds``), so guidance
   reaches each hold waypoint as a path end (its end radius, slowing to a crawl, no corner arc)

@@ -200,8 +200,9 @@ def test_improved_follows_paper_abc_tighter_than_auto_in_no_more_time(
 
 
 #: paper-abc at 0.5 m/s on the FPLIR under ArduCopter (2026-12-21, docs/benchmarks.md): AUTO's
-#: worst corner 8.0-8.1 cm in 55.6 s of path time; improved with trajectory setpoints 4.4-5.9
-#: cm in 53.7-54.2 s. The bound is AUTO's worst: a trajectory flight that loses to it fails.
+#: worst corner 7.9-8.1 cm in 55.6 s of path time; improved with trajectory setpoints and the
+#: ``ardupilot`` profile 5.6 cm at worst (3.7 / 5.6 / 3.4) in 54.0 s, 4.4-5.9 cm with the values
+#: tried around it. The bound is AUTO's worst: a trajectory flight that loses to it fails.
 TRAJECTORY_CORNER_MAX_M = 0.08
 
 
