@@ -33,7 +33,13 @@ from typing import Any
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.limits import check_accel, check_heights, config_name, flight_speed
-from fplir_companion.guidance.params import GuidanceParams, for_vehicle, method_params
+from fplir_companion.guidance.params import (
+    SETPOINT_MODES,
+    GuidanceParams,
+    ProfileValue,
+    for_vehicle,
+    method_params,
+)
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.sim.experiments import Run, simulate_kinematic
@@ -59,10 +65,8 @@ class Knob:
     log:
         Searched on a log scale.
     choices:
-        A categorical knob's values (then ``low`` and ``high`` are unused). None of today's
-        knobs is one; the setpoint mode (velocity or trajectory setpoints) will be: a row
-        ``Knob("setpoints", choices=("velocity", "trajectory"), ...)`` here, and ``cli.tune``
-        asks the optimiser for a category.
+        A categorical knob's values (then ``low`` and ``high`` are unused): the setpoint mode
+        (``setpoints``), which ``cli.search`` asks the optimiser for as a category.
     models:
         The models on which the knob does anything.
     what:
@@ -92,6 +96,26 @@ KNOBS: tuple[Knob, ...] = (
     Knob("fillet_lateral_accel_m_s2", 0.5, 2.0, what="lateral acceleration of an arc (m/s²)"),
     Knob(
         "corner_deviation_m", 0.005, 0.1, log=True, what="corner deviation floor of the speed (m)"
+    ),
+    Knob(
+        "setpoints",
+        choices=SETPOINT_MODES,
+        models=_VEHICLES,
+        what="velocity setpoints, or trajectory setpoints (position + velocity + acceleration)",
+    ),
+    Knob(
+        "trajectory_cross_track_weight",
+        0.0,
+        1.0,
+        models=_VEHICLES,
+        what="share of the law's cross-track correction in a trajectory setpoint",
+    ),
+    Knob(
+        "trajectory_accel_lead_s",
+        0.0,
+        0.5,
+        models=_VEHICLES,
+        what="how early a trajectory setpoint sends an arc's acceleration (s)",
     ),
 )
 KNOB_NAMES: tuple[str, ...] = tuple(k.name for k in KNOBS)
@@ -266,7 +290,7 @@ class Flyer:
     speedup: float = 10.0
     sitl: Any = None
 
-    def params(self, case: Case, values: Mapping[str, float | bool]) -> GuidanceParams:
+    def params(self, case: Case, values: Mapping[str, ProfileValue]) -> GuidanceParams:
         """``improved`` at the case's speed with the base profile and ``values`` on it."""
         p = for_vehicle(method_params("improved", case.speed_m_s), autopilot=self.base)  # type: ignore[arg-type]
         return replace(p, **values)  # type: ignore[arg-type]

@@ -180,3 +180,20 @@ def test_a_study_made_for_another_search_is_refused(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "made for another search (knobs differs)" in err
     assert len(_trials(study)) == 1
+
+
+def test_the_setpoint_mode_is_a_categorical_knob_of_the_vehicle_models() -> None:
+    from fplir_companion.errors import ConfigError
+    from fplir_companion.sim.tuning import knobs_for
+
+    (k,) = knobs_for(["setpoints"], "ardupilot")
+    assert k.choices == ("velocity", "trajectory")
+    with pytest.raises(ConfigError, match="does nothing on the kinematic model"):
+        knobs_for(["setpoints"], "kinematic")
+    # A trial's category is a profile value like any other.
+    params = Flyer("sitl", "builtin").params(_case(), {"setpoints": "trajectory"})
+    assert params.setpoints == "trajectory"
+    assert (
+        params.trajectory_cross_track_weight
+        == VEHICLE_PROFILES["builtin"]["trajectory_cross_track_weight"]
+    )
