@@ -121,7 +121,7 @@ def test_paper_abc_flown_with_trajectory_setpoints() -> None:
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
     path = load_path(config_dir() / "paths" / "paper-abc.toml")
     params = replace(service_params(cfg, "improved", 0.5), setpoints="trajectory")
-    report = asyncio.run(fly_in_sitl(cfg, path, params, speedup=SPEEDUP))
+    report = asyncio.run(fly_in_sitl(cfg, path, params, speedup=SPEEDUP, sitl_args=LOCKSTEP))
     assert report.completed, report.summary
     assert report.failsafes == []
     s = report.summary
