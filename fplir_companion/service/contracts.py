@@ -165,6 +165,9 @@ class CycleReport:
     aborted:
         ``aborted by operator NAME in PHASE of STEP`` when a ground station's abort ended the
         cycle on the line (then also its ``failure``), else "".
+    wheel_refreshes:
+        Wheel commands sent again while walking (``ServiceLoop.refresh_wheels``: the motor
+        controller's deadman, ``mission.wheels``), unacknowledged.
     """
 
     completed: bool
@@ -179,6 +182,7 @@ class CycleReport:
     control_s: float = 0.0
     longest_gap_s: float = 0.0
     aborted: str = ""
+    wheel_refreshes: int = 0
 
     @property
     def setpoint_rate_hz(self) -> float:

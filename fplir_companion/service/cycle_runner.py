@@ -15,6 +15,17 @@ is streaming (no descent, no climb), the wheels commanded to 0 when walking
 fresh positions resume the phase where it was (the walk commanded again). A phase's deadline is
 measured on the vehicle clock (``service.clock``) and fires whether positions come or not.
 
+The robot's motor controller brakes a wheel command that is not refreshed within
+``WALK_DEADMAN_S`` of vehicle time (``mission.wheels``: a service that dies mid-walk leaves the
+robot standing, not walking on toward a tower). So while walking the command in force is sent
+again every ``WALK_REFRESH_S`` (``ServiceLoop.refresh_wheels``, at the end of every wake-up of
+the line step), without waiting for its acknowledgement; only a change of command waits for
+its own, as before, and it becomes the command refreshed when it is sent (no refresh of the
+one before can follow it). Stale positions stop the refreshes with the wheels (the stale rule
+commands 0 and nothing restarts them until fresh positions command the walk again), and so do
+a pause, an abort, a stop and the walk's own end. A ``walk deadman`` STATUSTEXT (the SITL
+sends one when its deadman brakes) is an event.
+
 The stop event (SIGTERM/SIGINT) ends it as a collision does: whatever step flies is halted,
 the wheels are braked, and, if the vehicle is armed, it is braked and handed over to the hold
 mode (``ServiceLoop.brake_and_hand_over``). Steps are shown and published by their plan keys.
@@ -68,6 +79,7 @@ from fplir_companion.mission.cycle import (
 from fplir_companion.mission.logic import Event, Setpoint
 from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
 from fplir_companion.mission.stale import StaleWatch
+from fplir_companion.mission.wheels import DEADMAN_TEXT_PREFIX
 from fplir_companion.service.clock import PhaseDeadline
 from fplir_companion.service.collector import steady_collector
 from fplir_companion.service.commands import ServiceCommands
@@ -278,6 +290,7 @@ class _CycleRunner:
             self.control_s,
             self.longest_gap_s,
             cyc.aborted,
+            self.loop.wheels.sent,
         )
 
     # --- tasks ---------------------------------------------------------------------------------
@@ -420,6 +433,9 @@ class _CycleRunner:
             elif cmd.kind == "takeoff":
                 await link.takeoff(cmd.value)
             else:
+                # The command in force from now: refreshes (of it, never of the one before)
+                # go out while its acknowledgement is waited for.
+                self.loop.wheels_commanded(cmd.value)
                 await link.command_long(
                     c.MAV_CMD_DO_SET_ACTUATOR, (cmd.value,), name=f"walk {cmd.value:+.3f}"
                 )
@@ -480,7 +496,9 @@ class _CycleRunner:
 
     def _note(self, msg: StatusText) -> None:
         """A STATUSTEXT (the loop logs it): the first CRITICAL ``collision ...`` halts the
-        cycle."""
+        cycle; a ``walk deadman ...`` is an event (the wheels were braked by the robot)."""
+        if msg.text.lower().startswith(DEADMAN_TEXT_PREFIX):
+            self._event("walk_deadman", msg.text)
         if (
             not self.collision
             and msg.severity <= c.MAV_SEVERITY_CRITICAL
@@ -704,6 +722,9 @@ class _LineStep(Step):
 
     def after(self, now_s: float) -> None:
         self._commanded()
+        if self.cyc.phase == CyclePhase.WALK and not self.stale.stale and not self.r.halt.is_set():
+            # The wheel command in force again, when due (module doc): never while stale.
+            self.loop.refresh_wheels()
         self.r._flush()
         shown = (self.cyc.index, self.cyc.phase)
         if shown != self.shown:

@@ -24,6 +24,10 @@ subscription. What it does, once, for every phase:
   watchdog only after READY=1), and READY=1 goes out once per run (``ready``).
 - **The send path** (``send``): one non-blocking setpoint, counted; a non-finite one is logged
   and never reaches the autopilot.
+- **The wheels** (``stop_wheels``, ``wheels_commanded``, ``refresh_wheels``): the robot's
+  motor controller brakes a wheel command that is not refreshed within ``WALK_DEADMAN_S``
+  (``mission.wheels``), so the command in force goes out again every ``WALK_REFRESH_S`` of
+  vehicle time while the step asks for it, without waiting; a stop is never refreshed.
 - **Brake and hand-over** (``brake_and_hand_over``): at a stop or a failure, the wheels braked
   (on the line), zero-velocity setpoints, then the hold mode (``service.link.hand_over``).
 """
@@ -51,6 +55,7 @@ from fplir_companion.mavlink.messages import (
     StatusText,
 )
 from fplir_companion.mission.logic import Setpoint
+from fplir_companion.mission.wheels import WheelRefresh
 from fplir_companion.service.clock import VehicleClock
 from fplir_companion.service.contracts import Notifier
 from fplir_companion.service.link import hand_over
@@ -171,6 +176,8 @@ class ServiceLoop:
         self._last_ping = -math.inf
         self._state_due_s: float | None = None
         self._ready = False
+        #: The wheel command in force and when it is refreshed (``refresh_wheels``).
+        self.wheels = WheelRefresh()
 
     def close(self) -> None:
         """Stop receiving (the link itself is the caller's)."""
@@ -319,14 +326,34 @@ class ServiceLoop:
 
     def stop_wheels(self) -> None:
         """MAV_CMD_DO_SET_ACTUATOR 0 (the wheels braked), sent once without waiting: it must
-        go out when nothing comes back (a cut link) and never end the run."""
+        go out when nothing comes back (a cut link) and never end the run. Nothing is
+        refreshed after it (``wheels``) until the next wheel command."""
+        self.wheels.braked()
+        self._send_wheels(0.0)
+
+    def wheels_commanded(self, cmd: float) -> None:
+        """Wheel command ``cmd`` is going out (acknowledged, by the caller): the command in
+        force, refreshed from now on (``refresh_wheels``)."""
+        self.wheels.commanded(cmd, self.vehicle_s())
+
+    def refresh_wheels(self) -> bool:
+        """The wheel command in force sent again when its refresh is due (the motor
+        controller's deadman, ``mission.wheels``): without waiting for its acknowledgement,
+        never blocking the loop. Whether one went out."""
+        cmd = self.wheels.due(self.vehicle_s())
+        if cmd is None:
+            return False
+        self._send_wheels(cmd)
+        return True
+
+    def _send_wheels(self, cmd: float) -> None:
         with contextlib.suppress(LinkError, ValueError):
             self.link.send_message(
                 codec.command_long_message(
                     self.link.target_sysid,
                     self.link.target_compid,
                     c.MAV_CMD_DO_SET_ACTUATOR,
-                    (0.0,),
+                    (cmd,),
                 )
             )
 

@@ -2,8 +2,9 @@
 
 The vehicle clock between positions, a phase's deadline with no position, the stale-telemetry
 rule, the watchdog period from ``WATCHDOG_USEC``, the heading of a brake before guidance has
-one, the walk commanded again after a stop, and the cycle's line step failing a phase whose
-deadline passes while no position comes (its times given, no clock read).
+one, the walk commanded again after a stop, the cycle's line step failing a phase whose
+deadline passes while no position comes, and its refresh of the wheel command while walking
+(its times given, no clock read).
 """
 
 from __future__ import annotations
@@ -20,11 +21,18 @@ from fplir_companion.guidance.params import for_vehicle, method_params
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.flavour import ARDUPILOT
-from fplir_companion.mavlink.messages import Attitude, ExtendedSysState, LocalPosition, Message
+from fplir_companion.mavlink.messages import (
+    Attitude,
+    ExtendedSysState,
+    LocalPosition,
+    Message,
+    StatusText,
+)
 from fplir_companion.mission.cycle import CycleParams, CyclePhase, WorkCycle
 from fplir_companion.mission.logic import MissionLogic, Phase
 from fplir_companion.mission.plan import PlannedWalk
 from fplir_companion.mission.stale import StaleWatch
+from fplir_companion.mission.wheels import WALK_DEADMAN_S, WALK_REFRESH_S, deadman_text
 from fplir_companion.service import cycle_runner
 from fplir_companion.service.clock import PhaseDeadline, VehicleClock
 from fplir_companion.service.contracts import ServiceOptions
@@ -231,4 +239,57 @@ def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent() -> 
     brake = step.on_tick(timeout_s + 0.01)
     assert brake is not None and brake.brake and brake.vel_ned_m_s == (0.0, 0.0, 0.0)
     assert brake.yaw_rad == sp.yaw_rad
+    runner.loop.close()
+
+
+def test_walking_refreshes_the_wheel_command_and_never_while_stale_or_stopped() -> None:
+    walk_msg = ("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.6)
+    stop_msg = ("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.0)
+    runner, link = _runner_in(CyclePhase.WALK)
+    loop = runner.loop
+    loop.clock.position(10.0, loop.now_s())  # vehicle time 10 s now
+    step = cycle_runner._LineStep(runner)
+    loop.wheels_commanded(0.6)  # the walk's command goes out (its ACK waited for elsewhere)
+    step.after(0.0)
+    assert link.sent == []  # the first refresh is due WALK_REFRESH_S after it
+    loop._t0 -= WALK_REFRESH_S  # the vehicle clock carried 0.1 s on
+    step.after(0.0)
+    step.after(0.0)
+    assert link.sent == [walk_msg]  # once, unacknowledged
+    loop._t0 -= 3.0 * WALK_REFRESH_S  # a late wake-up: one refresh, not three
+    step.after(0.0)
+    step.after(0.0)
+    assert link.sent == [walk_msg, walk_msg] and loop.wheels.sent == 2
+    # Stale positions: the wheels commanded to 0 and nothing refreshed after it, fresh or not.
+    timeout_s = runner.cfg.safety.telemetry_timeout_s
+    loop._t0 -= timeout_s + 0.1
+    now = loop.now_s()
+    assert step.on_tick(now) is None and step.stale.stale
+    step.after(now)
+    assert link.sent[-1] == stop_msg
+    loop.clock.position(12.0, loop.now_s())
+    step.on_tick(loop.now_s())
+    assert not step.stale.stale
+    loop._t0 -= 1.0
+    step.after(loop.now_s())
+    assert link.sent.count(walk_msg) == 2 and link.sent[-1] == stop_msg
+    # The walk commanded again (fresh positions): refreshed again; a halt stops that.
+    loop.wheels_commanded(0.6)
+    loop._t0 -= WALK_REFRESH_S
+    step.after(loop.now_s())
+    assert link.sent[-1] == walk_msg and link.sent.count(walk_msg) == 3
+    runner.halt.set()
+    loop._t0 -= WALK_REFRESH_S
+    step.after(loop.now_s())
+    assert link.sent.count(walk_msg) == 3
+    assert loop.wheels.sent == 3
+    loop.close()
+
+
+def test_a_deadman_statustext_is_an_event() -> None:
+    runner, _link = _runner_in(CyclePhase.WALK)
+    runner._watch_message(StatusText(4, deadman_text(WALK_DEADMAN_S), 0, 0))
+    walk_events = [e for e in runner.events if e["event"] == "walk_deadman"]
+    assert [e["detail"] for e in walk_events] == ["walk deadman: no command for 0.40 s, braked"]
+    assert runner.cycle.phase == CyclePhase.WALK  # not a collision: nothing else changes
     runner.loop.close()

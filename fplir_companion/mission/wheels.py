@@ -1,0 +1,87 @@
+"""The walking wheels' deadman: the rule between the walk's commands and the robot's motor
+controller, and when the service sends the command in force again (pure: time is an argument).
+
+The walk is commanded with MAV_CMD_DO_SET_ACTUATOR (param1 the wheel command in [-1, 1] of
+the maximum walking speed, 0 brakes). A command that stayed set for ever would keep the robot
+walking when the service dies (SIGKILL, a crash, a hung process, a cut link): toward a tower,
+with nobody to stop it. So the motor controller holds a nonzero command only while it is
+refreshed (``WALK_DEADMAN_S``), and the service refreshes the command in force while it walks
+(``WALK_REFRESH_S``, ``WheelRefresh``). Both the service and the SITL (``sitl.wheels``) import
+this module, so the two sides of the rule cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+#: The motor controller's deadman (s of vehicle time): with no wheel command (DO_SET_ACTUATOR)
+#: for this long, it commands 0 by itself (the wheels braked). A robot walking at the full
+#: 0.5 m/s then walks at most 0.20 m after the last command before the brake, and the brake
+#: stops the wheels within 1.5 cm and 0.05 s (its hanging body settles within 0.21 s, 2.5 cm):
+#: the service killed mid-walk, the robot has walked at most 0.25 m after it and stands still
+#: within 0.5 s of the last command. (A deadman of 0.5 s would let it walk 0.275 m when the
+#: service dies just after a refresh.)
+WALK_DEADMAN_S = 0.4
+
+#: How often the service sends the wheel command in force again while walking (s of vehicle
+#: time): four refreshes per deadman, so the wheels keep turning through three lost or late
+#: ones (a loaded computer, a dropped datagram).
+WALK_REFRESH_S = 0.1
+
+#: The first words of the STATUSTEXT the SITL sends when its deadman brakes the wheels.
+DEADMAN_TEXT_PREFIX = "walk deadman"
+
+
+def deadman_text(deadman_s: float) -> str:
+    """The STATUSTEXT of a deadman's brake (at most 50 characters, as STATUSTEXT carries)."""
+    return f"{DEADMAN_TEXT_PREFIX}: no command for {deadman_s:.2f} s, braked"
+
+
+@dataclass
+class WheelRefresh:
+    """When the wheel command in force goes out again (the service's side of the deadman).
+
+    ``commanded`` when a wheel command goes out (a change, sent before its acknowledgement is
+    waited for, so no refresh of the previous command can follow it); ``braked`` when the
+    wheels are commanded to 0 without one (stale positions, a stop, the operator's pause or
+    abort); ``due`` at every wake-up of the loop gives the command to send again, or None. A 0
+    is never refreshed (the motor controller holds 0 by itself), and the next refresh is due a
+    period after the last send, so a late wake-up never sends a burst.
+
+    Attributes
+    ----------
+    period_s : the refresh period (s of vehicle time).
+    cmd : the wheel command in force, in [-1, 1].
+    due_s : vehicle time of the next refresh (inf: none).
+    sent : refreshes handed out by ``due``.
+    """
+
+    period_s: float = WALK_REFRESH_S
+    cmd: float = 0.0
+    due_s: float = math.inf
+    sent: int = 0
+
+    def commanded(self, cmd: float, now_s: float) -> None:
+        """Wheel command ``cmd`` went out at vehicle time ``now_s`` (NaN: not known yet, the
+        first refresh then due at once)."""
+        self.cmd = cmd
+        if cmd == 0.0:
+            self.due_s = math.inf
+        elif math.isfinite(now_s):
+            self.due_s = now_s + self.period_s
+        else:
+            self.due_s = -math.inf
+
+    def braked(self) -> None:
+        """The wheels were commanded to 0: nothing to refresh until the next command."""
+        self.commanded(0.0, math.nan)
+
+    def due(self, now_s: float) -> float | None:
+        """The command to send again at vehicle time ``now_s``, or None (not due, nothing to
+        refresh, or ``now_s`` not known)."""
+        if not (math.isfinite(now_s) and now_s >= self.due_s):
+            return None
+        self.due_s = now_s + self.period_s
+        self.sent += 1
+        return self.cmd
