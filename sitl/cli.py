@@ -17,6 +17,7 @@ from fplir_companion.errors import ConfigError
 from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.files.keyfile import read_key
 from fplir_companion.guidance.conductors import Conductor, Tower
+from fplir_companion.mission.wheels import WALK_DEADMAN_S
 from sitl.line import LineModel
 from sitl.sim import SimConfig
 from sitl.wind import Wind
@@ -55,6 +56,16 @@ def _positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not (math.isfinite(v) and v > 0.0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def _deadman(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v > 0.0:  # inf allowed: a wheel command then stays set for ever
+        raise argparse.ArgumentTypeError(f"must be a positive number or inf, got {text!r}")
     return v
 
 
@@ -121,6 +132,13 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
         help="conductor file: the robot can land and walk on its conductors (builtin only)",
     )
     p.add_argument(
+        "--walk-deadman-s",
+        type=_deadman,
+        default=None,
+        help="with --conductors: a wheel command not refreshed for this long brakes the wheels "
+        f"(s of vehicle time, default {WALK_DEADMAN_S:g}; inf: never)",
+    )
+    p.add_argument(
         "--autopilot",
         choices=AUTOPILOTS,
         default="builtin",
@@ -160,6 +178,8 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
             raise UsageError("--ardupilot-bin needs --autopilot ardupilot")
         if ns.ardupilot_defaults is not None:
             raise UsageError("--ardupilot-defaults needs --autopilot ardupilot")
+    if ns.walk_deadman_s is not None and ns.conductors is None:
+        raise UsageError("--walk-deadman-s needs --conductors (the wheels walk on the line)")
     signing_key = _signing_key(ns.signing_key, ns.autopilot)
     serve_text = DEFAULT_SERVE if ns.serve is None else ns.serve
     serve = None if serve_text == "none" else _host_port(serve_text, ("tcpin",))
@@ -168,6 +188,7 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
         start_ned_m=(ns.start[0], ns.start[1], 0.0),
         wind=Wind(ns.wind, ns.gust, ns.seed),
         line=_line(ns.conductors, ns.autopilot),
+        walk_deadman_s=WALK_DEADMAN_S if ns.walk_deadman_s is None else ns.walk_deadman_s,
     )
     return ServerConfig(
         outs,

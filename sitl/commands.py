@@ -169,9 +169,10 @@ class Commands:
             result, after = ok, self.streams.send_home
         elif command == _M.MAV_CMD_DO_SET_ACTUATOR:
             # The walking wheels: param1 in [-1, 1] of the line's max walking speed (0 brakes),
-            # positive toward increasing arc length of the conductor (docs/sitl.md).
+            # positive toward increasing arc length of the conductor; held only while it is
+            # refreshed (the motor controller's deadman, sitl.wheels; docs/sitl.md).
             if self.sim.config.line is not None and math.isfinite(p[0]) and abs(p[0]) <= 1.0:
-                self.sim.walk_cmd = p[0]
+                self.sim.command_walk(p[0])
                 result = ok
             else:
                 result = _M.MAV_RESULT_DENIED

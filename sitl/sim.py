@@ -19,10 +19,13 @@ from sitl.dynamics import (
     total_thrust_n,
 )
 from sitl.line import NO_CONTACT, Contact, LineModel
+from sitl.wheels import DEFAULT_DEADMAN_S, WheelController
 from sitl.wind import Wind
 
 #: MAV_SEVERITY_CRITICAL, the severity of a collision's STATUSTEXT.
 SEVERITY_CRITICAL = 2
+#: MAV_SEVERITY_WARNING, the severity of the wheels' deadman STATUSTEXT.
+SEVERITY_WARNING = 4
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,9 @@ class SimConfig:
     line : LineModel or None
         The conductors and towers (``fplir-sitl --conductors``): the robot can land, hang and
         walk on the conductors, and touching them anywhere else (or a tower) is a collision.
+    walk_deadman_s : float
+        The walking motor's deadman (``sitl.wheels``; ``fplir-sitl --walk-deadman-s``): a
+        nonzero wheel command not refreshed for this long (s) falls to 0; inf: never.
     """
 
     rate_hz: float = 400.0
@@ -51,6 +57,7 @@ class SimConfig:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     autopilot: AutopilotParams = field(default_factory=AutopilotParams)
     line: LineModel | None = None
+    walk_deadman_s: float = DEFAULT_DEADMAN_S
 
 
 class Simulation:
@@ -71,8 +78,8 @@ class Simulation:
         self.state: RigidBodyState = resting_state(n, e, config.start_yaw_rad)
         self.autopilot = Autopilot(config.vehicle, config.autopilot)
         self.autopilot.update(self.state, 0.0, self.dt_s)
-        #: Walking command in [-1, 1] of the line's max walking speed (DO_SET_ACTUATOR).
-        self.walk_cmd = 0.0
+        #: The walking motor's controller: the wheel command (DO_SET_ACTUATOR) and its deadman.
+        self.wheels = WheelController(config.walk_deadman_s)
         #: The line's contact in the last step.
         self.contact: Contact = NO_CONTACT
         #: The first collision (``collision with A1 at ...``), or "": the vehicle then stops.
@@ -84,6 +91,17 @@ class Simulation:
         """Simulated time since boot, s."""
         return self.steps * self.dt_s
 
+    @property
+    def walk_cmd(self) -> float:
+        """The wheel command in force, in [-1, 1] of the line's max walking speed (0 after the
+        deadman braked the wheels)."""
+        return self.wheels.cmd
+
+    def command_walk(self, cmd: float) -> None:
+        """A wheel command (MAV_CMD_DO_SET_ACTUATOR param1) received now: in force from the
+        next step, held while it is refreshed within ``walk_deadman_s``."""
+        self.wheels.command(cmd, self.time_s)
+
     def step(self) -> None:
         """Advance one physics step: control from the current state, then integrate."""
         t = self.steps * self.dt_s
@@ -91,11 +109,14 @@ class Simulation:
             self.steps += 1
             return
         cmd = self.autopilot.update(self.state, t, self.dt_s)
+        braked = self.wheels.update(t)
+        if braked:
+            self._statustexts.append((SEVERITY_WARNING, braked))
         line = self.config.line
         external = None
         if line is not None:
             thrust_n = total_thrust_n(self.config.vehicle, self.state.rotor_rpm)
-            self.contact = line.contact(self.state, thrust_n, self.walk_cmd)
+            self.contact = line.contact(self.state, thrust_n, self.wheels.cmd)
             if self.contact.collision:
                 self._stop(self.contact.collision, self.contact.collision_detail)
                 self.steps += 1

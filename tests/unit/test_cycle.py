@@ -36,6 +36,7 @@ from fplir_companion.mission.cycle import (
     wind_reference_step,
 )
 from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff
+from fplir_companion.mission.wheels import WheelRefresh
 from fplir_companion.service.planning import plan_mission_file
 from sitl.autopilot import GuidedTarget, Mode
 from sitl.dynamics import RigidBodyState, euler_from_quat, quat_from_yaw
@@ -74,9 +75,11 @@ def _hovering_at(sim: Simulation, pos: tuple[float, float, float], yaw_rad: floa
 
 
 def _fly(cycle: WorkCycle, sim: Simulation, until: CyclePhase, max_s: float) -> None:
-    """Run the cycle at 20 Hz of vehicle time until ``until`` (bounded in vehicle time)."""
+    """Run the cycle at 20 Hz of vehicle time until ``until`` (bounded in vehicle time), the
+    wheel command refreshed as the service refreshes it (the SITL's deadman brakes it else)."""
     ap = sim.autopilot
     end_s = sim.time_s + max_s
+    wheels = WheelRefresh()
     while cycle.phase != until and sim.time_s < end_s:
         assert not sim.collision, sim.collision
         st = sim.state
@@ -92,7 +95,11 @@ def _fly(cycle: WorkCycle, sim: Simulation, until: CyclePhase, max_s: float) -> 
             elif c.kind == "takeoff":
                 assert ap.takeoff(c.value, sim.time_s).accepted
             else:
-                sim.walk_cmd = c.value
+                sim.command_walk(c.value)
+                wheels.commanded(c.value, sim.time_s)
+        again = wheels.due(sim.time_s)
+        if again is not None:
+            sim.command_walk(again)
         if out.setpoint is not None:
             sp = out.setpoint
             target = GuidedTarget(

@@ -10,6 +10,7 @@ import pytest
 from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.guidance.conductors import Conductor, Tower, point_along
 from fplir_companion.guidance.vec import Vec3
+from fplir_companion.mission.wheels import WALK_REFRESH_S
 from sitl.autopilot import GuidedTarget, LandedState, Mode
 from sitl.dynamics import RigidBodyState, quat_from_yaw
 from sitl.line import LineModel, hanging_state
@@ -31,6 +32,14 @@ def _on_line(line: LineModel, at_m: float = 10.0) -> Simulation:
     sim = Simulation(SimConfig(line=line))
     sim.state = hanging_state(line, "A1", at_m)
     return sim
+
+
+def _walk(sim: Simulation, cmd: float, duration_s: float) -> None:
+    """Walk at ``cmd`` for ``duration_s``, the command refreshed every ``WALK_REFRESH_S`` as
+    the service does (the wheels' deadman brakes a command that is not)."""
+    for _ in range(round(duration_s / WALK_REFRESH_S)):
+        sim.command_walk(cmd)
+        sim.run_for(WALK_REFRESH_S)
 
 
 def _taking_off(line: LineModel) -> tuple[Simulation, Vec3]:
@@ -64,16 +73,14 @@ def test_walks_at_the_commanded_speed_along_the_slope(line: LineModel) -> None:
     sim = _on_line(line)
     sim.run_for(1.0)
     at0 = sim.contact.at_m
-    sim.walk_cmd = 1.0
-    sim.run_for(10.0)
+    _walk(sim, 1.0, 10.0)
     walked_m = sim.contact.at_m - at0
     assert walked_m == pytest.approx(5.0, abs=0.05)  # 0.5 m/s for 10 s
     conductor = line.conductors[0]
     wire, _ = point_along(conductor, sim.contact.at_m)
     # The CG stays 0.35 m (plus the spring's 2 mm) below the wire: walking follows the sag.
     assert sim.state.pos_ned_m[2] - wire[2] == pytest.approx(0.352, abs=0.01)
-    sim.walk_cmd = -0.5
-    sim.run_for(4.0)
+    _walk(sim, -0.5, 4.0)
     assert sim.contact.at_m - at0 == pytest.approx(4.0, abs=0.08)
     assert not sim.collision
 
