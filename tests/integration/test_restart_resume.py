@@ -12,9 +12,14 @@ until GUID_TIMEOUT, then brakes to a hover.
   segment 4 (event ``resumed``), joins the rest of the path there and completes it: no
   waypoint of the first four segments reached again, no position back on them, and resumed
   within 5 s of vehicle time of the restarted service's first message on the wire.
-- **A work cycle killed mid-walk** (``run --mission``): started again, it resumes the walk
-  from the robot's measured position on the line (the wheels kept turning meanwhile), lifts
-  off and completes: exit 0, one landing, one lift-off, one walk to its end, every goal met.
+- **A work cycle killed mid-walk** (``run --mission``) at the full 0.5 m/s, walking within
+  1 cm/s of it while the service refreshes its wheel command: the SITL's deadman
+  (``mission.wheels.WALK_DEADMAN_S``) brakes the wheels 0.4 s after the last command (the
+  SITL's own STATUSTEXT says so), and from the SITL's own positions the robot has walked at
+  most 0.25 m after the kill and is at rest within the deadman and the brake's 0.25 s of the
+  last command. Started again, the service resumes the walk from the robot's measured
+  position on the line, lifts off and completes: exit 0, one landing, one lift-off, one walk
+  to its end, every goal met.
 
 Waits are on what the SITL sends (positions, modes) and on the service's log, all bounded.
 """
@@ -30,7 +35,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +46,7 @@ from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.path import closest_point
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
+from fplir_companion.mission.wheels import WALK_DEADMAN_S
 from tests.integration.relay import LOOPBACK, UdpRelay
 from tests.integration.sitl_helpers import free_udp_port, start_sitl, write_path
 from tests.integration.test_service_safety import Pilot
@@ -63,6 +69,15 @@ NEAR_ITSELF: tuple[tuple[float, float, float], ...] = (
 #: setpoint to carry the vehicle past its segment's end, toward the first segment.
 GUID_TIMEOUT_S = 5.0
 SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
+#: The walk's commanded speed in the short cycle (m/s), the maximum walking speed.
+WALK_SPEED_M_S = 0.5
+#: Vehicle time from the deadman's brake to the robot at rest, along-line speed under 1 cm/s:
+#: the wheels stop in 0.05 s, the hanging body's swing settles in 0.21 s (tests/unit/
+#: test_sitl_wheels.py).
+BRAKE_S = 0.25
+#: The positions' rate the service asks for in the walk test (Hz): 20 ms of vehicle time per
+#: position, the resolution of the times measured from them.
+POSITIONS_HZ = 50.0
 RESUMED = re.compile(r"resumed: at segment (\d+) .* at t = ([\d.]+) s \(vehicle time\)")
 
 
@@ -85,6 +100,67 @@ def _kill(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.kill()
         proc.wait(10.0)
+
+
+class _Record:
+    """What the SITL sends on the pilot's TCP stream, in order: its positions, and each wheel
+    command's acknowledgement (``wheels``) and each STATUSTEXT as ``(vehicle time, what,
+    position)``, the time and position the latest position's (one position period before it
+    at most)."""
+
+    def __init__(self, pilot: Pilot) -> None:
+        self.pilot = pilot
+        self.positions: list[Any] = []
+        self.marks: list[tuple[float, str, Any]] = []
+
+    def drain(self) -> None:
+        """Skip what the SITL sent while nobody read (the flight so far): what is read next is
+        current."""
+        deadline = time.monotonic() + 10.0
+        while self.pilot.conn.recv_match(blocking=False) is not None:
+            assert time.monotonic() < deadline, "the SITL's stream not drained in 10 s"
+
+    def until(self, done: Callable[[Any], bool], timeout_s: float) -> Any:
+        """Record until a position for which ``done`` is true (returned), within the bound."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = self.pilot.conn.recv_match(
+                type=["LOCAL_POSITION_NED", "COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.1
+            )
+            if m is None or m.get_srcSystem() != 1:
+                continue
+            kind = m.get_type()
+            if kind == "LOCAL_POSITION_NED":
+                self.positions.append(m)
+                if done(m):
+                    return m
+            elif self.positions:
+                last = self.positions[-1]
+                t_s = last.time_boot_ms / 1000.0
+                if kind == "STATUSTEXT":
+                    self.marks.append((t_s, str(m.text), last))
+                elif m.command == c.MAV_CMD_DO_SET_ACTUATOR:
+                    self.marks.append((t_s, "wheels", last))
+        raise AssertionError(f"not as expected within {timeout_s:g} s: {self.positions[-3:]}")
+
+    def still_for(self, settle_s: float, timeout_s: float) -> Any:
+        """Record until the robot has stood still (speed under 1 cm/s) for ``settle_s`` of
+        vehicle time; the last position."""
+        since: list[int] = []
+
+        def settled(m: Any) -> bool:
+            if math.hypot(m.vx, m.vy) >= 0.01:
+                since.clear()
+                return False
+            since.append(m.time_boot_ms)
+            return m.time_boot_ms - since[0] >= settle_s * 1000.0
+
+        return self.until(settled, timeout_s)
+
+
+def _speed(a: Any, b: Any) -> float:
+    """The mean along-line speed (north: A1 runs north) from position ``a`` to ``b`` (m/s)."""
+    return float(b.x - a.x) / ((b.time_boot_ms - a.time_boot_ms) / 1000.0)
 
 
 def _set_param(pilot: Pilot, name: str, value: float) -> None:
@@ -201,8 +277,9 @@ def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Pat
 
     state = tmp_path / "state"
     mission = load_mission(SHORT)
-    # 2x: the restart takes a second or so of wall time, in which the wheels carry the robot
-    # on, and a stall of the loaded machine counts twice in vehicle time, not five times.
+    # 2x: a stall of the loaded machine counts twice in vehicle time, not five or ten times:
+    # the wheels' deadman (0.4 s of vehicle time) is 0.2 s of wall time here, and a service the
+    # machine does not schedule for longer than that brakes the wheels while it is alive.
     sitl = start_line_sitl(
         speedup=2.0,
         start_ned_m=mission.start_ned_m,
@@ -216,7 +293,7 @@ def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Pat
         pilot = Pilot(sitl.tcp_url)
         cfg = tmp_path / "companion.toml"
         cfg.write_text(
-            f'[mavlink]\nconnection = "{sitl.service_url}"\n'
+            f'[mavlink]\nconnection = "{sitl.service_url}"\nstream_rate_hz = {POSITIONS_HZ:g}\n'
             "[mission]\nauto_start = true\n"
             "[zenoh]\nenabled = false\n",
             encoding="utf-8",
@@ -229,14 +306,24 @@ def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Pat
         wait_until_blocking(
             lambda: (_progress(state) or {}).get("phase") == "WALK", 150.0, "the walk saved"
         )
-        # Walking: the robot moves along the line, disarmed.
-        pilot.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.vx, m.vy) > 0.2, 20.0)
+        # Walking: the robot moves along the line, disarmed, at the commanded speed while the
+        # service refreshes the wheel command (the refresh does not disturb it).
+        rec = _Record(pilot)
+        rec.drain()
+        walking = rec.until(lambda m: m.vx > WALK_SPEED_M_S - 0.02, 20.0)
+        at_kill = rec.until(lambda m: m.time_boot_ms - walking.time_boot_ms >= 1000, 10.0)
         first.send_signal(signal.SIGKILL)
         first.wait(10.0)
+        final = rec.still_for(0.5, 20.0)
         saved = _progress(state)
         assert saved is not None and saved["phase"] == "WALK", saved
         assert len(saved["done"]) == 2 and saved["step"] == 2, saved
+        assert first.poll() is not None
         second = _start(cmd, tmp_path / "second.log", state)
+        # The resumed walk, killed by nobody, at the commanded speed too.
+        rec.drain()
+        resumed = rec.until(lambda m: m.vx > WALK_SPEED_M_S - 0.02, 60.0)
+        resumed_end = rec.until(lambda m: m.time_boot_ms - resumed.time_boot_ms >= 1000, 10.0)
         rc = second.wait(150.0)
     finally:
         for p in (first, second):
@@ -246,6 +333,43 @@ def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Pat
             pilot.close()
         sitl.stop()
     one, two = (tmp_path / "first.log").read_text(), (tmp_path / "second.log").read_text()
+    # --- the walk stopped by itself: the SITL's deadman, seen from its own messages ---
+    speed_m_s = _speed(walking, at_kill)
+    resumed_m_s = _speed(resumed, resumed_end)
+    print(f"walking at {speed_m_s:.3f} m/s before the kill, {resumed_m_s:.3f} m/s resumed")
+    assert speed_m_s == pytest.approx(WALK_SPEED_M_S, abs=0.01)
+    assert resumed_m_s == pytest.approx(WALK_SPEED_M_S, abs=0.01)
+    # The deadman's brake after the kill: the first after the last position before it. (One
+    # more could come before it: a loaded machine that stalls the service for the deadman's
+    # 0.2 s of wall time at 2x; the refresh walks again after it.)
+    marks = rec.marks
+    t_kill_s = at_kill.time_boot_ms / 1000.0
+    deadman = [
+        (t, i)
+        for i, (t, what, _) in enumerate(marks)
+        if what.startswith("walk deadman") and t >= t_kill_s
+    ]
+    assert deadman, marks
+    t_brake_s, i_brake = deadman[0]
+    # The last wheel command: the last acknowledgement the SITL sent before that brake. The
+    # service sent it before it died, so where the robot was then (the position before the
+    # acknowledgement, one period earlier at most) is no farther along than at the kill.
+    acks = [(t, p) for t, what, p in marks[:i_brake] if what == "wheels"]
+    assert acks, marks
+    t_last_s, at_last = acks[-1]
+    period_s = 1.0 / POSITIONS_HZ
+    assert t_brake_s - t_last_s == pytest.approx(WALK_DEADMAN_S, abs=2.0 * period_s)
+    rest = next(p for p in rec.positions if p.time_boot_ms / 1e3 > t_brake_s and abs(p.vx) < 0.01)
+    rest_s = rest.time_boot_ms / 1000.0
+    walked_m = math.hypot(final.x - at_last.x, final.y - at_last.y)
+    print(
+        f"after the last wheel command: walked {walked_m:.3f} m, braked {t_brake_s - t_last_s:.2f} s "
+        f"and at rest {rest_s - t_last_s:.2f} s after it (kill seen "
+        f"{t_kill_s - t_last_s:+.2f} s from it)"
+    )
+    assert walked_m <= 0.25
+    assert rest_s - t_last_s <= WALK_DEADMAN_S + BRAKE_S + period_s
+    assert abs(final.vx) < 0.01
     assert rc == 0, two[-4000:]
     assert "Traceback" not in one + two
     assert "resumed: at step 3" in two, two[-4000:]
