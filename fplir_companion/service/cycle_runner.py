@@ -722,8 +722,7 @@ class _LineStep(Step):
 
     def after(self, now_s: float) -> None:
         self._commanded()
-        if self.cyc.phase == CyclePhase.WALK and not self.stale.stale and not self.r.halt.is_set():
-            # The wheel command in force again, when due (module doc): never while stale.
+        if self._walking_fresh(now_s):
             self.loop.refresh_wheels()
         self.r._flush()
         shown = (self.cyc.index, self.cyc.phase)
@@ -731,6 +730,18 @@ class _LineStep(Step):
             # systemctl status shows the line phases as it shows a flight's.
             self.shown = shown
             self.r.ntf.status(f"{self.cyc.phase} {self.r._step_key()}")
+
+    def _walking_fresh(self, now_s: float) -> bool:
+        """Whether the wheel command in force may be refreshed (module doc): walking, not
+        halted, and positions fresh, past their timeout never (even before the next tick
+        notices it and stops the wheels)."""
+        st = self.stale
+        return (
+            self.cyc.phase == CyclePhase.WALK
+            and not self.r.halt.is_set()
+            and not st.stale
+            and st.age_s(now_s) <= st.timeout_s
+        )
 
     def done(self) -> bool:
         return self.r.halt.is_set() or self.cyc.phase not in LINE_PHASES

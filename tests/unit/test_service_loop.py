@@ -264,16 +264,20 @@ def test_walking_refreshes_the_wheel_command_and_never_while_stale_or_stopped() 
     timeout_s = runner.cfg.safety.telemetry_timeout_s
     loop._t0 -= timeout_s + 0.1
     now = loop.now_s()
+    step.after(now)  # past the timeout, before the tick notices it: not refreshed either
+    assert link.sent == [walk_msg, walk_msg]
     assert step.on_tick(now) is None and step.stale.stale
     step.after(now)
     assert link.sent[-1] == stop_msg
     loop.clock.position(12.0, loop.now_s())
     step.on_tick(loop.now_s())
     assert not step.stale.stale
-    loop._t0 -= 1.0
+    loop._t0 -= 2.0 * WALK_REFRESH_S  # fresh: a refresh would be due, but nothing is in force
     step.after(loop.now_s())
     assert link.sent.count(walk_msg) == 2 and link.sent[-1] == stop_msg
     # The walk commanded again (fresh positions): refreshed again; a halt stops that.
+    loop.clock.position(12.2, loop.now_s())
+    step.on_tick(loop.now_s())
     loop.wheels_commanded(0.6)
     loop._t0 -= WALK_REFRESH_S
     step.after(loop.now_s())
