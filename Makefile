@@ -44,14 +44,15 @@ demo: lockcheck $(STAMP)
 	$(VENV)/bin/fplir-companion demo
 
 # The unit tests are pure (no sockets, no clocks, no SITL): they run on both cores at once. The
-# integration tests fly simulators in vehicle time against the wall clock's pace, so they run
-# one at a time, each with a core to spare for its SITL.
+# integration tests spend most of their time waiting on simulated vehicles, so three run at
+# once; those that measure a rule of the service's wall clock run one at a time among them
+# (tests/integration/conftest.py), and flights judged by their figures fly in lockstep.
 test: lockcheck $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
 	$(PYTEST) -n 2 tests/unit
-	$(PYTEST) tests/integration
+	$(PYTEST) -n 3 --dist loadgroup tests/integration
 
 # The fast loop while editing: lint, types, layers and the unit tests (no sockets, no SITL),
 # without the ones marked slow (closed-loop simulations, property tests, figures).

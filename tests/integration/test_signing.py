@@ -265,6 +265,7 @@ def test_a_demo_whose_config_names_a_key_flies_signed_both_ways(tmp_path: Path) 
             "0.5",
             "--speedup",
             "20",
+            "--lockstep",  # signed setpoints answer the SITL's positions as unsigned ones do
         ],
         capture_output=True,
         text=True,
