@@ -17,16 +17,14 @@ import pytest
 
 from fplir_companion.cli.main import main as cli_main
 from fplir_companion.files.config import CompanionConfig
-from fplir_companion.mavlink.flavour import ARDUPILOT
-from fplir_companion.mission.logic import MissionLogic, Phase
+from fplir_companion.mission.logic import Phase
 from fplir_companion.service.commands import ServiceCommands
 from fplir_companion.service.payloads import event_payload
 from fplir_companion.service.planning import service_params
 from fplir_companion.telemetry.publisher import ZenohTelemetry
 from tests.integration.test_zenoh_telemetry import client_session
 from tests.integration.zenoh_helpers import free_endpoint, peer_config
-from tests.unit.autopilot_messages import heartbeat
-from tests.unit.test_commands import IN_AIR, PATH, Vehicle
+from tests.unit.test_commands import PATH, Vehicle, flying, make_logic
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -79,13 +77,8 @@ def endpoint() -> str:
 
 @pytest.fixture
 def vehicle() -> Vehicle:
-    logic = MissionLogic(PATH, service_params(CFG, None, None), CFG.safety, ARDUPILOT.in_control)
-    logic.on_heartbeat(0.0, heartbeat())
-    logic.on_extended_sys_state(IN_AIR)
-    v = Vehicle(logic, PATH.waypoints_ned_m[0])
-    v.fly(100)
-    assert logic.phase == Phase.FOLLOW
-    return v
+    logic = make_logic(params=service_params(CFG, None, None), safety=CFG.safety)
+    return flying(PATH.waypoints_ned_m[0], logic=logic)
 
 
 @pytest.fixture

@@ -34,8 +34,7 @@ import zenoh
 
 from fplir_companion.cli.main import main as cli_main
 from fplir_companion.files.config import CompanionConfig, TlsConfig, ZenohConfig, load_config
-from fplir_companion.mavlink.flavour import ARDUPILOT
-from fplir_companion.mission.logic import MissionLogic, Phase
+from fplir_companion.mission.logic import Phase
 from fplir_companion.service.planning import service_params
 from fplir_companion.telemetry.ground import GroundStation, Recorder
 from fplir_companion.telemetry.publisher import ZenohTelemetry, open_telemetry
@@ -45,8 +44,7 @@ from tests.integration.sitl_helpers import free_tcp_port
 from tests.integration.test_commands_zenoh import ServiceLoop
 from tests.integration.waits import wait_until_blocking
 from tests.integration.zenoh_helpers import publish_until
-from tests.unit.autopilot_messages import heartbeat
-from tests.unit.test_commands import IN_AIR, PATH, Vehicle
+from tests.unit.test_commands import PATH, Vehicle, flying, make_logic
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -438,13 +436,8 @@ def test_without_tls_the_log_says_once_that_telemetry_is_unencrypted(
 def flying_vehicle() -> Vehicle:
     """The mission logic of a vehicle following ``PATH``, as the service's loop holds it."""
     cfg = CompanionConfig(vehicle_id=VEHICLE)
-    logic = MissionLogic(PATH, service_params(cfg, None, None), cfg.safety, ARDUPILOT.in_control)
-    logic.on_heartbeat(0.0, heartbeat())
-    logic.on_extended_sys_state(IN_AIR)
-    v = Vehicle(logic, PATH.waypoints_ned_m[0])
-    v.fly(100)
-    assert logic.phase == Phase.FOLLOW
-    return v
+    logic = make_logic(params=service_params(cfg, None, None), safety=cfg.safety)
+    return flying(PATH.waypoints_ned_m[0], logic=logic)
 
 
 @dataclass

@@ -41,8 +41,19 @@ def params_for(speed_m_s: float) -> GuidanceParams:
     return for_vehicle(method_params("improved", speed_m_s))
 
 
-def make_logic(path: WaypointPath = PATH) -> MissionLogic:
-    logic = MissionLogic(path, params_for(SPEED_M_S), SafetyConfig(), ARDUPILOT.in_control)
+def make_logic(
+    path: WaypointPath = PATH,
+    params: GuidanceParams | None = None,
+    safety: SafetyConfig | None = None,
+) -> MissionLogic:
+    """The mission logic of PATH in the air, in GUIDED (by default with the test's own speed
+    and the default safety limits)."""
+    logic = MissionLogic(
+        path,
+        params_for(SPEED_M_S) if params is None else params,
+        SafetyConfig() if safety is None else safety,
+        ARDUPILOT.in_control,
+    )
     logic.on_heartbeat(0.0, heartbeat())
     logic.on_extended_sys_state(IN_AIR)
     return logic
@@ -77,9 +88,12 @@ class Vehicle:
         return [self.step() for _ in range(steps)]
 
 
-def flying(start: Vec3 = (0.0, 0.0, -H_M), steps: int = 100) -> Vehicle:
-    """A vehicle handed over at ``start`` and flown ``steps`` positions along PATH."""
-    v = Vehicle(make_logic(), start)
+def flying(
+    start: Vec3 = (0.0, 0.0, -H_M), steps: int = 100, logic: MissionLogic | None = None
+) -> Vehicle:
+    """A vehicle handed over at ``start`` and flown ``steps`` positions along PATH (by
+    ``logic``, else ``make_logic()``)."""
+    v = Vehicle(make_logic() if logic is None else logic, start)
     v.fly(steps)
     assert v.logic.phase == Phase.FOLLOW
     return v

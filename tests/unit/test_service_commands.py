@@ -11,14 +11,13 @@ from typing import Any
 import pytest
 
 from fplir_companion.files.config import CompanionConfig
-from fplir_companion.mavlink.flavour import ARDUPILOT
 from fplir_companion.mission.commands import request_body
-from fplir_companion.mission.logic import MissionLogic, Phase
+from fplir_companion.mission.logic import Phase
 from fplir_companion.service.commands import COMMAND_MAX_AGE_S, ServiceCommands
 from fplir_companion.service.planning import service_params
 from fplir_companion.telemetry.publisher import CommandDesk
-from tests.unit.autopilot_messages import heartbeat
-from tests.unit.test_commands import IN_AIR, PATH, Vehicle
+from tests.unit.test_commands import PATH, Vehicle, make_logic
+from tests.unit.test_commands import flying as flying_along
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -43,13 +42,8 @@ class Replies:
 
 
 def flying() -> Vehicle:
-    logic = MissionLogic(PATH, service_params(CFG, None, None), CFG.safety, ARDUPILOT.in_control)
-    logic.on_heartbeat(0.0, heartbeat())
-    logic.on_extended_sys_state(IN_AIR)
-    v = Vehicle(logic, PATH.waypoints_ned_m[0])
-    v.fly(100)
-    assert logic.phase == Phase.FOLLOW
-    return v
+    logic = make_logic(params=service_params(CFG, None, None), safety=CFG.safety)
+    return flying_along(PATH.waypoints_ned_m[0], logic=logic)
 
 
 async def send_and_apply(
