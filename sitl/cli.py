@@ -162,9 +162,9 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     p.add_argument(
         "--lockstep",
         action="store_true",
-        help="while a companion streams setpoints (GUIDED, armed), wait after each position "
-        "for its setpoint before simulating on (at most --speedup; builtin only): flights "
-        "alike however loaded the host",
+        help="while a companion streams setpoints, wait after each position for its setpoint "
+        "before simulating on (at most --speedup; with ardupilot: ArduCopter's physics held "
+        "for the service on the first --out): flights alike however loaded the host",
     )
     ns = p.parse_args(argv)
     if not 1 <= ns.sysid <= 255:
@@ -181,8 +181,6 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     outs = tuple(_host_port(u, ("udpout", "udp")) for u in (ns.out or DEFAULT_OUTS))
     if ns.autopilot == "ardupilot":
         _check_ardupilot_args(ns, outs)
-        if ns.lockstep:
-            raise UsageError("--lockstep needs --autopilot builtin (ArduCopter keeps its own pace)")
     else:
         if ns.ardupilot_bin is not None:
             raise UsageError("--ardupilot-bin needs --autopilot ardupilot")

@@ -107,7 +107,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
             "the kinematic model flies the law's velocity itself: use --model sitl or ardupilot",
         )
     wind, gust = _air(args, None)
-    sitl = _ardupilot_sitl(args.model, args.speedup, args.physics, wind, gust)
+    if args.lockstep and args.model == "kinematic":
+        raise ConfigError(
+            "--lockstep", "", "the kinematic model has no simulator to hold: use --model sitl"
+        )
+    sitl = _ardupilot_sitl(args.model, args.speedup, args.physics, wind, gust, args.lockstep)
     path_file = _path_file(args.path)
     path = _load(path_file)
     v, flown_params = _compare_params(
@@ -132,7 +136,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         known = [p for p in flown_params if p is not None]
         with _runs_progress(args, path, len(known)) as counter:
             if args.model == "sitl":
-                runs = _compare_sitl(path, known, args.speedup, counter, wind, gust)
+                runs = _compare_sitl(path, known, args.speedup, counter, wind, gust, args.lockstep)
             else:
                 from sitl.wind import Wind
 
@@ -242,11 +246,12 @@ def _compare_sitl(
     counter: CountProgress,
     wind: tuple[float, float, float],
     gust: float,
+    lockstep: bool = False,
 ) -> list[Any]:
     from dataclasses import replace
 
     from fplir_companion.files.config import CompanionConfig
-    from fplir_companion.sim.flights import fly_in_sitl, report_to_run, wind_args
+    from fplir_companion.sim.flights import fly_in_sitl, lockstep_args, report_to_run, wind_args
 
     cfg = CompanionConfig()
     cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
@@ -254,9 +259,8 @@ def _compare_sitl(
     async def fly(params: Any) -> Any:
         stop = asyncio.Event()
         install_stop(stop)
-        return await fly_in_sitl(
-            cfg, path, params, speedup=speedup, stop=stop, sitl_args=wind_args(wind, gust)
-        )
+        air = wind_args(wind, gust) + lockstep_args(lockstep)
+        return await fly_in_sitl(cfg, path, params, speedup=speedup, stop=stop, sitl_args=air)
 
     runs = []
     for p in flown_params:
@@ -272,6 +276,7 @@ def _ardupilot_sitl(
     physics: str | None,
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0),
     gust: float = 0.0,
+    lockstep: bool = False,
 ) -> ArduPilotSitl | None:
     """For ``--model ardupilot``: the ArduCopter SITL named by ARDUCOPTER_BIN, flying
     ``physics`` (default ``fplir``: the FPLIR model under ArduCopter; ``hexa``: ArduPilot's
@@ -303,6 +308,7 @@ def _ardupilot_sitl(
         physics=physics or "fplir",
         wind_ned_m_s=wind,
         gust_m_s=gust,
+        lockstep=lockstep,
     )
 
 
@@ -677,6 +683,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="what the service sends the autopilot (--model sitl, ardupilot), for the methods "
         "with corner arcs (improved): velocity, or trajectory (position + velocity + "
         "acceleration of the planned reference); default: the vehicle profile's",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="--model sitl, or ardupilot with --physics fplir: the simulator waits after each "
+        "position for the service's setpoint (fplir-sitl --lockstep; AUTO is never held): "
+        "the same flights however loaded the machine",
     )
     p.add_argument("--out", help="folder for PNG figures")
     p.add_argument("--json", action="store_true", help="print {'runs': [...]} as the last line")

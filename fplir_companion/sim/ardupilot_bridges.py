@@ -98,6 +98,66 @@ def _inner_socket(netns: str | None, port: int) -> socket.socket:
     return sock
 
 
+#: The message ids the lockstep watches: what the service steers by, and what it answers with.
+_LOCAL_POSITION_NED = 32
+_SET_POSITION_TARGET_LOCAL_NED = 84
+
+
+def mavlink_message_ids(data: bytes) -> list[int]:
+    """The message id of every whole MAVLink frame in a datagram (``split_mavlink_frames``)."""
+    ids = []
+    for frame in split_mavlink_frames(data)[0]:
+        if frame[0] == 0xFD and len(frame) >= 10:
+            ids.append(frame[7] | frame[8] << 8 | frame[9] << 16)
+        elif frame[0] == 0xFE and len(frame) >= 6:
+            ids.append(frame[5])
+    return ids
+
+
+class ServiceLockstep:
+    """``fplir-sitl --autopilot ardupilot --lockstep``: ArduCopter's physics held after each
+    position the service is sent until the service's setpoint for it has passed the bridge.
+
+    ArduCopter's JSON backend waits for every physics reply, so a reply held is ArduCopter
+    held, one physics step (2.5 ms of vehicle time at 400 Hz) after the position went out. The
+    bridge thread calls :meth:`position_sent` and :meth:`setpoint_seen`; the physics thread
+    calls :meth:`hold` before each reply. Only while the service streams (a setpoint seen since
+    the last wait that timed out): ArduCopter's own AUTO, or a service that stopped
+    streaming, is never held. A wait is bounded by ``WAIT_S`` of wall time.
+    """
+
+    #: The longest hold (s of wall time), as the built-in SITL's lockstep.
+    WAIT_S = 0.25
+
+    def __init__(self) -> None:
+        self._answered = threading.Event()
+        self._answered.set()
+        self._streaming = False
+        self.holds = 0
+        self.timeouts = 0
+
+    def position_sent(self) -> None:
+        """A LOCAL_POSITION_NED went to the service (bridge thread)."""
+        if self._streaming:
+            self._answered.clear()
+
+    def setpoint_seen(self) -> None:
+        """A SET_POSITION_TARGET_LOCAL_NED came from the service (bridge thread)."""
+        self._streaming = True
+        self._answered.set()
+
+    def hold(self) -> None:
+        """Before a physics reply (physics thread): wait for the setpoint of the last position,
+        at most ``WAIT_S``; a wait that times out ends the stream until the next setpoint."""
+        if self._answered.is_set():
+            return
+        self.holds += 1
+        if not self._answered.wait(self.WAIT_S):
+            self.timeouts += 1
+            self._streaming = False
+            self._answered.set()
+
+
 class UdpBridge:
     """Forward MAVLink datagrams between ArduCopter's serial ports and root-namespace peers.
 
@@ -148,6 +208,8 @@ class UdpBridge:
         for ep in self._endpoints.values():
             self._by_sock[ep.inner] = (ep, True)
             self._by_sock[ep.outer] = (ep, False)
+        #: ``--lockstep``: told of the positions to the service and the setpoints from it.
+        self.lockstep: ServiceLockstep | None = None
         #: The service endpoint's autopilot -> service cut, as an Event (like the test relay's).
         self.cut_to_service = self._ep(SERVICE).cut_to_peer if SERVICE in routes else None
         self._thread = threading.Thread(target=self._main, name="udp-bridge", daemon=True)
@@ -297,6 +359,13 @@ class UdpBridge:
             ep.outer.sendto(data, ep.peer_addr)
             ep.to_peer += 1
             ep.last_to_peer_s = time.monotonic()
+        lockstep = self.lockstep
+        if (
+            lockstep is not None
+            and ep.name == SERVICE
+            and _LOCAL_POSITION_NED in mavlink_message_ids(data)
+        ):
+            lockstep.position_sent()
         if not ep.heartbeat.is_set() and has_autopilot_heartbeat(data, self.sysid):
             ep.heartbeat.set()
 
@@ -308,6 +377,13 @@ class UdpBridge:
                 return
             ep.inner.sendto(data, ep.autopilot_addr)
             ep.to_autopilot += 1
+        lockstep = self.lockstep
+        if (
+            lockstep is not None
+            and ep.name == SERVICE
+            and _SET_POSITION_TARGET_LOCAL_NED in mavlink_message_ids(data)
+        ):
+            lockstep.setpoint_seen()
 
 
 # --- serving one serial port over TCP ---

@@ -30,6 +30,7 @@ from fplir_companion.sim.ardupilot_binary import (
     ARDUPILOT_DEFAULTS_ENV,
     arducopter_from_env,
 )
+from fplir_companion.sim.ardupilot_bridges import ServiceLockstep
 from fplir_companion.sim.ardupilot_params import ardupilot_run_params
 from fplir_companion.sim.ardupilot_process import start_arducopter
 from fplir_companion.sim.netns import LOOPBACK, can_use_netns, socket_in_netns
@@ -64,8 +65,10 @@ class JsonBackendThread:
     #: How often the thread looks at the stop flag while no frame comes.
     POLL_S = 0.2
 
-    def __init__(self, physics: JsonPhysics) -> None:
+    def __init__(self, physics: JsonPhysics, lockstep: ServiceLockstep | None = None) -> None:
         self.physics = physics
+        #: ``--lockstep``: each reply waits for the service's answer to the last position.
+        self.lockstep = lockstep
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._sock: socket.socket | None = None
@@ -106,6 +109,7 @@ class JsonBackendThread:
         sendto = sock.sendto
         stopped = self._stop.is_set
         warnings = physics.warnings
+        hold = None if self.lockstep is None else self.lockstep.hold
         try:
             while not stopped():
                 try:
@@ -114,6 +118,8 @@ class JsonBackendThread:
                     continue  # the receive timeout, or ICMP from a reply to an ArduCopter gone
                 reply = handle(data)
                 if reply is not None:
+                    if hold is not None:
+                        hold()
                     try:  # noqa: SIM105 - no context manager per frame
                         sendto(reply, addr)
                     except OSError:
@@ -178,7 +184,8 @@ def run_ardupilot(config: ServerConfig) -> int:
         start_ned_m=config.sim.start_ned_m,
         start_yaw_rad=config.sim.start_yaw_rad,
     )
-    backend = JsonBackendThread(physics)
+    lockstep = ServiceLockstep() if config.lockstep else None
+    backend = JsonBackendThread(physics, lockstep)
     stop = threading.Event()
     starting = True
 
@@ -226,6 +233,7 @@ def run_ardupilot(config: ServerConfig) -> int:
             return fail(f"cannot start ArduCopter: {exc}")
         finally:
             starting = False
+        proc.bridge.lockstep = lockstep
         outs = " ".join(f"udpout:{h}:{p}" for h, p in config.outs)
         serve = "none"
         if config.serve is not None and proc.serve_port is not None:
@@ -274,4 +282,7 @@ def run_ardupilot(config: ServerConfig) -> int:
             signal.signal(signal.SIGINT, old_int)
             signal.signal(signal.SIGTERM, old_term)
         if proc is not None:
-            print("fplir-sitl stopped", flush=True)
+            held = ""
+            if lockstep is not None:
+                held = f" (lockstep: {lockstep.holds} holds, {lockstep.timeouts} timed out)"
+            print(f"fplir-sitl stopped{held}", flush=True)

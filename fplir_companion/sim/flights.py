@@ -410,6 +410,8 @@ class ArduPilotSitl:
     from this (the service's and AUTO's): for ``hexa`` ArduCopter's own SIM_WIND_* parameters
     (``sim.ardupilot_params.ardupilot_wind_params``, loaded at start with ``extra_params``), for
     ``fplir`` ``fplir-sitl``'s ``--wind`` and ``--gust`` (its JSON physics' Dryden model).
+    ``lockstep`` (``fplir`` only): ArduCopter's physics waits for the service's setpoint after
+    each position (``fplir-sitl --lockstep``); AUTO, with no service streaming, is never held.
     """
 
     binary: Path
@@ -419,8 +421,15 @@ class ArduPilotSitl:
     physics: str = "hexa"
     wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     gust_m_s: float = 0.0
+    lockstep: bool = False
 
     def __post_init__(self) -> None:
+        if self.lockstep and self.physics != "fplir":
+            raise ConfigError(
+                "--lockstep",
+                "",
+                "only with --physics fplir (ArduCopter's own physics keeps its pace)",
+            )
         if self.physics not in ARDUPILOT_PHYSICS:
             raise ConfigError(
                 "physics", "", f"unknown {self.physics!r} (use {', '.join(ARDUPILOT_PHYSICS)})"
@@ -510,6 +519,7 @@ def start_fplir_arducopter(sitl: ArduPilotSitl) -> FplirArduCopter:
             "--ardupilot-defaults",
             ",".join(str(d) for d in sitl.defaults),
             *wind_args(sitl.wind_ned_m_s, sitl.gust_m_s),
+            *lockstep_args(sitl.lockstep),
         ),
         ready_timeout_s=_FPLIR_READY_S,
     )

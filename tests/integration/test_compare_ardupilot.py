@@ -182,6 +182,9 @@ def test_improved_follows_paper_abc_tighter_than_auto_in_no_more_time(
             str(speed),
             "--speedup",
             "10",
+            # The service's setpoints answer ArduCopter's positions in the same vehicle
+            # instant, however loaded the host: AUTO, onboard, never waits on the host either.
+            "--lockstep",
             "--json",
         ]
     )
@@ -217,7 +220,7 @@ def test_improved_flies_paper_abc_with_trajectory_setpoints(
     paper_abc = Path(__file__).resolve().parents[2] / "config" / "paths" / "paper-abc.toml"
     argv = ["compare", "--model", "ardupilot", "--physics", "fplir", "--methods", "improved"]
     rc = main([*argv, "--setpoints", "trajectory", "--path", str(paper_abc), "--speed", "0.5",
-               "--json"])  # fmt: skip
+               "--lockstep", "--json"])  # fmt: skip
     out = capsys.readouterr().out
     assert rc == 0, out
     (r,) = json.loads(out.strip().splitlines()[-1])["runs"]

@@ -12,7 +12,6 @@ up after its bound and simulates on.
 from __future__ import annotations
 
 import itertools
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from tests.integration.sitl_helpers import SitlHandle, sitl_command, start_sitl
+from tests.integration.sitl_helpers import SitlHandle, start_sitl
 from tests.integration.test_sitl_mavlink import VEL_MASK, connect, local, set_target, take_off
 
 pytestmark = pytest.mark.integration
@@ -84,15 +83,3 @@ def test_positions_wait_for_the_setpoint_in_lockstep_and_not_when_paced(
         assert last - first >= 2.0, (first, last)
     finally:
         conn.close()
-
-
-def test_lockstep_is_refused_with_arducopter() -> None:
-    r = subprocess.run(
-        [*sitl_command(), "--autopilot", "ardupilot", "--lockstep"],
-        capture_output=True,
-        text=True,
-        timeout=20,
-    )
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "--lockstep needs --autopilot builtin" in lines[0], lines
