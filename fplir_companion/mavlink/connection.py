@@ -765,6 +765,18 @@ class MavlinkLink:
             name=f"takeoff to {altitude_m:g} m",
         )
 
+    async def takeoff_amsl(self, alt_msl_m: float) -> CommandAck:
+        """MAV_CMD_NAV_TAKEOFF to ``alt_msl_m`` (m above mean sea level) from where the vehicle
+        stands, its heading kept: PX4 reads param7 as an altitude AMSL (and NaN latitude,
+        longitude and yaw as "here, as it is")."""
+        if not math.isfinite(alt_msl_m):
+            raise ValueError(f"alt_msl_m must be finite, got {alt_msl_m!r}")
+        return await self.command_long(
+            c.MAV_CMD_NAV_TAKEOFF,
+            (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, alt_msl_m),
+            name=f"takeoff to {alt_msl_m:.2f} m AMSL",
+        )
+
     # --- internals: sending --------------------------------------------------------------------
 
     def _pack(self, msg: Any) -> bytes:

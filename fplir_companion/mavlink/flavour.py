@@ -40,6 +40,10 @@ class Flavour:
     setpoint_lead_s:
         How long setpoints must already be streaming before the control mode is requested (s);
         PX4 refuses OFFBOARD without a live stream, ArduPilot needs none.
+    takeoff_mode:
+        The autopilot's own take-off mode, which MAV_CMD_NAV_TAKEOFF switches to and which ends
+        in ``hold_mode`` (PX4: Takeoff, then Hold; its param7 is an altitude AMSL); ``None``
+        when the take-off runs in ``control_mode`` (ArduPilot: GUIDED, param7 above home).
     """
 
     name: FlavourName
@@ -48,6 +52,7 @@ class Flavour:
     hold_mode: str
     land_mode: str
     setpoint_lead_s: float
+    takeoff_mode: str | None = None
 
     def custom_mode(self, mode: str) -> int:
         """HEARTBEAT ``custom_mode`` of a mode name; ``ValueError`` if this flavour lacks it."""
@@ -134,6 +139,7 @@ PX4 = Flavour(
     hold_mode="AUTO_LOITER",
     land_mode="AUTO_LAND",
     setpoint_lead_s=1.0,
+    takeoff_mode="AUTO_TAKEOFF",
 )
 
 FLAVOURS: Mapping[FlavourName, Flavour] = MappingProxyType({"ardupilot": ARDUPILOT, "px4": PX4})

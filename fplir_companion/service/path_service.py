@@ -59,6 +59,7 @@ from fplir_companion.mavlink.messages import (
     AutopilotReboot,
     ExtendedSysState,
     Heartbeat,
+    HomePosition,
     LocalPosition,
     Message,
 )
@@ -88,6 +89,8 @@ log = logging.getLogger("fplir_companion.service.path_service")
 
 #: Lowest take-off height when the path starts on the ground (m): clear of ground effect.
 MIN_TAKEOFF_HEIGHT_M = 0.5
+#: Longest wait for the autopilot's own take-off mode to end in its hold mode (s).
+TAKEOFF_TIMEOUT_S = 60.0
 #: Period of the telemetry task: heartbeat watch, status while no position comes (s).
 TELEMETRY_TASK_PERIOD_S = 0.5
 
@@ -289,22 +292,127 @@ class PathService:
         lp = await self._first_position()
         if logic.armed and -lp.pos_ned_m[2] > MIN_TAKEOFF_HEIGHT_M * 0.5:
             self._event("auto_start", "already armed and airborne")
+        elif fl.takeoff_mode is not None:
+            await self._takeoff_then_hold(lp)
         else:
             height = self._takeoff_height_m(lp)
             logic.takeoff_altitude_m = height
             self._event("auto_start", f"arming in {fl.control_mode}, {self._takeoff_text(height)}")
-            if fl.setpoint_lead_s > 0.0:
-                await self._prestream(fl.setpoint_lead_s)
             await self.link.set_mode(fl.control_mode)
             self.owns_flight = True
             await self.link.arm()
             await self.link.takeoff(height)
-            self.prestream = False
             return
-        if fl.setpoint_lead_s > 0.0:
-            await self._prestream(fl.setpoint_lead_s)
-        await self.link.set_mode(fl.control_mode)
-        self.prestream = False
+        await self._request_control()
+
+    async def _takeoff_then_hold(self, lp: LocalPosition) -> None:
+        """PX4: arm, take off in PX4's Takeoff mode, wait for the Hold it ends in; the caller
+        then asks for OFFBOARD, a setpoint stream already running.
+
+        Why this way and not "stream, OFFBOARD, arm, climb by setpoints": PX4's Offboard mode
+        page says that taking off, landing and returning are best handled by the modes made for
+        them, and that OFFBOARD needs a live stream before it is engaged. Its Takeoff mode lifts
+        off with PX4's own ground handling (land detector, take-off ramp, MPC_TKO_SPEED) and
+        ends in Hold, where a hand-over to OFFBOARD is the same as any in-air hand-over the
+        service already flies (the mission logic never sends a setpoint during a take-off).
+        PX4 reads NAV_TAKEOFF's param7 as an altitude AMSL, so the height is added to the
+        take-off point's AMSL altitude from HOME_POSITION; PX4 raises a target below
+        MIS_TAKEOFF_ALT above home to it (docs/architecture.md).
+        """
+        logic = self._logic()
+        fl = self.link.flavour
+        assert fl is not None and fl.takeoff_mode is not None
+        height = self._takeoff_height_m(lp)
+        logic.takeoff_altitude_m = height
+        home = await self._home_position()
+        point_msl_m = home.alt_msl_m + (home.pos_ned_m[2] - lp.pos_ned_m[2])
+        self._event(
+            "auto_start",
+            f"arming, then {fl.takeoff_mode} {self._takeoff_text(height)} "
+            f"({point_msl_m + height:.2f} m AMSL), {fl.control_mode} from {fl.hold_mode}",
+        )
+        await self.link.arm()
+        self.owns_flight = True
+        await self.link.takeoff_amsl(point_msl_m + height)
+        await self._wait_takeoff_hold(lp.pos_ned_m[2] - 0.9 * height)
+
+    async def _home_position(self) -> HomePosition:
+        """HOME_POSITION, asked for with MAV_CMD_REQUEST_MESSAGE (waited at most 5 s)."""
+        waiter = asyncio.ensure_future(self.link.wait_for(HomePosition, timeout_s=5.0))
+        await asyncio.sleep(0)  # the waiter is listening before the request goes out
+        try:
+            await self.link.command_long(
+                c.MAV_CMD_REQUEST_MESSAGE,
+                (float(c.MSG_ID_HOME_POSITION),),
+                name="REQUEST_MESSAGE(HOME_POSITION)",
+            )
+            return await waiter
+        except TimeoutError:
+            raise MissionError(
+                "no HOME_POSITION from the autopilot within 5 s: PX4's take-off altitude is "
+                "AMSL and the service measures it from home"
+            ) from None
+        finally:
+            waiter.cancel()
+
+    async def _wait_takeoff_hold(self, reached_z_ned_m: float) -> None:
+        """Wait until the autopilot's take-off mode has handed over to its hold mode with the
+        vehicle at or above ``reached_z_ned_m`` (bounded by ``TAKEOFF_TIMEOUT_S``).
+
+        Raises ``MissionError`` when the take-off ends any other way (a pilot's mode change,
+        a disarm): the service does not ask for OFFBOARD over someone else's decision.
+        """
+        fl = self.link.flavour
+        assert fl is not None and fl.takeoff_mode is not None
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + TAKEOFF_TIMEOUT_S
+        seen_takeoff = False
+        while True:
+            remaining_s = deadline - loop.time()
+            if remaining_s <= 0.0:
+                raise MissionError(
+                    f"the take-off did not end in {fl.hold_mode} within {TAKEOFF_TIMEOUT_S:g} s "
+                    f"(mode {self._logic().mode or '-'})"
+                )
+            try:
+                hb = await self.link.wait_for(Heartbeat, timeout_s=remaining_s)
+            except TimeoutError:
+                continue
+            mode = fl.mode_name(hb.custom_mode)
+            if mode == fl.takeoff_mode and hb.armed:
+                seen_takeoff = True
+                continue
+            if not seen_takeoff:
+                continue  # sent before the take-off began
+            lp = self.link.latest(LocalPosition)
+            if mode == fl.hold_mode and hb.armed:
+                if lp is not None and lp.pos_ned_m[2] <= reached_z_ned_m:
+                    self._event("takeoff_done", f"{fl.takeoff_mode} ended in {mode}")
+                    return
+                continue
+            why = "disarmed" if not hb.armed else f"mode {mode}"
+            raise MissionError(
+                f"the take-off ended otherwise ({why}): not requesting {fl.control_mode}"
+            )
+
+    async def _request_control(self) -> None:
+        """Ask for the control mode; on PX4 after a setpoint stream of ``setpoint_lead_s``."""
+        fl = self.link.flavour
+        assert fl is not None
+        try:
+            if fl.setpoint_lead_s > 0.0:
+                await self._prestream(fl.setpoint_lead_s)
+            try:
+                await self.link.set_mode(fl.control_mode)
+            except MissionError as exc:
+                if fl.setpoint_lead_s <= 0.0:
+                    raise
+                raise MissionError(
+                    f"{exc} (PX4 takes {fl.control_mode} only from a setpoint stream of at least "
+                    f"2 Hz; the service streamed {fl.setpoint_lead_s:g} s before asking)"
+                ) from None
+        finally:
+            self.prestream = False
 
     async def _prestream(self, lead_s: float) -> None:
         """PX4: a setpoint stream must run before OFFBOARD is accepted (COM_OF_LOSS_T)."""

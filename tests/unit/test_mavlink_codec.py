@@ -387,6 +387,7 @@ def test_ardupilot_rules() -> None:
     assert ARDUPILOT.set_mode_params("GUIDED") == (1.0, 4.0, 0.0)
     assert ARDUPILOT.set_mode_params("LOITER") == (1.0, 5.0, 0.0)
     assert ARDUPILOT.setpoint_lead_s == 0.0
+    assert ARDUPILOT.takeoff_mode is None  # the take-off runs in GUIDED
     with pytest.raises(ValueError, match="no mode 'OFFBOARD'"):
         ARDUPILOT.custom_mode("OFFBOARD")
 
@@ -400,3 +401,6 @@ def test_px4_rules() -> None:
     assert PX4.set_mode_params("OFFBOARD") == (1.0, 6.0, 0.0)
     assert PX4.set_mode_params("AUTO_LOITER") == (1.0, 4.0, 3.0)
     assert PX4.setpoint_lead_s >= 1.0
+    # NAV_TAKEOFF runs in PX4's Takeoff mode (main 4, sub 2), which ends in Hold.
+    assert PX4.takeoff_mode == "AUTO_TAKEOFF"
+    assert PX4.custom_mode("AUTO_TAKEOFF") == (4 << 16) | (2 << 24)
