@@ -6,7 +6,8 @@ zenoh off) flies against it as it would against PX4:
 
 - on the ground, disarmed: arm, NAV_TAKEOFF (param7 AMSL) in Takeoff mode, Hold, a setpoint
   stream, OFFBOARD, the path to its end, Hold;
-- OFFBOARD refused (no stream reaches PX4): the run ends with one clear line, the vehicle in Hold;
+- OFFBOARD refused (no stream reaches PX4): the run ends with one clear line (``run``: exit
+  code 2), the vehicle in Hold;
 - the stream lost in OFFBOARD: PX4's failsafe (Hold after COM_OF_LOSS_T) and the service
   standing down: no setpoint and no OFFBOARD request after it saw Hold.
 
@@ -17,6 +18,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import subprocess
+import sys
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
@@ -215,3 +218,34 @@ async def test_stream_lost_in_offboard_px4_holds_and_the_service_stands_down(
         "mode AUTO_LOITER: streaming stopped, not switching back"
     ]
     assert not report.completed
+
+
+def test_run_refused_offboard_exits_2_with_one_line_naming_it(tmp_path: Path) -> None:
+    port = free_udp_port()
+    path_file = sitl_helpers.write_path(
+        tmp_path, [(0.0, 0.0, -HEIGHT_M), (2.0, 0.0, -HEIGHT_M)], SPEED_M_S, "px4-takeoff"
+    )
+    cfg_file = tmp_path / "companion.toml"
+    cfg_file.write_text(
+        f'[mavlink]\nconnection = "udpin:{LOOPBACK}:{port}"\n'
+        f"[mission]\nauto_start = true\ntakeoff_altitude_m = {HEIGHT_M}\n"
+        f'path = "{path_file.name}"\n[zenoh]\nenabled = false\n',
+        encoding="utf-8",
+    )
+    with px4(port) as ap:
+        ap.drop_setpoints = True
+        proc = subprocess.run(
+            [sys.executable, "-m", "fplir_companion", "run", "--config", str(cfg_file)],
+            capture_output=True,
+            text=True,
+            timeout=60.0,
+            check=False,
+        )
+        mode, armed = ap.double.mode, ap.double.armed
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(
+        "fplir-companion: set mode OFFBOARD (px4) refused by the autopilot: TEMPORARILY_REJECTED"
+    ), last
+    assert (mode, armed) == ("AUTO_LOITER", True)
