@@ -79,7 +79,7 @@ from fplir_companion.mission.cycle import (
 from fplir_companion.mission.logic import Event, Setpoint
 from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
 from fplir_companion.mission.stale import StaleWatch
-from fplir_companion.mission.wheels import DEADMAN_TEXT_PREFIX
+from fplir_companion.mission.wheels import DEADMAN_TEXT_PREFIX, WALK_REFRESH_S
 from fplir_companion.service.clock import PhaseDeadline
 from fplir_companion.service.collector import steady_collector
 from fplir_companion.service.commands import ServiceCommands
@@ -733,14 +733,15 @@ class _LineStep(Step):
 
     def _walking_fresh(self, now_s: float) -> bool:
         """Whether the wheel command in force may be refreshed (module doc): walking, not
-        halted, and positions fresh, past their timeout never (even before the next tick
-        notices it and stops the wheels)."""
+        halted, and positions fresh: never within one refresh period of their timeout, so
+        that a refresh a loaded host sends late still leaves before the timeout (and the
+        motor controller's deadman, not a late refresh, keeps the wheels going up to it)."""
         st = self.stale
         return (
             self.cyc.phase == CyclePhase.WALK
             and not self.r.halt.is_set()
             and not st.stale
-            and st.age_s(now_s) <= st.timeout_s
+            and st.age_s(now_s) <= st.timeout_s - WALK_REFRESH_S
         )
 
     def done(self) -> bool:

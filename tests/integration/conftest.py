@@ -26,18 +26,28 @@ PACED = (
     "test_send_errors.py",
     "test_fleet_verdict.py",
 )
+#: Single paced tests of other modules, run in the same group after those: ArduCopter's AUTO
+#: beside improved on paper-abc, whose path times (within 0.15 s of each other) both move by a
+#: second when the host is saturated.
+PACED_TESTS = ("test_improved_follows_paper_abc_tighter_than_auto_in_no_more_time",)
 #: Then the longest of the others (measured at ``-n 3`` on two cores: the two-spans mission
 #: 80 s, the ArduCopter comparison at 0.2 m/s 40 s, zigzag-sharp beside traditional 45 s).
 LONGEST_FIRST = (*PACED, "test_work_cycle.py", "test_compare_ardupilot.py", "test_service_paths.py")
 
 
+def _paced_test(item: pytest.Item) -> bool:
+    return getattr(item, "originalname", item.name) in PACED_TESTS
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if item.path.name in PACED:
+        if item.path.name in PACED or _paced_test(item):
             item.add_marker(pytest.mark.xdist_group("paced"))
 
     def rank(item: pytest.Item) -> int:
         name = item.path.name
+        if _paced_test(item):
+            return len(PACED)  # right after the paced modules
         return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
 
     items.sort(key=rank)  # stable: within a module, and for the rest, the collected order

@@ -139,11 +139,13 @@ async def fly(
     tel: Telemetry,
     on_task: Callable[..., Any] | None = None,
 ) -> ServiceReport:
-    """Fly ``path`` once in a fresh SITL; ``on_task(task)`` runs while it flies."""
+    """Fly ``path`` once in a fresh SITL (in lockstep: flights compared by their figures);
+    ``on_task(task)`` runs while it flies."""
     sitl = start_sitl(
         speedup=SPEEDUP,
         start_ned_m=path.waypoints_ned_m[0],
         udp_port=int(cfg.mavlink.connection.rsplit(":", 1)[1]),
+        extra_args=("--lockstep",),
     )
     stop = asyncio.Event()
     params = service_params(cfg, None, path.speed_m_s)

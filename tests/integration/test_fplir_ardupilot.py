@@ -490,7 +490,9 @@ def test_the_sysid_becomes_arducopters_mav_sysid() -> None:
 #: positions the service got (it was late under load, and acts on the newest only). That was
 #: the hexa-tuned profile; the FPLIR-tuned one (2026-12-17) measured 2.0-2.1 / 2.3-2.5 /
 #: 2.4-2.8 cm over two runs at --speedup 10, and this test passed with it: the bounds are kept
-#: for the machine's load, not tightened.
+#: for the machine's load, not tightened. The flights are in lockstep (``fplir-sitl --lockstep``:
+#: ArduCopter's physics waits for the service's setpoint after each position), so the service
+#: being late on a loaded host no longer shows in them.
 PAPER_SPEED_M_S = 0.2
 PAPER_CORNER_MAX_M = (0.05, 0.06, 0.07)
 FLIGHT_SPEEDUP = 10.0
@@ -499,7 +501,9 @@ FLIGHT_SPEEDUP = 10.0
 def _ardupilot_sitl() -> ArduPilotSitl:
     assert FOUND is not None
     binary, defaults = FOUND
-    return ArduPilotSitl(binary, tuple(defaults), speedup=FLIGHT_SPEEDUP, physics="fplir")
+    return ArduPilotSitl(
+        binary, tuple(defaults), speedup=FLIGHT_SPEEDUP, physics="fplir", lockstep=True
+    )
 
 
 def _pid_and_netns(handle: FplirArduCopter) -> tuple[int, str]:

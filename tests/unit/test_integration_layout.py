@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tests.integration.conftest import LONGEST_FIRST, PACED
+from tests.integration.conftest import LONGEST_FIRST, PACED, PACED_TESTS
 
 INTEGRATION = Path(__file__).parents[1] / "integration"
 
@@ -18,3 +18,8 @@ def test_every_module_the_layout_names_exists() -> None:
 def test_the_paced_modules_lead_the_order() -> None:
     assert LONGEST_FIRST[: len(PACED)] == PACED
     assert len(set(LONGEST_FIRST)) == len(LONGEST_FIRST)
+
+
+def test_every_paced_test_exists() -> None:
+    text = "".join(p.read_text(encoding="utf-8") for p in INTEGRATION.glob("test_*.py"))
+    assert all(f"def {name}(" in text for name in PACED_TESTS)
