@@ -20,6 +20,7 @@ from fplir_companion.sim.sitl_process import start_sitl as _start
 SitlHandle = SitlProcess
 
 __all__ = [
+    "SHORT_L_TOML",
     "SitlHandle",
     "free_tcp_port",
     "free_udp_port",
@@ -27,6 +28,30 @@ __all__ = [
     "start_sitl",
     "write_path",
 ]
+
+
+#: A short path file: two corners (90° level, then a climbing turn), 3 m up, 0.5 m/s, about
+#: 20-25 s of flight (``compare`` and ``tune`` on ArduCopter fly it).
+SHORT_L_TOML = """name = "short-l"
+frame = "local_ned"
+speed_m_s = 0.5
+[[waypoint]]
+north_m = 0.0
+east_m = 0.0
+down_m = -3.0
+[[waypoint]]
+north_m = 4.0
+east_m = 0.0
+down_m = -3.0
+[[waypoint]]
+north_m = 4.0
+east_m = 3.0
+down_m = -3.5
+[[waypoint]]
+north_m = 7.0
+east_m = 3.0
+down_m = -3.5
+"""
 
 
 def start_sitl(

@@ -19,6 +19,7 @@ from fplir_companion.cli.main import main
 from fplir_companion.errors import ConfigError
 from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from tests.contract import CORNER_KEYS, SUMMARY_KEYS
+from tests.integration.sitl_helpers import SHORT_L_TOML
 
 try:
     FOUND = arducopter_from_env()
@@ -33,27 +34,7 @@ if FOUND is None and FOUND_ERROR is None:
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
 
-#: Two corners (90° level, then a climbing turn), 3 m up, 0.5 m/s: about 25 s of flight each.
-SHORT = """name = "short-l"
-frame = "local_ned"
-speed_m_s = 0.5
-[[waypoint]]
-north_m = 0.0
-east_m = 0.0
-down_m = -3.0
-[[waypoint]]
-north_m = 4.0
-east_m = 0.0
-down_m = -3.0
-[[waypoint]]
-north_m = 4.0
-east_m = 3.0
-down_m = -3.5
-[[waypoint]]
-north_m = 7.0
-east_m = 3.0
-down_m = -3.5
-"""
+SHORT = SHORT_L_TOML
 
 #: Per corner on this path (three runs each at --speedup 10, 2026-12-17), by what ArduCopter
 #: flies, with the ``ardupilot`` profile tuned on the FPLIR: on the FPLIR model improved

@@ -20,7 +20,7 @@ import asyncio
 import contextlib
 import subprocess
 import sys
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -31,12 +31,11 @@ from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import constants as c
 from fplir_companion.service.contracts import ServiceOptions, ServiceReport
-from fplir_companion.service.path_service import run_service
-from fplir_companion.service.planning import service_params
 from tests.integration import sitl_helpers
 from tests.integration.px4_autopilot import Px4Autopilot
 from tests.integration.relay import LOOPBACK
 from tests.integration.sitl_helpers import free_udp_port
+from tests.integration.test_service_safety import service_task
 from tests.integration.waits import wait_until
 from tests.px4_double import Px4Double
 
@@ -74,26 +73,12 @@ def px4(port: int) -> Iterator[Px4Autopilot]:
         ap.close()
 
 
-@contextlib.asynccontextmanager
-async def service(
+def service(
     cfg: CompanionConfig, path: WaypointPath, options: ServiceOptions
-) -> AsyncIterator[tuple[asyncio.Task[ServiceReport], asyncio.Event]]:
-    stop = asyncio.Event()
-    params = service_params(cfg, None, path.speed_m_s)
-    task = asyncio.create_task(run_service(cfg, path, params, stop=stop, options=options))
-    try:
-        yield task, stop
-    finally:
-        stop.set()
-        try:
-            await asyncio.wait_for(asyncio.shield(task), timeout=10.0)
-        except TimeoutError:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-            raise
-        except MissionError:
-            pass  # the test that expects it has read it from the task
+) -> contextlib.AbstractAsyncContextManager[tuple[asyncio.Task[ServiceReport], asyncio.Event]]:
+    """The path service as a task (``service_task``); a MissionError it ends with is the
+    test's to read from the task."""
+    return service_task(cfg, path, options, expected=(MissionError,))
 
 
 def command_names(ap: Px4Autopilot) -> list[tuple[int, int]]:

@@ -90,9 +90,13 @@ def service_config(port: int, *, auto_start: bool) -> CompanionConfig:
 
 @contextlib.asynccontextmanager
 async def service_task(
-    cfg: CompanionConfig, path: WaypointPath, options: ServiceOptions | None = None
+    cfg: CompanionConfig,
+    path: WaypointPath,
+    options: ServiceOptions | None = None,
+    expected: tuple[type[BaseException], ...] = (),
 ) -> AsyncIterator[tuple[asyncio.Task[ServiceReport], asyncio.Event]]:
-    """``run_service`` as a task; stopped (bounded) and awaited on exit."""
+    """``run_service`` as a task; stopped (bounded) and awaited on exit (an ``expected``
+    error it ended with is the test's to read from the task, not raised again here)."""
     stop = asyncio.Event()
     params = service_params(cfg, None, path.speed_m_s)
     task = asyncio.create_task(run_service(cfg, path, params, stop=stop, options=options))
@@ -107,6 +111,8 @@ async def service_task(
             with contextlib.suppress(asyncio.CancelledError):
                 await task
             raise
+        except expected:
+            pass
 
 
 def is_zero(r: Record) -> bool:

@@ -18,30 +18,11 @@ from optuna.storages.journal import JournalFileBackend
 from fplir_companion.cli.main import main
 from fplir_companion.errors import ConfigError
 from fplir_companion.sim.ardupilot_binary import arducopter_from_env
+from tests.integration.sitl_helpers import SHORT_L_TOML
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
-#: Two 90° corners, 3 m up: about 20 s of flight at 0.5 m/s.
-SHORT = """name = "short-l"
-frame = "local_ned"
-speed_m_s = 0.5
-[[waypoint]]
-north_m = 0.0
-east_m = 0.0
-down_m = -3.0
-[[waypoint]]
-north_m = 4.0
-east_m = 0.0
-down_m = -3.0
-[[waypoint]]
-north_m = 4.0
-east_m = 3.0
-down_m = -3.5
-[[waypoint]]
-north_m = 7.0
-east_m = 3.0
-down_m = -3.5
-"""
+SHORT = SHORT_L_TOML
 
 
 def _tune(tmp_path: Path, *model: str) -> tuple[int, list[optuna.trial.FrozenTrial]]:
