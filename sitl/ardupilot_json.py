@@ -52,6 +52,22 @@ Reply (one line, compact JSON, fields ArduPilot's parser looks for)::
 
 Ground: the plane ``down = 0`` of :func:`sitl.dynamics.step` (the robot stands level on its
 landing gear until the thrust carries its weight), so ArduCopter boots on the ground.
+
+The line (``line``, ``fplir-sitl --autopilot ardupilot --conductors FILE``): the same
+:class:`sitl.line.LineModel` as the built-in SITL's, evaluated at every sub-step: the wheels on
+the catenary, the groove's centring, support and friction, and any other contact a collision.
+Its forces go into the step as the built-in SITL's do, so ArduCopter's land detector sees the
+robot resting on the wire as it would on the ground. A collision freezes the wreck where it hit
+(rotors stopped; time still advances, so ArduCopter keeps running) and is reported once in
+``warnings``.
+
+The walking motor is an ArduCopter output: servo channel ``walk_channel`` (0-based; SERVO9 in
+``sitl/ardupilot/fplir-hexa.parm``, passing RC input 9 through, which the service drives with
+RC_CHANNELS_OVERRIDE), read from the packet's PWM by the robot's motor controller
+(:func:`fplir_companion.mission.wheels.walk_cmd_from_pwm`): 1500 µs stands, 1100..1900 µs is
+full speed backwards..forwards along the conductor, and no pulse (0, which ArduCopter outputs
+when its override times out after RC_OVERRIDE_TIME) brakes the wheels: the deadman of a walk
+nobody refreshes.
 """
 
 from __future__ import annotations
@@ -63,8 +79,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from fplir_companion.mission.wheels import walk_cmd_from_pwm
 from sitl.dynamics import (
     GRAVITY_M_S2,
+    ZERO3,
+    ZERO_ROTORS,
     Quat,
     RigidBodyState,
     Rotors,
@@ -72,7 +91,9 @@ from sitl.dynamics import (
     VehicleParams,
     resting_state,
     step,
+    total_thrust_n,
 )
+from sitl.line import NO_CONTACT, Contact, LineModel
 from sitl.wind import Wind
 
 MAGIC_16 = 18458
@@ -88,6 +109,8 @@ _REPLY_FORMAT = (
 )
 #: The UDP port ArduCopter's JSON backend sends its servo packets to.
 JSON_PORT = 9002
+#: The walking motor's servo channel, 0-based (SERVO9 of ``sitl/ardupilot/fplir-hexa.parm``).
+WALK_CHANNEL = 8
 
 _HEADER = struct.Struct("<HHI")
 #: Header plus the six motor channels: the hot path reads nothing else.
@@ -238,10 +261,19 @@ class JsonPhysics:
         The PWM to rotor speed map.
     max_step_s : float
         Longest integration step; a longer frame is split into equal sub-steps.
+    line : LineModel or None
+        The conductors and towers (module docstring): landing, hanging and walking on the
+        conductors, any other contact a collision.
+    walk_channel : int
+        The walking motor's servo channel (0-based), read only with a ``line``.
 
     Attributes
     ----------
     time_s : physics time, s (the sum of the frame steps since the start or last reset).
+    contact : the line's contact at the last sub-step (``NO_CONTACT`` off the line).
+    walk_cmd : the wheel command the motor controller drives, in [-1, 1] of the line's
+        maximum walking speed (0: standing or braked).
+    collision : the first collision (``collision with A1 at ...``: what and where), or "".
     state : the airframe state at ``time_s``.
     accel_ned_m_s2 : mean acceleration over the last frame, NED, m/s².
     stats : frame counter bookkeeping; ``warnings`` collects one line per lost-frame or
@@ -255,7 +287,12 @@ class JsonPhysics:
     start_yaw_rad: float = 0.0
     esc: EscParams = field(default_factory=EscParams)
     max_step_s: float = 0.005
+    line: LineModel | None = None
+    walk_channel: int = WALK_CHANNEL
     time_s: float = field(default=0.0, init=False)
+    contact: Contact = field(default=NO_CONTACT, init=False)
+    walk_cmd: float = field(default=0.0, init=False)
+    collision: str = field(default="", init=False)
     state: RigidBodyState = field(init=False)
     accel_ned_m_s2: Vec3 = field(default=(0.0, 0.0, 0.0), init=False)
     stats: FrameStats = field(default_factory=FrameStats, init=False)
@@ -275,6 +312,8 @@ class JsonPhysics:
     def __post_init__(self) -> None:
         if not self.max_step_s > 0.0:
             raise ValueError(f"max_step_s must be positive, got {self.max_step_s}")
+        if not 6 <= self.walk_channel < 32:
+            raise ValueError(f"walk_channel must be 6..31 (0-based), got {self.walk_channel}")
         self.reset()
 
     def reset(self) -> None:
@@ -286,6 +325,9 @@ class JsonPhysics:
             self.state = resting_state(n, e, self.start_yaw_rad)
         self.time_s = 0.0
         self.accel_ned_m_s2 = (0.0, 0.0, 0.0)
+        self.contact = NO_CONTACT
+        self.walk_cmd = 0.0
+        self.collision = ""
         self._last_frame = None
         self._last_reply = b""
 
@@ -309,14 +351,37 @@ class JsonPhysics:
             n = max(1, math.ceil(dt_s / self.max_step_s - 1e-9))
             h = dt_s / n
             self._steps_for = (dt_s, self.max_step_s, n, h)
+        if self.collision:
+            # The wreck stays where it hit; ArduPilot's clock still advances with the replies.
+            self.accel_ned_m_s2 = ZERO3
+            self.time_s += dt_s
+            return
         cmd = rotor_cmd_from_pwm(pwm_us, self.vehicle, self.esc)
         vehicle = self.vehicle
         st = self.state
         v0 = st.vel_ned_m_s
         t = self.time_s
-        for _ in range(n):
-            st = step(vehicle, st, cmd, self._wind_at(t), h)
-            t += h
+        line = self.line
+        if line is None:
+            for _ in range(n):
+                st = step(vehicle, st, cmd, self._wind_at(t), h)
+                t += h
+        else:
+            ch = self.walk_channel
+            walk = walk_cmd_from_pwm(pwm_us[ch]) if ch < len(pwm_us) else 0.0
+            if walk == 0.0 and self.walk_cmd != 0.0 and ch < len(pwm_us):
+                self.warnings.append(f"walk motor: {pwm_us[ch]} us on SERVO{ch + 1}, wheels braked")
+            self.walk_cmd = walk
+            for _ in range(n):
+                c = line.contact(st, total_thrust_n(vehicle, st.rotor_rpm), walk)
+                self.contact = c
+                if c.collision:
+                    self._crash(st, c)
+                    self.time_s += dt_s
+                    return
+                external = (c.force_ned_n, c.torque_frd_nm, c.supported) if c.on_line else None
+                st = step(vehicle, st, cmd, self._wind_at(t), h, external)
+                t += h
         v1 = st.vel_ned_m_s
         self.accel_ned_m_s2 = (
             (v1[0] - v0[0]) / dt_s,
@@ -325,6 +390,22 @@ class JsonPhysics:
         )
         self.state = st
         self.time_s = t
+
+    def _crash(self, st: RigidBodyState, c: Contact) -> None:
+        """A collision: reported once, the wreck frozen where it hit, its rotors stopped."""
+        self.collision = c.collision
+        detail = f": {c.collision_detail}" if c.collision_detail else ""
+        self.warnings.append(f"{c.collision}{detail}")
+        self.accel_ned_m_s2 = ZERO3
+        self.walk_cmd = 0.0
+        self.state = RigidBodyState(
+            pos_ned_m=st.pos_ned_m,
+            vel_ned_m_s=ZERO3,
+            quat_wxyz=st.quat_wxyz,
+            rate_frd_rad_s=ZERO3,
+            rotor_rpm=ZERO_ROTORS,
+            on_ground=False,
+        )
 
     def _wind_at(self, t_s: float) -> Vec3:
         """``self.wind.at(t_s)``, remembered for the next call at the same time."""
@@ -429,6 +510,11 @@ class JsonPhysics:
             fields = _HEADER_MOTORS.unpack_from(data)
             if _SIZES.get(fields[0]) != len(data):
                 raise PacketError(f"bad servo packet: magic {fields[0]}, {len(data)} bytes")
+            if self.line is not None:
+                # The walking motor's channel too: the whole packet.
+                return self._frame(
+                    fields[1], fields[2], _PWM[_CHANNELS[fields[0]]].unpack_from(data, _HEADER.size)
+                )
             return self._frame(fields[1], fields[2], fields[3:])
         except PacketError:
             self.stats.bad_packets += 1

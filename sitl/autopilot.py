@@ -376,7 +376,8 @@ class Autopilot:
         self._statustexts.append((severity, text))
 
     def arm(self, now_s: float, *, force: bool = False) -> CommandResult:
-        """Arm the motors; refused outside STABILIZE/GUIDED/LOITER or when not on the ground."""
+        """Arm the motors; refused outside STABILIZE/GUIDED/LOITER or when not on the ground.
+        Home moves to where the vehicle stands (as ArduCopter's does on arming)."""
         if self.armed:
             return CommandResult(True)
         if not force:
@@ -386,6 +387,9 @@ class Autopilot:
                 return self._refuse("Arm: Vehicle not on the ground")
         self.armed = True
         self._landed_since_s = now_s
+        # ArduCopter sets home where it arms: on the conductor, after a landing there, the
+        # take-off altitude and RTL are measured from the wire, not from the ground.
+        self.home_ned_m = self._state.pos_ned_m
         self._reset_targets(self._state)
         self._say("Arming motors")
         return CommandResult(True)

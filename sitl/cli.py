@@ -130,7 +130,7 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
     p.add_argument(
         "--conductors",
         default=None,
-        help="conductor file: the robot can land and walk on its conductors (builtin only)",
+        help="conductor file: the robot can land and walk on its conductors",
     )
     p.add_argument(
         "--walk-deadman-s",
@@ -188,6 +188,11 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
             raise UsageError("--ardupilot-defaults needs --autopilot ardupilot")
     if ns.walk_deadman_s is not None and ns.conductors is None:
         raise UsageError("--walk-deadman-s needs --conductors (the wheels walk on the line)")
+    if ns.walk_deadman_s is not None and ns.autopilot == "ardupilot":
+        raise UsageError(
+            "--walk-deadman-s needs --autopilot builtin (under ArduCopter the walk's deadman "
+            "is its RC_OVERRIDE_TIME)"
+        )
     signing_key = _signing_key(ns.signing_key, ns.autopilot)
     serve_text = DEFAULT_SERVE if ns.serve is None else ns.serve
     serve = None if serve_text == "none" else _host_port(serve_text, ("tcpin",))
@@ -195,7 +200,7 @@ def parse_args(argv: list[str] | None) -> ServerConfig:
         rate_hz=ns.rate_hz,
         start_ned_m=(ns.start[0], ns.start[1], 0.0),
         wind=Wind(ns.wind, ns.gust, ns.seed),
-        line=_line(ns.conductors, ns.autopilot),
+        line=_line(ns.conductors),
         walk_deadman_s=WALK_DEADMAN_S if ns.walk_deadman_s is None else ns.walk_deadman_s,
     )
     return ServerConfig(
@@ -228,12 +233,10 @@ def _signing_key(path: str | None, autopilot: str) -> bytes | None:
         raise UsageError(f"--signing-key: {exc}") from None
 
 
-def _line(conductors: str | None, autopilot: str) -> LineModel | None:
+def _line(conductors: str | None) -> LineModel | None:
     """The line of ``--conductors FILE``; UsageError naming the file and the key."""
     if conductors is None:
         return None
-    if autopilot != "builtin":
-        raise UsageError("--conductors needs --autopilot builtin")
     try:
         obstacles = load_conductors(conductors)
     except ConfigError as exc:

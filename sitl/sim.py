@@ -77,6 +77,8 @@ class Simulation:
         n, e, _ = config.start_ned_m
         self.state: RigidBodyState = resting_state(n, e, config.start_yaw_rad)
         self.autopilot = Autopilot(config.vehicle, config.autopilot)
+        # Home where the robot stands at boot (ArduCopter's first fix), until it arms.
+        self.autopilot.home_ned_m = self.state.pos_ned_m
         self.autopilot.update(self.state, 0.0, self.dt_s)
         #: The walking motor's controller: the wheel command (DO_SET_ACTUATOR) and its deadman.
         self.wheels = WheelController(config.walk_deadman_s)

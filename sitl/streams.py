@@ -224,14 +224,15 @@ class Streams:
         )
 
     def send_home(self) -> None:
-        lat, lon = self._lat_lon_e7(0.0, 0.0)
+        n, e, d = self.sim.autopilot.home_ned_m
+        lat, lon = self._lat_lon_e7(n, e)
         self.mav.home_position_send(
             lat,
             lon,
-            round(self._alt0 * 1000.0),
-            0.0,
-            0.0,
-            0.0,
+            round((self._alt0 - d) * 1000.0),
+            n,
+            e,
+            d,
             [1.0, 0.0, 0.0, 0.0],
             0.0,
             0.0,

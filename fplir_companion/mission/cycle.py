@@ -46,8 +46,11 @@ wind on the wire).
   (command 0) at ``to_m``; the position along the conductor is the wheel point's arc length,
   found by Newton steps on ``point_along``. The walk's ``to_m`` already stops short of the
   span's end and of towers (the mission file checks it).
-- **LIFT_OFF**: arm and NAV_TAKEOFF to the lift-off's hover height (altitude above home):
-  ArduCopter takes off only so, and ignores GUIDED setpoints while landed. As soon as the
+- **LIFT_OFF**: arm and NAV_TAKEOFF to the lift-off's hover height: ArduCopter takes off only
+  so, and ignores GUIDED setpoints while landed. NAV_TAKEOFF's altitude is above home, and
+  ArduCopter (PX4 too) moves home to where it arms, here the wire: the command carries the
+  hover height as a local down and the runner measures it from the home the autopilot reports
+  after the arm (``service.link.takeoff_to``). As soon as the
   autopilot reports the take-off under way (EXTENDED_SYS_STATE TAKEOFF or IN_AIR: the robot
   leaving the wire) the cycle streams GUIDED setpoints that climb at ``climb_m_s`` (slowing into
   the hover height, ``vertical_gain_1_s``) and hold the start laterally: position error to
@@ -157,8 +160,10 @@ CommandKind = Literal["arm", "disarm", "takeoff", "walk"]
 
 @dataclass(frozen=True, slots=True)
 class Command:
-    """A command for the autopilot: ``takeoff`` takes the altitude above home (m), ``walk``
-    the wheel command in [-1, 1] of the maximum walking speed."""
+    """A command for the autopilot: ``takeoff`` takes the hover height to climb to as a local
+    NED down (m; the runner measures it from where the autopilot has put home, which it moves
+    to where the robot arms: on the wire), ``walk`` the wheel command in [-1, 1] of the
+    maximum walking speed."""
 
     kind: CommandKind
     value: float = 0.0
@@ -788,7 +793,7 @@ class WorkCycle:
             # resumed after a restart, its arm done and its take-off not): the take-off only.
             self._armed_sent = True
             arm = () if armed else (Command("arm"),)
-            return CycleOutput(commands=(*arm, Command("takeoff", -s.to_ned_m[2])))
+            return CycleOutput(commands=(*arm, Command("takeoff", s.to_ned_m[2])))
         st = self._lift_start
         if not self._drift_done:
             self._drift_m = max(self._drift_m, math.hypot(pos[0] - st[0], pos[1] - st[1]))

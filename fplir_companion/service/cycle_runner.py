@@ -91,7 +91,7 @@ from fplir_companion.service.contracts import (
     ServiceReport,
     TelemetrySink,
 )
-from fplir_companion.service.link import open_service_link
+from fplir_companion.service.link import open_service_link, takeoff_to
 from fplir_companion.service.loop import ServiceLoop, Step
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.path_service import PathService
@@ -431,7 +431,7 @@ class _CycleRunner:
             elif cmd.kind == "disarm":
                 await link.disarm()
             elif cmd.kind == "takeoff":
-                await link.takeoff(cmd.value)
+                await takeoff_to(link, cmd.value)
             else:
                 # The command in force from now: refreshes (of it, never of the one before)
                 # go out while its acknowledgement is waited for.

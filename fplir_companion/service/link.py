@@ -27,6 +27,7 @@ from fplir_companion.mavlink import codec
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink, open_link
 from fplir_companion.mavlink.flavour import Flavour
+from fplir_companion.mavlink.messages import HomePosition
 from fplir_companion.service.contracts import HANDOVER_TIMEOUT_S
 from fplir_companion.service.progress import state_directory
 
@@ -97,6 +98,65 @@ def request_mode(link: MavlinkLink, fl: Flavour, mode: str) -> None:
             link.target_sysid, link.target_compid, c.MAV_CMD_DO_SET_MODE, fl.set_mode_params(mode)
         )
     )
+
+
+#: How long the autopilot has to answer a HOME_POSITION request (s).
+HOME_TIMEOUT_S = 5.0
+
+
+async def home_position(link: MavlinkLink) -> HomePosition:
+    """HOME_POSITION, asked for with MAV_CMD_REQUEST_MESSAGE (waited at most
+    ``HOME_TIMEOUT_S``): where the autopilot has put home, which both ArduCopter and PX4 move
+    to where the vehicle arms (a take-off altitude is measured from it).
+
+    Raises
+    ------
+    MissionError
+        No HOME_POSITION in time.
+    """
+    waiter = asyncio.ensure_future(link.wait_for(HomePosition, timeout_s=HOME_TIMEOUT_S))
+    await asyncio.sleep(0)  # the waiter is listening before the request goes out
+    try:
+        await link.command_long(
+            c.MAV_CMD_REQUEST_MESSAGE,
+            (float(c.MSG_ID_HOME_POSITION),),
+            name="REQUEST_MESSAGE(HOME_POSITION)",
+        )
+        return await waiter
+    except TimeoutError:
+        raise MissionError(
+            f"no HOME_POSITION from the autopilot within {HOME_TIMEOUT_S:g} s: the take-off "
+            "altitude is measured from home"
+        ) from None
+    finally:
+        waiter.cancel()
+
+
+async def takeoff_to(link: MavlinkLink, target_down_m: float) -> float:
+    """NAV_TAKEOFF to the local height ``target_down_m`` (NED down, m) measured from the home
+    the autopilot has now (``home_position``, asked for after the arm): ArduPilot reads the
+    altitude above home, PX4 above mean sea level (the flavour's ``takeoff_mode``). After a
+    landing on the conductor the robot arms on the wire, so home is there and not on the
+    ground. The altitude above home sent (m).
+
+    Raises
+    ------
+    MissionError
+        No HOME_POSITION, the target is not above home, or the take-off was refused.
+    """
+    fl = link.flavour
+    home = await home_position(link)
+    above_home_m = home.pos_ned_m[2] - target_down_m
+    if not above_home_m > 0.0:
+        raise MissionError(
+            f"take-off target {-target_down_m:.2f} m up is not above home "
+            f"({-home.pos_ned_m[2]:.2f} m up)"
+        )
+    if fl is not None and fl.takeoff_mode is not None:
+        await link.takeoff_amsl(home.alt_msl_m + above_home_m)
+    else:
+        await link.takeoff(above_home_m)
+    return above_home_m
 
 
 async def hand_over(link: MavlinkLink, fl: Flavour, how: Literal["confirm", "request"]) -> None:

@@ -59,7 +59,6 @@ from fplir_companion.mavlink.messages import (
     AutopilotReboot,
     ExtendedSysState,
     Heartbeat,
-    HomePosition,
     LocalPosition,
     Message,
 )
@@ -72,7 +71,7 @@ from fplir_companion.service.contracts import (
     ServiceReport,
     TelemetrySink,
 )
-from fplir_companion.service.link import open_service_link, request_mode
+from fplir_companion.service.link import home_position, open_service_link, request_mode
 from fplir_companion.service.loop import HEARTBEAT_LOG_PERIOD_S, ServiceLoop, Step
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.payloads import (
@@ -324,7 +323,7 @@ class PathService:
         assert fl is not None and fl.takeoff_mode is not None
         height = self._takeoff_height_m(lp)
         logic.takeoff_altitude_m = height
-        home = await self._home_position()
+        home = await home_position(self.link)
         point_msl_m = home.alt_msl_m + (home.pos_ned_m[2] - lp.pos_ned_m[2])
         self._event(
             "auto_start",
@@ -335,25 +334,6 @@ class PathService:
         self.owns_flight = True
         await self.link.takeoff_amsl(point_msl_m + height)
         await self._wait_takeoff_hold(lp.pos_ned_m[2] - 0.9 * height)
-
-    async def _home_position(self) -> HomePosition:
-        """HOME_POSITION, asked for with MAV_CMD_REQUEST_MESSAGE (waited at most 5 s)."""
-        waiter = asyncio.ensure_future(self.link.wait_for(HomePosition, timeout_s=5.0))
-        await asyncio.sleep(0)  # the waiter is listening before the request goes out
-        try:
-            await self.link.command_long(
-                c.MAV_CMD_REQUEST_MESSAGE,
-                (float(c.MSG_ID_HOME_POSITION),),
-                name="REQUEST_MESSAGE(HOME_POSITION)",
-            )
-            return await waiter
-        except TimeoutError:
-            raise MissionError(
-                "no HOME_POSITION from the autopilot within 5 s: PX4's take-off altitude is "
-                "AMSL and the service measures it from home"
-            ) from None
-        finally:
-            waiter.cancel()
 
     async def _wait_takeoff_hold(self, reached_z_ned_m: float) -> None:
         """Wait until the autopilot's take-off mode has handed over to its hold mode with the

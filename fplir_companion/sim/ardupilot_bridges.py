@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import queue
 import select
 import socket
 import threading
@@ -210,6 +211,8 @@ class UdpBridge:
             self._by_sock[ep.outer] = (ep, False)
         #: ``--lockstep``: told of the positions to the service and the setpoints from it.
         self.lockstep: ServiceLockstep | None = None
+        #: (endpoint, message id) -> queue of ArduCopter's whole frames of it (``watch``).
+        self._watches: dict[tuple[str, int], queue.SimpleQueue[bytes]] = {}
         #: The service endpoint's autopilot -> service cut, as an Event (like the test relay's).
         self.cut_to_service = self._ep(SERVICE).cut_to_peer if SERVICE in routes else None
         self._thread = threading.Thread(target=self._main, name="udp-bridge", daemon=True)
@@ -233,6 +236,31 @@ class UdpBridge:
     def peer_port(self, endpoint: str) -> int:
         """The peer's ``udpin`` port on 127.0.0.1 for ``endpoint``."""
         return self._ep(endpoint).peer_addr[1]
+
+    def watch(self, endpoint: str, msg_id: int) -> queue.SimpleQueue[bytes]:
+        """From now on, a copy of every whole frame with ``msg_id`` that ArduCopter sends on
+        ``endpoint`` (still forwarded), until :meth:`unwatch`."""
+        self._ep(endpoint)
+        q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        with self._lock:
+            self._watches[(endpoint, msg_id)] = q
+        return q
+
+    def unwatch(self, endpoint: str, msg_id: int) -> None:
+        """Stop copying the frames of :meth:`watch`."""
+        with self._lock:
+            self._watches.pop((endpoint, msg_id), None)
+
+    def send_to_autopilot(self, endpoint: str, data: bytes) -> bool:
+        """Send ``data`` to ArduCopter's serial port of ``endpoint`` as its peer would; False
+        while ArduCopter has sent nothing there yet (its address is not known)."""
+        ep = self._ep(endpoint)
+        with self._lock:
+            if ep.autopilot_addr is None:
+                return False
+            ep.inner.sendto(data, ep.autopilot_addr)
+            ep.to_autopilot += 1
+        return True
 
     def start(self) -> None:
         """Start forwarding (once)."""
@@ -359,6 +387,13 @@ class UdpBridge:
             ep.outer.sendto(data, ep.peer_addr)
             ep.to_peer += 1
             ep.last_to_peer_s = time.monotonic()
+            watches = self._watches
+        if watches:
+            for frame in split_mavlink_frames(data)[0]:
+                ids = mavlink_message_ids(frame)
+                q = watches.get((ep.name, ids[0])) if ids else None
+                if q is not None:
+                    q.put(frame)
         lockstep = self.lockstep
         if (
             lockstep is not None

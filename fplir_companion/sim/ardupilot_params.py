@@ -91,7 +91,8 @@ def with_sysid(params: Mapping[str, float], sysid: int) -> dict[str, float]:
 def ardupilot_run_params(rate_hz: float, sysid: int = 1) -> dict[str, float]:
     """SITL-run parameters for ArduCopter: physics at ``rate_hz``, its main loop at half that,
     MAVLink system id ``sysid`` (MAV_SYSID; SYSID_THISMAV before ArduPilot 4.7), so that
-    ``--sysid`` means what it means for the built-in autopilot.
+    ``--sysid`` means what it means for the built-in autopilot, and the same sysid as the one
+    whose RC overrides it takes (MAV_GCS_SYSID: the companion's, which is the vehicle's own).
 
     ArduCopter refuses to arm unless its gyro rate (the JSON frame rate) is at least 1.8 × its
     loop rate, so ``--rate-hz 400`` (the physics step of the built-in SITL) runs its loop at
@@ -103,4 +104,5 @@ def ardupilot_run_params(rate_hz: float, sysid: int = 1) -> dict[str, float]:
         "SCHED_LOOP_RATE": float(round(rate_hz / 2.0)),
         "LOG_BACKEND_TYPE": 0.0,
         "MAV_SYSID": float(sysid),
+        "MAV_GCS_SYSID": float(sysid),
     }

@@ -31,6 +31,7 @@ from fplir_companion.sim.ardupilot_binary import (
     arducopter_from_env,
 )
 from fplir_companion.sim.ardupilot_bridges import ServiceLockstep
+from fplir_companion.sim.ardupilot_origin import set_ekf_origin
 from fplir_companion.sim.ardupilot_params import ardupilot_run_params
 from fplir_companion.sim.ardupilot_process import start_arducopter
 from fplir_companion.sim.netns import LOOPBACK, can_use_netns, socket_in_netns
@@ -39,6 +40,8 @@ from sitl.cli import ServerConfig
 from sitl.links import open_listener
 from sitl.server import freeze_startup_objects
 
+#: Bound on ArduCopter's EKF origin being set after its first HEARTBEAT (s of wall time).
+ORIGIN_TIMEOUT_S = 60.0
 #: ArduCopter parameters of the FPLIR, loaded after the ArduPilot defaults.
 FPLIR_PARM = Path(sitl.__file__).resolve().parent / "ardupilot" / "fplir-hexa.parm"
 
@@ -183,6 +186,7 @@ def run_ardupilot(config: ServerConfig) -> int:
         wind=config.sim.wind,
         start_ned_m=config.sim.start_ned_m,
         start_yaw_rad=config.sim.start_yaw_rad,
+        line=config.sim.line,
     )
     lockstep = ServiceLockstep() if config.lockstep else None
     backend = JsonBackendThread(physics, lockstep)
@@ -226,6 +230,8 @@ def run_ardupilot(config: ServerConfig) -> int:
                 sysid=config.sysid,
                 serve=listener,
             )
+            # Its local frame is the physics' (sim.ardupilot_origin), before the ready line.
+            set_ekf_origin(proc.bridge, config.sysid, lat, lon, alt, ORIGIN_TIMEOUT_S)
         except _Interrupted:
             print("fplir-sitl stopped", flush=True)
             return 0

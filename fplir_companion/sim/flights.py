@@ -201,11 +201,17 @@ async def fly_cycle_in_sitl(
     wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
     gust_m_s: float = 0.0,
     lockstep: bool = False,
+    autopilot: str = "builtin",
 ) -> CycleReport:
     """Start a SITL with the line (``--conductors``), the robot on the ground below
     ``start_ned_m``, a steady wind of ``wind_ned_m_s`` (N, E, D m/s: the air's velocity) and
     Dryden gusts of intensity ``gust_m_s``, and ``lockstep`` (``lockstep_args``);
     fly the planned work cycle with ``run_cycle``; stop the SITL; report.
+
+    ``autopilot`` ``"ardupilot"``: ``fplir-sitl --autopilot ardupilot`` (the real ArduCopter
+    flying the same physics and line; ARDUCOPTER_BIN), and a ground station on its TCP port
+    waits until ArduCopter is ready to arm (its EKF has a position) before the cycle starts,
+    as a pilot would; the collisions the physics reports on its stderr fail the cycle too.
 
     Each flight has the wall-time bound of ``flight_budget_s`` (the longest of them), the whole
     cycle ``cycle_budget_s``. A stop brakes and requests the hold mode once without waiting
@@ -227,14 +233,22 @@ async def fly_cycle_in_sitl(
         default=60.0,
     )
     budget_s = cycle_budget_s(cfg, plan, speedup)
-    sitl = start_sitl(
+    on_ardupilot = autopilot == "ardupilot"
+    sitl = await asyncio.to_thread(
+        start_sitl,
         speedup=speedup,
         start_ned_m=start_ned_m,
         conductors=conductors_file,
-        extra_args=wind_args(wind_ned_m_s, gust_m_s) + lockstep_args(lockstep),
+        extra_args=wind_args(wind_ned_m_s, gust_m_s)
+        + lockstep_args(lockstep)
+        + (("--autopilot", "ardupilot") if on_ardupilot else ()),
         signing_key_file=cfg.mavlink.signing_key_file,
+        serve_tcp=on_ardupilot,
+        ready_timeout_s=ARDUPILOT_READY_S if on_ardupilot else 15.0,
     )
     try:
+        if on_ardupilot:
+            await asyncio.to_thread(_ready_to_arm, sitl, speedup)
         cycle = run_cycle(
             cfg,
             plan,
@@ -251,11 +265,42 @@ async def fly_cycle_in_sitl(
             ),
         )
         try:
-            return await asyncio.wait_for(cycle, budget_s)
+            report = await asyncio.wait_for(cycle, budget_s)
         except TimeoutError:
             raise MissionError(f"work cycle did not end within {budget_s:.0f} s") from None
+        if on_ardupilot:
+            report = _with_physics_collisions(report, sitl.stderr_lines())
+        return report
     finally:
         sitl.stop()
+
+
+#: Bound on ``fplir-sitl --autopilot ardupilot``'s ready line (s of wall time).
+ARDUPILOT_READY_S = 120.0
+#: Vehicle time ArduCopter may take to be ready to arm after its start (s; about 40 here).
+ARDUPILOT_ARMABLE_S = 90.0
+
+
+def _ready_to_arm(sitl: SitlProcess, speedup: float) -> None:
+    """Until ArduCopter behind ``sitl`` is ready to arm (bounded; blocking)."""
+    from fplir_companion.mavlink.groundstation import GroundStation
+
+    gs = GroundStation(sitl.tcp_url)
+    try:
+        gs.wait_ready_to_arm(ARDUPILOT_ARMABLE_S / speedup + 30.0)
+    except TimeoutError as exc:
+        raise LinkError(f"ArduCopter: {exc}") from None
+    finally:
+        gs.close()
+
+
+def _with_physics_collisions(report: CycleReport, stderr: Sequence[str]) -> CycleReport:
+    """``report`` with the collisions ``fplir-sitl`` printed (``... warning: collision ...``)
+    that the cycle did not hear of."""
+    found = [line.split("warning: ", 1)[1] for line in stderr if "warning: collision with " in line]
+    if not found or report.collision:
+        return report
+    return replace(report, collision=found[0])
 
 
 def report_to_run(

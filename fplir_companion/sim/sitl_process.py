@@ -190,6 +190,19 @@ class SitlProcess:
             raise LinkError("this SITL serves no TCP (started without serve_tcp)")
         return f"tcp:127.0.0.1:{self.tcp_port}"
 
+    def stderr_lines(self) -> list[str]:
+        """What it wrote to stderr so far (its warnings and errors), one item per line."""
+        f = self.stderr_file
+        if f is None or f.closed:
+            return []
+        f.flush()
+        pos = f.tell()
+        try:
+            f.seek(0)
+            return str(f.read()).splitlines()
+        finally:
+            f.seek(pos)
+
     def stop(self, timeout_s: float = 5.0) -> int | None:
         """End the SITL (``stop_process``) and close its output; the exit code.
 

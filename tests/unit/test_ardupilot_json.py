@@ -363,10 +363,14 @@ def test_the_backend_is_pure() -> None:
     imported: set[str] = set()
     for node in ast.walk(ast.parse(src)):
         if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
+            imported |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module.split(".")[0])
+            imported.add(node.module)
+    tops = {name.split(".")[0] for name in imported}
     forbidden = {"asyncio", "socket", "selectors", "threading", "time", "datetime", "pymavlink"}
-    assert not imported & (forbidden | {"zenoh", "mavsdk", "fplir_companion", "subprocess"})
+    assert not tops & (forbidden | {"zenoh", "mavsdk", "subprocess"})
+    # Of the package above, only its pure core (the wheels' rule both sides share).
+    above = {name for name in imported if name.split(".")[0] == "fplir_companion"}
+    assert above <= {"fplir_companion.mission.wheels"}
     for clock in ("time.time", "monotonic", "perf_counter"):
         assert clock not in src

@@ -93,7 +93,8 @@ def _fly(cycle: WorkCycle, sim: Simulation, until: CyclePhase, max_s: float) -> 
             elif c.kind == "arm":
                 assert ap.arm(sim.time_s).accepted
             elif c.kind == "takeoff":
-                assert ap.takeoff(c.value, sim.time_s).accepted
+                # Measured from the home the autopilot moved to where it armed (on the wire).
+                assert ap.takeoff(ap.home_ned_m[2] - c.value, sim.time_s).accepted
             else:
                 sim.command_walk(c.value)
                 wheels.commanded(c.value, sim.time_s)
@@ -327,7 +328,7 @@ def test_the_lift_off_steers_once_the_take_off_is_under_way() -> None:
     out = cycle.on_state(50.0, start, still, att, MAV_LANDED_STATE_ON_GROUND, False)
     assert [(c.kind, c.value) for c in out.commands] == [
         ("arm", 0.0),
-        ("takeoff", pytest.approx(-lift.to_ned_m[2])),
+        ("takeoff", pytest.approx(lift.to_ned_m[2])),
     ]
     assert out.setpoint is None
     # Armed (the heartbeat does not say so yet) but still on the wire: nothing to steer.

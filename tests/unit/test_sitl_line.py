@@ -50,7 +50,9 @@ def _taking_off(line: LineModel) -> tuple[Simulation, Vec3]:
     ap = sim.autopilot
     assert ap.set_mode(int(Mode.GUIDED), sim.time_s).accepted
     assert ap.arm(sim.time_s).accepted
-    assert ap.takeoff(-before[2] + 2.0, sim.time_s).accepted
+    # Home moved to where it armed, on the wire (as ArduCopter's): 2 m above it.
+    assert ap.home_ned_m == pytest.approx(sim.state.pos_ned_m)
+    assert ap.takeoff(2.0, sim.time_s).accepted
     return sim, before
 
 
