@@ -489,9 +489,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         ("--wind", args.wind),
         ("--gust", args.gust),
         ("--lockstep", args.lockstep or None),
+        ("--autopilot", None if args.autopilot == "builtin" else args.autopilot),
     ):
         if given is not None and args.vehicles > 1:
             raise ConfigError(option, "", "not with --vehicles: one vehicle's SITL only")
+    check_autopilot_binary(args.autopilot)
     cfg = _load_config(args.config)
     wind, gust = _air(args, cfg)
     path, path_file = _service_path(args, cfg, default=True)
@@ -517,7 +519,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         install_stop(stop)
         print(
             f"flying {path.name} with {params.method} in the SITL (x{args.speedup:g}"
-            f"{', lockstep' if args.lockstep else ''})"
+            f"{', lockstep' if args.lockstep else ''}{_on_autopilot(args.autopilot)})"
             f"{air_text(wind, gust)}",
             flush=True,
         )
@@ -532,6 +534,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 telemetry=tel,
                 progress=shown.line,
                 sitl_args=wind_args(wind, gust) + lockstep_args(args.lockstep),
+                autopilot=args.autopilot,
             )
             shown.finish(report.completed)
             return report
@@ -544,6 +547,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s))
     return 0 if s["completed"] and not report.failsafes else 1
+
+
+def _on_autopilot(autopilot: str) -> str:
+    """How the demo's first line names the SITL's autopilot ("" for the built-in one)."""
+    return ", on ArduCopter" if autopilot == "ardupilot" else ""
+
+
+def check_autopilot_binary(autopilot: str) -> None:
+    """ConfigError (one line, exit 2) for ``--autopilot ardupilot`` without ArduCopter."""
+    if autopilot != "ardupilot":
+        return
+    from fplir_companion.errors import ConfigError
+    from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
+
+    if arducopter_from_env() is None:
+        raise ConfigError(
+            "--autopilot",
+            "ardupilot",
+            f"{ARDUCOPTER_BIN_ENV} is not set: point it at an ArduCopter SITL binary",
+        )
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -729,6 +752,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the SITL waits after each position for the service's setpoint (fplir-sitl "
         "--lockstep; --speedup is then at most): the same flight however loaded the machine",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=("builtin", "ardupilot"),
+        default="builtin",
+        help="the SITL's autopilot: builtin (default), or ardupilot, the real ArduCopter SITL "
+        "(ARDUCOPTER_BIN) flying the same physics (fplir-sitl --autopilot ardupilot)",
     )
     add_air_args(p, "the SITL")
     from fplir_companion.cli.fleet import add_fleet_args

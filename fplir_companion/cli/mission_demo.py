@@ -65,6 +65,9 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     ):
         if given:
             raise ConfigError(flag, "", "not with --mission: the mission file sets the legs")
+    from fplir_companion.cli.main import check_autopilot_binary
+
+    check_autopilot_binary(args.autopilot)
     cfg_file = args.config if args.config is not None else config_dir() / "companion.toml"
     cfg = load_config(cfg_file)
     wind, gust = checked_air(args.wind, args.gust, cfg.safety, cfg.source)
@@ -100,13 +103,15 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
                 wind_ned_m_s=wind,
                 gust_m_s=gust,
                 lockstep=args.lockstep,
+                autopilot=args.autopilot,
             )
             shown.finish(report.completed)
         return report
 
     stop = asyncio.Event()
     lockstep = ", lockstep" if args.lockstep else ""
-    where = f"in the SITL (x{args.speedup:g}{lockstep}{calm}) "
+    on = ", on ArduCopter" if args.autopilot == "ardupilot" else ""
+    where = f"in the SITL (x{args.speedup:g}{lockstep}{on}{calm}) "
     report = asyncio.run(_fly(cfg, mission, plan, where, stop, fly))
     print(_table(report))
     failed = _judged(report, plan)

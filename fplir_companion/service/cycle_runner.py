@@ -431,7 +431,12 @@ class _CycleRunner:
             elif cmd.kind == "disarm":
                 await link.disarm()
             elif cmd.kind == "takeoff":
-                await takeoff_to(link, cmd.value)
+                above_home_m = await takeoff_to(link, cmd.value)
+                self._event(
+                    "takeoff",
+                    f"to {-cmd.value:.2f} m up: {above_home_m:.2f} m above home "
+                    f"({-cmd.value - above_home_m:.2f} m up, where the robot armed)",
+                )
             else:
                 # The command in force from now: refreshes (of it, never of the one before)
                 # go out while its acknowledgement is waited for.

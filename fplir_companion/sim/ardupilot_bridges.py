@@ -104,6 +104,21 @@ _LOCAL_POSITION_NED = 32
 _SET_POSITION_TARGET_LOCAL_NED = 84
 
 
+#: MAV_SEVERITY_CRITICAL.
+_SEVERITY_CRITICAL = 2
+
+
+def statustext_frames(sysid: int, texts: list[str]) -> bytes:
+    """CRITICAL STATUSTEXTs (MAVLink 2) as ArduCopter's (``sysid``, compid 1) would be, each
+    cut to the message's 50 characters."""
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    out = b""
+    for text in texts:
+        out += bytes(mav.statustext_encode(_SEVERITY_CRITICAL, text[:50].encode()).pack(mav))
+        mav.seq = (mav.seq + 1) & 0xFF
+    return out
+
+
 def mavlink_message_ids(data: bytes) -> list[int]:
     """The message id of every whole MAVLink frame in a datagram (``split_mavlink_frames``)."""
     ids = []
@@ -261,6 +276,16 @@ class UdpBridge:
             ep.inner.sendto(data, ep.autopilot_addr)
             ep.to_autopilot += 1
         return True
+
+    def send_to_peer(self, endpoint: str, data: bytes) -> None:
+        """Send ``data`` to ``endpoint``'s peer as if ArduCopter had (unless that way is cut)."""
+        ep = self._ep(endpoint)
+        with self._lock:
+            if ep.cut_to_peer.is_set():
+                ep.dropped_to_peer += 1
+                return
+            ep.outer.sendto(data, ep.peer_addr)
+            ep.to_peer += 1
 
     def start(self) -> None:
         """Start forwarding (once)."""

@@ -20,6 +20,7 @@ import socket
 import struct
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
@@ -30,7 +31,7 @@ from fplir_companion.sim.ardupilot_binary import (
     ARDUPILOT_DEFAULTS_ENV,
     arducopter_from_env,
 )
-from fplir_companion.sim.ardupilot_bridges import ServiceLockstep
+from fplir_companion.sim.ardupilot_bridges import SERVICE, ServiceLockstep, statustext_frames
 from fplir_companion.sim.ardupilot_origin import set_ekf_origin
 from fplir_companion.sim.ardupilot_params import ardupilot_run_params
 from fplir_companion.sim.ardupilot_process import start_arducopter
@@ -70,6 +71,9 @@ class JsonBackendThread:
 
     def __init__(self, physics: JsonPhysics, lockstep: ServiceLockstep | None = None) -> None:
         self.physics = physics
+        #: Called once, on this thread, with a collision's STATUSTEXT lines (what was hit and
+        #: how) when the physics reports one.
+        self.on_collision: Callable[[list[str]], None] | None = None
         #: ``--lockstep``: each reply waits for the service's answer to the last position.
         self.lockstep = lockstep
         self.error: BaseException | None = None
@@ -131,6 +135,10 @@ class JsonBackendThread:
                     for line in warnings:
                         print(f"fplir-sitl: warning: {line}", file=sys.stderr, flush=True)
                     warnings.clear()
+                    if physics.collision and self.on_collision is not None:
+                        c = physics.contact
+                        self.on_collision([c.collision, c.collision_detail])
+                        self.on_collision = None
         except BaseException as exc:  # reported by run_ardupilot
             self.error = exc
 
@@ -240,6 +248,15 @@ def run_ardupilot(config: ServerConfig) -> int:
         finally:
             starting = False
         proc.bridge.lockstep = lockstep
+        bridge, sysid = proc.bridge, config.sysid
+
+        def on_collision(texts: list[str]) -> None:
+            # What the built-in SITL's autopilot says of a collision, said for ArduCopter (which
+            # knows nothing of the line) on the service's link: a robot's companion learns it
+            # the hard way, a simulated one from this.
+            bridge.send_to_peer(SERVICE, statustext_frames(sysid, [t for t in texts if t]))
+
+        backend.on_collision = on_collision
         outs = " ".join(f"udpout:{h}:{p}" for h, p in config.outs)
         serve = "none"
         if config.serve is not None and proc.serve_port is not None:

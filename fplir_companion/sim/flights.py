@@ -96,8 +96,11 @@ async def fly_in_sitl(
     telemetry: TelemetrySink | None = None,
     progress: Callable[[str], None] | None = None,
     sitl_args: tuple[str, ...] = (),
+    autopilot: str = "builtin",
 ) -> ServiceReport:
     """Start a SITL, fly ``path`` with the service (auto_start), stop the SITL, report.
+
+    ``autopilot`` ``"ardupilot"``: ``fplir-sitl --autopilot ardupilot`` (``start_sim``).
 
     Raises
     ------
@@ -108,19 +111,63 @@ async def fly_in_sitl(
     """
     cfg = replace(cfg, mission=replace(cfg.mission, auto_start=True))
     start = path.start_ned_m or path.waypoints_ned_m[0]
-    sitl = start_sitl(
-        speedup=speedup,
-        start_ned_m=start,
-        extra_args=sitl_args,
-        signing_key_file=cfg.mavlink.signing_key_file,
-    )
+    sitl = await start_sim(cfg, autopilot, speedup, start, sitl_args)
     budget_s = flight_budget_s(path, params, speedup)
+    model = "ardupilot" if autopilot == "ardupilot" else "sitl"
     try:
         return await _bounded_flight(
-            cfg, path, params, sitl.service_url, "sitl", budget_s, stop, telemetry, progress
+            cfg, path, params, sitl.service_url, model, budget_s, stop, telemetry, progress
         )
     finally:
         sitl.stop()
+
+
+#: What ``fplir-sitl --autopilot`` takes.
+AUTOPILOTS = ("builtin", "ardupilot")
+
+
+async def start_sim(
+    cfg: CompanionConfig,
+    autopilot: str,
+    speedup: float,
+    start_ned_m: Vec3,
+    sitl_args: Sequence[str] = (),
+    conductors: str | Path | None = None,
+    serve_tcp: bool = False,
+) -> SitlProcess:
+    """``fplir-sitl`` with the robot on the ground below ``start_ned_m``, ready to fly
+    (``serve_tcp``: its TCP port served too, for a ground station; always with ArduCopter).
+
+    With ``autopilot`` ``"ardupilot"`` it is ArduCopter flying our physics
+    (``--autopilot ardupilot``, ARDUCOPTER_BIN), and a ground station on its TCP port waits
+    until ArduCopter is ready to arm (its EKF has a position), as a pilot would.
+
+    Raises
+    ------
+    LinkError
+        It did not start, or ArduCopter was not ready to arm in time.
+    """
+    if autopilot not in AUTOPILOTS:
+        raise ConfigError("--autopilot", "", f"unknown {autopilot!r} (use builtin or ardupilot)")
+    on_ardupilot = autopilot == "ardupilot"
+    # On this thread, not a worker's: the child dies with the thread that started it
+    # (PR_SET_PDEATHSIG), and a worker thread may end before the flight does.
+    sitl = start_sitl(
+        speedup=speedup,
+        start_ned_m=start_ned_m,
+        conductors=conductors,
+        extra_args=(*sitl_args, *(("--autopilot", "ardupilot") if on_ardupilot else ())),
+        signing_key_file=cfg.mavlink.signing_key_file,
+        serve_tcp=serve_tcp or on_ardupilot,
+        ready_timeout_s=ARDUPILOT_READY_S if on_ardupilot else 15.0,
+    )
+    if on_ardupilot:
+        try:
+            await asyncio.to_thread(_ready_to_arm, sitl, speedup)
+        except BaseException:
+            sitl.stop()
+            raise
+    return sitl
 
 
 async def _bounded_flight(
@@ -208,10 +255,9 @@ async def fly_cycle_in_sitl(
     Dryden gusts of intensity ``gust_m_s``, and ``lockstep`` (``lockstep_args``);
     fly the planned work cycle with ``run_cycle``; stop the SITL; report.
 
-    ``autopilot`` ``"ardupilot"``: ``fplir-sitl --autopilot ardupilot`` (the real ArduCopter
-    flying the same physics and line; ARDUCOPTER_BIN), and a ground station on its TCP port
-    waits until ArduCopter is ready to arm (its EKF has a position) before the cycle starts,
-    as a pilot would; the collisions the physics reports on its stderr fail the cycle too.
+    ``autopilot`` ``"ardupilot"``: the real ArduCopter flying the same physics and line
+    (``start_sim``); a collision the physics reports only on its stderr (its STATUSTEXT lost)
+    fails the report too.
 
     Each flight has the wall-time bound of ``flight_budget_s`` (the longest of them), the whole
     cycle ``cycle_budget_s``. A stop brakes and requests the hold mode once without waiting
@@ -234,21 +280,15 @@ async def fly_cycle_in_sitl(
     )
     budget_s = cycle_budget_s(cfg, plan, speedup)
     on_ardupilot = autopilot == "ardupilot"
-    sitl = await asyncio.to_thread(
-        start_sitl,
-        speedup=speedup,
-        start_ned_m=start_ned_m,
-        conductors=conductors_file,
-        extra_args=wind_args(wind_ned_m_s, gust_m_s)
-        + lockstep_args(lockstep)
-        + (("--autopilot", "ardupilot") if on_ardupilot else ()),
-        signing_key_file=cfg.mavlink.signing_key_file,
-        serve_tcp=on_ardupilot,
-        ready_timeout_s=ARDUPILOT_READY_S if on_ardupilot else 15.0,
+    sitl = await start_sim(
+        cfg,
+        autopilot,
+        speedup,
+        start_ned_m,
+        wind_args(wind_ned_m_s, gust_m_s) + lockstep_args(lockstep),
+        conductors_file,
     )
     try:
-        if on_ardupilot:
-            await asyncio.to_thread(_ready_to_arm, sitl, speedup)
         cycle = run_cycle(
             cfg,
             plan,
@@ -260,7 +300,7 @@ async def fly_cycle_in_sitl(
                 mission_timeout_s=per_flight_s,
                 progress=progress,
                 heartbeat_timeout_s=30.0,
-                model="sitl",
+                model="ardupilot" if on_ardupilot else "sitl",
                 stop_handover="request",
             ),
         )

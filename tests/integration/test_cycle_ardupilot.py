@@ -1,0 +1,121 @@
+"""The work cycle on the real ArduCopter: land on the conductor, walk, lift off, with ArduCopter
+SITL flying the FPLIR physics and line (``fplir-sitl --autopilot ardupilot --conductors``).
+
+ArduCopter's own land detector, disarm, arming on the wire, home moved where it arms, its RC
+override timeout as the walk's deadman: none of them ours. Skipped unless ``ARDUCOPTER_BIN``
+names an ArduCopter SITL binary (``.ci/run`` sets it when ``../shared/ardupilot`` is there).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fplir_companion.files.config import load_config
+from fplir_companion.files.pathfile import config_dir
+from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff, PlannedStep
+from fplir_companion.service.contracts import CycleReport
+from fplir_companion.service.planning import plan_mission_file
+from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
+from fplir_companion.sim.flights import fly_cycle_in_sitl
+
+FOUND = arducopter_from_env()
+pytestmark = pytest.mark.integration
+needs_arducopter = pytest.mark.skipif(
+    FOUND is None,
+    reason=f"{ARDUCOPTER_BIN_ENV} is not set (point it at an ArduCopter SITL binary)",
+)
+
+SPEEDUP = 10.0
+SHORT = Path(__file__).parent / "data" / "short-cycle.toml"
+TWO_SPANS = config_dir() / "missions" / "two-spans.toml"
+
+
+def _plan(mission_file: Path) -> tuple[Any, Any, tuple[PlannedStep, ...]]:
+    cfg = load_config(config_dir() / "companion.toml")
+    cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
+    mission, plan = plan_mission_file(cfg, mission_file)
+    return cfg, mission, plan
+
+
+def _results(report: CycleReport) -> dict[tuple[str, str], float]:
+    return {(r.key, r.name): r.value for r in report.results}
+
+
+def _events(report: CycleReport, name: str) -> list[str]:
+    return [str(e["detail"]) for e in report.events if e["event"] == name]
+
+
+@needs_arducopter
+@pytest.mark.timeout(300)
+def test_short_cycle_on_arducopter_lands_walks_and_lifts_off() -> None:
+    cfg, mission, plan = _plan(SHORT)
+    report = asyncio.run(
+        fly_cycle_in_sitl(
+            cfg,
+            plan,
+            (*mission.obstacles.conductors, *mission.obstacles.towers),
+            SHORT.parent / mission.conductors_file,
+            mission.start_ned_m,
+            speedup=SPEEDUP,
+            lockstep=True,
+            autopilot="ardupilot",
+        )
+    )
+    assert report.completed and report.phase == "DONE", (report.failure, report.events[-8:])
+    assert (report.failure, report.collision, report.failsafes) == ("", "", [])
+    r = _results(report)
+    assert 0.0 <= r["leg[1]", "lateral_error_m"] < 0.05
+    assert 0.0 <= r["leg[1]", "yaw_error_deg"] < 3.0
+    assert 0.0 <= r["leg[2]", "walk_end_error_m"] < 0.05
+    assert 0.0 <= r["leg[3]", "lift_off_drift_m"] < 0.05
+    # ArduCopter's land detector and disarm, then its arming on the wire.
+    autopilot = _events(report, "autopilot")
+    assert any("Disarming motors" in t for t in autopilot)
+    assert any("Arming motors" in t for t in autopilot)
+    # The lift-off's NAV_TAKEOFF from the home ArduCopter moved to the wire when it armed:
+    # the altitude sent is the hover height less the wire's, not the hover height.
+    landing = next(s for s in plan if isinstance(s, PlannedLanding))
+    lift = next(s for s in plan if isinstance(s, PlannedLiftOff))
+    (takeoff,) = _events(report, "takeoff")[-1:]
+    m = re.fullmatch(
+        r"to (?P<up>[\d.]+) m up: (?P<above>[\d.]+) m above home \((?P<home>[\d.]+) m up, .*\)",
+        takeoff,
+    )
+    assert m is not None, takeoff
+    assert float(m["up"]) == pytest.approx(-lift.to_ned_m[2], abs=0.01)
+    wire_up_m = -landing.landing_ned_m[2]
+    # Home is the CG where it armed: 0.35 m (the wheels' offset) below the wire.
+    assert float(m["home"]) == pytest.approx(wire_up_m - 0.35, abs=0.05)
+    assert float(m["above"]) == pytest.approx(-lift.to_ned_m[2] - float(m["home"]), abs=0.02)
+    # The walk: its wheels driven by ArduCopter's SERVO9 (RC pass-through of the override).
+    walks = _events(report, "walk")
+    assert any("stopped at 23." in t for t in walks), walks
+
+
+def test_demo_mission_on_arducopter_without_the_binary_is_one_line() -> None:
+    env = {k: v for k, v in os.environ.items() if k != ARDUCOPTER_BIN_ENV}
+    proc = subprocess.run(
+        [
+            *(sys.executable, "-m", "fplir_companion", "demo"),
+            *("--mission", str(TWO_SPANS), "--autopilot", "ardupilot"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"fplir-companion: --autopilot: ardupilot: {ARDUCOPTER_BIN_ENV} is not set: point it "
+        "at an ArduCopter SITL binary"
+    ]
+    assert "Traceback" not in proc.stderr
