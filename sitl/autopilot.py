@@ -356,6 +356,8 @@ class Autopilot:
         self._landed_since_s = 0.0
         self._statustexts: list[tuple[int, str]] = []
         self.home_ned_m: Vec3 = ZERO3
+        #: Home set by a command (MAV_CMD_DO_SET_HOME): arming no longer moves it.
+        self.home_locked = False
         self._state = RigidBodyState()
         self._reset_targets(self._state)
         self._rtl_phase = 0
@@ -377,7 +379,8 @@ class Autopilot:
 
     def arm(self, now_s: float, *, force: bool = False) -> CommandResult:
         """Arm the motors; refused outside STABILIZE/GUIDED/LOITER or when not on the ground.
-        Home moves to where the vehicle stands (as ArduCopter's does on arming)."""
+        Home moves to where the vehicle stands (as ArduCopter's does on arming), unless a
+        command locked it (``set_home_here``)."""
         if self.armed:
             return CommandResult(True)
         if not force:
@@ -387,12 +390,20 @@ class Autopilot:
                 return self._refuse("Arm: Vehicle not on the ground")
         self.armed = True
         self._landed_since_s = now_s
-        # ArduCopter sets home where it arms: on the conductor, after a landing there, the
-        # take-off altitude and RTL are measured from the wire, not from the ground.
-        self.home_ned_m = self._state.pos_ned_m
+        # ArduCopter sets home where it arms, unless a command has set (and locked) it: on the
+        # conductor, after a landing there, the take-off altitude and RTL are measured from the
+        # wire, not from the ground.
+        if not self.home_locked:
+            self.home_ned_m = self._state.pos_ned_m
         self._reset_targets(self._state)
         self._say("Arming motors")
         return CommandResult(True)
+
+    def set_home_here(self) -> None:
+        """MAV_CMD_DO_SET_HOME with param1 = 1: home where the vehicle is now, locked (arming
+        keeps it), as ArduCopter's."""
+        self.home_ned_m = self._state.pos_ned_m
+        self.home_locked = True
 
     def disarm(self, now_s: float, *, force: bool = False) -> CommandResult:
         """Disarm; refused while flying unless forced (the vehicle then falls)."""

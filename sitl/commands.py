@@ -149,6 +149,14 @@ class Commands:
                 result = failed
         elif command == _M.MAV_CMD_NAV_TAKEOFF:
             result = ok if ap.takeoff(p[6], now).accepted else failed
+        elif command == _M.MAV_CMD_DO_SET_HOME:
+            # Home where the vehicle is, and kept there when it arms (ArduCopter's lock); a
+            # home given by its coordinates is not modelled.
+            if p[0] == 1.0:
+                ap.set_home_here()
+                result, after = ok, self.streams.send_home
+            else:
+                result = _M.MAV_RESULT_UNSUPPORTED
         elif command == _M.MAV_CMD_NAV_LAND:
             result = ok if ap.land(now).accepted else failed
         elif command == _M.MAV_CMD_NAV_RETURN_TO_LAUNCH:

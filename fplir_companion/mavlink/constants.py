@@ -54,6 +54,8 @@ TYPEMASK_ACCEL_IGNORE: Final = TYPEMASK_AX_IGNORE | TYPEMASK_AY_IGNORE | TYPEMAS
 MAV_CMD_NAV_LAND: Final = 21
 MAV_CMD_NAV_TAKEOFF: Final = 22
 MAV_CMD_DO_SET_MODE: Final = 176
+#: Home (param1 = 1: where the vehicle is); ArduPilot then keeps it there when it arms.
+MAV_CMD_DO_SET_HOME: Final = 179
 #: The walking wheels (param1: speed command in [-1, 1] of the maximum walking speed).
 MAV_CMD_DO_SET_ACTUATOR: Final = 187
 MAV_CMD_COMPONENT_ARM_DISARM: Final = 400

@@ -46,8 +46,10 @@ wind on the wire).
   (command 0) at ``to_m``; the position along the conductor is the wheel point's arc length,
   found by Newton steps on ``point_along``. The walk's ``to_m`` already stops short of the
   span's end and of towers (the mission file checks it).
-- **LIFT_OFF**: arm and NAV_TAKEOFF to the lift-off's hover height: ArduCopter takes off only
-  so, and ignores GUIDED setpoints while landed. NAV_TAKEOFF's altitude is above home, and
+- **LIFT_OFF**: once the hanging robot stands still (its CG slower than ``lift_still_m_s`` for
+  ``lift_still_s``: a body still swinging from the disarm or the walk's brake carries the swing
+  into the drift), arm and NAV_TAKEOFF to the lift-off's hover height: ArduCopter takes off
+  only so, and ignores GUIDED setpoints while landed. NAV_TAKEOFF's altitude is above home, and
   ArduCopter (PX4 too) moves home to where it arms, here the wire: the command carries the
   hover height as a local down and the runner measures it from the home the autopilot reports
   after the arm (``service.link.takeoff_to``). As soon as the
@@ -211,6 +213,10 @@ class CycleParams:
     lift_damping:
         The lift-off's velocity command less this times the measured horizontal velocity
         (dimensionless).
+    lift_still_m_s, lift_still_s:
+        The lift-off arms only once the hanging robot's CG has moved slower than
+        ``lift_still_m_s`` horizontally for ``lift_still_s``: a body still swinging from the
+        landing's disarm or the walk's brake would carry its swing into the drift.
     max_speed_m_s, max_accel_m_s2:
         ``safety.max_speed_m_s`` and ``safety.max_accel_m_s2``: no horizontal setpoint of the
         cycle asks for more.
@@ -236,6 +242,8 @@ class CycleParams:
     lift_upwind_s2: float = 0.016
     max_lift_upwind_m: float = 0.02
     lift_damping: float = 1.5
+    lift_still_m_s: float = 0.05
+    lift_still_s: float = 0.5
     max_speed_m_s: float = 1.0
     max_accel_m_s2: float = 1.0
     wind_filter_s: float = 2.0
@@ -462,6 +470,7 @@ class WorkCycle:
     _last_vel: Vec3 | None = None
     _lift_start: Vec3 | None = None
     _lift_yaw_rad: float = 0.0
+    _still_since_s: float = math.nan
     _ref: WindReference | None = None
     _ref_t_s: float = math.nan
     _drift_m: float = 0.0
@@ -786,6 +795,15 @@ class WorkCycle:
             self._lift_start, self._lift_yaw_rad = pos, att[2]
         if not self._armed_sent and self.pause.paused:
             return CycleOutput()  # paused before the arm: nothing is started
+        if not self._armed_sent and not armed:
+            # Still hanging: wait until the swing has died out; the start is where it is then.
+            if math.hypot(vel[0], vel[1]) >= p.lift_still_m_s:
+                self._still_since_s = math.nan
+            elif math.isnan(self._still_since_s):
+                self._still_since_s = now_s
+            if math.isnan(self._still_since_s) or now_s - self._still_since_s < p.lift_still_s:
+                self._lift_start, self._lift_yaw_rad = pos, att[2]
+                return CycleOutput()
         if not self._armed_sent and (
             not armed or landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR)
         ):
@@ -880,6 +898,7 @@ class WorkCycle:
         s = self.step
         self._touched = self._disarm_sent = self._armed_sent = self._drift_done = False
         self._lift_start, self._drift_m, self._ref = None, 0.0, None
+        self._still_since_s = math.nan
         self._last_vel, self._hover_t_s = None, math.nan
         self._at_m, self._walk_cmd, self._held_d_m = math.nan, math.nan, math.nan
         self._resumed_walk = False

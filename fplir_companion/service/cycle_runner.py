@@ -349,6 +349,7 @@ class _CycleRunner:
             self.obstacles,
             loop=self.loop,
         )
+        svc.lock_home = True
 
         async def relay() -> None:
             # The flight's own stop: the cycle's halt (a collision, the operator), a failsafe, or
@@ -435,7 +436,7 @@ class _CycleRunner:
                 self._event(
                     "takeoff",
                     f"to {-cmd.value:.2f} m up: {above_home_m:.2f} m above home "
-                    f"({-cmd.value - above_home_m:.2f} m up, where the robot armed)",
+                    f"({-cmd.value - above_home_m:.2f} m up)",
                 )
             else:
                 # The command in force from now: refreshes (of it, never of the one before)

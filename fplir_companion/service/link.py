@@ -159,6 +159,20 @@ async def takeoff_to(link: MavlinkLink, target_down_m: float) -> float:
     return above_home_m
 
 
+async def lock_home_here(link: MavlinkLink) -> None:
+    """MAV_CMD_DO_SET_HOME, param1 = 1: home where the vehicle is, and (ArduPilot) kept there
+    when it arms again. The work cycle sends it on the ground, armed, before its first take-off:
+    without it ArduCopter moves home to the conductor at every arming on the line, and an RTL
+    after a lift-off (a failsafe's) would fly back over the wire and land on it.
+
+    Raises
+    ------
+    MissionError
+        The autopilot refused it.
+    """
+    await link.command_long(c.MAV_CMD_DO_SET_HOME, (1.0,), name="DO_SET_HOME (here)")
+
+
 async def hand_over(link: MavlinkLink, fl: Flavour, how: Literal["confirm", "request"]) -> None:
     """Hand the braked vehicle over to ``fl.hold_mode`` at a stop, as ``how`` says
     (``ServiceOptions.stop_handover``); never raises for a link that is down or an autopilot

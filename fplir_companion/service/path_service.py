@@ -71,7 +71,12 @@ from fplir_companion.service.contracts import (
     ServiceReport,
     TelemetrySink,
 )
-from fplir_companion.service.link import home_position, open_service_link, request_mode
+from fplir_companion.service.link import (
+    home_position,
+    lock_home_here,
+    open_service_link,
+    request_mode,
+)
 from fplir_companion.service.loop import HEARTBEAT_LOG_PERIOD_S, ServiceLoop, Step
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.payloads import (
@@ -162,6 +167,9 @@ class PathService:
         # Set once auto_start has commanded the vehicle: from then on a stop hands it over to
         # the hold mode even before the service flies (a SIGTERM during its own take-off).
         self.owns_flight = False
+        #: Lock home where ``auto_start`` arms, before its take-off (ArduPilot: the work
+        #: cycle's, whose arming on the line would move home onto the conductor).
+        self.lock_home = False
         self.last_attitude: Attitude | None = None
         self.last_position: LocalPosition | None = None
         self._event_log: list[Event] = []
@@ -300,6 +308,9 @@ class PathService:
             await self.link.set_mode(fl.control_mode)
             self.owns_flight = True
             await self.link.arm()
+            if self.lock_home:
+                await lock_home_here(self.link)
+                self._event("home", "locked where the robot armed, on the ground")
             await self.link.takeoff(height)
             return
         await self._request_control()

@@ -21,7 +21,7 @@ import pytest
 
 from fplir_companion.files.config import load_config
 from fplir_companion.files.pathfile import config_dir
-from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff, PlannedStep
+from fplir_companion.mission.plan import PlannedLiftOff, PlannedStep
 from fplir_companion.service.contracts import CycleReport
 from fplir_companion.service.planning import plan_mission_file
 from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
@@ -81,21 +81,19 @@ def test_short_cycle_on_arducopter_lands_walks_and_lifts_off() -> None:
     autopilot = _events(report, "autopilot")
     assert any("Disarming motors" in t for t in autopilot)
     assert any("Arming motors" in t for t in autopilot)
-    # The lift-off's NAV_TAKEOFF from the home ArduCopter moved to the wire when it armed:
-    # the altitude sent is the hover height less the wire's, not the hover height.
-    landing = next(s for s in plan if isinstance(s, PlannedLanding))
+    # Home locked on the ground where the cycle first armed (ArduCopter would otherwise move
+    # it to the wire at the arming there): the lift-off's NAV_TAKEOFF altitude is measured
+    # from it, and an RTL would go back there, not down onto the conductor.
     lift = next(s for s in plan if isinstance(s, PlannedLiftOff))
-    (takeoff,) = _events(report, "takeoff")[-1:]
+    (takeoff,) = _events(report, "takeoff")
     m = re.fullmatch(
-        r"to (?P<up>[\d.]+) m up: (?P<above>[\d.]+) m above home \((?P<home>[\d.]+) m up, .*\)",
+        r"to (?P<up>[\d.]+) m up: (?P<above>[\d.]+) m above home \((?P<home>-?[\d.]+) m up\)",
         takeoff,
     )
     assert m is not None, takeoff
     assert float(m["up"]) == pytest.approx(-lift.to_ned_m[2], abs=0.01)
-    wire_up_m = -landing.landing_ned_m[2]
-    # Home is the CG where it armed: 0.35 m (the wheels' offset) below the wire.
-    assert float(m["home"]) == pytest.approx(wire_up_m - 0.35, abs=0.05)
-    assert float(m["above"]) == pytest.approx(-lift.to_ned_m[2] - float(m["home"]), abs=0.02)
+    assert float(m["home"]) == pytest.approx(0.0, abs=0.1)
+    assert float(m["above"]) == pytest.approx(-lift.to_ned_m[2], abs=0.1)
     # The walk: its wheels driven by ArduCopter's SERVO9 (RC pass-through of the override).
     walks = _events(report, "walk")
     assert any("stopped at 23." in t for t in walks), walks

@@ -317,6 +317,30 @@ def test_a_touchdown_is_measured_at_the_wheels() -> None:
     assert "wheels lateral 0.0 cm" in touchdown and "CG 4.4 cm lateral" in touchdown
 
 
+def test_the_lift_off_arms_only_once_the_hanging_body_stands_still() -> None:
+    cycle, lift = _only(PlannedLiftOff)
+    assert isinstance(lift, PlannedLiftOff)
+    p = CycleParams()
+    ground = MAV_LANDED_STATE_ON_GROUND
+    level = (0.0, 0.0, 0.0)
+    here = (lift.from_ned_m[0], lift.from_ned_m[1], lift.from_ned_m[2] + 0.35)
+    # Swinging (10 cm/s, then through zero and back): no arm however long it swings.
+    t = 50.0
+    for vy in (0.1, 0.02, -0.1, 0.01, 0.1):
+        out = cycle.on_state(t, here, (0.0, vy, 0.0), level, ground, False)
+        assert out.commands == (), t
+        t += 0.3
+    # Still: the arm after lift_still_s of it, from where it stands then.
+    there = (here[0], here[1] + 0.01, here[2])
+    out = cycle.on_state(t, there, (0.0, 0.02, 0.0), level, ground, False)
+    assert out.commands == ()
+    out = cycle.on_state(t + p.lift_still_s - 0.01, there, (0.01, 0.0, 0.0), level, ground, False)
+    assert out.commands == ()
+    out = cycle.on_state(t + p.lift_still_s, there, (0.0, 0.0, 0.0), level, ground, False)
+    assert [c.kind for c in out.commands] == ["arm", "takeoff"]
+    assert cycle._lift_start == there
+
+
 def test_the_lift_off_steers_once_the_take_off_is_under_way() -> None:
     cycle, lift = _only(PlannedLiftOff)
     assert isinstance(lift, PlannedLiftOff) and cycle.phase == CyclePhase.LIFT_OFF
@@ -325,6 +349,11 @@ def test_the_lift_off_steers_once_the_take_off_is_under_way() -> None:
     start = (lift.from_ned_m[0], lift.from_ned_m[1] + 0.044, lift.from_ned_m[2] + 0.35)
     att = (-math.atan(PUSH_5_M_S / G), 0.0, 0.0)
     still = (0.0, 0.0, 0.0)
+    # Standing still on the wire: the arm waits until it has for lift_still_s.
+    out = cycle.on_state(
+        50.0 - p.lift_still_s, start, still, att, MAV_LANDED_STATE_ON_GROUND, False
+    )
+    assert out.commands == () and out.setpoint is None
     out = cycle.on_state(50.0, start, still, att, MAV_LANDED_STATE_ON_GROUND, False)
     assert [(c.kind, c.value) for c in out.commands] == [
         ("arm", 0.0),

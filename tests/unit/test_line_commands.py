@@ -262,11 +262,13 @@ def test_a_paused_lift_off_arms_nothing_then_climbs_clear_of_the_conductor_befor
     assert out.commands == () and out.setpoint is None
     assert cycle.on_resume(55.0).ok
     out = cycle.on_state(55.05, start, STILL, LEVEL_NORTH, ground, False)
+    assert out.commands == ()  # resumed: standing still for lift_still_s first
+    out = cycle.on_state(55.05 + p.lift_still_s, start, STILL, LEVEL_NORTH, ground, False)
     assert [c.kind for c in out.commands] == ["arm", "takeoff"]
     # Paused with the take-off commanded, the wire still in the slot: the climb goes on.
-    out = cycle.on_pause(55.1, "alice")
+    out = cycle.on_pause(55.6, "alice")
     assert out.setpoint is None and "climbing until 1.5 m clear of the conductor" in out.detail
-    out = cycle.on_state(55.2, start, STILL, LEVEL_NORTH, takeoff, True)
+    out = cycle.on_state(55.7, start, STILL, LEVEL_NORTH, takeoff, True)
     assert out.setpoint is not None and out.setpoint.vel_ned_m_s[2] == pytest.approx(-p.climb_m_s)
     # 1.9 m up, the CG 1.55 m from the wire: clear, so the height there is held (not the
     # hover height, 2 m up).

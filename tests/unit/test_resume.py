@@ -472,7 +472,11 @@ def test_a_resumed_lift_off_armed_on_the_line_sends_only_the_take_off() -> None:
     assert [x.kind for x in out.commands] == ["takeoff"]
     disarmed, _s, _w = short_cycle()
     disarmed.resume(80.0, steps.index(lift), CyclePhase.LIFT_OFF, (), None)
+    # Disarmed on the line: the arm once it has stood still for lift_still_s.
     out2 = disarmed.on_state(80.1, pos, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1, False)
+    assert out2.commands == ()
+    t_s = 80.1 + disarmed.params.lift_still_s
+    out2 = disarmed.on_state(t_s, pos, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1, False)
     assert [x.kind for x in out2.commands] == ["arm", "takeoff"]
 
 

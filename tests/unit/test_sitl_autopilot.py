@@ -106,6 +106,27 @@ def test_takeoff_needs_guided_armed_and_ground() -> None:
     assert sim.state.pos_ned_m[2] == pytest.approx(-3.0, abs=0.05)
 
 
+def test_home_is_where_it_armed_unless_a_command_locked_it() -> None:
+    # Booted at (4, -2): home there, as ArduCopter's first fix.
+    sim = Simulation(SimConfig(start_ned_m=(4.0, -2.0, 0.0)))
+    ap = sim.autopilot
+    assert ap.home_ned_m == pytest.approx((4.0, -2.0, 0.0))
+    ap.set_mode(Mode.GUIDED, 0.0)
+    # Arming elsewhere (the robot carried to (7, 1)): home moves there, and the take-off
+    # altitude is measured from it.
+    sim.state = RigidBodyState(pos_ned_m=(7.0, 1.0, 0.0))
+    sim.run_for(0.1)
+    assert ap.arm(sim.time_s).accepted
+    assert ap.home_ned_m == pytest.approx((7.0, 1.0, 0.0), abs=1e-3)
+    # Locked (MAV_CMD_DO_SET_HOME, param1 = 1): a disarm and an arm somewhere else keep it.
+    ap.set_home_here()
+    assert ap.disarm(sim.time_s).accepted
+    sim.state = RigidBodyState(pos_ned_m=(9.0, 1.0, 0.0))
+    sim.run_for(0.1)
+    assert ap.arm(sim.time_s).accepted
+    assert ap.home_ned_m == pytest.approx((7.0, 1.0, 0.0), abs=1e-3)
+
+
 def test_setpoints_ignored_on_ground_and_outside_guided() -> None:
     sim = Simulation(SimConfig())
     ap = sim.autopilot
