@@ -9,8 +9,9 @@
     │   └── NoHeartbeat              no autopilot HEARTBEAT within a wait (it may yet boot)
     ├── GuidanceError(ValueError)    guidance was asked something it cannot answer
     └── MissionError(RuntimeError)   the mission could not be flown (failsafe, refusal, timeout)
+        └── AutopilotSetupError      the autopilot's parameters forbid it (checked before flight)
 
-User mistakes (``ConfigError``, ``LinkError`` on start-up) become one line on stderr and exit
+User mistakes (``ConfigError``, ``LinkError`` on start-up, ``AutopilotSetupError``) become one line on stderr and exit
 code 2 in the command line; they never surface as a traceback.
 """
 
@@ -60,3 +61,8 @@ class GuidanceError(FplirError, ValueError):
 
 class MissionError(FplirError, RuntimeError):
     """The mission could not be completed: a failsafe, a refused command or a timeout."""
+
+
+class AutopilotSetupError(MissionError):
+    """The autopilot is not set up for what the mission needs (a parameter that forbids it, or
+    one that never answers), found before anything moves: one line naming it."""

@@ -3,8 +3,16 @@ parameters and SETUP_SIGNING.
 
 COMMAND_LONG and COMMAND_INT are answered with a COMMAND_ACK (SET_MODE too, with the message id
 in its command field, as ArduPilot does); malformed fields in a well-framed message change
-nothing. Parameters are the few of :data:`PARAMS`, each a field of the autopilot's parameters
-or of the wind; out-of-range values are refused by answering with the unchanged value.
+nothing. Parameters are the few of :data:`PARAMS`, each a field of the autopilot's parameters,
+of the wind, or of the walking motor's RC override (``sitl.wheels.RcOverrides``, its
+``RC_OVERRIDE_TIME`` the wheels' deadman); out-of-range values are refused by answering with
+the unchanged value.
+
+The walk, as on ArduCopter set up by the FPLIR's parameter file: an RC_CHANNELS_OVERRIDE from
+``MAV_GCS_SYSID`` (by default the SITL's own ``--sysid``, the service's in the shipped config)
+of the channel whose ``SERVOn_FUNCTION`` passes it through (``SERVO9_FUNCTION`` 1), held for
+``RC_OVERRIDE_TIME`` (``--walk-deadman-s``). MAV_CMD_DO_SET_ACTUATOR (PX4's way) is taken
+too, held by the same deadman.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from sitl.autopilot import FORCE_MAGIC, Mode, decode_position_target
 from sitl.links import COMP_ID
 from sitl.sim import Simulation
 from sitl.streams import Streams
+from sitl.wheels import RcOverrides
 from sitl.wind import Wind
 
 _M = mavlink2
@@ -29,10 +38,11 @@ _M = mavlink2
 @dataclass(frozen=True)
 class _Param:
     name: str
-    field: str  # AutopilotParams field, or "wind.N" etc.
+    field: str  # AutopilotParams field, "wind.N", "wind.gust", "rc.gcs_sysid", "rc.time", "servo.N"
     scale: float  # MAVLink value = SI value * scale
     low: float
     high: float
+    integer: bool = False  # only whole values are taken (ArduPilot's integer parameters)
 
 
 PARAMS: tuple[_Param, ...] = (
@@ -40,7 +50,14 @@ PARAMS: tuple[_Param, ...] = (
     _Param("DISARM_DELAY", "disarm_delay_s", 1.0, 0.0, 127.0),
     _Param("GUID_TIMEOUT", "guid_timeout_s", 1.0, 0.1, 5.0),
     _Param("LAND_SPEED", "land_speed_m_s", 100.0, 30.0, 200.0),
+    _Param("MAV_GCS_SYSID", "rc.gcs_sysid", 1.0, 1.0, 255.0, integer=True),
+    # -1: an override never times out; 0: overrides ignored (ArduCopter's meanings).
+    _Param("RC_OVERRIDE_TIME", "rc.time", 1.0, -1.0, 120.0),
     _Param("RTL_ALT", "rtl_alt_m", 100.0, 200.0, 300000.0),
+    *(
+        _Param(f"SERVO{n}_FUNCTION", f"servo.{n}", 1.0, -1.0, 200.0, integer=True)
+        for n in range(9, 17)
+    ),
     _Param("SIM_WIND_D", "wind.2", 1.0, -10.0, 10.0),
     _Param("SIM_WIND_E", "wind.1", 1.0, -30.0, 30.0),
     _Param("SIM_WIND_GUST", "wind.gust", 1.0, 0.0, 10.0),
@@ -83,6 +100,8 @@ class Commands:
         self.sysid = sysid
         self.streams = streams
         self._use_signing_key = use_signing_key
+        #: The walking motor's RC override, MAV_GCS_SYSID the vehicle's own sysid until set.
+        self.rc = RcOverrides(gcs_sysid=sysid)
 
     def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
         if target_system not in (0, self.sysid):
@@ -193,6 +212,14 @@ class Commands:
         res = _M.MAV_RESULT_ACCEPTED if accepted else _M.MAV_RESULT_FAILED
         self._ack(msg, _M.MAVLINK_MSG_ID_SET_MODE, res)
 
+    def _on_rc_channels_override(self, msg: Any) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        channels = [getattr(msg, f"chan{i}_raw") for i in range(1, 19)]
+        cmd = self.rc.wheel_command(msg.get_srcSystem(), channels)
+        if cmd is not None and self.sim.config.line is not None:
+            self.sim.command_walk(cmd)
+
     def _on_set_position_target(self, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
             return
@@ -213,7 +240,14 @@ class Commands:
     def _param_value(self, index: int) -> float:
         prm = PARAMS[index]
         wind = self.sim.wind
-        if prm.field == "wind.gust":
+        if prm.field == "rc.gcs_sysid":
+            si = float(self.rc.gcs_sysid)
+        elif prm.field == "rc.time":
+            deadman_s = self.sim.wheels.deadman_s
+            si = 0.0 if not self.rc.enabled else -1.0 if math.isinf(deadman_s) else deadman_s
+        elif prm.field.startswith("servo."):
+            si = float(self.rc.functions[int(prm.field[6:])])
+        elif prm.field == "wind.gust":
             si = wind.gust_std_m_s
         elif prm.field.startswith("wind."):
             si = wind.steady_ned_m_s[int(prm.field[-1])]
@@ -259,9 +293,16 @@ class Commands:
             return  # unknown names are ignored, as ArduPilot does
         prm = PARAMS[index]
         value = float(msg.param_value)
-        if math.isfinite(value) and prm.low <= value <= prm.high:
+        if (
+            math.isfinite(value)
+            and prm.low <= value <= prm.high
+            and (value == round(value) or not prm.integer)
+            and not (prm.field == "rc.time" and -1.0 < value < 0.0)
+        ):
             si = value / prm.scale
-            if prm.field.startswith("wind."):
+            if prm.field.startswith(("rc.", "servo.")):
+                self._set_rc(prm.field, si)
+            elif prm.field.startswith("wind."):
                 w = self.sim.wind
                 steady = list(w.steady_ned_m_s)
                 gust = w.gust_std_m_s
@@ -274,6 +315,19 @@ class Commands:
                 self.sim.autopilot.set_params(replace(self.sim.autopilot.params, **{prm.field: si}))
         # Out-of-range values are refused by answering with the unchanged value.
         self._send_param(index)
+
+    def _set_rc(self, field: str, value: float) -> None:
+        """A parameter of the walking motor's RC override (already in range)."""
+        rc = self.rc
+        if field == "rc.gcs_sysid":
+            rc.gcs_sysid = round(value)
+        elif field == "rc.time":
+            # The wheels' deadman is ArduCopter's override timeout: -1 never, 0 no overrides.
+            rc.enabled = value != 0.0
+            if value != 0.0:
+                self.sim.wheels.deadman_s = math.inf if value < 0.0 else value
+        else:
+            rc.functions[int(field[6:])] = round(value)
 
     def _on_setup_signing(self, msg: Any) -> None:
         """ArduCopter's handling: refused while armed; all zeros turn signing off."""
@@ -298,6 +352,7 @@ class Commands:
         "COMMAND_INT": _on_command_int,
         "SET_MODE": _on_set_mode,
         "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target,
+        "RC_CHANNELS_OVERRIDE": _on_rc_channels_override,
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,

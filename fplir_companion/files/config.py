@@ -16,7 +16,7 @@ schema is the dataclasses below: each field's bounds are on its type, read by ``
     [safety]     telemetry_timeout_s, max_following_error_m, min_clearance_m,
                  max_speed_m_s, max_accel_m_s2, max_join_distance_m, join_divergence_m,
                  min_height_m, max_wind_m_s
-    [mission]    auto_start, takeoff_altitude_m, on_done, path, conductors
+    [mission]    auto_start, takeoff_altitude_m, on_done, path, conductors, walk_rc_channel
     [service]    state_directory
     [zenoh]      enabled, mode, listen, connect, multicast_scouting, access_control,
                  [zenoh.tls] ca, certificate, key, verify_name_on_connect
@@ -85,6 +85,15 @@ def _url(url: str) -> str | None:
 
 
 _MavId = Annotated[int, Meta(ge=1, le=255)]
+#: ``[mission] walk_rc_channel``: ``mission.wheels.WALK_RC_CHANNELS`` (this layer is below it).
+_WalkChannel = Annotated[
+    int,
+    Meta(ge=9, le=16),
+    Says(
+        "{value!r}: use an RC channel of 9..16 (1-8 are ArduCopter's flight inputs: roll, "
+        "pitch, throttle, yaw and the modes)"
+    ),
+]
 _Endpoint = Annotated[
     str, Meta(pattern=r"^[a-z]+/\S+$"), Says("{value!r}: use an endpoint like tcp/127.0.0.1:7447")
 ]
@@ -299,6 +308,11 @@ class MissionConfig:
     conductors:
         A conductor file (resolved like ``path``): the path is checked against
         ``safety.min_clearance_m`` before flight, and every position while flying.
+    walk_rc_channel:
+        On ArduPilot, the RC channel whose override drives the walking motor (its servo output
+        passes the channel through: ``SERVOn_FUNCTION`` 1 or 50 + n, checked before a mission
+        that walks); 9..16, since 1-8 are ArduCopter's flight inputs. PX4 walks by
+        MAV_CMD_DO_SET_ACTUATOR and does not use it.
     """
 
     auto_start: bool = False
@@ -306,6 +320,7 @@ class MissionConfig:
     on_done: OnDone = "hold"
     path: Path | None = None
     conductors: Path | None = None
+    walk_rc_channel: _WalkChannel = 9
 
 
 def _absolute_dir(value: str) -> str | None:

@@ -30,6 +30,7 @@ from fplir_companion.mavlink.messages import (
     HomePosition,
     LocalPosition,
     Message,
+    ParamValue,
     StatusText,
 )
 
@@ -95,6 +96,21 @@ def _command_ack(m: Any) -> CommandAck:
     )
 
 
+def _param_id(raw: Any) -> str:
+    """A PARAM_* message's 16-character id as text (NUL-padded, or not when all 16 are used)."""
+    if isinstance(raw, bytes | bytearray):
+        raw = bytes(raw).decode("ascii", errors="replace")
+    return str(raw).split("\0", 1)[0]
+
+
+def _param_value(m: Any) -> ParamValue | None:
+    if not _finite(m.param_value):
+        return None
+    return ParamValue(
+        _param_id(m.param_id), float(m.param_value), m.param_type, m.param_index, m.param_count
+    )
+
+
 def _extended_sys_state(m: Any) -> ExtendedSysState:
     return ExtendedSysState(m.vtol_state, m.landed_state)
 
@@ -108,6 +124,7 @@ _DECODERS: dict[int, Any] = {
     c.MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
     c.MSG_ID_COMMAND_ACK: _command_ack,
     c.MSG_ID_STATUSTEXT: _statustext,
+    c.MSG_ID_PARAM_VALUE: _param_value,
 }
 
 
@@ -310,6 +327,41 @@ def command_long_message(
         raise ValueError(f"COMMAND_LONG {command} params must be finite or NaN, got {p!r}")
     return mavlink2.MAVLink_command_long_message(
         target_sysid, target_compid, command, confirmation & 0xFF, *p
+    )
+
+
+def rc_override_message(target_sysid: int, target_compid: int, channel: int, pwm_us: int) -> Any:
+    """An RC_CHANNELS_OVERRIDE (MAVLink 2, 18 channels) of one channel, every other one left
+    as it is: chan1..8 UINT16_MAX (ArduPilot's flight inputs untouched), chan9..18 0.
+
+    ``pwm_us`` may be ``c.RC_OVERRIDE_RELEASE`` (the channel back to the radio).
+
+    Raises
+    ------
+    ValueError
+        ``channel`` not in 1..18, or ``pwm_us`` not a pulse (1..65533) nor the release.
+    """
+    if not 1 <= channel <= c.RC_OVERRIDE_CHANNELS:
+        raise ValueError(f"RC_CHANNELS_OVERRIDE has channels 1..18, got {channel!r}")
+    if not (0 < pwm_us < c.RC_OVERRIDE_RELEASE or pwm_us == c.RC_OVERRIDE_RELEASE):
+        raise ValueError(f"an RC override is a pulse of 1..65533 µs or the release, got {pwm_us!r}")
+    chans = [c.RC_OVERRIDE_IGNORE] * 8 + [c.RC_OVERRIDE_IGNORE_HIGH] * 10
+    chans[channel - 1] = int(pwm_us)
+    return mavlink2.MAVLink_rc_channels_override_message(target_sysid, target_compid, *chans)
+
+
+def param_request_read_message(target_sysid: int, target_compid: int, name: str) -> Any:
+    """A PARAM_REQUEST_READ of the parameter ``name`` (by id: param_index -1).
+
+    Raises
+    ------
+    ValueError
+        ``name`` empty, longer than 16 characters or not ASCII.
+    """
+    if not name or len(name) > 16 or not name.isascii():
+        raise ValueError(f"a parameter id has 1-16 ASCII characters, got {name!r}")
+    return mavlink2.MAVLink_param_request_read_message(
+        target_sysid, target_compid, name.encode("ascii"), -1
     )
 
 

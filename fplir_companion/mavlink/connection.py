@@ -90,6 +90,7 @@ from fplir_companion.mavlink.messages import (
     Heartbeat,
     LocalPosition,
     Message,
+    ParamValue,
 )
 from fplir_companion.mavlink.signing import (
     SAVE_PERIOD_S,
@@ -688,6 +689,49 @@ class MavlinkLink:
         finally:
             with contextlib.suppress(ValueError):
                 self._listeners.remove(listener)
+
+    async def read_param(
+        self, name: str, *, timeout_s: float | None = None, retries: int | None = None
+    ) -> ParamValue:
+        """One of the autopilot's parameters: PARAM_REQUEST_READ by its id, waiting for the
+        PARAM_VALUE of that id, asked again on silence as ``command_long`` is (the link's
+        ``command_timeout_s`` and ``command_retries`` unless given).
+
+        Raises
+        ------
+        ValueError
+            ``name`` is no parameter id (1-16 ASCII characters).
+        MissionError
+            No PARAM_VALUE of ``name`` after every attempt (the autopilot has no such
+            parameter, or does not answer).
+        LinkError
+            If the link is closed or its receive path failed.
+        """
+        timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
+        retries = self.command_retries if retries is None else retries
+        request = codec.param_request_read_message(self.target_sysid, self.target_compid, name)
+        values: asyncio.Queue[ParamValue] = asyncio.Queue()
+
+        def listener(msg: Message) -> None:
+            if isinstance(msg, ParamValue) and msg.name == name:
+                values.put_nowait(msg)
+
+        self._listeners.append(listener)
+        try:
+            for _ in range(retries + 1):
+                self.send_message(request)
+                try:
+                    async with asyncio.timeout(timeout_s):  # not wait_for (see wait_for)
+                        return await values.get()
+                except TimeoutError:
+                    self._check_alive()
+        finally:
+            with contextlib.suppress(ValueError):
+                self._listeners.remove(listener)
+        raise MissionError(
+            f"parameter {name}: no PARAM_VALUE from sysid {self.target_sysid} after "
+            f"{retries + 1} attempts of {timeout_s:g} s"
+        )
 
     async def request_message_interval(self, msg_id: int, rate_hz: float) -> CommandAck:
         """Ask the autopilot to stream a message at ``rate_hz`` (0 stops it).

@@ -62,6 +62,20 @@ MAV_CMD_REQUEST_MESSAGE: Final = 512
 #: COMPONENT_ARM_DISARM param2 that skips the pre-arm checks (SITL and tests only).
 ARM_FORCE_MAGIC: Final = 21196
 
+# --- RC_CHANNELS_OVERRIDE (the walk on ArduPilot) --------------------------------------------
+#: A channel's value that leaves it as it is: chan1..8 UINT16_MAX; chan9..18 0 or UINT16_MAX.
+RC_OVERRIDE_IGNORE: Final = 65535
+#: chan9..18's other "leave it" value.
+RC_OVERRIDE_IGNORE_HIGH: Final = 0
+#: UINT16_MAX - 1: the channel released back to the radio (chan1..8: 0 does it too).
+RC_OVERRIDE_RELEASE: Final = 65534
+#: How many channels RC_CHANNELS_OVERRIDE carries (MAVLink 2).
+RC_OVERRIDE_CHANNELS: Final = 18
+#: ArduPilot's SERVOn_FUNCTION of an output that copies RC input n (RCPassThru).
+SERVO_FUNCTION_RC_PASSTHRU: Final = 1
+#: ArduPilot's SERVOn_FUNCTION RCIN1: RCIN n (the output copies RC input n) is this + n - 1.
+SERVO_FUNCTION_RCIN1: Final = 51
+
 # --- COMMAND_ACK results ----------------------------------------------------------------------
 MAV_RESULT_ACCEPTED: Final = 0
 MAV_RESULT_TEMPORARILY_REJECTED: Final = 1
@@ -91,10 +105,12 @@ MAV_LANDED_STATE_IN_AIR: Final = 2
 MAV_LANDED_STATE_TAKEOFF: Final = 3
 MAV_LANDED_STATE_LANDING: Final = 4
 
-# --- message ids (for SET_MESSAGE_INTERVAL) ---------------------------------------------------
+# --- message ids ---------------------------------------------------
 MSG_ID_HEARTBEAT: Final = 0
+MSG_ID_PARAM_VALUE: Final = 22
 MSG_ID_ATTITUDE: Final = 30
 MSG_ID_LOCAL_POSITION_NED: Final = 32
+MSG_ID_RC_CHANNELS_OVERRIDE: Final = 70
 MSG_ID_GLOBAL_POSITION_INT: Final = 33
 MSG_ID_COMMAND_ACK: Final = 77
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED: Final = 84

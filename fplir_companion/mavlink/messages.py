@@ -150,6 +150,30 @@ class StatusText:
 
 
 @dataclass(frozen=True, slots=True)
+class ParamValue:
+    """PARAM_VALUE: one of the autopilot's parameters, as it answers a read or a set.
+
+    Attributes
+    ----------
+    name:
+        The parameter's id (``SERVO9_FUNCTION``), at most 16 characters.
+    value:
+        Its value as sent: ArduPilot sends integers as the float of their value (PX4 packs
+        their bytes into the float, which this service never reads).
+    param_type:
+        MAV_PARAM_TYPE.
+    index, count:
+        Its index, and how many parameters the autopilot has.
+    """
+
+    name: str
+    value: float
+    param_type: int
+    index: int
+    count: int
+
+
+@dataclass(frozen=True, slots=True)
 class AutopilotReboot:
     """The link saw the autopilot restart: not a MAVLink message, the link's own word.
 
@@ -182,6 +206,7 @@ Message = (
     | ExtendedSysState
     | CommandAck
     | StatusText
+    | ParamValue
     | AutopilotReboot
 )
 
@@ -196,5 +221,6 @@ __all__ = [
     "HomePosition",
     "LocalPosition",
     "Message",
+    "ParamValue",
     "StatusText",
 ]

@@ -11,7 +11,8 @@ between steps, and READY=1 goes out once.
 On the line, as in the air, positions older than ``safety.telemetry_timeout_s``
 (``mission.stale``) stop every motion: zero-velocity setpoints in a landing or a lift-off that
 is streaming (no descent, no climb), the wheels commanded to 0 when walking
-(MAV_CMD_DO_SET_ACTUATOR, sent without waiting, again every ``WHEELS_REPEAT_S`` while stale);
+(``ServiceLoop.stop_wheels``: the autopilot's way, ``service.walk_output``; sent without
+waiting, again every ``WHEELS_REPEAT_S`` while stale);
 fresh positions resume the phase where it was (the walk commanded again). A phase's deadline is
 measured on the vehicle clock (``service.clock``) and fires whether positions come or not.
 
@@ -25,6 +26,11 @@ one before can follow it). Stale positions stop the refreshes with the wheels (t
 commands 0 and nothing restarts them until fresh positions command the walk again), and so do
 a pause, an abort, a stop and the walk's own end. A ``walk deadman`` STATUSTEXT (the SITL
 sends one when its deadman brakes) is an event.
+
+On ArduPilot the walk is an RC override of ``[mission] walk_rc_channel`` (no acknowledgement:
+sent and counted accepted), and ArduCopter drops it after ``RC_OVERRIDE_TIME``; so before a
+plan that walks, once the autopilot's HEARTBEAT is in, its parameters for that are read
+(``WalkOutput.check``): a wrong one ends the run there, one line, nothing armed.
 
 The stop event (SIGTERM/SIGINT) ends it as a collision does: whatever step flies is halted,
 the wheels are braked, and, if the vehicle is armed, it is braked and handed over to the hold
@@ -181,7 +187,8 @@ async def run_cycle(
     the landings, walks and lift-offs are ``WorkCycle``'s, fed LOCAL_POSITION_NED, ATTITUDE's
     yaw, EXTENDED_SYS_STATE and the HEARTBEAT's arming, its setpoints sent with every position
     (repeated at ``rates.setpoint_rate_hz`` when none comes) and its commands sent with their
-    acknowledgement (walking: MAV_CMD_DO_SET_ACTUATOR, param1 the wheel command). A CRITICAL
+    acknowledgement (walking, ``service.walk_output``: PX4's MAV_CMD_DO_SET_ACTUATOR, param1
+    the wheel command; ArduPilot's RC override, unacknowledged). A CRITICAL
     STATUSTEXT starting with ``collision`` fails the cycle at once: nothing after it flies,
     the vehicle is braked and the hold mode requested. ``stop`` ends it the same way (walking
     braked on the line). At DONE the vehicle is handed to the hold mode, as a finished path.
@@ -191,6 +198,9 @@ async def run_cycle(
     LinkError
         The connection cannot be opened, or no autopilot HEARTBEAT arrives
         (``options.heartbeat_timeout_s``).
+    AutopilotSetupError
+        The plan walks and ArduCopter is not set up for the walk's RC override
+        (``WalkOutput.check``): before anything is armed or moved.
     """
     opts = options or ServiceOptions()
     tel: TelemetrySink = telemetry if telemetry is not None else NullTelemetry()
@@ -255,7 +265,10 @@ class _CycleRunner:
             setpoint_rate_hz=cfg.rates.setpoint_rate_hz,
             telemetry_rate_hz=cfg.rates.telemetry_rate_hz,
             watch=self._watch_message,
+            walk_rc_channel=cfg.mission.walk_rc_channel,
         )
+        #: Whether the plan walks: then the autopilot's walking output is checked first.
+        self.walks = any(isinstance(s, PlannedWalk) for s in plan)
 
     async def run(self) -> CycleReport:
         self._flush()
@@ -313,6 +326,12 @@ class _CycleRunner:
     async def _steps(self) -> None:
         cyc = self.cycle
         try:
+            # --- the walking motor's output (service.walk_output), before anything moves ---
+            if self.walks:
+                hb = await self.loop.wait_autopilot(self.stop, self.opts.heartbeat_timeout_s)
+                if hb is None:  # stopped before the autopilot answered: nothing flown
+                    return
+                await self.loop.during(self.loop.walk.check(self.cfg.mavlink.sysid))
             # --- progress (service.progress): a restart resumes the step it was in ---
             if self.opts.tracker is not None:
                 resumed = await resume_cycle(self.opts.tracker, self.link, cyc, self.ntf)
@@ -434,11 +453,10 @@ class _CycleRunner:
                 await link.takeoff(cmd.value)
             else:
                 # The command in force from now: refreshes (of it, never of the one before)
-                # go out while its acknowledgement is waited for.
+                # go out while its acknowledgement (PX4's; an RC override has none) is
+                # waited for.
                 self.loop.wheels_commanded(cmd.value)
-                await link.command_long(
-                    c.MAV_CMD_DO_SET_ACTUATOR, (cmd.value,), name=f"walk {cmd.value:+.3f}"
-                )
+                await self.loop.walk.command(cmd.value)
         except (MissionError, ValueError) as exc:
             self.cycle.fail(t, f"{self._step_key()}: {exc}")
             return False

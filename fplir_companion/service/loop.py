@@ -27,7 +27,9 @@ subscription. What it does, once, for every phase:
 - **The wheels** (``stop_wheels``, ``wheels_commanded``, ``refresh_wheels``): the robot's
   motor controller brakes a wheel command that is not refreshed within ``WALK_DEADMAN_S``
   (``mission.wheels``), so the command in force goes out again every ``WALK_REFRESH_S`` of
-  vehicle time while the step asks for it, without waiting; a stop is never refreshed.
+  vehicle time while the step asks for it, without waiting; a stop is never refreshed. Each
+  goes the way the autopilot walks (``walk``: ``service.walk_output``; an RC override on
+  ArduPilot, DO_SET_ACTUATOR on PX4).
 - **Brake and hand-over** (``brake_and_hand_over``): at a stop or a failure, the wheels braked
   (on the line), zero-velocity setpoints, then the hold mode (``service.link.hand_over``).
 """
@@ -43,8 +45,6 @@ from collections.abc import Awaitable, Callable, Coroutine
 from typing import Any, Literal, TypeVar
 
 from fplir_companion.errors import LinkError, NoHeartbeat
-from fplir_companion.mavlink import codec
-from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.connection import MavlinkLink
 from fplir_companion.mavlink.messages import (
     Attitude,
@@ -55,11 +55,12 @@ from fplir_companion.mavlink.messages import (
     StatusText,
 )
 from fplir_companion.mission.logic import Setpoint
-from fplir_companion.mission.wheels import WheelRefresh
+from fplir_companion.mission.wheels import WALK_RC_CHANNEL, WheelRefresh
 from fplir_companion.service.clock import VehicleClock
 from fplir_companion.service.contracts import Notifier
 from fplir_companion.service.link import hand_over
 from fplir_companion.service.payloads import state_due
+from fplir_companion.service.walk_output import WalkOutput
 
 log = logging.getLogger("fplir_companion.service.loop")
 
@@ -148,6 +149,8 @@ class ServiceLoop:
         ``rates.setpoint_rate_hz`` and ``rates.telemetry_rate_hz``.
     watch:
         Called with every message (the cycle's collision rule reads STATUSTEXT).
+    walk_rc_channel:
+        ``[mission] walk_rc_channel``: the RC channel the wheels are overridden on (ArduPilot).
     """
 
     def __init__(
@@ -158,6 +161,7 @@ class ServiceLoop:
         setpoint_rate_hz: float,
         telemetry_rate_hz: float,
         watch: Callable[[Message], None] | None = None,
+        walk_rc_channel: int = WALK_RC_CHANNEL,
     ) -> None:
         self.link = link
         self.ntf = ntf
@@ -178,6 +182,8 @@ class ServiceLoop:
         self._ready = False
         #: The wheel command in force and when it is refreshed (``refresh_wheels``).
         self.wheels = WheelRefresh()
+        #: How a wheel command reaches the walking motor on this autopilot.
+        self.walk = WalkOutput(link, walk_rc_channel)
 
     def close(self) -> None:
         """Stop receiving (the link itself is the caller's)."""
@@ -325,15 +331,15 @@ class ServiceLoop:
         return True
 
     def stop_wheels(self) -> None:
-        """MAV_CMD_DO_SET_ACTUATOR 0 (the wheels braked), sent once without waiting: it must
+        """Wheel command 0 (the wheels braked; ``walk``), sent once without waiting: it must
         go out when nothing comes back (a cut link) and never end the run. Nothing is
         refreshed after it (``wheels``) until the next wheel command."""
         self.wheels.braked()
-        self._send_wheels(0.0)
+        self.walk.send(0.0)
 
     def wheels_commanded(self, cmd: float) -> None:
-        """Wheel command ``cmd`` is going out (acknowledged, by the caller): the command in
-        force, refreshed from now on (``refresh_wheels``)."""
+        """Wheel command ``cmd`` is going out (by the caller, ``walk.command``): the command
+        in force, refreshed from now on (``refresh_wheels``)."""
         self.wheels.commanded(cmd, self.vehicle_s())
 
     def refresh_wheels(self) -> bool:
@@ -343,19 +349,8 @@ class ServiceLoop:
         cmd = self.wheels.due(self.vehicle_s())
         if cmd is None:
             return False
-        self._send_wheels(cmd)
+        self.walk.send(cmd)
         return True
-
-    def _send_wheels(self, cmd: float) -> None:
-        with contextlib.suppress(LinkError, ValueError):
-            self.link.send_message(
-                codec.command_long_message(
-                    self.link.target_sysid,
-                    self.link.target_compid,
-                    c.MAV_CMD_DO_SET_ACTUATOR,
-                    (cmd,),
-                )
-            )
 
     async def brake_and_hand_over(
         self, yaw_rad: float, how: Literal["confirm", "request"], *, wheels: bool = False

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +21,7 @@ from fplir_companion.files.config import CompanionConfig, load_config
 from fplir_companion.guidance.params import for_vehicle, method_params
 from fplir_companion.guidance.path import WaypointPath
 from fplir_companion.mavlink import constants as c
-from fplir_companion.mavlink.flavour import ARDUPILOT
+from fplir_companion.mavlink.flavour import ARDUPILOT, PX4, Flavour
 from fplir_companion.mavlink.messages import (
     Attitude,
     ExtendedSysState,
@@ -32,7 +33,12 @@ from fplir_companion.mission.cycle import CycleParams, CyclePhase, WorkCycle
 from fplir_companion.mission.logic import MissionLogic, Phase
 from fplir_companion.mission.plan import PlannedWalk
 from fplir_companion.mission.stale import StaleWatch
-from fplir_companion.mission.wheels import WALK_DEADMAN_S, WALK_REFRESH_S, deadman_text
+from fplir_companion.mission.wheels import (
+    WALK_DEADMAN_S,
+    WALK_REFRESH_S,
+    deadman_text,
+    walk_pwm_us,
+)
 from fplir_companion.service import cycle_runner
 from fplir_companion.service.clock import PhaseDeadline, VehicleClock
 from fplir_companion.service.contracts import ServiceOptions
@@ -134,9 +140,9 @@ class _Link:
     url = "udpin:127.0.0.1:0"
     target_sysid = 1
     target_compid = 1
-    flavour = ARDUPILOT
 
-    def __init__(self) -> None:
+    def __init__(self, flavour: Flavour = ARDUPILOT) -> None:
+        self.flavour = flavour
         self.latest_msgs: dict[type[Any], Any] = {}
         self.sent: list[Any] = []
 
@@ -153,7 +159,22 @@ class _Link:
         self.sent.append(("setpoint", tuple(vel), yaw))
 
     def send_message(self, msg: Any) -> None:
-        self.sent.append(("message", msg.command, msg.param1))
+        if msg.get_type() == "RC_CHANNELS_OVERRIDE":
+            chans = tuple(getattr(msg, f"chan{i}_raw") for i in range(1, 19))
+            self.sent.append(("rc", msg.target_system, msg.target_component, chans))
+        else:
+            self.sent.append(("command", msg.command, msg.param1))
+
+
+def _wheels(flavour: Flavour, cmd: float, channel: int = 9) -> tuple[Any, ...]:
+    """What ``_Link`` records of wheel command ``cmd``: on ArduPilot an RC override of
+    ``channel`` alone (chan1..8 UINT16_MAX, the rest 0: left as they are), its pulse
+    1500 + 400 cmd µs; on PX4 MAV_CMD_DO_SET_ACTUATOR, param1 the command."""
+    if flavour is PX4:
+        return ("command", c.MAV_CMD_DO_SET_ACTUATOR, cmd)
+    chans = [65535] * 8 + [0] * 10
+    chans[channel - 1] = round(1500 + 400 * cmd)
+    return ("rc", 1, 1, tuple(chans))
 
 
 class _Notifier:
@@ -166,10 +187,13 @@ class _Notifier:
     def stopping(self) -> None: ...
 
 
-def _runner_in(phase: CyclePhase) -> tuple[Any, _Link]:
+def _runner_in(
+    phase: CyclePhase, flavour: Flavour = ARDUPILOT, channel: int = 9, link: _Link | None = None
+) -> tuple[Any, _Link]:
     cfg = load_config("config/companion.toml")
+    cfg = replace(cfg, mission=replace(cfg.mission, walk_rc_channel=channel))
     mission, steps = plan_mission_file(cfg, SHORT)
-    link = _Link()
+    link = link if link is not None else _Link(flavour)
     runner = cycle_runner._CycleRunner(
         cfg,
         steps,
@@ -205,18 +229,24 @@ def test_a_line_phase_fails_at_its_deadline_with_no_position() -> None:
     loop.close()
 
 
-def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent() -> None:
-    runner, link = _runner_in(CyclePhase.WALK)
+@pytest.mark.parametrize(("flavour", "channel"), [(ARDUPILOT, 9), (ARDUPILOT, 13), (PX4, 9)])
+def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent(
+    flavour: Flavour, channel: int
+) -> None:
+    runner, link = _runner_in(CyclePhase.WALK, flavour, channel)
     step = cycle_runner._LineStep(runner)
     runner.loop.clock.position(10.0, 0.0)
     timeout_s = runner.cfg.safety.telemetry_timeout_s
     assert step.on_tick(timeout_s) is None  # not yet stale, nothing to repeat
     assert link.sent == []
     assert step.on_tick(timeout_s + 0.01) is None  # stale: the wheels stopped, no setpoint
-    assert link.sent == [("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.0)]
+    stop_msg = _wheels(flavour, 0.0, channel)
+    assert link.sent == [stop_msg]
+    if flavour is ARDUPILOT:  # neutral, on the configured channel only
+        assert stop_msg[3][channel - 1] == 1500
     step.on_tick(timeout_s + 0.5)  # not again within WHEELS_REPEAT_S
     step.on_tick(timeout_s + 0.01 + cycle_runner.WHEELS_REPEAT_S)
-    assert link.sent.count(("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.0)) == 2
+    assert link.sent.count(stop_msg) == 2
     events = [e["event"] for e in runner.events]
     assert events.count("telemetry_stale") == 1
     # A position arrives while a command waits for its ACK (not stepped): fresh all the same.
@@ -242,10 +272,15 @@ def test_stale_positions_on_a_walk_stop_the_wheels_and_a_landing_s_descent() -> 
     runner.loop.close()
 
 
-def test_walking_refreshes_the_wheel_command_and_never_while_stale_or_stopped() -> None:
-    walk_msg = ("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.6)
-    stop_msg = ("message", c.MAV_CMD_DO_SET_ACTUATOR, 0.0)
-    runner, link = _runner_in(CyclePhase.WALK)
+@pytest.mark.parametrize(("flavour", "channel"), [(ARDUPILOT, 9), (ARDUPILOT, 16), (PX4, 9)])
+def test_walking_refreshes_the_wheel_command_and_never_while_stale_or_stopped(
+    flavour: Flavour, channel: int
+) -> None:
+    walk_msg = _wheels(flavour, 0.6, channel)
+    stop_msg = _wheels(flavour, 0.0, channel)
+    if flavour is ARDUPILOT:
+        assert walk_msg[3][channel - 1] == walk_pwm_us(0.6) == 1740
+    runner, link = _runner_in(CyclePhase.WALK, flavour, channel)
     loop = runner.loop
     loop.clock.position(10.0, loop.now_s())  # vehicle time 10 s now
     step = cycle_runner._LineStep(runner)
@@ -296,4 +331,51 @@ def test_a_deadman_statustext_is_an_event() -> None:
     walk_events = [e for e in runner.events if e["event"] == "walk_deadman"]
     assert [e["detail"] for e in walk_events] == ["walk deadman: no command for 0.40 s, braked"]
     assert runner.cycle.phase == CyclePhase.WALK  # not a collision: nothing else changes
+    runner.loop.close()
+
+
+class _CommandLink(_Link):
+    """``_Link`` that also answers COMMAND_LONG: accepted, or refused with ``refuse``."""
+
+    def __init__(self, flavour: Flavour, refuse: str = "") -> None:
+        super().__init__(flavour)
+        self.refuse = refuse
+        self.commands: list[tuple[int, tuple[float, ...]]] = []
+
+    async def command_long(self, command: int, params: Any = (), **kwargs: Any) -> None:
+        self.commands.append((command, tuple(params)))
+        if self.refuse:
+            from fplir_companion.errors import MissionError
+
+            raise MissionError(f"{kwargs.get('name')} refused by the autopilot: {self.refuse}")
+
+
+@pytest.mark.parametrize("flavour", [ARDUPILOT, PX4])
+def test_the_cycle_s_walk_goes_the_autopilot_s_way_and_is_the_command_refreshed(
+    flavour: Flavour,
+) -> None:
+    from fplir_companion.mission.cycle import Command
+
+    link = _CommandLink(flavour)
+    runner, _ = _runner_in(CyclePhase.WALK, flavour, 11, link)
+    runner.loop.clock.position(10.0, runner.loop.now_s())
+    assert asyncio.run(runner._command(Command("walk", 0.8), 10.0))
+    if flavour is ARDUPILOT:
+        # No acknowledgement exists: sent at once, on walk_rc_channel, counted accepted.
+        assert link.sent == [_wheels(ARDUPILOT, 0.8, 11)] and link.commands == []
+        assert link.sent[0][3][10] == 1820
+    else:
+        assert link.sent == [] and link.commands == [(c.MAV_CMD_DO_SET_ACTUATOR, (0.8,))]
+    assert runner.loop.wheels.cmd == 0.8 and runner.cycle.phase == CyclePhase.WALK
+    runner.loop.close()
+
+
+def test_a_refused_walk_fails_the_cycle_on_px4() -> None:
+    from fplir_companion.mission.cycle import Command
+
+    link = _CommandLink(PX4, refuse="DENIED")
+    runner, _ = _runner_in(CyclePhase.WALK, PX4, link=link)
+    assert not asyncio.run(runner._command(Command("walk", 0.5), 10.0))
+    assert runner.cycle.phase == CyclePhase.FAILED
+    assert "walk +0.500 refused by the autopilot: DENIED" in runner.cycle.failure
     runner.loop.close()
