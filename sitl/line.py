@@ -86,7 +86,7 @@ class LineParams:
     drive_gain_n_s_m, max_drive_force_n : wheel speed servo along the conductor.
     traction_coefficient : friction of the wheels on the wire: the drive's force is at most
         this times the support force.
-    max_walk_speed_m_s : wheel speed at a command of 1 (MAV_CMD_DO_SET_ACTUATOR param1).
+    max_walk_speed_m_s : wheel speed at a wheel command of 1 (``sitl.wheels``).
     tilt_damping_nm_s_rad : roll and pitch damping while on the line.
     yaw_stiffness_nm_rad, yaw_damping_nm_s_rad : alignment of the body with the conductor.
     sample_m : spacing of the polyline that follows each conductor (m).

@@ -78,7 +78,7 @@ class Simulation:
         self.state: RigidBodyState = resting_state(n, e, config.start_yaw_rad)
         self.autopilot = Autopilot(config.vehicle, config.autopilot)
         self.autopilot.update(self.state, 0.0, self.dt_s)
-        #: The walking motor's controller: the wheel command (DO_SET_ACTUATOR) and its deadman.
+        #: The walking motor's controller: the wheel command and its deadman (RC_OVERRIDE_TIME).
         self.wheels = WheelController(config.walk_deadman_s)
         #: The line's contact in the last step.
         self.contact: Contact = NO_CONTACT
@@ -98,8 +98,10 @@ class Simulation:
         return self.wheels.cmd
 
     def command_walk(self, cmd: float) -> None:
-        """A wheel command (MAV_CMD_DO_SET_ACTUATOR param1) received now: in force from the
-        next step, held while it is refreshed within ``walk_deadman_s``."""
+        """A wheel command (an RC override's pulse, ``walk_cmd_from_pwm``, or
+        MAV_CMD_DO_SET_ACTUATOR param1) received now: in force from the next step, held while
+        it is refreshed within the wheels' deadman (``walk_deadman_s``, or RC_OVERRIDE_TIME as
+        PARAM_SET changed it)."""
         self.wheels.command(cmd, self.time_s)
 
     def step(self) -> None:

@@ -63,8 +63,9 @@ class WheelController:
     trips: int = 0
 
     def command(self, cmd: float, now_s: float) -> None:
-        """A wheel command (MAV_CMD_DO_SET_ACTUATOR param1) received at simulated time
-        ``now_s``: in force from now, a repeat of the same value refreshing it."""
+        """A wheel command (an RC override's pulse read, or MAV_CMD_DO_SET_ACTUATOR param1)
+        received at simulated time ``now_s``: in force from now, a repeat of the same value
+        refreshing it."""
         self.cmd = cmd
         self.commanded_s = now_s
 

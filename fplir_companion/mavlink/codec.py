@@ -344,7 +344,7 @@ def rc_override_message(target_sysid: int, target_compid: int, channel: int, pwm
     if not 1 <= channel <= c.RC_OVERRIDE_CHANNELS:
         raise ValueError(f"RC_CHANNELS_OVERRIDE has channels 1..18, got {channel!r}")
     if not (0 < pwm_us < c.RC_OVERRIDE_RELEASE or pwm_us == c.RC_OVERRIDE_RELEASE):
-        raise ValueError(f"an RC override is a pulse of 1..65533 µs or the release, got {pwm_us!r}")
+        raise ValueError(f"an RC override is a pulse of 1..65533 µs or the release: {pwm_us!r}")
     chans = [c.RC_OVERRIDE_IGNORE] * 8 + [c.RC_OVERRIDE_IGNORE_HIGH] * 10
     chans[channel - 1] = int(pwm_us)
     return mavlink2.MAVLink_rc_channels_override_message(target_sysid, target_compid, *chans)

@@ -14,7 +14,10 @@ forwarded it (``Record.t_s``, taken just after its ``sendto``).
 Asserted per cut: no descending (landing), walking or climbing (lift-off) command later than
 ``safety.telemetry_timeout_s`` after the last position the service was given; the wheels
 commanded to 0 on the walk; the vehicle at rest by the end of the cut (the SITL's positions);
-and the cycle completes after the traffic returns.
+and the cycle completes after the traffic returns. The SITL plays ArduCopter, so every wheel
+command is an RC override of ``[mission] walk_rc_channel`` (9) alone: its pulse
+``round(1500 + 400 cmd)`` µs, the walk's 1900 (0.5 m/s, the maximum; less in its last
+metres), a stop's 1500.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from fplir_companion.files.config import load_config
 from fplir_companion.files.pathfile import config_dir
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mission.plan import PlannedFlight
+from fplir_companion.mission.wheels import walk_cmd_from_pwm, walk_pwm_us
 from fplir_companion.service.contracts import ServiceOptions
 from fplir_companion.service.cycle_runner import run_cycle
 from fplir_companion.service.planning import plan_mission_file, service_params
@@ -101,8 +105,22 @@ class VehicleTime:
         return float(last.msg.time_boot_ms) / 1000.0 + (wall_s - last.sent_s)
 
 
+#: ``[mission] walk_rc_channel`` of the shipped config.
+WALK_CHANNEL = 9
+
+
 def wheel_commands(relay: UdpRelay) -> list[Record]:
-    return [r for r in relay.to_sitl("COMMAND_LONG") if r.msg.command == c.MAV_CMD_DO_SET_ACTUATOR]
+    """The service's wheel commands: RC overrides (the SITL plays ArduCopter)."""
+    return relay.to_sitl("RC_CHANNELS_OVERRIDE")
+
+
+def channels(r: Record) -> list[int]:
+    return [int(getattr(r.msg, f"chan{i}_raw")) for i in range(1, 19)]
+
+
+def wheel_cmd(r: Record) -> float:
+    """The wheel command an override's pulse is (what the motor controller reads)."""
+    return walk_cmd_from_pwm(channels(r)[WALK_CHANNEL - 1])
 
 
 async def cut(relay: UdpRelay, task: asyncio.Task[Any]) -> tuple[float, float]:
@@ -181,18 +199,15 @@ async def test_stale_positions_stop_landing_walking_and_climbing_and_the_cycle_c
             cuts["LAND"] = await cut(relay, task)
 
             def walking() -> bool:
+                # The walk's override in force (none is acknowledged): the SITL walks.
                 cmds = wheel_commands(relay)
-                acks = [
-                    r
-                    for r in relay.to_service("COMMAND_ACK")
-                    if r.msg.command == c.MAV_CMD_DO_SET_ACTUATOR
-                ]
+                seen = relay.to_service("LOCAL_POSITION_NED")
                 return (
                     sink.phase == "WALK"
                     and bool(cmds)
-                    and cmds[-1].msg.param1 > MOVING_M_S
-                    and bool(acks)
-                    and acks[-1].t_s > cmds[-1].t_s
+                    and wheel_cmd(cmds[-1]) > MOVING_M_S
+                    and bool(seen)
+                    and math.hypot(seen[-1].msg.vx, seen[-1].msg.vy) > MOVING_M_S
                 )
 
             await wait_until(walking, 120.0, "the walk under way", task)
@@ -225,7 +240,7 @@ async def test_stale_positions_stop_landing_walking_and_climbing_and_the_cycle_c
             for r in late(sps)
             if abs(r.msg.vx) + abs(r.msg.vy) + abs(r.msg.vz) > 1e-9  # every axis zero
         ]
-        walk = [r for r in late(wheels) if r.msg.param1 != 0.0]
+        walk = [r for r in late(wheels) if wheel_cmd(r) != 0.0]
         during = [r for r in sps if last_w < r.sent_s < back_w]
         offsets = [(vt.at(r.sent_s) - t_last, r) for r in during]
         last_moving = max(
@@ -258,7 +273,7 @@ async def test_stale_positions_stop_landing_walking_and_climbing_and_the_cycle_c
                 r
                 for r in wheels
                 if last_w < r.sent_s < back_w
-                and r.msg.param1 == 0.0
+                and channels(r)[WALK_CHANNEL - 1] == walk_pwm_us(0.0) == 1500
                 and vt.at(r.sent_s) <= limit + STOP_WITHIN_S
             ]
             assert stops, "the wheels were not commanded to 0 on going stale"
@@ -267,6 +282,20 @@ async def test_stale_positions_stop_landing_walking_and_climbing_and_the_cycle_c
                 f"{phase}: no brake during the cut"
             )
 
+    # Every wheel command: walk_rc_channel alone (chan1..8 UINT16_MAX and chan10..18 0 leave
+    # ArduCopter's flight inputs and the rest as they are), the walk's full speed or a stop.
+    actuator = [
+        r for r in relay.to_sitl("COMMAND_LONG") if r.msg.command == c.MAV_CMD_DO_SET_ACTUATOR
+    ]
+    assert wheels and actuator == []
+    for r in wheels:
+        chans = channels(r)
+        assert chans[:8] == [65535] * 8 and chans[9:] == [0] * 9, chans
+        assert (r.msg.target_system, r.msg.target_component) == (1, 1)
+    # Walking north at 0.5 m/s (1900 µs), slower in the walk's last metres, stops at neutral.
+    pulses = {channels(r)[WALK_CHANNEL - 1] for r in wheels}
+    assert min(pulses) == 1500 and max(pulses) == walk_pwm_us(1.0) == 1900, pulses
+    assert report.wheel_refreshes > 0
     assert report.completed and report.phase == "DONE", report.failure
     assert report.collision == ""
     events = [e["event"] for e in report.events]

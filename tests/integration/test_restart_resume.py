@@ -13,13 +13,14 @@ until GUID_TIMEOUT, then brakes to a hover.
   waypoint of the first four segments reached again, no position back on them, and resumed
   within 5 s of vehicle time of the restarted service's first message on the wire.
 - **A work cycle killed mid-walk** (``run --mission``) at the full 0.5 m/s, walking within
-  1 cm/s of it while the service refreshes its wheel command: the SITL's deadman
-  (``mission.wheels.WALK_DEADMAN_S``) brakes the wheels 0.4 s after the last command (the
-  SITL's own STATUSTEXT says so), and from the SITL's own positions the robot has walked at
-  most 0.25 m after the kill and is at rest within the deadman and the brake's 0.25 s of the
-  last command. Started again, the service resumes the walk from the robot's measured
-  position on the line, lifts off and completes: exit 0, one landing, one lift-off, one walk
-  to its end, every goal met.
+  1 cm/s of it while the service refreshes its wheel command (the SITL plays ArduCopter: an
+  RC override of channel 9, 1900 µs, seen by a relay in front of the service): the SITL drops
+  the override ``RC_OVERRIDE_TIME`` (``mission.wheels.WALK_DEADMAN_S``, 0.4 s) after the last
+  one and its deadman brakes the wheels (the SITL's own STATUSTEXT says so), and from the
+  SITL's own positions the robot has walked at most 0.25 m after the kill and is at rest
+  within the deadman and the brake's 0.25 s of the last command. Started again, the service
+  resumes the walk from the robot's measured position on the line, lifts off and completes:
+  exit 0, one landing, one lift-off, one walk to its end, every goal met.
 
 Waits are on what the SITL sends (positions, modes) and on the service's log, all bounded.
 """
@@ -46,7 +47,7 @@ from fplir_companion.files.pathfile import load_path
 from fplir_companion.guidance.path import closest_point
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
-from fplir_companion.mission.wheels import WALK_DEADMAN_S
+from fplir_companion.mission.wheels import WALK_DEADMAN_S, walk_pwm_us
 from tests.integration.relay import LOOPBACK, UdpRelay
 from tests.integration.sitl_helpers import free_udp_port, start_sitl, write_path
 from tests.integration.test_service_safety import Pilot
@@ -75,6 +76,8 @@ WALK_SPEED_M_S = 0.5
 #: the wheels stop in 0.05 s, the hanging body's swing settles in 0.21 s (tests/unit/
 #: test_sitl_wheels.py).
 BRAKE_S = 0.25
+#: The SITL's --speedup in the walk test.
+WALK_SPEEDUP = 2.0
 #: The positions' rate the service asks for in the walk test (Hz): 20 ms of vehicle time per
 #: position, the resolution of the times measured from them.
 POSITIONS_HZ = 50.0
@@ -103,10 +106,9 @@ def _kill(proc: subprocess.Popen[bytes]) -> None:
 
 
 class _Record:
-    """What the SITL sends on the pilot's TCP stream, in order: its positions, and each wheel
-    command's acknowledgement (``wheels``) and each STATUSTEXT as ``(vehicle time, what,
-    position)``, the time and position the latest position's (one position period before it
-    at most)."""
+    """What the SITL sends on the pilot's TCP stream, in order: its positions, and each
+    STATUSTEXT as ``(vehicle time, text, position)``, the time and position the latest
+    position's (one position period before it at most)."""
 
     def __init__(self, pilot: Pilot) -> None:
         self.pilot = pilot
@@ -125,7 +127,7 @@ class _Record:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             m = self.pilot.conn.recv_match(
-                type=["LOCAL_POSITION_NED", "COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.1
+                type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.1
             )
             if m is None or m.get_srcSystem() != 1:
                 continue
@@ -136,11 +138,7 @@ class _Record:
                     return m
             elif self.positions:
                 last = self.positions[-1]
-                t_s = last.time_boot_ms / 1000.0
-                if kind == "STATUSTEXT":
-                    self.marks.append((t_s, str(m.text), last))
-                elif m.command == c.MAV_CMD_DO_SET_ACTUATOR:
-                    self.marks.append((t_s, "wheels", last))
+                self.marks.append((last.time_boot_ms / 1000.0, str(m.text), last))
         raise AssertionError(f"not as expected within {timeout_s:g} s: {self.positions[-3:]}")
 
     def still_for(self, settle_s: float, timeout_s: float) -> Any:
@@ -277,61 +275,67 @@ def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Pat
 
     state = tmp_path / "state"
     mission = load_mission(SHORT)
-    # 2x: a stall of the loaded machine counts twice in vehicle time, not five or ten times:
-    # the wheels' deadman (0.4 s of vehicle time) is 0.2 s of wall time here, and a service the
-    # machine does not schedule for longer than that brakes the wheels while it is alive.
-    sitl = start_line_sitl(
-        speedup=2.0,
-        start_ned_m=mission.start_ned_m,
-        conductors=SHORT.parent / mission.conductors_file,
-        serve_tcp=True,
-    )
-    first: subprocess.Popen[bytes] | None = None
-    second: subprocess.Popen[bytes] | None = None
-    pilot: Pilot | None = None
-    try:
-        pilot = Pilot(sitl.tcp_url)
-        cfg = tmp_path / "companion.toml"
-        cfg.write_text(
-            f'[mavlink]\nconnection = "{sitl.service_url}"\nstream_rate_hz = {POSITIONS_HZ:g}\n'
-            "[mission]\nauto_start = true\n"
-            "[zenoh]\nenabled = false\n",
-            encoding="utf-8",
+    port = free_udp_port()
+    with UdpRelay(port) as relay:  # the service's wheel commands, as they were sent
+        # 2x: a stall of the loaded machine counts twice in vehicle time, not five or ten
+        # times: the wheels' deadman (0.4 s of vehicle time) is 0.2 s of wall time here, and a
+        # service the machine does not schedule for longer than that brakes the wheels while
+        # it is alive.
+        sitl = start_line_sitl(
+            speedup=WALK_SPEEDUP,
+            start_ned_m=mission.start_ned_m,
+            conductors=SHORT.parent / mission.conductors_file,
+            serve_tcp=True,
+            udp_ports=[relay.in_port],
         )
-        cmd = [
-            *(sys.executable, "-m", "fplir_companion", "run"),
-            *("--config", str(cfg), "--mission", str(SHORT)),
-        ]
-        first = _start(cmd, tmp_path / "first.log", state)
-        wait_until_blocking(
-            lambda: (_progress(state) or {}).get("phase") == "WALK", 150.0, "the walk saved"
-        )
-        # Walking: the robot moves along the line, disarmed, at the commanded speed while the
-        # service refreshes the wheel command (the refresh does not disturb it).
-        rec = _Record(pilot)
-        rec.drain()
-        walking = rec.until(lambda m: m.vx > WALK_SPEED_M_S - 0.02, 20.0)
-        at_kill = rec.until(lambda m: m.time_boot_ms - walking.time_boot_ms >= 1000, 10.0)
-        first.send_signal(signal.SIGKILL)
-        first.wait(10.0)
-        final = rec.still_for(0.5, 20.0)
-        saved = _progress(state)
-        assert saved is not None and saved["phase"] == "WALK", saved
-        assert len(saved["done"]) == 2 and saved["step"] == 2, saved
-        assert first.poll() is not None
-        second = _start(cmd, tmp_path / "second.log", state)
-        # The resumed walk, killed by nobody, at the commanded speed too.
-        rec.drain()
-        resumed = rec.until(lambda m: m.vx > WALK_SPEED_M_S - 0.02, 60.0)
-        resumed_end = rec.until(lambda m: m.time_boot_ms - resumed.time_boot_ms >= 1000, 10.0)
-        rc = second.wait(150.0)
-    finally:
-        for p in (first, second):
-            if p is not None:
-                _kill(p)
-        if pilot is not None:
-            pilot.close()
-        sitl.stop()
+        first: subprocess.Popen[bytes] | None = None
+        second: subprocess.Popen[bytes] | None = None
+        pilot: Pilot | None = None
+        try:
+            pilot = Pilot(sitl.tcp_url)
+            cfg = tmp_path / "companion.toml"
+            cfg.write_text(
+                f'[mavlink]\nconnection = "udpin:{LOOPBACK}:{port}"\n'
+                f"stream_rate_hz = {POSITIONS_HZ:g}\n"
+                "[mission]\nauto_start = true\n"
+                "[zenoh]\nenabled = false\n",
+                encoding="utf-8",
+            )
+            cmd = [
+                *(sys.executable, "-m", "fplir_companion", "run"),
+                *("--config", str(cfg), "--mission", str(SHORT)),
+            ]
+            first = _start(cmd, tmp_path / "first.log", state)
+            wait_until_blocking(
+                lambda: (_progress(state) or {}).get("phase") == "WALK", 150.0, "the walk saved"
+            )
+            # Walking: the robot moves along the line, disarmed, at the commanded speed while
+            # the service refreshes the wheel command (the refresh does not disturb it).
+            rec = _Record(pilot)
+            rec.drain()
+            walking = rec.until(lambda m: m.vx > WALK_SPEED_M_S - 0.02, 20.0)
+            at_kill = rec.until(lambda m: m.time_boot_ms - walking.time_boot_ms >= 1000, 10.0)
+            first.send_signal(signal.SIGKILL)
+            first.wait(10.0)
+            killed_w = time.monotonic()  # every wheel command sent before this is the first's
+            final = rec.still_for(0.5, 20.0)
+            saved = _progress(state)
+            assert saved is not None and saved["phase"] == "WALK", saved
+            assert len(saved["done"]) == 2 and saved["step"] == 2, saved
+            assert first.poll() is not None
+            second = _start(cmd, tmp_path / "second.log", state)
+            # The resumed walk, killed by nobody, at the commanded speed too.
+            rec.drain()
+            resumed = rec.until(lambda m: m.vx > WALK_SPEED_M_S - 0.02, 60.0)
+            resumed_end = rec.until(lambda m: m.time_boot_ms - resumed.time_boot_ms >= 1000, 10.0)
+            rc = second.wait(150.0)
+        finally:
+            for p in (first, second):
+                if p is not None:
+                    _kill(p)
+            if pilot is not None:
+                pilot.close()
+            sitl.stop()
     one, two = (tmp_path / "first.log").read_text(), (tmp_path / "second.log").read_text()
     # --- the walk stopped by itself: the SITL's deadman, seen from its own messages ---
     speed_m_s = _speed(walking, at_kill)
@@ -350,13 +354,23 @@ def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Pat
         if what.startswith("walk deadman") and t >= t_kill_s
     ]
     assert deadman, marks
-    t_brake_s, i_brake = deadman[0]
-    # The last wheel command: the last acknowledgement the SITL sent before that brake. The
-    # service sent it before it died, so where the robot was then (the position before the
-    # acknowledgement, one period earlier at most) is no farther along than at the kill.
-    acks = [(t, p) for t, what, p in marks[:i_brake] if what == "wheels"]
-    assert acks, marks
-    t_last_s, at_last = acks[-1]
+    t_brake_s, _ = deadman[0]
+    # The last wheel command: the first service's last RC override, at the vehicle time of its
+    # sending (the SITL's latest position the relay forwarded before it, plus the wall time
+    # since, times the speed-up). The service sent it before it died, so where the robot was
+    # then (the position before it, one period earlier at most) is no farther along than at
+    # the kill.
+    overrides = [r for r in relay.to_sitl("RC_CHANNELS_OVERRIDE") if r.sent_s < killed_w]
+    assert overrides
+    for r in overrides:  # channel 9 alone, the walk's full speed (0.5 m/s) or neutral
+        chans = [getattr(r.msg, f"chan{i}_raw") for i in range(1, 19)]
+        assert chans[:8] == [65535] * 8 and chans[9:] == [0] * 9, chans
+        assert chans[8] in (walk_pwm_us(0.0), walk_pwm_us(1.0)), chans
+    last = overrides[-1]
+    assert last.msg.chan9_raw == 1900
+    before = [r for r in relay.to_service("LOCAL_POSITION_NED") if r.sent_s <= last.sent_s][-1]
+    t_last_s = before.msg.time_boot_ms / 1000.0 + (last.sent_s - before.sent_s) * WALK_SPEEDUP
+    at_last = [p for p in rec.positions if p.time_boot_ms / 1000.0 <= t_last_s][-1]
     period_s = 1.0 / POSITIONS_HZ
     assert t_brake_s - t_last_s == pytest.approx(WALK_DEADMAN_S, abs=2.0 * period_s)
     rest = next(p for p in rec.positions if p.time_boot_ms / 1e3 > t_brake_s and abs(p.vx) < 0.01)
