@@ -729,7 +729,7 @@ class MavlinkLink:
             with contextlib.suppress(ValueError):
                 self._listeners.remove(listener)
         raise MissionError(
-            f"parameter {name}: no PARAM_VALUE from sysid {self.target_sysid} after "
+            f"no PARAM_VALUE of {name} from sysid {self.target_sysid} after "
             f"{retries + 1} attempts of {timeout_s:g} s"
         )
 

@@ -149,7 +149,7 @@ class WalkOutput:
                 got = await self.link.read_param(name)
             except MissionError as exc:
                 raise AutopilotSetupError(
-                    f"ArduCopter {name} cannot be read ({exc}): the walking motor's output "
+                    f"ArduCopter {name} cannot be read: {exc}; the walking motor's output "
                     f"(walk_rc_channel {self.rc_channel}) is unchecked, nothing flown"
                 ) from None
             problem = walk_param_problem(name, got.value, self.rc_channel, sysid)

@@ -582,3 +582,31 @@ async def test_udpin_keeps_the_first_autopilot_until_it_falls_silent(
         assert wire.to[-1] == b
         wire.feed_from(a, heartbeat())  # now a is the stranger
         await until(lambda: link.stats.strangers == 7, "a dropped")
+
+
+# --- parameters -------------------------------------------------------------------------------
+
+
+async def test_a_parameter_is_read_by_its_id_and_asked_again_on_silence() -> None:
+    wire = Wire()
+    async with link_on(Opener(wire), FakeClock(), command_timeout_s=0.05) as link:
+        got = asyncio.ensure_future(link.read_param("SERVO9_FUNCTION"))
+        await until(lambda: len(wire.of_type("PARAM_REQUEST_READ")) == 2, "asked again")
+        # Another parameter's value is not the answer; the one asked for is.
+        wire.feed(mavlink2.MAVLink_param_value_message(b"SERVO10_FUNCTION", 0.0, 4, 900, 1))
+        wire.feed(mavlink2.MAVLink_param_value_message(b"SERVO9_FUNCTION", 1.0, 4, 900, 2))
+        pv = await got
+        assert (pv.name, pv.value, pv.index, pv.count) == ("SERVO9_FUNCTION", 1.0, 2, 900)
+        req = wire.of_type("PARAM_REQUEST_READ")[0]
+        assert (req.target_system, req.target_component) == (1, 1)
+        assert (req.param_id, req.param_index) == ("SERVO9_FUNCTION", -1)
+
+
+async def test_a_parameter_that_never_answers_is_a_mission_error() -> None:
+    wire = Wire()
+    async with link_on(Opener(wire), FakeClock(), command_timeout_s=0.05) as link:
+        with pytest.raises(Exception, match="no PARAM_VALUE of MAV_GCS_SYSID") as info:
+            await link.read_param("MAV_GCS_SYSID", retries=2)
+        assert type(info.value).__name__ == "MissionError"
+        assert "after 3 attempts of 0.05 s" in str(info.value)
+        assert len(wire.of_type("PARAM_REQUEST_READ")) == 3

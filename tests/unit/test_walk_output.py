@@ -137,7 +137,7 @@ class _Link:
     async def read_param(self, name: str) -> ParamValue:
         self.read.append(name)
         if name not in self.params:
-            raise MissionError(f"parameter {name}: no PARAM_VALUE from sysid 1 after 4 attempts")
+            raise MissionError(f"no PARAM_VALUE of {name} from sysid 1 after 4 attempts of 1 s")
         return ParamValue(name, self.params[name], 9, 0, 1)
 
 
@@ -174,8 +174,11 @@ def test_a_parameter_that_never_answers_is_one_line() -> None:
     with pytest.raises(AutopilotSetupError) as err:
         _check(ARDUPILOT, params)
     text = str(err.value)
-    assert text.startswith("ArduCopter RC_OVERRIDE_TIME cannot be read (parameter ")
-    assert "no PARAM_VALUE" in text and "\n" not in text
+    assert text == (
+        "ArduCopter RC_OVERRIDE_TIME cannot be read: no PARAM_VALUE of RC_OVERRIDE_TIME from "
+        "sysid 1 after 4 attempts of 1 s; the walking motor's output (walk_rc_channel 9) is "
+        "unchecked, nothing flown"
+    )
 
 
 def test_the_channel_checked_is_walk_rc_channel() -> None:
