@@ -201,3 +201,20 @@ def test_every_wheel_command_takes_the_autopilot_s_way(flavour: Flavour | None) 
         assert (msg.command, msg.param1) == (c.MAV_CMD_DO_SET_ACTUATOR, -0.25)
     with pytest.raises(ValueError):
         asyncio.run(out.command(float("nan")))
+
+
+def test_a_flight_input_as_walk_rc_channel_is_one_line_and_exit_2(
+    tmp_path: Any, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from fplir_companion.cli.main import main
+
+    monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text("[mission]\nauto_start = true\nwalk_rc_channel = 3\n", encoding="utf-8")
+    mission = "tests/integration/data/short-cycle.toml"
+    assert main(["run", "--config", str(cfg), "--mission", mission]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"fplir-companion: {cfg}: mission.walk_rc_channel: 3: use an RC channel of 9..16 "
+        "(1-8 are ArduCopter's flight inputs: roll, pitch, throttle, yaw and the modes)\n"
+    )
