@@ -80,7 +80,7 @@ class Simulation:
         # Home where the robot stands at boot (ArduCopter's first fix), until it arms.
         self.autopilot.home_ned_m = self.state.pos_ned_m
         self.autopilot.update(self.state, 0.0, self.dt_s)
-        #: The walking motor's controller: the wheel command (DO_SET_ACTUATOR) and its deadman.
+        #: The walking motor's controller: the wheel command and its deadman (RC_OVERRIDE_TIME).
         self.wheels = WheelController(config.walk_deadman_s)
         #: The line's contact in the last step.
         self.contact: Contact = NO_CONTACT
@@ -100,8 +100,10 @@ class Simulation:
         return self.wheels.cmd
 
     def command_walk(self, cmd: float) -> None:
-        """A wheel command (MAV_CMD_DO_SET_ACTUATOR param1) received now: in force from the
-        next step, held while it is refreshed within ``walk_deadman_s``."""
+        """A wheel command (an RC override's pulse, ``walk_cmd_from_pwm``, or
+        MAV_CMD_DO_SET_ACTUATOR param1) received now: in force from the next step, held while
+        it is refreshed within the wheels' deadman (``walk_deadman_s``, or RC_OVERRIDE_TIME as
+        PARAM_SET changed it)."""
         self.wheels.command(cmd, self.time_s)
 
     def step(self) -> None:
