@@ -42,7 +42,8 @@ wind on the wire).
   after DISARM_DELAY anyway: a cycle relying on idle rotors would break on the real autopilot.
   Lift-off re-arms, the same sequence as a take-off from the ground.
 - **WALK**: the wheels driven at the leg's speed (``Command("walk", v / max_walk_speed_m_s)``,
-  sent as MAV_CMD_DO_SET_ACTUATOR param1), slowing in the last ``walk_slow_m`` and braked
+  sent the autopilot's way, ``service.walk_output``: an RC override of ``walk_rc_channel``
+  on ArduPilot, DO_SET_ACTUATOR param1 on PX4), slowing in the last ``walk_slow_m`` and braked
   (command 0) at ``to_m``; the position along the conductor is the wheel point's arc length,
   found by Newton steps on ``point_along``. The walk's ``to_m`` already stops short of the
   span's end and of towers (the mission file checks it).
@@ -216,7 +217,11 @@ class CycleParams:
     lift_still_m_s, lift_still_s:
         The lift-off arms only once the hanging robot's CG has moved slower than
         ``lift_still_m_s`` horizontally for ``lift_still_s``: a body still swinging from the
-        landing's disarm or the walk's brake would carry its swing into the drift.
+        landing's disarm or the walk's brake would carry its swing into the drift. The mean
+        velocity measured over that still time is the measurement's bias (the robot hangs
+        still on the wire), taken off the measured velocity the lift-off damps: ArduCopter's
+        EKF read 2.5 cm/s at rest, which the damping (``lift_damping``) against the lateral
+        gain held as a 4.7 cm drift.
     max_speed_m_s, max_accel_m_s2:
         ``safety.max_speed_m_s`` and ``safety.max_accel_m_s2``: no horizontal setpoint of the
         cycle asks for more.
@@ -471,6 +476,9 @@ class WorkCycle:
     _lift_start: Vec3 | None = None
     _lift_yaw_rad: float = 0.0
     _still_since_s: float = math.nan
+    _still_vel_sum: tuple[float, float] = (0.0, 0.0)
+    _still_n: int = 0
+    _vel_bias_ne_m_s: tuple[float, float] = (0.0, 0.0)
     _ref: WindReference | None = None
     _ref_t_s: float = math.nan
     _drift_m: float = 0.0
@@ -796,14 +804,21 @@ class WorkCycle:
         if not self._armed_sent and self.pause.paused:
             return CycleOutput()  # paused before the arm: nothing is started
         if not self._armed_sent and not armed:
-            # Still hanging: wait until the swing has died out; the start is where it is then.
+            # Still hanging: wait until the swing has died out; the start is where it is then,
+            # and the velocity measured meanwhile, the wire holding the robot, is the
+            # measurement's own bias (an EKF's reads centimetres per second at rest).
             if math.hypot(vel[0], vel[1]) >= p.lift_still_m_s:
                 self._still_since_s = math.nan
             elif math.isnan(self._still_since_s):
-                self._still_since_s = now_s
+                self._still_since_s, self._still_vel_sum, self._still_n = now_s, (0.0, 0.0), 0
+            if not math.isnan(self._still_since_s):
+                sn, se = self._still_vel_sum
+                self._still_vel_sum, self._still_n = (sn + vel[0], se + vel[1]), self._still_n + 1
             if math.isnan(self._still_since_s) or now_s - self._still_since_s < p.lift_still_s:
                 self._lift_start, self._lift_yaw_rad = pos, att[2]
                 return CycleOutput()
+            n = self._still_n
+            self._vel_bias_ne_m_s = (self._still_vel_sum[0] / n, self._still_vel_sum[1] / n)
         if not self._armed_sent and (
             not armed or landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR)
         ):
@@ -854,8 +869,8 @@ class WorkCycle:
             p.max_lateral_m_s,
         )
         vn, ve = _clip_length(
-            cn + ref.vel_s * a[0] - p.lift_damping * vel[0],
-            ce + ref.vel_s * a[1] - p.lift_damping * vel[1],
+            cn + ref.vel_s * a[0] - p.lift_damping * (vel[0] - self._vel_bias_ne_m_s[0]),
+            ce + ref.vel_s * a[1] - p.lift_damping * (vel[1] - self._vel_bias_ne_m_s[1]),
             p.max_speed_m_s,
         )
         an, ae = _clip_length(ref.accel * a[0], ref.accel * a[1], p.max_accel_m_s2)
@@ -898,7 +913,8 @@ class WorkCycle:
         s = self.step
         self._touched = self._disarm_sent = self._armed_sent = self._drift_done = False
         self._lift_start, self._drift_m, self._ref = None, 0.0, None
-        self._still_since_s = math.nan
+        self._still_since_s, self._still_vel_sum, self._still_n = math.nan, (0.0, 0.0), 0
+        self._vel_bias_ne_m_s = (0.0, 0.0)
         self._last_vel, self._hover_t_s = None, math.nan
         self._at_m, self._walk_cmd, self._held_d_m = math.nan, math.nan, math.nan
         self._resumed_walk = False

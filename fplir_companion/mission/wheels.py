@@ -134,34 +134,3 @@ class WheelRefresh:
         self.due_s = now_s + self.period_s
         self.sent += 1
         return self.cmd
-
-
-#: The walking motor's PWM (µs) at rest, and per unit of wheel command (RC pass-through on
-#: ArduCopter: 1100..1900 µs is full speed backwards..forwards).
-WALK_PWM_NEUTRAL_US = 1500
-WALK_PWM_PER_CMD_US = 400
-#: Pulses outside this band (µs) are no signal (0: ArduCopter's output with no override and no
-#: RC input): the motor controller brakes.
-WALK_PWM_VALID_US = (900, 2100)
-#: Around neutral the motor controller stands (µs).
-WALK_PWM_DEADBAND_US = 10
-
-
-def walk_pwm_us(cmd: float) -> int:
-    """The PWM (µs) of wheel command ``cmd`` in [-1, 1] (clamped): 1500 stands."""
-    c = 1.0 if cmd > 1.0 else -1.0 if cmd < -1.0 else cmd
-    return round(WALK_PWM_NEUTRAL_US + WALK_PWM_PER_CMD_US * c)
-
-
-def walk_cmd_from_pwm(pwm_us: float) -> float:
-    """The wheel command the robot's motor controller drives for pulse ``pwm_us`` (µs): 0.0
-    for no pulse (outside ``WALK_PWM_VALID_US``, 0 included: braked) and within the deadband
-    of neutral, else ``(pwm - 1500) / 400`` clamped to [-1, 1]."""
-    lo, hi = WALK_PWM_VALID_US
-    if not lo <= pwm_us <= hi:
-        return 0.0
-    d = pwm_us - WALK_PWM_NEUTRAL_US
-    if abs(d) <= WALK_PWM_DEADBAND_US:
-        return 0.0
-    c = d / WALK_PWM_PER_CMD_US
-    return 1.0 if c > 1.0 else -1.0 if c < -1.0 else c

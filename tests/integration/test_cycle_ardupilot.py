@@ -77,10 +77,11 @@ def test_short_cycle_on_arducopter_lands_walks_and_lifts_off() -> None:
     assert 0.0 <= r["leg[1]", "yaw_error_deg"] < 3.0
     assert 0.0 <= r["leg[2]", "walk_end_error_m"] < 0.05
     assert 0.0 <= r["leg[3]", "lift_off_drift_m"] < 0.05
-    # ArduCopter's land detector and disarm, then its arming on the wire.
-    autopilot = _events(report, "autopilot")
-    assert any("Disarming motors" in t for t in autopilot)
-    assert any("Arming motors" in t for t in autopilot)
+    # ON_LINE only once ArduCopter's land detector said ON_GROUND and it took the disarm; the
+    # lift-off only after it armed again on the wire.
+    phases = [t.split(":")[0] for t in _events(report, "phase")]
+    assert phases == ["FLY", "LAND", "ON_LINE", "WALK", "LIFT_OFF", "DONE"], phases
+    print({k: round(v, 4) for k, v in r.items()})
     # Home locked on the ground where the cycle first armed (ArduCopter would otherwise move
     # it to the wire at the arming there): the lift-off's NAV_TAKEOFF altitude is measured
     # from it, and an RTL would go back there, not down onto the conductor.

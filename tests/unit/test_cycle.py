@@ -341,6 +341,33 @@ def test_the_lift_off_arms_only_once_the_hanging_body_stands_still() -> None:
     assert cycle._lift_start == there
 
 
+def test_the_lift_off_damps_the_velocity_less_what_it_read_standing_still() -> None:
+    # An EKF that reads (2, -1.5) cm/s while the wire holds the robot still: that is its bias,
+    # and the lift-off's damping must not push the robot against it (on ArduCopter it held a
+    # 4.7 cm drift).
+    cycle, lift = _only(PlannedLiftOff)
+    assert isinstance(lift, PlannedLiftOff)
+    p = CycleParams()
+    bias = (0.02, -0.015, 0.0)
+    level = (0.0, 0.0, 0.0)
+    here = (lift.from_ned_m[0], lift.from_ned_m[1], lift.from_ned_m[2] + 0.35)
+    t = 50.0
+    out = cycle.on_state(t, here, bias, level, MAV_LANDED_STATE_ON_GROUND, False)
+    while not out.commands:
+        t += 0.05
+        out = cycle.on_state(t, here, bias, level, MAV_LANDED_STATE_ON_GROUND, False)
+    assert t == pytest.approx(50.0 + p.lift_still_s, abs=0.051)
+    out = cycle.on_state(t + 0.1, here, bias, level, MAV_LANDED_STATE_TAKEOFF, True)
+    assert out.setpoint is not None
+    vn, ve, _ = out.setpoint.vel_ned_m_s
+    assert (vn, ve) == (pytest.approx(0.0, abs=1e-9), pytest.approx(0.0, abs=1e-9))
+    # A real motion on top of it is damped as before.
+    moving = (bias[0] + 0.1, bias[1], 0.0)
+    out = cycle.on_state(t + 0.15, here, moving, level, MAV_LANDED_STATE_TAKEOFF, True)
+    assert out.setpoint is not None
+    assert out.setpoint.vel_ned_m_s[0] == pytest.approx(-p.lift_damping * 0.1, abs=1e-6)
+
+
 def test_the_lift_off_steers_once_the_take_off_is_under_way() -> None:
     cycle, lift = _only(PlannedLiftOff)
     assert isinstance(lift, PlannedLiftOff) and cycle.phase == CyclePhase.LIFT_OFF
