@@ -70,6 +70,13 @@ class SitlServer:
         #: monotonic s; None once the pace has started again).
         self._awaiting = False
         self._awaiting_since: float | None = None
+        #: ``--lockstep``: a wait timed out, so no position waits again until the companion's
+        #: next setpoint (a companion busy with something else, an acknowledgement it waits
+        #: for, is not held one ``LOCKSTEP_WAIT_S`` per position until GUID_TIMEOUT).
+        self._given_up = False
+        #: ``--lockstep``: positions held, and holds that timed out (printed at the stop).
+        self.holds = 0
+        self.hold_timeouts = 0
         self.streams = Streams(self.sim, self.mav, self.sysid, config.home_lat_lon_alt)
         self.commands = Commands(self.sim, self.mav, self.sysid, self.streams, self.use_signing_key)
 
@@ -117,7 +124,7 @@ class SitlServer:
         a companion streams setpoints (``Autopilot.streamed``), each LOCAL_POSITION_NED sent
         holds the physics until a SET_POSITION_TARGET_LOCAL_NED arrives (or
         ``LOCKSTEP_WAIT_S`` of wall time passes: a companion that stopped answering is then
-        flown as without lockstep), and the pace starts again from there, never catching up
+        flown as without lockstep until its next setpoint), and the pace starts again from there, never catching up
         in a burst: the companion's answer is in the same simulated instant however long the
         host took to schedule it, so a flight is the same on a loaded host as on an idle one.
         """
@@ -139,6 +146,8 @@ class SitlServer:
                     self._poll(LOCKSTEP_WAIT_S - (now - self._awaiting_since))
                     continue
                 # Answered (or given up on): the pace goes on from this simulated instant.
+                self._given_up = self._awaiting
+                self.hold_timeouts += self._awaiting
                 self._awaiting, self._awaiting_since = False, None
                 t0 = time.monotonic() - sim.steps / (rate * speedup)
             target = math.floor((time.monotonic() - t0) * speedup * rate)
@@ -148,8 +157,15 @@ class SitlServer:
                 n += 1
                 due = sim.time_s >= streams.next_any_s
                 # Sent first, always: the lockstep only decides whether to wait after it.
-                if due and streams.send_due() and lockstep and sim.autopilot.streamed(sim.time_s):
+                if (
+                    due
+                    and streams.send_due()
+                    and lockstep
+                    and not self._given_up
+                    and sim.autopilot.streamed(sim.time_s)
+                ):
                     self._awaiting, self._awaiting_since = True, time.monotonic()
+                    self.holds += 1
                     break
             streams.flush_statustexts()
             if self._awaiting_since is not None:
@@ -174,7 +190,7 @@ class SitlServer:
                     for msg in link.receive():
                         self.commands.handle(msg)
                         if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-                            self._awaiting = False
+                            self._awaiting = self._given_up = False
         dead = [link for link in self.fanout.links if not link.alive]
         for link in dead:
             link.sock.close()
@@ -256,7 +272,10 @@ def run_builtin(config: ServerConfig) -> int:
         server.run()
     finally:
         server.close()
-    print("fplir-sitl stopped", flush=True)
+    held = ""
+    if config.lockstep:
+        held = f" (lockstep: {server.holds} holds, {server.hold_timeouts} timed out)"
+    print(f"fplir-sitl stopped{held}", flush=True)
     return 0
 
 

@@ -149,3 +149,18 @@ def air_text(wind: tuple[float, float, float], gust: float) -> str:
     if gust > 0.0:
         out += f", gust {gust:g} m/s"
     return out
+
+
+def check_autopilot_binary(autopilot: str) -> None:
+    """ConfigError (one line, exit 2) for ``--autopilot ardupilot`` without ArduCopter."""
+    if autopilot != "ardupilot":
+        return
+    from fplir_companion.errors import ConfigError
+    from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
+
+    if arducopter_from_env() is None:
+        raise ConfigError(
+            "--autopilot",
+            "ardupilot",
+            f"{ARDUCOPTER_BIN_ENV} is not set: point it at an ArduCopter SITL binary",
+        )

@@ -493,6 +493,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     ):
         if given is not None and args.vehicles > 1:
             raise ConfigError(option, "", "not with --vehicles: one vehicle's SITL only")
+    from fplir_companion.cli.argtypes import check_autopilot_binary
+
     check_autopilot_binary(args.autopilot)
     cfg = _load_config(args.config)
     wind, gust = _air(args, cfg)
@@ -552,21 +554,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def _on_autopilot(autopilot: str) -> str:
     """How the demo's first line names the SITL's autopilot ("" for the built-in one)."""
     return ", on ArduCopter" if autopilot == "ardupilot" else ""
-
-
-def check_autopilot_binary(autopilot: str) -> None:
-    """ConfigError (one line, exit 2) for ``--autopilot ardupilot`` without ArduCopter."""
-    if autopilot != "ardupilot":
-        return
-    from fplir_companion.errors import ConfigError
-    from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
-
-    if arducopter_from_env() is None:
-        raise ConfigError(
-            "--autopilot",
-            "ardupilot",
-            f"{ARDUCOPTER_BIN_ENV} is not set: point it at an ArduCopter SITL binary",
-        )
 
 
 def cmd_check(args: argparse.Namespace) -> int:

@@ -50,7 +50,7 @@ MAX_SETPOINT_GAP_S = 0.5
 
 def cmd_mission_demo(args: argparse.Namespace) -> int:
     """Plan, fly and judge the mission of ``--mission``; the exit code."""
-    from fplir_companion.cli.argtypes import air_of, air_text, checked_air
+    from fplir_companion.cli.argtypes import air_of, air_text, check_autopilot_binary, checked_air
     from fplir_companion.cli.progress import FlightProgress, console_for, cycle_plan
     from fplir_companion.files.config import load_config
     from fplir_companion.files.pathfile import config_dir
@@ -65,8 +65,6 @@ def cmd_mission_demo(args: argparse.Namespace) -> int:
     ):
         if given:
             raise ConfigError(flag, "", "not with --mission: the mission file sets the legs")
-    from fplir_companion.cli.main import check_autopilot_binary
-
     check_autopilot_binary(args.autopilot)
     cfg_file = args.config if args.config is not None else config_dir() / "companion.toml"
     cfg = load_config(cfg_file)

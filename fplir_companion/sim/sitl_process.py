@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -172,6 +172,8 @@ class SitlProcess:
     ready_line: str
     tcp_port: int | None = None
     stderr_file: Any = None
+    #: What it printed after its ready line (its stopped line last), read at ``stop``.
+    last_lines: list[str] = field(default_factory=list)
 
     @property
     def udp_port(self) -> int:
@@ -216,6 +218,8 @@ class SitlProcess:
             remove_netns_of(self.process.pid)
             remove_workdirs_of(self.process.pid)
         if self.process.stdout is not None:
+            with contextlib.suppress(OSError, ValueError):
+                self.last_lines = self.process.stdout.read().splitlines()
             self.process.stdout.close()
         if self.stderr_file is not None:
             self.stderr_file.close()

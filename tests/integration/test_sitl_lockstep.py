@@ -12,6 +12,7 @@ up after its bound and simulates on.
 from __future__ import annotations
 
 import itertools
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -38,6 +39,16 @@ def sitl(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[SitlH
     h = start_sitl(tmp_path, speedup=SPEEDUP, extra_args=["--lockstep"] if lockstep else [])
     yield h, lockstep
     assert h.stop() == 0
+    stopped = h.last_lines[-1]
+    if lockstep:
+        # The late answers never timed out (0.05 s < 0.25 s); the answers that stopped did,
+        # once: no position waits again until a setpoint comes (a busy companion is not held
+        # one bound per position until GUID_TIMEOUT).
+        m = re.fullmatch(r"fplir-sitl stopped \(lockstep: (\d+) holds, (\d+) timed out\)", stopped)
+        assert m is not None, stopped
+        assert int(m[1]) >= 20 and int(m[2]) == 1, stopped
+    else:
+        assert stopped == "fplir-sitl stopped"
 
 
 def _answer_late(conn: Any, n: int) -> list[float]:
