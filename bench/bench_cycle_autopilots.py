@@ -9,8 +9,8 @@ north-east) and each air (still; 5 m/s along the line; 5 m/s across it), one cyc
 - every leg completed, no collision;
 - touchdown ≤ 5 cm lateral and ≤ 3° of yaw; lift-off drift ≤ 5 cm; the lift-off's hover
   height reached within 10 cm (the CG's height when the next step starts);
-- walking within 1 cm/s of the commanded speed: the median of the CG's horizontal speed over
-  the middle half of each walk (the ends accelerate and slow down);
+- walking within 1 cm/s of the commanded speed: the CG's mean speed over the middle half of
+  each walk, from its positions (the ends accelerate and slow down);
 - clearance ≥ ``safety.min_clearance_m`` to every conductor while flying (the line phases,
   landing on one conductor and lifting off it, are the landing's and lift-off's goals).
 
@@ -29,10 +29,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import math
 import os
 import signal
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -117,13 +117,21 @@ def _segments(states: list[dict[str, Any]], phase: str) -> list[list[dict[str, A
 
 
 def _walk_speed_errors(states: list[dict[str, Any]], walks: list[PlannedWalk]) -> list[float]:
-    """Per walk: |median horizontal speed over its middle half - the commanded speed| (m/s)."""
+    """Per walk: |the CG's mean speed over the middle half of the walk - the commanded speed|
+    (m/s): the length of the polyline of its positions there (it follows the sagging wire)
+    over the time between the first and the last (an EKF's velocity reads a few cm/s off at
+    rest; its positions drift far less in seconds)."""
     errs = []
     for seg, w in zip(_segments(states, "WALK"), walks, strict=False):
         n = len(seg)
-        mid = seg[n // 4 : max(n // 4 + 1, 3 * n // 4)]
-        speeds = [math.hypot(s["vel_ned_m_s"][0], s["vel_ned_m_s"][1]) for s in mid]
-        errs.append(abs(statistics.median(speeds) - w.speed_m_s) if speeds else math.inf)
+        mid = seg[n // 4 : max(n // 4 + 2, 3 * n // 4)]
+        dt = mid[-1]["t_s"] - mid[0]["t_s"] if len(mid) >= 2 else 0.0
+        if dt <= 0.0:
+            errs.append(math.inf)
+            continue
+        length = sum(math.dist(a["pos_ned_m"], b["pos_ned_m"]) for a, b in itertools.pairwise(mid))
+        speed = length / dt
+        errs.append(abs(speed - w.speed_m_s))
     return errs
 
 

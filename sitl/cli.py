@@ -16,7 +16,6 @@ from typing import Any
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.conductorfile import load_conductors
 from fplir_companion.files.keyfile import read_key
-from fplir_companion.guidance.conductors import Conductor, Tower
 from fplir_companion.mission.wheels import WALK_DEADMAN_S
 from sitl.line import LineModel
 from sitl.sim import SimConfig
@@ -241,10 +240,7 @@ def _line(conductors: str | None) -> LineModel | None:
         obstacles = load_conductors(conductors)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
-    return LineModel(
-        [o for o in obstacles if isinstance(o, Conductor)],
-        [o for o in obstacles if isinstance(o, Tower)],
-    )
+    return LineModel.of(obstacles)
 
 
 def _check_ardupilot_args(ns: argparse.Namespace, outs: tuple[tuple[str, int], ...]) -> None:

@@ -280,6 +280,15 @@ class LineModel:
                         for k in range(c_lo[2], c_hi[2] + 1):
                             self._cells.setdefault((i, j, k), []).append((wi, si))
 
+    @classmethod
+    def of(cls, obstacles: Sequence[object]) -> LineModel:
+        """The line of a conductor file's obstacles (``files.conductorfile.load_conductors``):
+        its conductors and towers, anything else left out."""
+        return cls(
+            [o for o in obstacles if isinstance(o, Conductor)],
+            [o for o in obstacles if isinstance(o, Tower)],
+        )
+
     @property
     def max_walk_speed_m_s(self) -> float:
         """Wheel speed at a walking command of 1 (m/s)."""

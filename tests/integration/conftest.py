@@ -32,7 +32,13 @@ PACED = (
 PACED_TESTS = ("test_improved_follows_paper_abc_tighter_than_auto_in_no_more_time",)
 #: Then the longest of the others (measured at ``-n 3`` on two cores: the two-spans mission
 #: 80 s, the ArduCopter comparison at 0.2 m/s 40 s, zigzag-sharp beside traditional 45 s).
-LONGEST_FIRST = (*PACED, "test_work_cycle.py", "test_compare_ardupilot.py", "test_service_paths.py")
+LONGEST_FIRST = (
+    *PACED,
+    "test_work_cycle.py",
+    "test_cycle_ardupilot.py",
+    "test_compare_ardupilot.py",
+    "test_service_paths.py",
+)
 
 
 def _paced_test(item: pytest.Item) -> bool:

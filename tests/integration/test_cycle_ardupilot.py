@@ -26,6 +26,7 @@ from fplir_companion.service.contracts import CycleReport
 from fplir_companion.service.planning import plan_mission_file
 from fplir_companion.sim.ardupilot_binary import ARDUCOPTER_BIN_ENV, arducopter_from_env
 from fplir_companion.sim.flights import fly_cycle_in_sitl
+from tests.integration.test_work_cycle import two_spans_met
 
 FOUND = arducopter_from_env()
 pytestmark = pytest.mark.integration
@@ -98,6 +99,24 @@ def test_short_cycle_on_arducopter_lands_walks_and_lifts_off() -> None:
     # The walk: its wheels driven by ArduCopter's SERVO9 (RC pass-through of the override).
     walks = _events(report, "walk")
     assert any("stopped at 23." in t for t in walks), walks
+
+
+@needs_arducopter
+@pytest.mark.timeout(420)
+def test_demo_two_spans_on_arducopter_meets_every_goal() -> None:
+    # As a user runs it: two landings, two walks, two lift-offs and the crossing over tower
+    # T1, on the real ArduCopter (lockstep: judged on the flight, not on the host's load).
+    proc = subprocess.run(
+        [
+            *(sys.executable, "-m", "fplir_companion", "demo", "--mission", str(TWO_SPANS)),
+            *("--autopilot", "ardupilot", "--speedup", f"{SPEEDUP:g}", "--lockstep", "--json"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    two_spans_met(proc)
+    assert "on ArduCopter" in proc.stdout
 
 
 def test_demo_mission_on_arducopter_without_the_binary_is_one_line() -> None:

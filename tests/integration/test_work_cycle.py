@@ -59,10 +59,7 @@ def _demo_mission(mission: Path, *extra: str, timeout_s: float) -> subprocess.Co
 @pytest.mark.timeout(300)
 def test_demo_mission_two_spans_meets_every_goal() -> None:
     proc = _demo_mission(TWO_SPANS, timeout_s=290.0)
-    assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-2000:])
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert (r["mission"], r["ok"], r["completed"], r["phase"]) == ("two-spans", True, True, "DONE")
-    assert (r["failure"], r["collision"], r["failsafes"], r["failed"]) == ("", "", [], [])
+    r = two_spans_met(proc)
     legs = {(x["key"], x["name"]): x["value"] for x in r["legs"]}
     assert set(legs) == {
         ("leg[1]", "lateral_error_m"),
@@ -74,6 +71,22 @@ def test_demo_mission_two_spans_meets_every_goal() -> None:
         ("leg[5]", "walk_end_error_m"),
         ("leg[6]", "lift_off_drift_m"),
     }
+    for f in r["flights"]:
+        assert f["max_error_m"] < 0.1
+        assert f["setpoints"] >= 10.0 * f["duration_s"]
+    assert r["setpoint_rate_hz"] >= 10.0
+    assert r["longest_gap_s"] <= 0.5
+
+
+def two_spans_met(proc: subprocess.CompletedProcess[str]) -> dict[str, Any]:
+    """The JSON report of ``demo --mission two-spans.toml --json`` that exited 0, checked for
+    what every autopilot must meet: DONE, no collision or failsafe, every landing, walk and
+    lift-off within its goal, both flights completed."""
+    assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-2000:])
+    r: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (r["mission"], r["ok"], r["completed"], r["phase"]) == ("two-spans", True, True, "DONE")
+    assert (r["failure"], r["collision"], r["failsafes"], r["failed"]) == ("", "", [], [])
+    legs = {(x["key"], x["name"]): x["value"] for x in r["legs"]}
     for key in ("leg[1]", "leg[4]"):
         assert 0.0 <= legs[key, "lateral_error_m"] < 0.05
         assert 0.0 <= legs[key, "yaw_error_deg"] < 3.0
@@ -84,13 +97,9 @@ def test_demo_mission_two_spans_meets_every_goal() -> None:
     assert all(x["met"] for x in r["legs"])
     flights = r["flights"]
     assert [f["path"] for f in flights] == ["two-spans-leg1-approach", "two-spans-leg4-crossing"]
-    for f in flights:
-        assert f["completed"]
-        assert f["max_error_m"] < 0.1
-        assert f["setpoints"] >= 10.0 * f["duration_s"]
-    assert r["setpoint_rate_hz"] >= 10.0
-    assert r["longest_gap_s"] <= 0.5
+    assert all(f["completed"] for f in flights)
     assert "work cycle complete: every goal met" in proc.stdout
+    return r
 
 
 def _plan(mission_file: Path) -> tuple[Any, Any, tuple[PlannedStep, ...]]:

@@ -8,7 +8,6 @@ import math
 import pytest
 
 from fplir_companion.files.conductorfile import load_conductors
-from fplir_companion.guidance.conductors import Conductor, Tower
 from sitl.ardupilot_json import WALK_CHANNEL, JsonPhysics
 from sitl.dynamics import RigidBodyState, quat_from_yaw
 from sitl.line import LineModel, hanging_state
@@ -21,11 +20,7 @@ STOPPED = [1000] * 6
 
 @pytest.fixture(scope="module")
 def line() -> LineModel:
-    obstacles = load_conductors(CONDUCTORS)
-    return LineModel(
-        [o for o in obstacles if isinstance(o, Conductor)],
-        [o for o in obstacles if isinstance(o, Tower)],
-    )
+    return LineModel.of(load_conductors(CONDUCTORS))
 
 
 def _pwm(walk_us: int) -> list[int]:

@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from fplir_companion.files.conductorfile import load_conductors
-from fplir_companion.guidance.conductors import Conductor, Tower, point_along
+from fplir_companion.guidance.conductors import point_along
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mission.wheels import WALK_REFRESH_S
 from sitl.autopilot import GuidedTarget, LandedState, Mode
@@ -21,11 +21,7 @@ CONDUCTORS = "config/conductors/two-spans.toml"
 
 @pytest.fixture(scope="module")
 def line() -> LineModel:
-    obstacles = load_conductors(CONDUCTORS)
-    return LineModel(
-        [o for o in obstacles if isinstance(o, Conductor)],
-        [o for o in obstacles if isinstance(o, Tower)],
-    )
+    return LineModel.of(load_conductors(CONDUCTORS))
 
 
 def _on_line(line: LineModel, at_m: float = 10.0) -> Simulation:

@@ -15,7 +15,6 @@ from typing import Any
 import pytest
 
 from fplir_companion.files.conductorfile import load_conductors
-from fplir_companion.guidance.conductors import Conductor, Tower
 from fplir_companion.mavlink import codec
 from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mission.wheels import (
@@ -90,11 +89,7 @@ class _Vehicle:
 
 @pytest.fixture(scope="module")
 def line() -> LineModel:
-    obstacles = load_conductors(CONDUCTORS)
-    return LineModel(
-        [o for o in obstacles if isinstance(o, Conductor)],
-        [o for o in obstacles if isinstance(o, Tower)],
-    )
+    return LineModel.of(load_conductors(CONDUCTORS))
 
 
 # --- the pulse (pure, both sides) ---------------------------------------------------------------
