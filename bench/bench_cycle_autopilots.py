@@ -9,8 +9,8 @@ north-east) and each air (still; 5 m/s along the line; 5 m/s across it), one cyc
 - every leg completed, no collision;
 - touchdown ≤ 5 cm lateral and ≤ 3° of yaw; lift-off drift ≤ 5 cm; the lift-off's hover
   height reached within 10 cm (the CG's height when the next step starts);
-- walking within 1 cm/s of the commanded speed: the CG's mean speed over the middle half of
-  each walk, from its positions (the ends accelerate and slow down);
+- walking within 1 cm/s of the commanded speed: the wheels' mean speed along the conductor over
+  the middle half of each walk, from the CG's positions (the ends accelerate and slow down);
 - clearance ≥ ``safety.min_clearance_m`` to every conductor while flying (the line phases,
   landing on one conductor and lifting off it, are the landing's and lift-off's goals).
 
@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import itertools
 import math
 import os
 import signal
@@ -45,8 +44,9 @@ from typing import Any
 from fplir_companion.errors import FplirError
 from fplir_companion.files.config import load_config
 from fplir_companion.files.pathfile import config_dir
-from fplir_companion.guidance.conductors import Conductor
+from fplir_companion.guidance.conductors import Conductor, point_along
 from fplir_companion.mavlink.groundstation import GroundStation
+from fplir_companion.mission.cycle import CycleParams
 from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff, PlannedWalk
 from fplir_companion.service.contracts import CycleReport
 from fplir_companion.service.planning import plan_mission_file
@@ -64,8 +64,11 @@ WIND_M_S = 5.0
 TOUCHDOWN_M, YAW_DEG, DRIFT_M, HOVER_M, WALK_M_S, KILL_WALK_M = 0.05, 3.0, 0.05, 0.10, 0.01, 0.25
 #: The kill: this long into the walk (vehicle time), then watched this long (s).
 KILL_AFTER_S, WATCH_S = 1.0, 3.0
-#: Below this horizontal speed the robot stands (m/s).
-STILL_M_S = 0.01
+#: The wheels' contact point above the CG (m; ``mission.cycle.CycleParams.wheel_offset_m``).
+WHEEL_OFFSET_M = CycleParams().wheel_offset_m
+#: The robot stands once its CG moves less than this (m) in ``STILL_S`` of vehicle time (from
+#: positions: an EKF's velocity reads a few cm/s at rest).
+STILL_M, STILL_S = 0.005, 0.5
 #: The path service's phases of a flown path (``mission.logic.Phase``).
 FLYING = frozenset({"JOIN", "FOLLOW"})
 
@@ -116,11 +119,23 @@ def _segments(states: list[dict[str, Any]], phase: str) -> list[list[dict[str, A
     return out
 
 
-def _walk_speed_errors(states: list[dict[str, Any]], walks: list[PlannedWalk]) -> list[float]:
-    """Per walk: |the CG's mean speed over the middle half of the walk - the commanded speed|
-    (m/s): the length of the polyline of its positions there (it follows the sagging wire)
-    over the time between the first and the last (an EKF's velocity reads a few cm/s off at
-    rest; its positions drift far less in seconds)."""
+def _arc_m(c: Conductor, pos_ned_m: list[float], guess_m: float) -> float:
+    """Arc length along ``c`` of the wheels above the CG at ``pos_ned_m`` (Newton steps on
+    ``point_along``, as the cycle measures its walk)."""
+    wheel = (pos_ned_m[0], pos_ned_m[1], pos_ned_m[2] - WHEEL_OFFSET_M)
+    at = guess_m
+    for _ in range(4):
+        q, t = point_along(c, min(max(at, 0.0), c.length_m))
+        at += sum((wheel[k] - q[k]) * t[k] for k in range(3))
+    return at
+
+
+def _walk_speed_errors(
+    states: list[dict[str, Any]], walks: list[PlannedWalk], conductors: dict[str, Conductor]
+) -> list[float]:
+    """Per walk: |the wheels' mean speed along the conductor over the middle half of the walk
+    - the commanded speed| (m/s), from the CG's positions (an EKF's velocity reads a few cm/s
+    off at rest; its positions drift far less in seconds), the wheels above them."""
     errs = []
     for seg, w in zip(_segments(states, "WALK"), walks, strict=False):
         n = len(seg)
@@ -129,23 +144,24 @@ def _walk_speed_errors(states: list[dict[str, Any]], walks: list[PlannedWalk]) -
         if dt <= 0.0:
             errs.append(math.inf)
             continue
-        length = sum(math.dist(a["pos_ned_m"], b["pos_ned_m"]) for a, b in itertools.pairwise(mid))
-        speed = length / dt
-        errs.append(abs(speed - w.speed_m_s))
+        c = conductors[w.conductor]
+        a0 = _arc_m(c, mid[0]["pos_ned_m"], w.from_m)
+        a1 = _arc_m(c, mid[-1]["pos_ned_m"], w.to_m)
+        errs.append(abs(abs(a1 - a0) / dt - w.speed_m_s))
     return errs
 
 
 def _hover_errors(states: list[dict[str, Any]], lifts: list[PlannedLiftOff]) -> list[float]:
-    """Per lift-off: |CG height at the first sample after the phase - the planned height|."""
-    errs = []
+    """Per lift-off: |the CG's height where the phase ends - the planned hover height| (the
+    first sample after it, or its last when the cycle ends there)."""
+    ends = []
     for i, s in enumerate(states):
-        if (
-            s["phase"] == "LIFT_OFF"
-            and i + 1 < len(states)
-            and states[i + 1]["phase"] != "LIFT_OFF"
-        ):
-            errs.append(states[i + 1]["pos_ned_m"][2])
-    return [abs(z - lift.to_ned_m[2]) for z, lift in zip(errs, lifts, strict=False)]
+        if s["phase"] != "LIFT_OFF":
+            continue
+        if i + 1 == len(states) or states[i + 1]["phase"] != "LIFT_OFF":
+            after = states[i + 1] if i + 1 < len(states) else s
+            ends.append(after["pos_ned_m"][2])
+    return [abs(z - lift.to_ned_m[2]) for z, lift in zip(ends, lifts, strict=False)]
 
 
 def _min_clearance_m(states: list[dict[str, Any]], conductors: list[Conductor]) -> float:
@@ -189,7 +205,11 @@ def fly_row(autopilot: str, mission_name: str, air: str, speedup: float) -> str:
     lat = [v for (_, n), v in res.items() if n == "lateral_error_m"]
     yaw = [v for (_, n), v in res.items() if n == "yaw_error_deg"]
     drift = [v for (_, n), v in res.items() if n == "lift_off_drift_m"]
-    walk = _walk_speed_errors(rec.states, [s for s in plan if isinstance(s, PlannedWalk)])
+    walk = _walk_speed_errors(
+        rec.states,
+        [s for s in plan if isinstance(s, PlannedWalk)],
+        {c.name: c for c in conductors},
+    )
     hover = _hover_errors(rec.states, [s for s in plan if isinstance(s, PlannedLiftOff)])
     clear = _min_clearance_m(rec.states, conductors)
     met = (
@@ -268,15 +288,23 @@ def kill_mid_walk(autopilot: str, speedup: float) -> str:
                 at_kill = got if got is not None else at_kill
             proc.send_signal(signal.SIGKILL)
             proc.wait(10.0)
-            last = at_kill
-            stood_s = math.nan
-            while last.time_boot_ms - at_kill.time_boot_ms < WATCH_S * 1000:
+            after = [at_kill]
+            while after[-1].time_boot_ms - at_kill.time_boot_ms < WATCH_S * 1000:
                 got = gs.recv("LOCAL_POSITION_NED", 5.0)
                 if got is None:
                     break
-                last = got
-                if math.isnan(stood_s) and math.hypot(got.vx, got.vy) < STILL_M_S:
-                    stood_s = (got.time_boot_ms - at_kill.time_boot_ms) / 1000.0
+                after.append(got)
+            last = after[-1]
+            stood_s = math.nan
+            for i, m in enumerate(after):
+                later = [x for x in after[i:] if x.time_boot_ms - m.time_boot_ms <= STILL_S * 1000]
+                if later[-1].time_boot_ms - m.time_boot_ms >= STILL_S * 1000 - 60 and all(
+                    math.hypot(x.x - m.x, x.y - m.y) < STILL_M for x in later
+                ):
+                    stood_s = (m.time_boot_ms - at_kill.time_boot_ms) / 1000.0
+                    break
+            # From the last position before the kill: up to one period (50 ms) of walking
+            # before it counts too.
             walked = math.hypot(last.x - at_kill.x, last.y - at_kill.y)
             ok = walked <= KILL_WALK_M and not math.isnan(stood_s)
             return (
@@ -298,12 +326,26 @@ def main() -> int:
     ap.add_argument("--missions", default="two-spans,diagonal")
     ap.add_argument("--airs", default="still,along,across")
     ap.add_argument("--speedup", type=float, default=10.0)
-    ap.add_argument("--no-kill", action="store_true")
+    ap.add_argument("--no-kill", action="store_true", help="no service killed mid-walk")
+    ap.add_argument("--kill-only", action="store_true", help="only the service killed mid-walk")
     args = ap.parse_args()
     autopilots = args.autopilots.split(",")
     if "ardupilot" in autopilots and arducopter_from_env() is None:
         print("ARDUCOPTER_BIN is not set: ArduCopter's rows skipped")
         autopilots = [a for a in autopilots if a != "ardupilot"]
+    if not args.kill_only:
+        print_cycles(autopilots, args)
+    if not args.no_kill:
+        print()
+        print("| autopilot | walking at kill m/s | walked after kill m | stands after s | goal |")
+        print("|---|---|---|---|---|")
+        for a in autopilots:
+            print(kill_mid_walk(a, 2.0), flush=True)
+        print(f"goal: walked <= {KILL_WALK_M:g} m after the kill, standing still")
+    return 0
+
+
+def print_cycles(autopilots: list[str], args: argparse.Namespace) -> None:
     print(
         "| autopilot | mission | air | completed | touchdown cm | yaw ° | walk speed err cm/s "
         "| lift-off drift cm | hover height err cm | min clearance m | collision | goals | wall s |"
@@ -318,14 +360,6 @@ def main() -> int:
         f"{WALK_M_S * 100:g} cm/s, drift <= {DRIFT_M * 100:g} cm, hover within "
         f"{HOVER_M * 100:g} cm, clearance >= safety.min_clearance_m, no collision"
     )
-    if not args.no_kill:
-        print()
-        print("| autopilot | walking at kill m/s | walked after kill m | stands after s | goal |")
-        print("|---|---|---|---|---|")
-        for a in autopilots:
-            print(kill_mid_walk(a, 2.0), flush=True)
-        print(f"goal: walked <= {KILL_WALK_M:g} m after the kill, standing still")
-    return 0
 
 
 if __name__ == "__main__":
