@@ -26,8 +26,22 @@ __all__ = [
     "free_udp_port",
     "sitl_command",
     "start_sitl",
+    "write_mission_config",
     "write_path",
 ]
+
+
+def write_mission_config(folder: Path, connection: str) -> Path:
+    """``folder/companion.toml`` for ``run --mission`` against a SITL at ``connection``: the
+    cycle may arm and take off by itself (``auto_start``), zenoh off. Its path."""
+    cfg = folder / "companion.toml"
+    cfg.write_text(
+        f'[mavlink]\nconnection = "{connection}"\n'
+        "[mission]\nauto_start = true\n"
+        "[zenoh]\nenabled = false\n",
+        encoding="utf-8",
+    )
+    return cfg
 
 
 #: A short path file: two corners (90° level, then a climbing turn), 3 m up, 0.5 m/s, about

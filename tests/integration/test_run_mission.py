@@ -17,6 +17,7 @@ import pytest
 
 from fplir_companion.files.missionfile import load_mission
 from fplir_companion.sim.sitl_process import start_sitl
+from tests.integration.sitl_helpers import write_mission_config
 
 pytestmark = pytest.mark.integration
 
@@ -38,13 +39,7 @@ def test_run_mission_flies_the_short_cycle_to_done(tmp_path: Path) -> None:
         conductors=SHORT.parent / mission.conductors_file,
     )
     try:
-        cfg = tmp_path / "companion.toml"
-        cfg.write_text(
-            f'[mavlink]\nconnection = "{sitl.service_url}"\n'
-            "[mission]\nauto_start = true\n"
-            "[zenoh]\nenabled = false\n",
-            encoding="utf-8",
-        )
+        cfg = write_mission_config(tmp_path, sitl.service_url)
         proc = subprocess.run(
             [
                 *(sys.executable, "-m", "fplir_companion", "run"),

@@ -33,6 +33,7 @@ import pytest
 from fplir_companion.files.missionfile import load_mission
 from fplir_companion.sim.sitl_process import free_udp_port, start_sitl
 from tests.integration import sitl_helpers
+from tests.integration.sitl_helpers import write_mission_config
 from tests.integration.waits import wait_until_blocking
 
 pytestmark = pytest.mark.integration
@@ -151,13 +152,7 @@ def test_run_mission_is_ready_once_fed_throughout_and_stopping_only_at_its_end(
         start_ned_m=mission.start_ned_m,
         conductors=SHORT.parent / mission.conductors_file,
     )
-    cfg = tmp_path / "companion.toml"
-    cfg.write_text(
-        f'[mavlink]\nconnection = "{sitl.service_url}"\n'
-        "[mission]\nauto_start = true\n"
-        "[zenoh]\nenabled = false\n",
-        encoding="utf-8",
-    )
+    cfg = write_mission_config(tmp_path, sitl.service_url)
     try:
         with manager(tmp_path) as m:
             proc = subprocess.run(

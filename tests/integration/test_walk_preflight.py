@@ -25,6 +25,7 @@ from fplir_companion.files.missionfile import load_mission
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.sim.sitl_process import start_sitl
+from tests.integration.sitl_helpers import write_mission_config
 from tests.integration.test_service_safety import Pilot
 
 pytestmark = pytest.mark.integration
@@ -86,13 +87,7 @@ def test_a_parameter_that_forbids_the_walk_ends_the_run_before_anything_moves(
     try:
         pilot = Pilot(sitl.tcp_url)
         _set_param(pilot, name, value)
-        cfg = tmp_path / "companion.toml"
-        cfg.write_text(
-            f'[mavlink]\nconnection = "{sitl.service_url}"\n'
-            "[mission]\nauto_start = true\n"
-            "[zenoh]\nenabled = false\n",
-            encoding="utf-8",
-        )
+        cfg = write_mission_config(tmp_path, sitl.service_url)
         proc = subprocess.Popen(
             [
                 *(sys.executable, "-m", "fplir_companion", "run"),
