@@ -46,7 +46,14 @@ def state_payload(
 
 
 def guidance_payload(t_s: float, out: GuidanceOutput) -> dict[str, Any]:
-    """A ``guidance`` sample: guidance's output at vehicle time ``t_s`` (segments from 1)."""
+    """A ``guidance`` sample: guidance's output at vehicle time ``t_s`` (segments from 1).
+
+    ``pos_sp_ned_m`` is the position target sent with the velocity (``trajectory``
+    setpoints: the planned reference's point, or the point a hold holds at), None with
+    ``velocity`` setpoints; with a target, ``vel_sp_ned_m_s`` and ``accel_sp_ned_m_s2`` are
+    the velocity and acceleration sent with it.
+    """
+    target = out.target_ned_m
     return {
         "t_s": t_s,
         "segment": out.segment + 1,
@@ -61,6 +68,7 @@ def guidance_payload(t_s: float, out: GuidanceOutput) -> dict[str, Any]:
         "vel_sp_ned_m_s": list(out.vel_ned_m_s),
         "accel_sp_ned_m_s2": list(out.accel_ned_m_s2),
         "yaw_sp_rad": out.yaw_rad,
+        "pos_sp_ned_m": None if target is None else list(target),
     }
 
 

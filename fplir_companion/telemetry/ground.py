@@ -27,7 +27,9 @@ seconds, radians; non-finite numbers are sent as ``null``):
     the segment being joined), ``proj_ned_m`` (P', the projection on the segment),
     ``los_ned_m`` (P_LOS), ``d_e_m`` (cross-track), ``h_e_m`` (vertical), ``psi_e_rad``,
     ``gamma_e_rad``, ``acceptance_radius_m``, ``dist_to_wp_m``, ``vel_sp_ned_m_s``,
-    ``accel_sp_ned_m_s2``, ``yaw_sp_rad``.
+    ``accel_sp_ned_m_s2``, ``yaw_sp_rad``, ``pos_sp_ned_m`` (the position target sent with
+    ``trajectory`` setpoints, the velocity and acceleration above going with it; ``null``
+    with ``velocity`` setpoints).
 ``fplir/<id>/events``
     ``t_s``, ``event`` (str), ``detail`` (str), plus free fields.
 ``fplir/<id>/plan`` (queryable)

@@ -100,6 +100,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "vel_sp_ned_m_s": _VEC3,
             "accel_sp_ned_m_s2": _VEC3,
             "yaw_sp_rad": _NUM,
+            "pos_sp_ned_m": _VEC3,
         },
     },
     EVENTS: {

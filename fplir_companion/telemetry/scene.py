@@ -660,6 +660,7 @@ GUIDANCE_SCHEMA: dict[str, Any] = {
         "vel_sp_ned_m_s": {"type": "array", "items": {"type": "number"}},
         "accel_sp_ned_m_s2": {"type": "array", "items": {"type": "number"}},
         "yaw_sp_rad": {"type": ["number", "null"]},
+        "pos_sp_ned_m": {"type": ["array", "null"], "items": {"type": "number"}},
     },
 }
 EVENTS_SCHEMA: dict[str, Any] = {

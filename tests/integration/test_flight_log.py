@@ -5,6 +5,7 @@ the flight completes; ``watch --record FILE.mcap`` records a vehicle over zenoh.
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -163,3 +164,36 @@ def test_with_tlog_the_raw_mavlink_traffic_is_kept_beside_the_log(tmp_path: Path
     assert types.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 5 * duration_s
     assert (1, 1) in sources and (1, 191) in sources
     assert "BAD_DATA" not in types
+
+
+@pytest.mark.timeout(180)
+def test_trajectory_setpoints_leave_their_position_targets_in_the_log(tmp_path: Path) -> None:
+    config = tmp_path / "companion.toml"
+    config.write_text(
+        '[zenoh]\nenabled = false\n\n[guidance]\nsetpoints = "trajectory"\n', encoding="utf-8"
+    )
+    logs = tmp_path / "state"
+    proc = demo(tmp_path, logs, config)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["completed"] is True
+    (file,) = sorted(logs.glob("fplir1-*-001.mcap"))
+    with file.open("rb") as f:
+        every = [(ch, m) for _, ch, m in mcap_reader.make_reader(f).iter_messages()]
+    messages = [(ch.topic, json.loads(m.data)) for ch, m in every if ch.message_encoding == "json"]
+    states = {p["t_s"]: p for t, p in messages if t == "/fplir/fplir1/state"}
+    guid = [p for t, p in messages if t == "/fplir/fplir1/guidance"]
+    assert len(guid) >= 20
+    # Every step sent a position target; the reference runs at most trajectory_lead_max_m
+    # (0.3 m) from the vehicle, and it is on the path (the L's legs, or the corner's arc
+    # inside them), or joining it from just below (the take-off stops short of 2 m).
+    for g in guid:
+        target = g["pos_sp_ned_m"]
+        assert target is not None and len(target) == 3
+        assert -2.05 <= target[2] <= -1.9
+        assert -0.05 <= target[0] <= 1.55 and -0.05 <= target[1] <= 1.55
+        assert min(abs(target[1]), abs(target[0] - 1.5)) <= 0.3
+        state = states.get(g["t_s"])
+        if state is not None:
+            gap_m = math.dist(target, state["pos_ned_m"])
+            assert gap_m <= 0.35
+    assert sum(1 for g in guid if g["t_s"] in states) >= 0.9 * len(guid)

@@ -66,6 +66,9 @@ def guidance(i: int) -> dict[str, Any]:
         "vel_sp_ned_m_s": [0.2, 0.01, 0.0],
         "accel_sp_ned_m_s2": [0.0, 0.0, 0.0],
         "yaw_sp_rad": 0.25,
+        # Trajectory setpoints' position target on odd samples, velocity setpoints' null on
+        # even ones: both shapes go through the log as they are.
+        "pos_sp_ned_m": [0.01 * i + 0.05, 0.0, -2.0] if i % 2 else None,
     }
 
 
@@ -143,6 +146,8 @@ def test_the_mcap_reader_reads_back_what_was_published(tmp_path: Path) -> None:
     guid = [p for t, _, p in messages if t.endswith("/guidance")]
     assert guid[49] == {**guidance(49), "vehicle_id": VEHICLE}
     assert guid[49]["vel_sp_ned_m_s"] == [0.2, 0.01, 0.0] and guid[49]["yaw_sp_rad"] == 0.25
+    assert guid[49]["pos_sp_ned_m"] == pytest.approx([0.54, 0.0, -2.0])
+    assert guid[48]["pos_sp_ned_m"] is None
     (plan,) = [p for t, _, p in messages if t.endswith("/path")]
     assert plan["flights"][0]["waypoints_ned_m"] == [[0, 0, -2], [4, 0, -2], [4, 4, -2]]
     with file.open("rb") as f:
