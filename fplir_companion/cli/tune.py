@@ -77,6 +77,13 @@ def add_tune_parser(sub: Any) -> None:
         "(default 1.0)",
     )
     p.add_argument("--speedup", default="10", help="SITL speed-up (default 10)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="the simulator holds its physics after each position until the service's setpoint "
+        "is back (--model sitl, or ardupilot with --physics fplir), so a loaded host flies as "
+        "an idle one",
+    )
     p.add_argument("--out", required=True, help="the profile file to write (PROFILE.toml)")
     p.set_defaults(func=cmd_tune)
 
@@ -130,6 +137,7 @@ def _ardupilot(args: argparse.Namespace, speedup: float, air: Any) -> Any:
         physics=args.physics or "fplir",
         wind_ned_m_s=air.wind_ned_m_s,
         gust_m_s=air.gust_m_s,
+        lockstep=args.lockstep,
     )
 
 
@@ -147,8 +155,9 @@ def _air(args: argparse.Namespace, seed: int) -> Any:
 def _setup(
     args: argparse.Namespace, cases: list[Any], knobs: Any, air: Any, scoring: Any
 ) -> dict[str, Any]:
-    """What a study was made for: a resumed study must be the same search."""
-    return {
+    """What a study was made for: a resumed study must be the same search (``lockstep`` only
+    when on, so a study made before the option existed resumes without it)."""
+    setup = {
         "model": args.model,
         "physics": args.physics or ("fplir" if args.model == "ardupilot" else ""),
         "cases": [[c.path.name, c.speed_m_s] for c in cases],
@@ -157,6 +166,9 @@ def _setup(
         "gust_m_s": air.gust_m_s,
         "scoring": asdict(scoring),
     }
+    if args.lockstep:
+        setup["lockstep"] = True
+    return setup
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -183,10 +195,19 @@ def cmd_tune(args: argparse.Namespace) -> int:
     files = _list(args.path, "--path")
     cases = [Case(load_any_path(f), f, v) for f in files for v in speeds]
     check_cases(cases)
+    if args.lockstep and args.model == "kinematic":
+        raise ConfigError(
+            "--lockstep", "", "the kinematic model has no simulator to hold: use --model sitl"
+        )
     sitl = _ardupilot(args, speedup, air)
     scoring = Scoring(None if args.model == "ardupilot" else target, ratio)
     flyer = Flyer(
-        args.model, "ardupilot" if args.model == "ardupilot" else "builtin", air, speedup, sitl
+        args.model,
+        "ardupilot" if args.model == "ardupilot" else "builtin",
+        air,
+        speedup,
+        sitl,
+        lockstep=args.lockstep,
     )
     setup = _setup(args, cases, knobs, air, scoring)
 
@@ -233,7 +254,7 @@ def _study(optuna: Any, file: str | None, setup: dict[str, Any], seed: int) -> A
     if made_for is None:
         study.set_user_attr("setup", setup)
     elif made_for != setup:
-        differs = next(k for k in setup if made_for.get(k) != setup[k])
+        differs = next(k for k in {**made_for, **setup} if made_for.get(k) != setup.get(k))
         raise ConfigError(
             "--study", "", f"{file}: made for another search ({differs} differs): use another file"
         )

@@ -281,7 +281,10 @@ class Flyer:
     speedup:
         The SITL's speed-up.
     sitl:
-        ``flights.ArduPilotSitl`` (``--model ardupilot``), else None.
+        ``flights.ArduPilotSitl`` (``--model ardupilot``, its own ``lockstep`` with it), else
+        None.
+    lockstep:
+        ``--model sitl``: ``fplir-sitl --lockstep`` (``flights.lockstep_args``).
     """
 
     model: str
@@ -289,6 +292,7 @@ class Flyer:
     air: Air = Air()
     speedup: float = 10.0
     sitl: Any = None
+    lockstep: bool = False
 
     def params(self, case: Case, values: Mapping[str, ProfileValue]) -> GuidanceParams:
         """``improved`` at the case's speed with the base profile and ``values`` on it."""
@@ -329,6 +333,7 @@ class Flyer:
             ardupilot_path,
             fly_in_ardupilot,
             fly_in_sitl,
+            lockstep_args,
             report_to_run,
             wind_args,
         )
@@ -336,7 +341,9 @@ class Flyer:
         cfg = CompanionConfig()
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
         if self.model == "sitl":
-            args = wind_args(self.air.wind_ned_m_s, self.air.gust_m_s)
+            args = wind_args(self.air.wind_ned_m_s, self.air.gust_m_s) + lockstep_args(
+                self.lockstep
+            )
             if self.air.gust_m_s > 0.0:
                 args += (f"--seed={self.air.seed}",)
             report = await fly_in_sitl(cfg, case.path, params, speedup=self.speedup, sitl_args=args)

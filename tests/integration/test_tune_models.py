@@ -1,6 +1,6 @@
 """``fplir-companion tune`` on the SITL models: one trial on a short path, flown with the same
-flights as ``compare`` (the service against fplir-sitl in wind and gusts; the service and
-ArduCopter's own AUTO on ArduCopter SITL), scored, kept in the study and tabled.
+flights as ``compare`` (the service against fplir-sitl in wind and gusts, in lockstep; the
+service and ArduCopter's own AUTO on ArduCopter SITL), scored, kept in the study and tabled.
 
 The ArduCopter test is skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary. Every
 flight is bounded inside the flights' own functions, and so is each test.
@@ -50,7 +50,10 @@ def _check_trial(trials: list[optuna.trial.FrozenTrial]) -> None:
 def test_one_trial_in_wind_and_gusts_on_fplir_sitl(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    rc, trials = _tune(tmp_path, "--model", "sitl", "--wind", "2,1,0", "--gust", "0.5")
+    # In lockstep, as the figures that judge a profile fly.
+    rc, trials = _tune(
+        tmp_path, "--model", "sitl", "--wind", "2,1,0", "--gust", "0.5", "--lockstep"
+    )
     out = capsys.readouterr().out
     assert rc in (0, 1), out  # 1: the trial did not beat the default (nothing written)
     assert (tmp_path / "p.toml").exists() == (rc == 0)

@@ -147,6 +147,7 @@ def test_the_score_is_the_worst_corner_over_autos_with_the_time_as_a_penalty() -
         (["--speeds", "0.5,5"], "--speeds: 5 m/s exceeds safety.max_speed_m_s"),
         (["--budget-min", "0"], "--budget-min: must be a finite number"),
         (["--physics", "hexa"], "--physics: use it with --model ardupilot"),
+        (["--lockstep"], "--lockstep: the kinematic model has no simulator to hold"),
         (["--model", "ardupilot"], "ARDUCOPTER_BIN: not set"),
         (["--study", "/nonexistent/s.journal"], "--study: /nonexistent/s.journal: no such folder"),
         (["--out", "/nonexistent/p.toml"], "--out: /nonexistent/p.toml: no such folder"),
