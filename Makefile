@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 # bytecode (and pytest its rewritten test modules) even where the environment turns that off.
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest
 
-.PHONY: demo test check lint bench clean lock lockcheck
+.PHONY: demo test check lint bench bench-goals clean lock lockcheck
 
 # What a fresh machine installs is the lock (tools/lock.py says which file holds what), never
 # the newest release of anything: the same commit installs the same packages today and in a month.
@@ -76,6 +76,10 @@ bench: $(STAMP)
 	$(PY) bench/bench_commands.py
 	$(PY) bench/bench_service.py
 	$(PY) bench/bench_flightlog.py
+	$(PY) bench/bench_ardupilot.py --speeds 0.2,0.5 --winds still --joins
+
+# The whole goals table (both airframes, three speeds, still air and four winds): hours.
+bench-goals: $(STAMP)
 	$(PY) bench/bench_ardupilot.py
 
 clean:
