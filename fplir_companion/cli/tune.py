@@ -76,6 +76,12 @@ def add_tune_parser(sub: Any) -> None:
         help="path time allowed over the reference's: AUTO's, else the default profile's "
         "(default 1.0)",
     )
+    p.add_argument(
+        "--start",
+        metavar="NAME|FILE",
+        help="a profile (a name from config/profiles/, or a FILE.toml) flown as the first trial "
+        "of this run, so the search starts from what is known",
+    )
     p.add_argument("--speedup", default="10", help="SITL speed-up (default 10)")
     p.add_argument(
         "--lockstep",
@@ -219,6 +225,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     study = _study(optuna, args.study, setup, seed)
     before = len(study.trials)
+    if args.start is not None:
+        study.enqueue_trial(_start(args.start, knobs, flyer, cases[0]), skip_if_exists=True)
     if args.study is not None:
         print(f"study {args.study}: {before} trials so far", flush=True)
     from fplir_companion.cli.search import Search
@@ -233,6 +241,21 @@ def cmd_tune(args: argparse.Namespace) -> int:
         print(f"tune: interrupted, no profile written{kept}", flush=True)
         return 130
     return search.finish(study, out, setup, seed, before)
+
+
+def _start(value: str, knobs: Any, flyer: Any, case: Any) -> dict[str, Any]:
+    """``--start``: the profile's values of the searched knobs (``sim.tuning.start_point``)."""
+    from fplir_companion.files.pathfile import config_dir
+    from fplir_companion.files.profilefile import load_profile, resolve_profile
+    from fplir_companion.sim.tuning import start_point
+
+    if value.endswith(".toml"):
+        if not Path(value).is_file():
+            raise ConfigError("--start", "", f"{value}: no such profile file")
+        values = load_profile(value)
+    else:
+        values = resolve_profile(value, config_dir(), "--start")
+    return start_point(knobs, values, flyer.params(case, {}))
 
 
 def _study(optuna: Any, file: str | None, setup: dict[str, Any], seed: int) -> Any:

@@ -130,6 +130,22 @@ DEFAULT_KNOBS: tuple[str, ...] = (
 )
 
 
+def start_point(
+    knobs: Sequence[Knob], values: Mapping[str, ProfileValue], base: GuidanceParams
+) -> dict[str, ProfileValue]:
+    """The first trial of a search started from a profile (``tune --start``): each knob's
+    value in ``values``, else ``base``'s, a float brought inside the knob's range (the search
+    never leaves it), a category the profile's when the knob offers it, else its first."""
+    out: dict[str, ProfileValue] = {}
+    for k in knobs:
+        v = values.get(k.name, getattr(base, k.name))
+        if k.choices:
+            out[k.name] = v if v in k.choices else k.choices[0]
+        else:
+            out[k.name] = min(max(float(v), k.low), k.high)
+    return out
+
+
 def knobs_for(names: Sequence[str] | None, model: str) -> tuple[Knob, ...]:
     """The knobs to search on ``model``: ``names`` (``--knobs``), or ``DEFAULT_KNOBS`` less
     those that do nothing on it (``lead_time_s`` on the kinematic model, which has no lag).

@@ -198,3 +198,42 @@ def test_the_setpoint_mode_is_a_categorical_knob_of_the_vehicle_models() -> None
         params.trajectory_cross_track_weight
         == VEHICLE_PROFILES["builtin"]["trajectory_cross_track_weight"]
     )
+
+
+def test_start_flies_a_known_profile_as_the_first_trial(tmp_path: Path) -> None:
+    from fplir_companion.sim.tuning import KNOBS, start_point
+
+    study = tmp_path / "s.journal"
+    knobs = "corner_speed_min_ratio,fillet_min_arc_s,max_accel_m_s2"
+    rc = _tune(study, tmp_path / "p.toml", 2, "--knobs", knobs, "--start", "builtin")
+    assert rc in (0, 1)
+    first, second = _trials(study)
+    builtin = VEHICLE_PROFILES["builtin"]
+    assert first.params == {  # type: ignore[attr-defined]
+        "corner_speed_min_ratio": builtin["corner_speed_min_ratio"],
+        "fillet_min_arc_s": builtin["fillet_min_arc_s"],
+        "max_accel_m_s2": builtin["max_accel_m_s2"],
+    }
+    assert second.params != first.params  # type: ignore[attr-defined]
+    # A value outside a knob's range is brought inside it; a knob the profile does not set
+    # takes the base's value.
+    by_name = {k.name: k for k in KNOBS}
+    base = for_vehicle(method_params("improved", SPEED), autopilot="builtin")
+    point = start_point(
+        [by_name["fillet_min_arc_s"], by_name["lead_time_s"], by_name["setpoints"]],
+        {"fillet_min_arc_s": 9.0, "setpoints": "trajectory"},
+        base,
+    )
+    assert point == {
+        "fillet_min_arc_s": 2.0,
+        "lead_time_s": base.lead_time_s,
+        "setpoints": "trajectory",
+    }
+
+
+def test_start_names_a_profile_that_exists(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert _tune(tmp_path / "s.journal", tmp_path / "p.toml", 1, "--start", "nope.toml") == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--start: nope.toml: no such profile file" in err
