@@ -109,7 +109,7 @@ class Search:
         record = {
             "model": setup["model"],
             "physics": setup["physics"],
-            "paths": [c.path_file for c in self.cases],
+            "paths": list(dict.fromkeys(c.path_file for c in self.cases)),
             "speeds_m_s": sorted({c.speed_m_s for c in self.cases}),
             "wind_ned_m_s": setup["wind_ned_m_s"],
             "gust_m_s": setup["gust_m_s"],

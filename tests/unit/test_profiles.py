@@ -30,6 +30,26 @@ def test_the_shipped_profile_files_hold_the_built_in_values_bit_for_bit(name: st
         assert got[k] == v, k  # == on floats: the same double, not a near one
 
 
+#: The shipped profiles made by ``tune``, with the airframe each was tuned on.
+TUNED = {"hexa": "hexa"}
+
+
+@pytest.mark.parametrize(("name", "physics"), sorted(TUNED.items()))
+def test_the_tuned_profiles_load_and_a_config_flies_them(
+    tmp_path: Path, name: str, physics: str
+) -> None:
+    from fplir_companion.files.tomlfile import read_toml
+
+    file = ROOT / "config" / "profiles" / f"{name}.toml"
+    values = load_profile(file)
+    record = read_toml(file)["tuned"]
+    assert record["model"] == "ardupilot" and record["physics"] == physics
+    assert record["objective_tuned"] < record["objective_default"]
+    p = service_params(load_config(_config(tmp_path, str(file))), "improved", 0.5)
+    for k, v in values.items():
+        assert getattr(p, k) == v, k
+
+
 def test_a_profile_written_reads_back_bit_for_bit(tmp_path: Path) -> None:
     values = {"settling_time_s": 1.0 / 3.0, "corner_speed": True, "lead_time_s": 0.1 + 0.2}
     f = tmp_path / "p.toml"
