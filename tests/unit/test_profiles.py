@@ -31,7 +31,7 @@ def test_the_shipped_profile_files_hold_the_built_in_values_bit_for_bit(name: st
 
 
 #: The shipped profiles made by ``tune``, with the airframe each was tuned on.
-TUNED = {"hexa": "hexa"}
+TUNED = {"fplir-ardupilot": "fplir", "hexa": "hexa"}
 
 
 @pytest.mark.parametrize(("name", "physics"), sorted(TUNED.items()))
