@@ -48,6 +48,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
+from fplir_companion.cli.argtypes import checked_air
 from fplir_companion.errors import ConfigError, FplirError, LinkError, MissionError
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.pathfile import config_dir
@@ -301,7 +302,10 @@ def params_for(profile: str, setpoints: str | None, overrides: dict[str, Any]) -
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        description="The goals table: improved against ArduCopter's own AUTO on ArduCopter SITL "
+        "(the module's docstring says what each option flies)."
+    )
     ap.add_argument("--physics", default=",".join(ARDUPILOT_PHYSICS), help="fplir,hexa")
     ap.add_argument("--paths", default=",".join(DEFAULT_PATHS))
     ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in DEFAULT_SPEEDS))
@@ -328,6 +332,11 @@ def main() -> int:
                 raise ConfigError("--paths", name, f"no such path in {config_dir() / 'paths'}")
         speeds = _speeds(args.speeds)
         airs = goal_airs(_list(args.winds, "--winds"), args.wind_m_s, args.gust_m_s)
+        safety = CompanionConfig().safety
+        for a in airs:  # the SITL's range and the safety limit, as compare refuses them
+            wind_text = ",".join(repr(x) for x in a.wind_ned_m_s)
+            checked_air(wind_text, repr(a.gust_m_s), safety, "--winds")
+        checked_air(f"0,{-args.wind_m_s!r},0", None, safety, "--wind-m-s")
         overrides = _overrides(args.set)
         profiles = _profiles(args.profile, physics)
         makers = {ph: params_for(profiles[ph], args.setpoints, overrides) for ph in physics}
