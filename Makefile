@@ -78,7 +78,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_flightlog.py
 	$(PY) bench/bench_ardupilot.py --speeds 0.2,0.5 --winds still --joins
 
-# The whole goals table (both airframes, three speeds, still air and four winds): hours.
+# The whole goals table (both airframes, three speeds, still air and four winds): about an hour.
 bench-goals: $(STAMP)
 	$(PY) bench/bench_ardupilot.py
 

@@ -25,7 +25,8 @@ default ``[safety]`` limits refuse (a corner arc over ``max_accel_m_s2`` at 1 m/
 row's FAIL, with why; the run goes on. Ctrl-C prints the table of the rows flown so far.
 
 Skipped (one line, exit 0) when ARDUCOPTER_BIN is unset. Every flight is bounded in wall time.
-The whole table is 2 × 5 × 3 × 3 = 90 rows of two flights (about 4 h here at ×10); a subset:
+The whole table is 2 × 5 × 3 × 3 = 90 rows of two flights (about an hour here at ×10: 12–25 s
+of wall time a flight); a subset:
 
     bench/bench_ardupilot.py --physics fplir --paths paper-abc --speeds 0.2,0.5 \\
         --winds still --no-crosswind
