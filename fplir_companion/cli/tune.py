@@ -76,7 +76,20 @@ def add_tune_parser(sub: Any) -> None:
         help="path time allowed over the reference's: AUTO's, else the default profile's "
         "(default 1.0)",
     )
+    p.add_argument(
+        "--start",
+        metavar="NAME|FILE",
+        help="a profile (a name from config/profiles/, or a FILE.toml) flown as the first trial "
+        "of this run, so the search starts from what is known",
+    )
     p.add_argument("--speedup", default="10", help="SITL speed-up (default 10)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="the simulator holds its physics after each position until the service's setpoint "
+        "is back (--model sitl, or ardupilot with --physics fplir), so a loaded host flies as "
+        "an idle one",
+    )
     p.add_argument("--out", required=True, help="the profile file to write (PROFILE.toml)")
     p.set_defaults(func=cmd_tune)
 
@@ -130,6 +143,7 @@ def _ardupilot(args: argparse.Namespace, speedup: float, air: Any) -> Any:
         physics=args.physics or "fplir",
         wind_ned_m_s=air.wind_ned_m_s,
         gust_m_s=air.gust_m_s,
+        lockstep=args.lockstep,
     )
 
 
@@ -147,8 +161,9 @@ def _air(args: argparse.Namespace, seed: int) -> Any:
 def _setup(
     args: argparse.Namespace, cases: list[Any], knobs: Any, air: Any, scoring: Any
 ) -> dict[str, Any]:
-    """What a study was made for: a resumed study must be the same search."""
-    return {
+    """What a study was made for: a resumed study must be the same search (``lockstep`` only
+    when on, so a study made before the option existed resumes without it)."""
+    setup = {
         "model": args.model,
         "physics": args.physics or ("fplir" if args.model == "ardupilot" else ""),
         "cases": [[c.path.name, c.speed_m_s] for c in cases],
@@ -157,6 +172,9 @@ def _setup(
         "gust_m_s": air.gust_m_s,
         "scoring": asdict(scoring),
     }
+    if args.lockstep:
+        setup["lockstep"] = True
+    return setup
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -183,10 +201,19 @@ def cmd_tune(args: argparse.Namespace) -> int:
     files = _list(args.path, "--path")
     cases = [Case(load_any_path(f), f, v) for f in files for v in speeds]
     check_cases(cases)
+    if args.lockstep and args.model == "kinematic":
+        raise ConfigError(
+            "--lockstep", "", "the kinematic model has no simulator to hold: use --model sitl"
+        )
     sitl = _ardupilot(args, speedup, air)
     scoring = Scoring(None if args.model == "ardupilot" else target, ratio)
     flyer = Flyer(
-        args.model, "ardupilot" if args.model == "ardupilot" else "builtin", air, speedup, sitl
+        args.model,
+        "ardupilot" if args.model == "ardupilot" else "builtin",
+        air,
+        speedup,
+        sitl,
+        lockstep=args.lockstep,
     )
     setup = _setup(args, cases, knobs, air, scoring)
 
@@ -198,6 +225,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     study = _study(optuna, args.study, setup, seed)
     before = len(study.trials)
+    if args.start is not None:
+        study.enqueue_trial(_start(args.start, knobs, flyer, cases[0]), skip_if_exists=True)
     if args.study is not None:
         print(f"study {args.study}: {before} trials so far", flush=True)
     from fplir_companion.cli.search import Search
@@ -212,6 +241,21 @@ def cmd_tune(args: argparse.Namespace) -> int:
         print(f"tune: interrupted, no profile written{kept}", flush=True)
         return 130
     return search.finish(study, out, setup, seed, before)
+
+
+def _start(value: str, knobs: Any, flyer: Any, case: Any) -> dict[str, Any]:
+    """``--start``: the profile's values of the searched knobs (``sim.tuning.start_point``)."""
+    from fplir_companion.files.pathfile import config_dir
+    from fplir_companion.files.profilefile import load_profile, resolve_profile
+    from fplir_companion.sim.tuning import start_point
+
+    if value.endswith(".toml"):
+        if not Path(value).is_file():
+            raise ConfigError("--start", "", f"{value}: no such profile file")
+        values = load_profile(value)
+    else:
+        values = resolve_profile(value, config_dir(), "--start")
+    return start_point(knobs, values, flyer.params(case, {}))
 
 
 def _study(optuna: Any, file: str | None, setup: dict[str, Any], seed: int) -> Any:
@@ -233,7 +277,7 @@ def _study(optuna: Any, file: str | None, setup: dict[str, Any], seed: int) -> A
     if made_for is None:
         study.set_user_attr("setup", setup)
     elif made_for != setup:
-        differs = next(k for k in setup if made_for.get(k) != setup[k])
+        differs = next(k for k in {**made_for, **setup} if made_for.get(k) != setup.get(k))
         raise ConfigError(
             "--study", "", f"{file}: made for another search ({differs} differs): use another file"
         )

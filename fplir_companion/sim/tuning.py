@@ -130,6 +130,22 @@ DEFAULT_KNOBS: tuple[str, ...] = (
 )
 
 
+def start_point(
+    knobs: Sequence[Knob], values: Mapping[str, ProfileValue], base: GuidanceParams
+) -> dict[str, ProfileValue]:
+    """The first trial of a search started from a profile (``tune --start``): each knob's
+    value in ``values``, else ``base``'s, a float brought inside the knob's range (the search
+    never leaves it), a category the profile's when the knob offers it, else its first."""
+    out: dict[str, ProfileValue] = {}
+    for k in knobs:
+        v = values.get(k.name, getattr(base, k.name))
+        if k.choices:
+            out[k.name] = v if v in k.choices else k.choices[0]
+        else:
+            out[k.name] = min(max(float(v), k.low), k.high)
+    return out
+
+
 def knobs_for(names: Sequence[str] | None, model: str) -> tuple[Knob, ...]:
     """The knobs to search on ``model``: ``names`` (``--knobs``), or ``DEFAULT_KNOBS`` less
     those that do nothing on it (``lead_time_s`` on the kinematic model, which has no lag).
@@ -281,7 +297,10 @@ class Flyer:
     speedup:
         The SITL's speed-up.
     sitl:
-        ``flights.ArduPilotSitl`` (``--model ardupilot``), else None.
+        ``flights.ArduPilotSitl`` (``--model ardupilot``, its own ``lockstep`` with it), else
+        None.
+    lockstep:
+        ``--model sitl``: ``fplir-sitl --lockstep`` (``flights.lockstep_args``).
     """
 
     model: str
@@ -289,6 +308,7 @@ class Flyer:
     air: Air = Air()
     speedup: float = 10.0
     sitl: Any = None
+    lockstep: bool = False
 
     def params(self, case: Case, values: Mapping[str, ProfileValue]) -> GuidanceParams:
         """``improved`` at the case's speed with the base profile and ``values`` on it."""
@@ -329,6 +349,7 @@ class Flyer:
             ardupilot_path,
             fly_in_ardupilot,
             fly_in_sitl,
+            lockstep_args,
             report_to_run,
             wind_args,
         )
@@ -336,7 +357,9 @@ class Flyer:
         cfg = CompanionConfig()
         cfg = replace(cfg, zenoh=replace(cfg.zenoh, enabled=False))
         if self.model == "sitl":
-            args = wind_args(self.air.wind_ned_m_s, self.air.gust_m_s)
+            args = wind_args(self.air.wind_ned_m_s, self.air.gust_m_s) + lockstep_args(
+                self.lockstep
+            )
             if self.air.gust_m_s > 0.0:
                 args += (f"--seed={self.air.seed}",)
             report = await fly_in_sitl(cfg, case.path, params, speedup=self.speedup, sitl_args=args)
