@@ -48,6 +48,13 @@ AUTO_CORNER_MAX_M = {"hexa": 0.08, "fplir": 0.10}
 WINDY_CORNER_MAX_M = {"hexa": 0.15, "fplir": 0.6}
 
 
+def _lockstep(physics: str) -> list[str]:
+    """``--lockstep`` for the FPLIR physics (our JSON physics holds for the service's setpoint,
+    so the flight is the same on a loaded host; AUTO is never held); ArduPilot's hexa keeps its
+    own pace."""
+    return ["--lockstep"] if physics == "fplir" else []
+
+
 @pytest.mark.parametrize("physics", ["hexa", "fplir"])
 def test_improved_and_auto_fly_the_same_path(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], physics: str
@@ -69,6 +76,7 @@ def test_improved_and_auto_fly_the_same_path(
             "10",
             "--physics",
             physics,
+            *_lockstep(physics),
             "--json",
         ]
     )
@@ -125,6 +133,7 @@ def test_improved_and_auto_fly_in_the_same_wind(
     path_file = tmp_path / "short-l.toml"
     path_file.write_text(SHORT, encoding="utf-8")
     argv = ["compare", "--model", "ardupilot", "--physics", physics, "--methods", "improved,auto"]
+    argv += _lockstep(physics)
     rc = main([*argv, "--path", str(path_file), "--wind", "0,5,0", "--gust", "1", "--json"])
     out = capsys.readouterr().out
     assert rc == 0, out

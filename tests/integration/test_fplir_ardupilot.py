@@ -304,12 +304,19 @@ def test_a_binary_that_is_not_arducopter_is_one_line_and_exit_2(tmp_path: Path) 
 
 
 def test_flags_it_cannot_honour_are_one_line_and_exit_2() -> None:
-    for args in (("--conductors", "line.toml"), ("--sysid", "0"), ("--rate-hz", "1000")):
+    two_spans = str(ROOT / "config" / "conductors" / "two-spans.toml")
+    for args, flag in (
+        # Under ArduCopter the walk's deadman is its own RC_OVERRIDE_TIME.
+        (("--conductors", two_spans, "--walk-deadman-s", "0.3"), "--walk-deadman-s"),
+        (("--conductors", "line.toml"), "line.toml"),
+        (("--sysid", "0"), "--sysid"),
+        (("--rate-hz", "1000"), "--rate-hz"),
+    ):
         code, err, pid = _run_failing(*args)
         assert code == 2, args
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("fplir-sitl: error:"), err
-        assert args[0] in lines[0]
+        assert flag in lines[0]
         _assert_nothing_left(pid)
 
 
