@@ -228,7 +228,13 @@ def test_arducopter_takes_off_and_hovers_the_fplir_still(sitl: Sitl) -> None:
         gs.set_mode(c.COPTER_MODE_GUIDED)
         gs.arm()
         gs.takeoff(TAKEOFF_M)
-        up = gs.wait("LOCAL_POSITION_NED", lambda m: -m.z > TAKEOFF_M - 0.1, FLIGHT_WALL_S)
+        # Heights above where it stood when it armed (its home): its local frame's origin is
+        # the physics' (--home), so the EKF's few centimetres of height error at rest are in
+        # the local z, not hidden in an origin of its own.
+        ground_z = on_ground.z
+        up = gs.wait(
+            "LOCAL_POSITION_NED", lambda m: ground_z - m.z > TAKEOFF_M - 0.1, FLIGHT_WALL_S
+        )
         start_ms = up.time_boot_ms + round(SETTLE_S * 1000)
         end_ms = start_ms + round(HOVER_S * 1000)
         _wait_vehicle_ms(gs, "LOCAL_POSITION_NED", start_ms, FLIGHT_WALL_S)
@@ -241,7 +247,7 @@ def test_arducopter_takes_off_and_hovers_the_fplir_still(sitl: Sitl) -> None:
             assert m is not None, "the SITL stopped sending while hovering"
             last_ms = m.time_boot_ms
             if m.get_type() == "LOCAL_POSITION_NED":
-                alts.append(-m.z)
+                alts.append(ground_z - m.z)
             else:
                 tilts.append((math.degrees(m.roll), math.degrees(m.pitch)))
 
