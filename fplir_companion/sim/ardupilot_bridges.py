@@ -119,15 +119,19 @@ def statustext_frames(sysid: int, texts: list[str]) -> bytes:
     return out
 
 
+def _message_id(frame: bytes) -> int | None:
+    """The message id of one whole MAVLink frame (v2 or v1), or None for too short a one."""
+    if frame[0] == 0xFD and len(frame) >= 10:
+        return frame[7] | frame[8] << 8 | frame[9] << 16
+    if frame[0] == 0xFE and len(frame) >= 6:
+        return frame[5]
+    return None
+
+
 def mavlink_message_ids(data: bytes) -> list[int]:
     """The message id of every whole MAVLink frame in a datagram (``split_mavlink_frames``)."""
-    ids = []
-    for frame in split_mavlink_frames(data)[0]:
-        if frame[0] == 0xFD and len(frame) >= 10:
-            ids.append(frame[7] | frame[8] << 8 | frame[9] << 16)
-        elif frame[0] == 0xFE and len(frame) >= 6:
-            ids.append(frame[5])
-    return ids
+    ids = (_message_id(frame) for frame in split_mavlink_frames(data)[0])
+    return [i for i in ids if i is not None]
 
 
 class ServiceLockstep:
@@ -415,8 +419,8 @@ class UdpBridge:
             watches = self._watches
         if watches:
             for frame in split_mavlink_frames(data)[0]:
-                ids = mavlink_message_ids(frame)
-                q = watches.get((ep.name, ids[0])) if ids else None
+                msg_id = _message_id(frame)
+                q = None if msg_id is None else watches.get((ep.name, msg_id))
                 if q is not None:
                     q.put(frame)
         lockstep = self.lockstep
