@@ -296,6 +296,111 @@ def decode_setpoint(msg: Any) -> PositionTarget:
     )
 
 
+#: An attitude with its thrust: the three body rates ignored (ArduCopter then holds the
+#: quaternion's yaw, not a yaw rate).
+ATTITUDE_TYPEMASK_ANGLES: int = (
+    c.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | c.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | c.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """The fields of one SET_ATTITUDE_TARGET, already validated.
+
+    ``quat_wxyz`` is the attitude (body to local NED, ZYX Euler roll, pitch, yaw); ``thrust``
+    is ArduCopter GUIDED's climb-rate reading of the field (``climb_thrust``): 0.5 holds the
+    height, 1 climbs at WPNAV_SPEED_UP, 0 descends at WPNAV_SPEED_DN.
+    """
+
+    time_boot_ms: int
+    quat_wxyz: tuple[float, float, float, float]
+    thrust: float
+    type_mask: int = ATTITUDE_TYPEMASK_ANGLES
+
+
+def quat_wxyz_from_euler(
+    roll_rad: float, pitch_rad: float, yaw_rad: float
+) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z) of ZYX Euler angles (rad)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def climb_thrust(climb_m_s: float, speed_up_m_s: float, speed_down_m_s: float) -> float:
+    """SET_ATTITUDE_TARGET's thrust that ArduCopter GUIDED reads as the climb rate
+    ``climb_m_s`` (up positive): 0.5 + climb / (2 WPNAV_SPEED_UP) up, 0.5 - descent /
+    (2 WPNAV_SPEED_DN) down, clipped to [0, 1] (the autopilot's own limits)."""
+    if climb_m_s >= 0.0:
+        t = 0.5 + climb_m_s / (2.0 * speed_up_m_s)
+    else:
+        t = 0.5 + climb_m_s / (2.0 * speed_down_m_s)
+    return min(max(t, 0.0), 1.0)
+
+
+def climb_of_thrust(thrust: float, speed_up_m_s: float, speed_down_m_s: float) -> float:
+    """The climb rate (m/s, up positive) ArduCopter GUIDED reads in SET_ATTITUDE_TARGET's
+    ``thrust`` (the inverse of ``climb_thrust``; a thrust outside [0, 1] clipped first)."""
+    t = min(max(thrust, 0.0), 1.0)
+    if t >= 0.5:
+        return (t - 0.5) * 2.0 * speed_up_m_s
+    return (t - 0.5) * 2.0 * speed_down_m_s
+
+
+def attitude_target(
+    roll_rad: float,
+    pitch_rad: float,
+    yaw_rad: float,
+    climb_m_s: float,
+    speed_up_m_s: float,
+    speed_down_m_s: float,
+    time_boot_ms: int = 0,
+) -> AttitudeTarget:
+    """An attitude + climb-rate setpoint (ArduCopter GUIDED's angle control).
+
+    Raises
+    ------
+    ValueError
+        If a value is non-finite, or a climb speed limit is not positive.
+    """
+    if not _finite(roll_rad, pitch_rad, yaw_rad, climb_m_s):
+        raise ValueError(
+            f"attitude target must be finite, got roll {roll_rad!r} pitch {pitch_rad!r} "
+            f"yaw {yaw_rad!r} climb {climb_m_s!r}"
+        )
+    if not (_finite(speed_up_m_s, speed_down_m_s) and speed_up_m_s > 0 and speed_down_m_s > 0):
+        raise ValueError(
+            f"climb speed limits must be positive, got up {speed_up_m_s!r} down {speed_down_m_s!r}"
+        )
+    q = quat_wxyz_from_euler(roll_rad, pitch_rad, wrap_pi(yaw_rad))
+    return AttitudeTarget(
+        int(time_boot_ms) & 0xFFFFFFFF, q, climb_thrust(climb_m_s, speed_up_m_s, speed_down_m_s)
+    )
+
+
+def attitude_target_message(at: AttitudeTarget, target_sysid: int, target_compid: int) -> Any:
+    """The pymavlink SET_ATTITUDE_TARGET message of an attitude target."""
+    return mavlink2.MAVLink_set_attitude_target_message(
+        at.time_boot_ms,
+        target_sysid,
+        target_compid,
+        at.type_mask,
+        list(at.quat_wxyz),
+        0.0,
+        0.0,
+        0.0,
+        at.thrust,
+    )
+
+
 def heartbeat_message() -> Any:
     """The service's own HEARTBEAT: an onboard controller, not an autopilot."""
     return mavlink2.MAVLink_heartbeat_message(

@@ -295,6 +295,9 @@ class MavlinkLink:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.reopen_period_s = reopen_period_s
         self.stats = LinkStats()
+        #: ArduCopter's WPNAV_SPEED_UP and WPNAV_SPEED_DN (m/s; its defaults until read): the
+        #: scale of SET_ATTITUDE_TARGET's thrust as a climb rate (``send_attitude_target``).
+        self.climb_limits_m_s: tuple[float, float] = (2.5, 1.5)
         #: Called with every whole frame received (any sender, before the filters) and every
         #: frame sent, on the event loop: the flight log's tlog. It must not block.
         self.raw_tap: Callable[[bytes], None] | None = None
@@ -601,6 +604,34 @@ class MavlinkLink:
         msg = codec.setpoint_message(sp, self.target_sysid, self.target_compid)
         self._send_frame(self._pack(msg), setpoint=True)
         return sp
+
+    def send_attitude_target(
+        self,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        climb_m_s: float,
+    ) -> codec.AttitudeTarget:
+        """Send one SET_ATTITUDE_TARGET: the attitude (ZYX Euler angles, rad) and a climb rate
+        (m/s, up positive) as ArduCopter GUIDED reads the thrust field, scaled by the
+        autopilot's climb limits ``climb_limits_m_s`` (WPNAV_SPEED_UP, WPNAV_SPEED_DN).
+        Counted as a setpoint (``stats``), as ``send_setpoint``.
+
+        Raises
+        ------
+        ValueError
+            If a value is non-finite (nothing is sent, nothing counted).
+        LinkError
+            If the link is closed or its receive path failed.
+        """
+        up_m_s, down_m_s = self.climb_limits_m_s
+        at = codec.attitude_target(
+            roll_rad, pitch_rad, yaw_rad, climb_m_s, up_m_s, down_m_s, self.time_boot_ms()
+        )
+        self._check_alive()
+        msg = codec.attitude_target_message(at, self.target_sysid, self.target_compid)
+        self._send_frame(self._pack(msg), setpoint=True)
+        return at
 
     async def command_long(
         self,

@@ -152,13 +152,17 @@ class Event:
 class Setpoint:
     """A setpoint to send (NED, SI): a velocity with the acceleration feed-forward and yaw,
     and with ``trajectory`` setpoints the position target they go with (None: velocity
-    only; every brake is a velocity setpoint)."""
+    only; every brake is a velocity setpoint), or an attitude with a climb rate
+    (``lean_rp_rad``: the work cycle's lift-off on ArduPilot)."""
 
     vel_ned_m_s: Vec3
     accel_ned_m_s2: Vec3 | None
     yaw_rad: float
     brake: bool = False
     pos_ned_m: Vec3 | None = None
+    #: An attitude setpoint instead (ArduCopter GUIDED's angle control): roll and pitch (rad)
+    #: with ``yaw_rad``, climbing at -``vel_ned_m_s``[2]; the rest of the velocity unused.
+    lean_rp_rad: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -291,7 +291,11 @@ class ServiceLoop:
         stats = self.link.stats
         before = stats.setpoints_sent
         try:
-            self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2, sp.pos_ned_m)
+            if sp.lean_rp_rad is not None:
+                roll_rad, pitch_rad = sp.lean_rp_rad
+                self.link.send_attitude_target(roll_rad, pitch_rad, sp.yaw_rad, -sp.vel_ned_m_s[2])
+            else:
+                self.link.send_setpoint(sp.vel_ned_m_s, sp.yaw_rad, sp.accel_ned_m_s2, sp.pos_ned_m)
         except ValueError as exc:  # non-finite: never reaches the autopilot
             log.error("setpoint refused: %s", exc)
             return False

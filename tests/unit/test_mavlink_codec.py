@@ -404,3 +404,60 @@ def test_px4_rules() -> None:
     # NAV_TAKEOFF runs in PX4's Takeoff mode (main 4, sub 2), which ends in Hold.
     assert PX4.takeoff_mode == "AUTO_TAKEOFF"
     assert PX4.custom_mode("AUTO_TAKEOFF") == (4 << 16) | (2 << 24)
+
+
+# --- SET_ATTITUDE_TARGET (the work cycle's lift-off on ArduPilot) ----------------------------
+
+
+def test_attitude_target_type_mask_matches_pymavlink() -> None:
+    assert (
+        c.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+        == mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+    )
+    assert (
+        c.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+        == mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+    )
+    # The three body rates ignored, the attitude and the thrust used: 0b111.
+    assert codec.ATTITUDE_TYPEMASK_ANGLES == 7
+
+
+def test_climb_thrust_is_arducopter_s_scale_of_wpnav_speeds() -> None:
+    # 0.5 holds; WPNAV_SPEED_UP 2.5 m/s: 0.3 m/s up is 0.5 + 0.3 / 5 = 0.56; WPNAV_SPEED_DN
+    # 1.5 m/s: 0.3 m/s down is 0.5 - 0.3 / 3 = 0.4; beyond the limits, clipped to [0, 1].
+    assert codec.climb_thrust(0.0, 2.5, 1.5) == 0.5
+    assert codec.climb_thrust(0.3, 2.5, 1.5) == pytest.approx(0.56)
+    assert codec.climb_thrust(-0.3, 2.5, 1.5) == pytest.approx(0.4)
+    assert codec.climb_thrust(9.0, 2.5, 1.5) == 1.0
+    assert codec.climb_thrust(-9.0, 2.5, 1.5) == 0.0
+    for climb in (-1.2, -0.3, 0.0, 0.3, 2.0):
+        t = codec.climb_thrust(climb, 2.5, 1.5)
+        assert codec.climb_of_thrust(t, 2.5, 1.5) == pytest.approx(climb)
+
+
+def test_attitude_target_round_trip_is_our_sitl_s_attitude() -> None:
+    from sitl.dynamics import euler_from_quat, quat_from_euler
+
+    roll, pitch, yaw = 0.12, -0.08, 2.0
+    at = codec.attitude_target(roll, pitch, yaw, 0.3, 2.5, 1.5, time_boot_ms=1234)
+    assert at.quat_wxyz == pytest.approx(quat_from_euler(roll, pitch, yaw))
+    got = wire(codec.attitude_target_message(at, 1, 1))
+    assert got.get_type() == "SET_ATTITUDE_TARGET"
+    assert (got.time_boot_ms, got.type_mask) == (1234, 7)
+    assert euler_from_quat(tuple(got.q)) == pytest.approx((roll, pitch, yaw), abs=1e-6)
+    assert got.thrust == pytest.approx(0.56)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        (math.nan, 0.0, 0.0, 0.3, 2.5, 1.5),
+        (0.0, 0.0, math.inf, 0.3, 2.5, 1.5),
+        (0.0, 0.0, 0.0, math.nan, 2.5, 1.5),
+        (0.0, 0.0, 0.0, 0.3, 0.0, 1.5),
+        (0.0, 0.0, 0.0, 0.3, 2.5, -1.0),
+    ],
+)
+def test_non_finite_attitude_target_is_refused(bad: tuple[float, ...]) -> None:
+    with pytest.raises(ValueError):
+        codec.attitude_target(*bad)
