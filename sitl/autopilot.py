@@ -59,6 +59,7 @@ class Submode(IntEnum):
     VEL = 2
     POSVEL = 3
     ACCEL = 4
+    ANGLE = 5  # GUIDED angle control (SET_ATTITUDE_TARGET)
 
 
 ARMABLE_MODES = frozenset({Mode.STABILIZE, Mode.GUIDED, Mode.LOITER})
@@ -78,6 +79,9 @@ FRAME_BODY_NED = 8
 FRAME_BODY_OFFSET_NED = 9
 
 LAND_DETECT_S = 0.5  # resting this long on the ground, not climbing, counts as landed
+#: MOT_SPOOL_TIME: from ground idle to full range, before an angle-control take-off leaves the
+#: landed state (ArduCopter's default 0.5 s).
+SPOOL_TIME_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -124,6 +128,9 @@ class AutopilotParams:
     ki_rate_1_s2: float = 2.0
     kp_rate_yaw_1_s: float = 4.0
     rate_max_rad_s: float = 1.0
+    #: GUID_OPTIONS (bits): bit 3 makes SET_ATTITUDE_TARGET's thrust a thrust (the share of
+    #: full collective), not a climb rate.
+    guid_options: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -362,6 +369,12 @@ class Autopilot:
         self._reset_targets(self._state)
         self._rtl_phase = 0
         self._thrust_n = 0.0
+        #: The last SET_ATTITUDE_TARGET (roll, pitch, yaw rad; climb m/s up) and when it came;
+        #: kept across the landed state, which an angle-control take-off leaves.
+        self._angle_cmd: tuple[float, float, float, float] | None = None
+        self._angle_t_s = -math.inf
+        self._angle_thrust: float | None = None
+        self._spool_from_s = math.nan
 
     # ------------------------------------------------------------------ commands
 
@@ -456,12 +469,65 @@ class Autopilot:
         self.land_complete = False
         return CommandResult(True)
 
+    def set_attitude_target(
+        self,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        climb_m_s: float,
+        now_s: float,
+        thrust_share: float | None = None,
+    ) -> bool:
+        """SET_ATTITUDE_TARGET in GUIDED (ArduCopter's angle control): hold the attitude, climb
+        at ``climb_m_s`` (up positive). Armed and landed, a positive climb takes off: the
+        motors spool up for ``SPOOL_TIME_S`` (ArduCopter relaxes the attitude then), and the
+        vehicle leaves the landed state holding the attitude. With ``thrust_share`` (GUID_OPTIONS
+        bit 3) the collective is that share of the rotors' full thrust instead, and a positive
+        one takes off. False when ignored (not GUIDED, disarmed, or a non-finite value)."""
+        if self.mode != Mode.GUIDED or not self.armed:
+            return False
+        if not _finite(roll_rad, pitch_rad, yaw_rad, climb_m_s):
+            return False
+        if thrust_share is not None:
+            if not math.isfinite(thrust_share):
+                return False
+            climb_m_s = 1.0 if thrust_share > 0.0 else 0.0  # only its sign: a take-off or not
+        self._angle_cmd = (roll_rad, pitch_rad, yaw_rad, climb_m_s)
+        self._angle_thrust = thrust_share
+        self._angle_t_s = now_s
+        if not self.land_complete and self._submode != Submode.ANGLE:
+            self._submode = Submode.ANGLE
+        return True
+
+    def _angle_takeoff(self, st: RigidBodyState, now_s: float) -> bool:
+        """Landed and armed: whether an angle-control take-off leaves the landed state now
+        (a climbing attitude target, fresh, and the spool-up done)."""
+        cmd = self._angle_cmd
+        fresh = now_s - self._angle_t_s <= self.params.guid_timeout_s
+        if cmd is None or not fresh or cmd[3] <= 0.0 or self.mode != Mode.GUIDED:
+            self._spool_from_s = math.nan
+            return False
+        if math.isnan(self._spool_from_s):
+            self._spool_from_s = now_s
+        if now_s - self._spool_from_s < SPOOL_TIME_S:
+            return False
+        self._spool_from_s = math.nan
+        self.land_complete = False
+        self._ground_since_s = math.inf
+        self._reset_targets(st)
+        self._submode = Submode.ANGLE
+        return True
+
     def land(self, now_s: float) -> CommandResult:
         """MAV_CMD_NAV_LAND: switch to LAND, as ArduCopter does."""
         return self.set_mode(Mode.LAND, now_s)
 
     def set_position_target(self, target: GuidedTarget, now_s: float) -> bool:
-        """Apply a decoded guided target; False when ignored (not GUIDED, or on the ground)."""
+        """Apply a decoded guided target; False when ignored (not GUIDED, or on the ground).
+        It ends angle control, on the ground too: an angle-control take-off still spooling up
+        stays on the ground (ArduCopter's velocity control idles a landed copter)."""
+        if self.mode == Mode.GUIDED and self.armed:
+            self._angle_cmd, self._spool_from_s = None, math.nan
         if self.mode != Mode.GUIDED or not self.armed or self.land_complete:
             return False
         st = self._state
@@ -626,13 +692,15 @@ class Autopilot:
             self._thrust_n = 0.0
             self._reset_targets(state)
             return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        if self.land_complete:
+        if self.land_complete and not self._angle_takeoff(state, now_s):
             self._reset_targets(state)
             idle = self.vehicle.rotor_idle_rpm
             self._thrust_n = 6.0 * self.vehicle.rotor_idle_thrust_n
             return (idle, idle, idle, idle, idle, idle)
 
-        if self.mode == Mode.STABILIZE:
+        if self.mode == Mode.GUIDED and self._submode == Submode.ANGLE:
+            acc_cmd, yaw_rate_ff = self._angle_control(state, now_s, dt_s)
+        elif self.mode == Mode.STABILIZE:
             # No RC is simulated: centred sticks, so level attitude at hover throttle.
             self._reset_targets(state)
             acc_cmd = ZERO3
@@ -651,8 +719,12 @@ class Autopilot:
         # (its throttle at the lower limit with a descent demanded) and restarts the count
         # otherwise: a vehicle resting on its support while it spools up to climb off it, in a
         # take-off or under a climbing velocity target, is not landed again.
+        cmd = self._angle_cmd
         climbing = self.armed and (
-            self._submode == Submode.TAKEOFF or self._vt[2] < 0.0 or self._vel_ff[2] < 0.0
+            self._submode == Submode.TAKEOFF
+            or self._vt[2] < 0.0
+            or self._vel_ff[2] < 0.0
+            or (self._submode == Submode.ANGLE and cmd is not None and cmd[3] > 0.0)
         )
         if self._ground_since_s == math.inf or climbing:
             self._ground_since_s = now_s
@@ -676,10 +748,9 @@ class Autopilot:
         """Whether a companion flies the vehicle by a setpoint stream at ``now_s``: GUIDED,
         armed, and its last setpoint within GUID_TIMEOUT (the SITL's ``--lockstep`` waits for
         the next one only then)."""
+        last_s = max(self._last_target_s, self._angle_t_s)
         return (
-            self.mode == Mode.GUIDED
-            and self.armed
-            and now_s - self._last_target_s <= self.params.guid_timeout_s
+            self.mode == Mode.GUIDED and self.armed and now_s - last_s <= self.params.guid_timeout_s
         )
 
     def _position_controller(
@@ -844,6 +915,40 @@ class Autopilot:
 
         yaw_rate_ff = self._yaw_step(vt, dt_s, timed_out and sub != Submode.HOLD)
         return acc, yaw_rate_ff
+
+    def _angle_control(self, st: RigidBodyState, now_s: float, dt_s: float) -> tuple[Vec3, float]:
+        """ArduCopter's angle_control_run: the commanded attitude, the climb rate by the
+        vertical velocity loop; past GUID_TIMEOUT level, holding the height. The kinematic
+        target follows the vehicle, and the acceleration flown is kept, so a velocity target
+        after it starts from here with the lean in its integrator (``_start_velaccel``)."""
+        prm = self.params
+        cmd = self._angle_cmd
+        roll, pitch, yaw, climb = cmd if cmd is not None else (0.0, 0.0, self._yaw_des, 0.0)
+        if now_s - self._angle_t_s > prm.guid_timeout_s:
+            roll = pitch = climb = 0.0
+        climb = min(max(climb, -prm.speed_down_m_s), prm.speed_up_m_s)
+        v = st.vel_ned_m_s
+        vi = self._vel_i
+        evd = -climb - v[2]
+        vi[2] = min(max(vi[2] + prm.ki_vel_z_1_s2 * evd * dt_s, -4.0), 4.0)
+        acc_d = prm.kp_vel_z_1_s * evd + vi[2]
+        share = self._angle_thrust
+        if share is not None and now_s - self._angle_t_s <= prm.guid_timeout_s:
+            # Thrust as thrust: the collective itself (the mixer divides by the tilt again).
+            veh = self.vehicle
+            _, x, y, _ = st.quat_wxyz
+            zz = 1.0 - 2.0 * (x * x + y * y)
+            full_m_s2 = 6.0 * veh.rotor_max_thrust_n / veh.mass_kg
+            acc_d = GRAVITY_M_S2 - min(max(share, 0.0), 1.0) * full_m_s2 * max(zz, 0.5)
+        up = max(GRAVITY_M_S2 - acc_d, 0.2 * GRAVITY_M_S2)
+        a_fwd = -up * math.tan(pitch)
+        a_right = up * math.tan(roll) / math.cos(pitch)
+        c, s = math.cos(self._yaw_des), math.sin(self._yaw_des)
+        acc = (c * a_fwd - s * a_right, s * a_fwd + c * a_right, acc_d)
+        self._acc_cmd = acc
+        self._pt, self._vt, self._at = st.pos_ned_m, v, ZERO3
+        self._yaw_mode, self._yaw_target = "angle", yaw
+        return acc, self._yaw_step(v, dt_s, False)
 
     def _toward(self, dest: Vec3, pt: Vec3, ff: Vec3 = ZERO3) -> Vec3:
         prm = self.params

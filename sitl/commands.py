@@ -26,6 +26,7 @@ from typing import Any, ClassVar
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl.autopilot import FORCE_MAGIC, Mode, decode_position_target
+from sitl.dynamics import euler_from_quat
 from sitl.links import COMP_ID
 from sitl.sim import Simulation
 from sitl.streams import Streams
@@ -33,6 +34,14 @@ from sitl.wheels import RcOverrides
 from sitl.wind import Wind
 
 _M = mavlink2
+
+#: SET_ATTITUDE_TARGET type_mask bits (a set bit ignores): ArduCopter needs both fields.
+THRUST_IGNORE = 0x40
+ATTITUDE_IGNORE = 0x80
+#: GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust read as thrust, not as a climb rate.
+GUID_OPTIONS_THRUST_AS_THRUST = 8
+#: The messages that are a companion's setpoint (the lockstep waits for one of them).
+SETPOINT_TYPES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"})
 
 
 @dataclass(frozen=True)
@@ -48,6 +57,7 @@ class _Param:
 PARAMS: tuple[_Param, ...] = (
     _Param("ANGLE_MAX", "angle_max_rad", 18000.0 / math.pi, 1000.0, 8000.0),
     _Param("DISARM_DELAY", "disarm_delay_s", 1.0, 0.0, 127.0),
+    _Param("GUID_OPTIONS", "guid_options", 1.0, 0.0, 65535.0, integer=True),
     _Param("GUID_TIMEOUT", "guid_timeout_s", 1.0, 0.1, 5.0),
     _Param("LAND_SPEED", "land_speed_m_s", 100.0, 30.0, 200.0),
     _Param("MAV_GCS_SYSID", "rc.gcs_sysid", 1.0, 1.0, 255.0, integer=True),
@@ -243,6 +253,31 @@ class Commands:
         )
         self.sim.autopilot.set_position_target(target, self.sim.time_s)
 
+    def _on_set_attitude_target(self, msg: Any) -> None:
+        """ArduCopter GUIDED's reading: the quaternion's attitude, the thrust as a climb rate
+        (0.5 holds, 1 is WPNAV_SPEED_UP, 0 WPNAV_SPEED_DN); refused (as ArduCopter does)
+        without both the attitude and the thrust."""
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        if msg.type_mask & (ATTITUDE_IGNORE | THRUST_IGNORE):
+            return
+        q = tuple(float(x) for x in msg.q)
+        n = math.sqrt(sum(x * x for x in q))
+        if not (math.isfinite(n) and n > 0.5 and math.isfinite(msg.thrust)):
+            return
+        w, x, y, z = (a / n for a in q)
+        roll, pitch, yaw = euler_from_quat((w, x, y, z))
+        prm = self.sim.autopilot.params
+        if int(prm.guid_options) & GUID_OPTIONS_THRUST_AS_THRUST:
+            share = min(max(float(msg.thrust), -1.0), 1.0)
+            self.sim.autopilot.set_attitude_target(
+                roll, pitch, yaw, 0.0, self.sim.time_s, thrust_share=share
+            )
+            return
+        t = min(max(float(msg.thrust), 0.0), 1.0)
+        climb = (t - 0.5) * 2.0 * (prm.speed_up_m_s if t >= 0.5 else prm.speed_down_m_s)
+        self.sim.autopilot.set_attitude_target(roll, pitch, yaw, climb, self.sim.time_s)
+
     # parameters --------------------------------------------------------
 
     def _param_value(self, index: int) -> float:
@@ -360,6 +395,7 @@ class Commands:
         "COMMAND_INT": _on_command_int,
         "SET_MODE": _on_set_mode,
         "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target,
+        "SET_ATTITUDE_TARGET": _on_set_attitude_target,
         "RC_CHANNELS_OVERRIDE": _on_rc_channels_override,
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,

@@ -39,7 +39,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from fplir_companion.mavlink.signing import Signer
 from sitl.cli import ServerConfig, UsageError, parse_args
-from sitl.commands import Commands
+from sitl.commands import SETPOINT_TYPES, Commands
 from sitl.links import COMP_ID, FanOut, Link, open_listener
 from sitl.sim import Simulation
 from sitl.streams import Streams
@@ -122,7 +122,7 @@ class SitlServer:
 
         The physics keeps pace with the wall clock times ``speedup``. With ``lockstep``, while
         a companion streams setpoints (``Autopilot.streamed``), each LOCAL_POSITION_NED sent
-        holds the physics until a SET_POSITION_TARGET_LOCAL_NED arrives (or
+        holds the physics until a setpoint (SET_POSITION_TARGET_LOCAL_NED or SET_ATTITUDE_TARGET) arrives (or
         ``LOCKSTEP_WAIT_S`` of wall time passes: a companion that stopped answering is then
         flown as without lockstep until its next setpoint), and the pace starts again from there, never catching up
         in a burst: the companion's answer is in the same simulated instant however long the
@@ -189,7 +189,7 @@ class SitlServer:
                 if link.sock is sock:
                     for msg in link.receive():
                         self.commands.handle(msg)
-                        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                        if msg.get_type() in SETPOINT_TYPES:
                             self._awaiting = self._given_up = False
         dead = [link for link in self.fanout.links if not link.alive]
         for link in dead:

@@ -488,3 +488,98 @@ def test_position_velocity_target_moves_on_between_setpoints_and_holds_at_timeou
     sim.run_for(6.0)
     assert sim.state.pos_ned_m[0] - p0[0] == pytest.approx(0.825, abs=0.1)
     assert abs(sim.state.vel_ned_m_s[0]) < 0.02
+
+
+# --- GUIDED angle control (SET_ATTITUDE_TARGET) ----------------------------------------------
+
+
+def _armed_on_ground() -> Simulation:
+    sim = Simulation(SimConfig())
+    ap = sim.autopilot
+    assert ap.set_mode(Mode.GUIDED, 0.0).accepted
+    assert ap.arm(0.0).accepted
+    sim.step()
+    return sim
+
+
+def test_a_climbing_attitude_takes_off_after_the_spool_up_and_holds_the_attitude() -> None:
+    from sitl.autopilot import SPOOL_TIME_S
+
+    sim = _armed_on_ground()
+    ap = sim.autopilot
+    roll = math.radians(5.0)
+    t0 = sim.time_s
+    # A climb of 0.3 m/s at 5° of roll, streamed at 20 Hz: landed through the spool-up.
+    while sim.time_s < t0 + SPOOL_TIME_S - 0.05:
+        assert ap.set_attitude_target(roll, 0.0, 0.0, 0.3, sim.time_s)
+        sim.run_for(0.05)
+        assert ap.land_complete and ap.landed_state == LandedState.ON_GROUND
+    while sim.time_s < t0 + 4.0:
+        assert ap.set_attitude_target(roll, 0.0, 0.0, 0.3, sim.time_s)
+        sim.run_for(0.05)
+    assert not ap.land_complete and ap.landed_state == LandedState.IN_AIR
+    r, p, _ = euler_from_quat(sim.state.quat_wxyz)
+    assert r == pytest.approx(roll, abs=math.radians(0.5))
+    assert p == pytest.approx(0.0, abs=math.radians(0.5))
+    assert -sim.state.vel_ned_m_s[2] == pytest.approx(0.3, abs=0.05)
+    # Rolled right: the thrust pushes it east.
+    assert sim.state.vel_ned_m_s[1] > 0.1
+
+
+def test_an_attitude_without_a_climb_does_not_take_off() -> None:
+    sim = _armed_on_ground()
+    ap = sim.autopilot
+    for _ in range(40):
+        assert ap.set_attitude_target(0.0, 0.0, 0.0, 0.0, sim.time_s)
+        sim.run_for(0.05)
+    assert ap.land_complete and sim.state.pos_ned_m[2] == pytest.approx(0.0, abs=0.01)
+    assert not ap.set_attitude_target(0.0, 0.0, 0.0, math.nan, sim.time_s)
+
+
+def test_a_velocity_target_during_the_spool_up_keeps_it_on_the_ground() -> None:
+    # A brake (a stale stream's, an abort's) while an angle take-off spools up: it stays down.
+    sim = _armed_on_ground()
+    ap = sim.autopilot
+    assert ap.set_attitude_target(0.0, 0.0, 0.0, 0.3, sim.time_s)
+    sim.run_for(0.2)
+    assert not ap.set_position_target(GuidedTarget("vel", vel_ned_m_s=Z3), sim.time_s)
+    sim.run_for(2.0)
+    assert ap.land_complete and sim.state.pos_ned_m[2] == pytest.approx(0.0, abs=0.01)
+
+
+def test_a_velocity_target_after_the_attitude_keeps_its_lean() -> None:
+    # ArduCopter's NE_init_controller: the velocity integrator starts from the lean flown, so
+    # a robot leaning into a wind keeps leaning when its velocity targets take over.
+    sim = Simulation(SimConfig(wind=Wind((0.0, -5.0, 0.0))))
+    ap = sim.autopilot
+    assert ap.set_mode(Mode.GUIDED, 0.0).accepted
+    assert ap.arm(0.0).accepted
+    lean = math.atan(47.5 / 38.0 / 9.80665)  # 5 m/s on the SITL's airframe: right side down
+    t0 = sim.time_s
+    while sim.time_s < t0 + 6.0:
+        ap.set_attitude_target(lean, 0.0, 0.0, 0.3, sim.time_s)
+        sim.run_for(0.05)
+    before = sim.state.pos_ned_m
+    assert abs(sim.state.vel_ned_m_s[1]) < 0.05
+    east = [sim.state.pos_ned_m[1]]
+    for _ in range(60):
+        t = GuidedTarget("vel", vel_ned_m_s=Z3, yaw_rad=0.0)
+        assert ap.set_position_target(t, sim.time_s)
+        sim.run_for(0.05)
+        east.append(sim.state.pos_ned_m[1])
+    assert max(abs(e - before[1]) for e in east) < 0.05
+    assert euler_from_quat(sim.state.quat_wxyz)[0] == pytest.approx(lean, abs=math.radians(1.0))
+
+
+def test_the_attitude_times_out_to_level_holding_the_height() -> None:
+    sim = _armed_on_ground()
+    ap = sim.autopilot
+    t0 = sim.time_s
+    while sim.time_s < t0 + 3.0:
+        ap.set_attitude_target(0.0, math.radians(-4.0), 0.0, 0.5, sim.time_s)
+        sim.run_for(0.05)
+    sim.run_for(ap.params.guid_timeout_s + 3.0)  # silence past GUID_TIMEOUT
+    r, p, _ = euler_from_quat(sim.state.quat_wxyz)
+    assert (r, p) == (pytest.approx(0.0, abs=0.01), pytest.approx(0.0, abs=0.01))
+    assert sim.state.vel_ned_m_s[2] == pytest.approx(0.0, abs=0.05)
+    assert not ap.land_complete
