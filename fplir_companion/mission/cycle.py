@@ -83,6 +83,33 @@ wind on the wire).
   every 50 ms of vehicle time between the wheels letting go and the first setpoint costs
   centimetres, so the runner acts on a new landed state at once.
 
+  **On ArduPilot the lift-off is by attitude** (``lift_by_attitude``, set by the runner):
+  ArduCopter's NAV_TAKEOFF levels the robot while its motors spool up on the wire (7.5° of
+  pitch into a 5 m/s wind fell to 1.6° before the wheels let go) and starts its position
+  controller with an empty integrator, so the robot was blown 22 cm away and, across the line,
+  the lurch brought the wire against the flange; no target the cycle can give the position
+  controller undoes a lean the autopilot has already taken away. GUIDED's angle control
+  (SET_ATTITUDE_TARGET, its thrust read as a climb rate) takes off from landed on a climbing
+  attitude, holding the attitude it is given from the end of the spool-up. So, once armed, the
+  cycle streams the lean of the hover the landing measured (``lean_angles_rad`` of
+  ``hover_accel_ne_m_s2``: ArduCopter's own conversion) and the climb, with nothing else while
+  the wire holds the robot: the start follows the position read there (the robot cannot move
+  along or across the wire; what moves is the estimate's walk, 2-2.5 cm/s on ArduCopter). Once
+  the CG has risen ``release_rise_m`` the wheels have let go, and a PID on the position
+  (``lean_*_gain``, the measured velocity less its bias) adds to the lean, holding a point
+  ``lean_upwind_s2`` per m/s² of the push across the line upwind of the start, at most
+  ``max_lean_upwind_m`` (3.5 cm: the leaning body's slot crosses the wire diagonally as it
+  climbs, and a vertical climb in 5 m/s across the line brought the slot's wall onto the wire
+  on ArduCopter). The lean is taken against the thrust's vertical part measured from the climb's
+  acceleration (``lean_accel_filter_s``): ArduCopter's height controller winds up while the
+  wire holds the robot, and lets go with a surge of up to 0.7 m/s. Clear of the conductor the
+  cycle goes back to velocity setpoints without the wind reference: ArduCopter starts its
+  velocity controller's integrator from the lean flown (AC_PosControl's NE_init_controller).
+  No NAV_TAKEOFF is sent (the ``home`` command only has the runner report home, locked on the
+  ground). Measured on ArduCopter (short lift-offs of land-lift, 2026-12-21): still air 0.4 cm
+  of drift, 5 m/s along the line 2.1 cm, across it 4.3 and 4.7 cm, no collision; NAV_TAKEOFF
+  there drifted 21-23 cm along and hit the wire across.
+
 **Ground-station commands on the line** (``on_abort``, ``on_pause``, ``on_resume``,
 ``on_path``; the request and its answer are ``service.commands``'; in a flight they are
 ``MissionLogic``'s):
@@ -158,15 +185,16 @@ class CyclePhase(StrEnum):
 #: ground station's commands.
 LINE_PHASES = frozenset({CyclePhase.LAND, CyclePhase.ON_LINE, CyclePhase.WALK, CyclePhase.LIFT_OFF})
 
-CommandKind = Literal["arm", "disarm", "takeoff", "walk"]
+CommandKind = Literal["arm", "disarm", "takeoff", "home", "walk"]
 
 
 @dataclass(frozen=True, slots=True)
 class Command:
     """A command for the autopilot: ``takeoff`` takes the hover height to climb to as a local
     NED down (m; the runner measures it from where the autopilot has put home, which it moves
-    to where the robot arms: on the wire), ``walk`` the wheel command in [-1, 1] of the
-    maximum walking speed."""
+    to where the robot arms: on the wire), ``home`` the same height for an attitude lift-off,
+    which sends no NAV_TAKEOFF (the runner reports it against the home the autopilot has),
+    ``walk`` the wheel command in [-1, 1] of the maximum walking speed."""
 
     kind: CommandKind
     value: float = 0.0
@@ -229,6 +257,14 @@ class CycleParams:
         Time constant of the low-pass on the hover acceleration measured during a landing.
     autopilot:
         The autopilot's horizontal position controller (the lift-off's wind reference).
+    lift_by_attitude:
+        Lift off by attitude setpoints (ArduCopter GUIDED's angle control, which takes off
+        from landed on a climb rate) instead of NAV_TAKEOFF: the lean the landing measured
+        from the spool-up on (module doc). Set by the runner on ArduPilot.
+    lean_pos_gain_1_s2, lean_vel_gain_1_s, lean_int_gain_1_s3:
+        The attitude lift-off's horizontal law: the lean's acceleration is the hover's against
+        the wind plus these gains times the position error, the measured velocity (less its
+        bias) and the position error's integral; the correction at most ``max_accel_m_s2``.
     """
 
     wheel_offset_m: float = 0.35
@@ -253,6 +289,15 @@ class CycleParams:
     max_accel_m_s2: float = 1.0
     wind_filter_s: float = 2.0
     autopilot: PositionGains = field(default_factory=PositionGains)
+    lift_by_attitude: bool = False
+    lean_pos_gain_1_s2: float = 2.0
+    lean_vel_gain_1_s: float = 2.5
+    lean_int_gain_1_s3: float = 0.5
+    release_climb_m_s: float = 0.3
+    release_rise_m: float = 0.02
+    lean_accel_filter_s: float = 0.1
+    lean_upwind_s2: float = 0.028
+    max_lean_upwind_m: float = 0.035
 
 
 @dataclass(frozen=True, slots=True)
@@ -276,11 +321,14 @@ class LegResult:
 
 @dataclass(frozen=True, slots=True)
 class CycleSetpoint:
-    """A GUIDED setpoint: velocity, yaw and acceleration feed-forward (local NED)."""
+    """A GUIDED setpoint: velocity, yaw and acceleration feed-forward (local NED); or, with
+    ``lean_rp_rad``, an attitude (roll, pitch and ``yaw_rad``) climbing at
+    -``vel_ned_m_s``[2] (the attitude lift-off)."""
 
     vel_ned_m_s: Vec3
     yaw_rad: float
     accel_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    lean_rp_rad: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -317,6 +365,19 @@ def _clip(x: float, lim: float) -> float:
 def _clip_length(x: float, y: float, lim: float) -> tuple[float, float]:
     n = math.hypot(x, y)
     return (x * lim / n, y * lim / n) if n > lim else (x, y)
+
+
+def lean_angles_rad(accel_ne_m_s2: tuple[float, float], yaw_rad: float) -> tuple[float, float]:
+    """Roll and pitch (rad) whose thrust, carrying the weight, gives the horizontal
+    acceleration ``accel_ne_m_s2`` at heading ``yaw_rad``: ArduCopter's own conversion
+    (AC_PosControl's accel_NE_mss_to_lean_angles_rad), so that its velocity controller,
+    started from this lean, takes the same acceleration back as its integrator."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    a_fwd = accel_ne_m_s2[0] * c + accel_ne_m_s2[1] * s
+    a_right = -accel_ne_m_s2[0] * s + accel_ne_m_s2[1] * c
+    pitch = math.atan(-a_fwd / GRAVITY_M_S2)
+    roll = math.atan(a_right * math.cos(pitch) / GRAVITY_M_S2)
+    return (roll, pitch)
 
 
 def body_down_ned(attitude_rad: Vec3) -> Vec3:
@@ -481,6 +542,11 @@ class WorkCycle:
     _vel_bias_ne_m_s: tuple[float, float] = (0.0, 0.0)
     _ref: WindReference | None = None
     _ref_t_s: float = math.nan
+    _lean_i_ne: tuple[float, float] = (0.0, 0.0)
+    _lean_t_s: float = math.nan
+    _released: bool = False
+    _lean_vd: float = math.nan
+    _lean_up_m_s2: float = 0.0
     _drift_m: float = 0.0
     _drift_done: bool = False
     _armed_sent: bool = False
@@ -826,8 +892,20 @@ class WorkCycle:
             # resumed after a restart, its arm done and its take-off not): the take-off only.
             self._armed_sent = True
             arm = () if armed else (Command("arm"),)
+            if p.lift_by_attitude:
+                # The climbing attitude takes off; home is only reported (where an RTL would
+                # go: the ground's, locked, not the wire's).
+                return CycleOutput(commands=(*arm, Command("home", s.to_ned_m[2])))
             return CycleOutput(commands=(*arm, Command("takeoff", s.to_ned_m[2])))
         st = self._lift_start
+        assert st is not None
+        if p.lift_by_attitude and not self._released:
+            if pos[2] < st[2] - p.release_rise_m:
+                self._released = True
+            else:
+                # Still on the wire: the robot cannot move along or across it, so what the
+                # position reads moving is the estimate's own walk: the start follows it.
+                st = self._lift_start = (pos[0], pos[1], st[2])
         if not self._drift_done:
             self._drift_m = max(self._drift_m, math.hypot(pos[0] - st[0], pos[1] - st[1]))
             if self.conductors[s.conductor].distance_m(pos) >= p.min_clearance_m:
@@ -836,7 +914,10 @@ class WorkCycle:
                 self._event(
                     now_s, "lift_off", f"clear of {s.conductor}: drift {self._drift_m * 100:.1f} cm"
                 )
-        if landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR):
+        if p.lift_by_attitude:
+            if not armed:
+                return CycleOutput()  # the arm not done yet
+        elif landed_state not in (MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_IN_AIR):
             return CycleOutput()  # the take-off has not started: nothing to steer yet
         # Paused once clear of the conductor: the height there held (module doc).
         hold = self.pause.paused and self._drift_done
@@ -854,6 +935,12 @@ class WorkCycle:
             self._next(now_s)
             return CycleOutput(setpoint=CycleSetpoint((0.0, 0.0, 0.0), self._lift_yaw_rad))
         a = self.hover_accel_ne_m_s2 or (0.0, 0.0)
+        if p.lift_by_attitude:
+            if not (self._drift_done and landed_state == MAV_LANDED_STATE_IN_AIR):
+                return CycleOutput(setpoint=self._lean(now_s, pos, vel, a, err_d))
+            # Clear of the conductor: velocity setpoints from here. ArduCopter's velocity
+            # controller starts its integrator from the lean flown, which holds the wind.
+            a = (0.0, 0.0)
         ref = self._ref
         if ref is None:
             ref = WindReference()
@@ -876,6 +963,57 @@ class WorkCycle:
         an, ae = _clip_length(ref.accel * a[0], ref.accel * a[1], p.max_accel_m_s2)
         vd = _clip(p.vertical_gain_1_s * err_d, p.climb_m_s)
         return CycleOutput(setpoint=CycleSetpoint((vn, ve, vd), self._lift_yaw_rad, (an, ae, 0.0)))
+
+    def _lean(
+        self, now_s: float, pos: Vec3, vel: Vec3, hover_ne: tuple[float, float], err_d: float
+    ) -> CycleSetpoint:
+        """The attitude lift-off's setpoint: the hover's lean against the wind with a PID on
+        the position held (the start, upwind across the line as ``upwind_offset_ne_m``), and
+        the climb."""
+        p = self.params
+        st = self._lift_start
+        assert st is not None
+        ln, le = upwind_offset_ne_m(
+            hover_ne, self._lift_yaw_rad, p.lean_upwind_s2, p.max_lean_upwind_m
+        )
+        en, ee = st[0] + ln - pos[0], st[1] + le - pos[1]
+        dt_s = 0.0 if math.isnan(self._lean_t_s) else min(max(now_s - self._lean_t_s, 0.0), 0.2)
+        self._lean_t_s = now_s
+        lim = p.max_accel_m_s2
+        if self._released:
+            i_n, i_e = self._lean_i_ne
+            self._lean_i_ne = _clip_length(
+                i_n + p.lean_int_gain_1_s3 * en * dt_s, i_e + p.lean_int_gain_1_s3 * ee * dt_s, lim
+            )
+            bn, be = self._vel_bias_ne_m_s
+            cn, ce = _clip_length(
+                p.lean_pos_gain_1_s2 * en
+                - p.lean_vel_gain_1_s * (vel[0] - bn)
+                + self._lean_i_ne[0],
+                p.lean_pos_gain_1_s2 * ee
+                - p.lean_vel_gain_1_s * (vel[1] - be)
+                + self._lean_i_ne[1],
+                lim,
+            )
+        else:
+            cn = ce = 0.0  # held by the wire: the hover's lean alone
+        # The thrust also accelerates the robot up as it lets go (the autopilot's height
+        # controller has wound up while the wire held it): the same lean would push sideways
+        # by as much more, so the lean is taken against the thrust's measured vertical part.
+        if math.isnan(self._lean_vd) or dt_s <= 0.0:
+            up_m_s2 = self._lean_up_m_s2
+        else:
+            raw = -(vel[2] - self._lean_vd) / dt_s
+            k = 1.0 - math.exp(-dt_s / p.lean_accel_filter_s)
+            up_m_s2 = self._lean_up_m_s2 + k * (raw - self._lean_up_m_s2)
+        self._lean_vd, self._lean_up_m_s2 = vel[2], up_m_s2
+        scale = GRAVITY_M_S2 / max(GRAVITY_M_S2 + up_m_s2, 0.5 * GRAVITY_M_S2)
+        lean = lean_angles_rad(
+            ((hover_ne[0] + cn) * scale, (hover_ne[1] + ce) * scale), self._lift_yaw_rad
+        )
+        climb = p.climb_m_s if pos[2] < st[2] - p.release_rise_m else p.release_climb_m_s
+        vd = _clip(p.vertical_gain_1_s * err_d, climb)
+        return CycleSetpoint((0.0, 0.0, vd), self._lift_yaw_rad, lean_rp_rad=lean)
 
     # --- bookkeeping --------------------------------------------------------------------------
 
@@ -913,6 +1051,8 @@ class WorkCycle:
         s = self.step
         self._touched = self._disarm_sent = self._armed_sent = self._drift_done = False
         self._lift_start, self._drift_m, self._ref = None, 0.0, None
+        self._lean_i_ne, self._lean_t_s, self._released = (0.0, 0.0), math.nan, False
+        self._lean_vd, self._lean_up_m_s2 = math.nan, 0.0
         self._still_since_s, self._still_vel_sum, self._still_n = math.nan, (0.0, 0.0), 0
         self._vel_bias_ne_m_s = (0.0, 0.0)
         self._last_vel, self._hover_t_s = None, math.nan

@@ -83,7 +83,7 @@ from fplir_companion.mission.cycle import (
     WorkCycle,
 )
 from fplir_companion.mission.logic import Event, Setpoint
-from fplir_companion.mission.plan import PlannedFlight, PlannedStep, PlannedWalk
+from fplir_companion.mission.plan import PlannedFlight, PlannedLiftOff, PlannedStep, PlannedWalk
 from fplir_companion.mission.stale import StaleWatch
 from fplir_companion.mission.wheels import DEADMAN_TEXT_PREFIX, WALK_REFRESH_S
 from fplir_companion.service.clock import PhaseDeadline
@@ -97,7 +97,12 @@ from fplir_companion.service.contracts import (
     ServiceReport,
     TelemetrySink,
 )
-from fplir_companion.service.link import open_service_link, takeoff_to
+from fplir_companion.service.link import (
+    home_position,
+    open_service_link,
+    read_climb_limits,
+    takeoff_to,
+)
 from fplir_companion.service.loop import ServiceLoop, Step
 from fplir_companion.service.notify import SystemdNotifier
 from fplir_companion.service.path_service import PathService
@@ -269,6 +274,7 @@ class _CycleRunner:
         )
         #: Whether the plan walks: then the autopilot's walking output is checked first.
         self.walks = any(isinstance(s, PlannedWalk) for s in plan)
+        self.lifts = any(isinstance(s, PlannedLiftOff) for s in plan)
 
     async def run(self) -> CycleReport:
         self._flush()
@@ -332,6 +338,15 @@ class _CycleRunner:
                 if hb is None:  # stopped before the autopilot answered: nothing flown
                     return
                 await self.loop.during(self.loop.walk.check(self.cfg.mavlink.sysid))
+            # --- the lift-off by attitude on ArduPilot (mission.cycle), its climb scale read ---
+            if self.lifts:
+                hb = await self.loop.wait_autopilot(self.stop, self.opts.heartbeat_timeout_s)
+                if hb is None:
+                    return
+                fl = self.link.flavour
+                if fl is not None and fl.name == "ardupilot":
+                    await self.loop.during(read_climb_limits(self.link))
+                    cyc.params = replace(cyc.params, lift_by_attitude=True)
             # --- progress (service.progress): a restart resumes the step it was in ---
             if self.opts.tracker is not None:
                 resumed = await resume_cycle(self.opts.tracker, self.link, cyc, self.ntf)
@@ -456,6 +471,12 @@ class _CycleRunner:
                     "takeoff",
                     f"to {-cmd.value:.2f} m up: {above_home_m:.2f} m above home "
                     f"({-cmd.value - above_home_m:.2f} m up)",
+                )
+            elif cmd.kind == "home":
+                home = await home_position(link)
+                self._event(
+                    "takeoff",
+                    f"by attitude to {-cmd.value:.2f} m up: home {-home.pos_ned_m[2]:.2f} m up",
                 )
             else:
                 # The command in force from now: refreshes (of it, never of the one before)
@@ -651,7 +672,7 @@ class _LineStep(Step):
             # The step's last setpoint (a lift-off's stop at the hover height): the next
             # flight's own stream takes over.
             self.last_sp, r._last_sp_t = None, None
-        return Setpoint(sp.vel_ned_m_s, sp.accel_ned_m_s2, sp.yaw_rad)
+        return Setpoint(sp.vel_ned_m_s, sp.accel_ned_m_s2, sp.yaw_rad, lean_rp_rad=sp.lean_rp_rad)
 
     def work(self) -> Coroutine[Any, Any, None] | None:
         if not self.commands:
@@ -690,7 +711,7 @@ class _LineStep(Step):
             return None
         self.r._count(t)
         sp = self.last_sp
-        return Setpoint(sp.vel_ned_m_s, sp.accel_ned_m_s2, sp.yaw_rad)
+        return Setpoint(sp.vel_ned_m_s, sp.accel_ned_m_s2, sp.yaw_rad, lean_rp_rad=sp.lean_rp_rad)
 
     def _arrivals(self) -> None:
         """Positions count as fresh when they arrive (the loop's clock), stepped or not: a

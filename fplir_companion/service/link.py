@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal
 
-from fplir_companion.errors import ConfigError, LinkError, MissionError
+from fplir_companion.errors import AutopilotSetupError, ConfigError, LinkError, MissionError
 from fplir_companion.files.config import CompanionConfig
 from fplir_companion.files.keyfile import read_key
 from fplir_companion.mavlink import codec
@@ -157,6 +157,54 @@ async def takeoff_to(link: MavlinkLink, target_down_m: float) -> float:
     else:
         await link.takeoff(above_home_m)
     return above_home_m
+
+
+#: ArduCopter's climb limits that scale SET_ATTITUDE_TARGET's thrust as a climb rate (cm/s).
+CLIMB_LIMIT_PARAMS = ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN")
+#: GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust taken as a thrust, not a climb rate.
+GUID_OPTIONS_THRUST_AS_THRUST = 8
+
+
+async def _param(link: MavlinkLink, name: str) -> float:
+    try:
+        return (await link.read_param(name)).value
+    except MissionError as exc:
+        raise AutopilotSetupError(
+            f"ArduCopter {name} cannot be read: {exc}; the lift-off by attitude depends on it, "
+            f"nothing flown"
+        ) from None
+
+
+async def read_climb_limits(link: MavlinkLink) -> tuple[float, float]:
+    """Before a mission that lifts off on ArduPilot: check that ArduCopter reads
+    SET_ATTITUDE_TARGET's thrust as a climb rate (GUID_OPTIONS bit 3 clear: set, the
+    lift-off's 0.56 would be 56 % of full thrust), and read WPNAV_SPEED_UP and WPNAV_SPEED_DN
+    into ``link.climb_limits_m_s`` (m/s): the climb rate is sent as a share of them
+    (``codec.climb_thrust``), so a lift-off on another value would climb at another speed.
+
+    Raises
+    ------
+    AutopilotSetupError
+        One cannot be read, or is wrong (one line naming it).
+    """
+    options = await _param(link, "GUID_OPTIONS")
+    if int(options) & GUID_OPTIONS_THRUST_AS_THRUST:
+        raise AutopilotSetupError(
+            f"ArduCopter GUID_OPTIONS is {options:g}: its bit 3 (8) reads SET_ATTITUDE_TARGET's "
+            f"thrust as a thrust, and the lift-off sends a climb rate; it needs bit 3 clear"
+        )
+    got: list[float] = []
+    for name in CLIMB_LIMIT_PARAMS:
+        value = await _param(link, name)
+        if not value > 0.0:
+            raise AutopilotSetupError(
+                f"ArduCopter {name} is {value:g}: the lift-off climbs by a share of it, so it "
+                f"needs > 0 cm/s"
+            )
+        got.append(value / 100.0)
+    link.climb_limits_m_s = (got[0], got[1])
+    log.info("ArduCopter climb limits %.2f m/s up, %.2f m/s down", got[0], got[1])
+    return link.climb_limits_m_s
 
 
 async def lock_home_here(link: MavlinkLink) -> None:

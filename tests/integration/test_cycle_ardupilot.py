@@ -84,18 +84,15 @@ def test_short_cycle_on_arducopter_lands_walks_and_lifts_off() -> None:
     assert phases == ["FLY", "LAND", "ON_LINE", "WALK", "LIFT_OFF", "DONE"], phases
     print({k: round(v, 4) for k, v in r.items()})
     # Home locked on the ground where the cycle first armed (ArduCopter would otherwise move
-    # it to the wire at the arming there): the lift-off's NAV_TAKEOFF altitude is measured
-    # from it, and an RTL would go back there, not down onto the conductor.
+    # it to the wire at the arming there): an RTL would go back there, not down onto the
+    # conductor. The lift-off is ArduCopter's angle control taking off on a climbing attitude
+    # (no NAV_TAKEOFF), and reaches the planned hover height.
     lift = next(s for s in plan if isinstance(s, PlannedLiftOff))
     (takeoff,) = _events(report, "takeoff")
-    m = re.fullmatch(
-        r"to (?P<up>[\d.]+) m up: (?P<above>[\d.]+) m above home \((?P<home>-?[\d.]+) m up\)",
-        takeoff,
-    )
+    m = re.fullmatch(r"by attitude to (?P<up>[\d.]+) m up: home (?P<home>-?[\d.]+) m up", takeoff)
     assert m is not None, takeoff
     assert float(m["up"]) == pytest.approx(-lift.to_ned_m[2], abs=0.01)
     assert float(m["home"]) == pytest.approx(0.0, abs=0.1)
-    assert float(m["above"]) == pytest.approx(-lift.to_ned_m[2], abs=0.1)
     # The walk: its wheels driven by ArduCopter's SERVO9 (RC pass-through of the override).
     walks = _events(report, "walk")
     assert any("stopped at 23." in t for t in walks), walks

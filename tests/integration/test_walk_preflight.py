@@ -4,7 +4,8 @@ anything moves.
 The SITL plays ArduCopter with the line; a ground station (sysid 255) sets one parameter wrong
 by PARAM_SET (confirmed by the SITL's PARAM_VALUE): ``SERVO9_FUNCTION`` 0 (no output passes
 the walk's channel through), ``RC_OVERRIDE_TIME`` 3 (an override outlives the wheels' 0.4 s
-deadman), ``MAV_GCS_SYSID`` 255 (overrides from the service ignored). ``run --config C
+deadman), ``MAV_GCS_SYSID`` 255 (overrides from the service ignored), ``GUID_OPTIONS`` 8 (the
+lift-off's climb rate would be read as a thrust). ``run --config C
 --mission M`` (the short cycle, which walks) must then exit 2 with one line naming the
 parameter, its value and what it must be, no traceback, and the vehicle never armed: the
 ground station watches every HEARTBEAT from the service's start to its end.
@@ -67,6 +68,13 @@ def _set_param(pilot: Pilot, name: str, value: float) -> None:
             255.0,
             "fplir-companion: ArduCopter MAV_GCS_SYSID is 255: ArduCopter takes RC overrides "
             "only from that system, so it needs 1 (the service's mavlink.sysid)",
+        ),
+        (
+            "GUID_OPTIONS",
+            8.0,
+            "fplir-companion: ArduCopter GUID_OPTIONS is 8: its bit 3 (8) reads "
+            "SET_ATTITUDE_TARGET's thrust as a thrust, and the lift-off sends a climb rate; it "
+            "needs bit 3 clear",
         ),
     ],
 )

@@ -10,6 +10,7 @@ across and along the line.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -29,6 +30,7 @@ from fplir_companion.mission.cycle import (
     PositionGains,
     WindReference,
     WorkCycle,
+    lean_angles_rad,
     measured_hover_accel_ne_m_s2,
     on_axis_ne_m,
     upwind_offset_ne_m,
@@ -95,13 +97,19 @@ def _fly(cycle: WorkCycle, sim: Simulation, until: CyclePhase, max_s: float) -> 
             elif c.kind == "takeoff":
                 # Measured from the home the autopilot moved to where it armed (on the wire).
                 assert ap.takeoff(ap.home_ned_m[2] - c.value, sim.time_s).accepted
+            elif c.kind == "home":
+                pass  # the runner's report of home; nothing for the autopilot
             else:
                 sim.command_walk(c.value)
                 wheels.commanded(c.value, sim.time_s)
         again = wheels.due(sim.time_s)
         if again is not None:
             sim.command_walk(again)
-        if out.setpoint is not None:
+        if out.setpoint is not None and out.setpoint.lean_rp_rad is not None:
+            sp = out.setpoint
+            roll, pitch = sp.lean_rp_rad
+            ap.set_attitude_target(roll, pitch, sp.yaw_rad, -sp.vel_ned_m_s[2], sim.time_s)
+        elif out.setpoint is not None:
             sp = out.setpoint
             target = GuidedTarget(
                 "vel",
@@ -424,10 +432,12 @@ def _hold(sim: Simulation, yaw_rad: float, duration_s: float) -> None:
 @pytest.mark.parametrize(
     "wind_ned_m_s", [(0.0, 5.0, 0.0), (5.0, 0.0, 0.0)], ids=["across", "along"]
 )
+@pytest.mark.parametrize("by_attitude", [False, True], ids=["takeoff", "attitude"])
 def test_the_short_cycle_meets_its_goals_in_5_m_s_of_wind(
-    wind_ned_m_s: tuple[float, float, float],
+    wind_ned_m_s: tuple[float, float, float], by_attitude: bool
 ) -> None:
     cycle, line = _plan(SHORT)
+    cycle.params = replace(cycle.params, lift_by_attitude=by_attitude)
     sim = Simulation(SimConfig(line=line, wind=Wind(wind_ned_m_s)))
     cycle.flight_done(0.0)
     landing = cycle.step
@@ -444,3 +454,78 @@ def test_the_short_cycle_meets_its_goals_in_5_m_s_of_wind(
     assert got["walk_end_error_m"] <= 0.05
     assert got["lift_off_drift_m"] <= 0.05
     assert not sim.collision
+
+
+# --- the lift-off by attitude (ArduPilot) ----------------------------------------------------
+
+
+def test_the_lean_is_arducopter_s_conversion_of_the_acceleration() -> None:
+    # Pushed 1.25 m/s² north, heading north: nose down by atan(1.25 / g), no roll.
+    roll, pitch = lean_angles_rad((PUSH_5_M_S, 0.0), 0.0)
+    assert (roll, pitch) == (pytest.approx(0.0), pytest.approx(-math.atan(PUSH_5_M_S / G)))
+    # East, heading north: right side down; the roll's acceleration scaled by cos(pitch) = 1.
+    roll, pitch = lean_angles_rad((0.0, PUSH_5_M_S), 0.0)
+    assert (roll, pitch) == (pytest.approx(math.atan(PUSH_5_M_S / G)), pytest.approx(0.0))
+    # North, heading east: north is the robot's left, so left side down.
+    roll, pitch = lean_angles_rad((PUSH_5_M_S, 0.0), math.pi / 2)
+    assert (roll, pitch) == (
+        pytest.approx(-math.atan(PUSH_5_M_S / G)),
+        pytest.approx(0.0, abs=1e-12),
+    )
+    # Both: pitch first, then the roll of the right-hand part at cos(pitch).
+    roll, pitch = lean_angles_rad((1.0, 2.0), 0.0)
+    assert pitch == pytest.approx(-math.atan(1.0 / G))
+    assert roll == pytest.approx(math.atan(2.0 * math.cos(pitch) / G))
+
+
+def test_the_attitude_lift_off_arms_then_climbs_leaning_into_the_measured_wind() -> None:
+    cycle, lift = _only(PlannedLiftOff)
+    assert isinstance(lift, PlannedLiftOff)
+    cycle.params = replace(cycle.params, lift_by_attitude=True)
+    p = cycle.params
+    cycle.hover_accel_ne_m_s2 = (0.0, -PUSH_5_M_S)
+    start = (lift.from_ned_m[0], lift.from_ned_m[1] + 0.044, lift.from_ned_m[2] + 0.35)
+    att = (-math.atan(PUSH_5_M_S / G), 0.0, 0.0)
+    still = (0.0, 0.0, 0.0)
+    ground = MAV_LANDED_STATE_ON_GROUND
+    cycle.on_state(50.0 - p.lift_still_s, start, still, att, ground, False)
+    out = cycle.on_state(50.0, start, still, att, ground, False)
+    # Arm, and home reported; no NAV_TAKEOFF (ArduCopter takes off on the climbing attitude).
+    assert [(c.kind, c.value) for c in out.commands] == [
+        ("arm", 0.0),
+        ("home", pytest.approx(lift.to_ned_m[2])),
+    ]
+    assert out.setpoint is None
+    # Not armed yet: nothing.
+    out = cycle.on_state(50.05, start, still, att, ground, False)
+    assert out.setpoint is None and out.commands == ()
+    # Armed on the wire: the hover's lean (west: left side down) and the climb, heading kept.
+    # The estimate's walk along the wire moves the start with it: no correction on the wire.
+    walked = (start[0] + 0.01, start[1] - 0.01, start[2])
+    out = cycle.on_state(50.10, walked, (0.02, -0.01, 0.0), att, ground, True)
+    sp = out.setpoint
+    assert sp is not None and sp.lean_rp_rad is not None
+    assert sp.lean_rp_rad == pytest.approx((-math.atan(PUSH_5_M_S / G), 0.0))
+    assert sp.vel_ned_m_s[2] == pytest.approx(-p.climb_m_s)
+    assert sp.yaw_rad == 0.0
+    assert cycle._lift_start == (walked[0], walked[1], start[2])
+    # Off the wire (risen 5 cm), blown 2 cm east: leaning farther west than the hover, the
+    # held point upwind (west) of the start, 2.8 cm per m/s² of push across: 3.5 cm.
+    off = (walked[0], walked[1] + 0.02, start[2] - 0.05)
+    out = cycle.on_state(50.15, off, still, att, MAV_LANDED_STATE_IN_AIR, True)
+    sp = out.setpoint
+    assert sp is not None and sp.lean_rp_rad is not None
+    upwind_m = min(p.lean_upwind_s2 * PUSH_5_M_S, p.max_lean_upwind_m)
+    assert upwind_m == pytest.approx(0.035)
+    want_e = -PUSH_5_M_S + p.lean_pos_gain_1_s2 * (-upwind_m - 0.02)
+    assert sp.lean_rp_rad[0] == pytest.approx(math.atan(want_e / G), abs=1e-3)
+    assert sp.lean_rp_rad[1] == pytest.approx(0.0, abs=1e-9)
+    # Clear of the conductor: velocity setpoints (ArduCopter's integrator holds the lean).
+    conductor = cycle.conductors[lift.conductor]
+    high = (off[0], off[1], start[2] - 2.0)
+    assert conductor.distance_m(high) >= p.min_clearance_m
+    out = cycle.on_state(52.0, high, (0.0, 0.0, -0.3), att, MAV_LANDED_STATE_IN_AIR, True)
+    sp = out.setpoint
+    assert sp is not None and sp.lean_rp_rad is None
+    assert sp.accel_ned_m_s2 == pytest.approx((0.0, 0.0, 0.0))
+    assert any(r.name == "lift_off_drift_m" for r in cycle.results)

@@ -218,3 +218,47 @@ def test_a_flight_input_as_walk_rc_channel_is_one_line_and_exit_2(
         f"fplir-companion: {cfg}: mission.walk_rc_channel: 3: use an RC channel of 9..16 "
         "(1-8 are ArduCopter's flight inputs: roll, pitch, throttle, yaw and the modes)\n"
     )
+
+
+# --- the attitude lift-off's climb scale (service.link.read_climb_limits) ---------------------
+
+
+class _ClimbLink(_Link):
+    climb_limits_m_s = (2.5, 1.5)
+
+
+def test_the_climb_limits_are_read_in_m_s() -> None:
+    from fplir_companion.service.link import read_climb_limits
+
+    params = {"GUID_OPTIONS": 0.0, "WPNAV_SPEED_UP": 150.0, "WPNAV_SPEED_DN": 80.0}
+    link = _ClimbLink(ARDUPILOT, params)
+    got = asyncio.run(read_climb_limits(link))  # type: ignore[arg-type]
+    assert got == link.climb_limits_m_s == (pytest.approx(1.5), pytest.approx(0.8))
+    assert link.read == ["GUID_OPTIONS", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN"]
+    # Other GUID_OPTIONS bits are no concern of the lift-off.
+    assert asyncio.run(read_climb_limits(_ClimbLink(ARDUPILOT, {**params, "GUID_OPTIONS": 7.0})))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("params", "says"),
+    [
+        ({"GUID_OPTIONS": 8.0}, "ArduCopter GUID_OPTIONS is 8: its bit 3 (8) reads "),
+        ({"GUID_OPTIONS": 0.0, "WPNAV_SPEED_UP": 0.0}, "ArduCopter WPNAV_SPEED_UP is 0: "),
+        (
+            {"GUID_OPTIONS": 0.0, "WPNAV_SPEED_UP": 250.0},
+            "ArduCopter WPNAV_SPEED_DN cannot be read",
+        ),
+        ({}, "ArduCopter GUID_OPTIONS cannot be read: no PARAM_VALUE"),
+    ],
+)
+def test_a_climb_limit_that_is_wrong_or_silent_is_one_line(
+    params: dict[str, float], says: str
+) -> None:
+    from fplir_companion.service.link import read_climb_limits
+
+    link = _ClimbLink(ARDUPILOT, params)
+    with pytest.raises(AutopilotSetupError) as err:
+        asyncio.run(read_climb_limits(link))  # type: ignore[arg-type]
+    msg = str(err.value)
+    assert msg.startswith(says) and "\n" not in msg
+    assert link.climb_limits_m_s == (2.5, 1.5)  # nothing half-read kept
