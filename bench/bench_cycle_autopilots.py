@@ -44,7 +44,7 @@ from typing import Any
 from fplir_companion.errors import FplirError
 from fplir_companion.files.config import load_config
 from fplir_companion.files.pathfile import config_dir
-from fplir_companion.guidance.conductors import Conductor, point_along
+from fplir_companion.guidance.conductors import Conductor, arc_length_at
 from fplir_companion.mavlink.groundstation import GroundStation
 from fplir_companion.mission.cycle import CycleParams
 from fplir_companion.mission.plan import PlannedLanding, PlannedLiftOff, PlannedWalk
@@ -123,11 +123,7 @@ def _arc_m(c: Conductor, pos_ned_m: list[float], guess_m: float) -> float:
     """Arc length along ``c`` of the wheels above the CG at ``pos_ned_m`` (Newton steps on
     ``point_along``, as the cycle measures its walk)."""
     wheel = (pos_ned_m[0], pos_ned_m[1], pos_ned_m[2] - WHEEL_OFFSET_M)
-    at = guess_m
-    for _ in range(4):
-        q, t = point_along(c, min(max(at, 0.0), c.length_m))
-        at += sum((wheel[k] - q[k]) * t[k] for k in range(3))
-    return at
+    return arc_length_at(c, wheel, guess_m, steps=4)
 
 
 def _walk_speed_errors(

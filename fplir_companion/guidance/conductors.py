@@ -571,6 +571,18 @@ def point_along(conductor: Conductor, at_m: float) -> tuple[Vec3, Vec3]:
     return add_scaled(a, d, t), (d[0] / n, d[1] / n, d[2] / n)
 
 
+def arc_length_at(conductor: Conductor, point_ned_m: Vec3, guess_m: float, steps: int = 3) -> float:
+    """The arc length along ``conductor`` nearest ``point_ned_m`` (m), from ``guess_m``: Newton
+    steps on ``point_along``, each moving the guess by the point's offset along the tangent.
+    Near the conductor (a wheel on it, a robot walking it) a few steps converge; the result is
+    clamped to the span only inside each step, so a point past an end reads past it."""
+    at = guess_m
+    for _ in range(steps):
+        q, t = point_along(conductor, min(max(at, 0.0), conductor.length_m))
+        at += sum((point_ned_m[k] - q[k]) * t[k] for k in range(3))
+    return at
+
+
 # ------------------------------------------------------------------------------ towers
 
 
