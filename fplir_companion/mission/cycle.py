@@ -96,19 +96,25 @@ wind on the wire).
   the wire holds the robot: the start follows the position read there (the robot cannot move
   along or across the wire; what moves is the estimate's walk, 2-2.5 cm/s on ArduCopter). Once
   the CG has risen ``release_rise_m`` the wheels have let go, and a PID on the position
-  (``lean_*_gain``, the measured velocity less its bias) adds to the lean, holding a point
-  ``lean_upwind_s2`` per m/s² of the push across the line upwind of the start, at most
-  ``max_lean_upwind_m`` (3.5 cm: the leaning body's slot crosses the wire diagonally as it
-  climbs, and a vertical climb in 5 m/s across the line brought the slot's wall onto the wire
-  on ArduCopter). The lean is taken against the thrust's vertical part measured from the climb's
-  acceleration (``lean_accel_filter_s``): ArduCopter's height controller winds up while the
-  wire holds the robot, and lets go with a surge of up to 0.7 m/s. Clear of the conductor the
-  cycle goes back to velocity setpoints without the wind reference: ArduCopter starts its
-  velocity controller's integrator from the lean flown (AC_PosControl's NE_init_controller).
-  No NAV_TAKEOFF is sent (the ``home`` command only has the runner report home, locked on the
-  ground). Measured on ArduCopter (short lift-offs of land-lift, 2026-12-21): still air 0.4 cm
-  of drift, 5 m/s along the line 2.1 cm, across it 4.3 and 4.7 cm, no collision; NAV_TAKEOFF
-  there drifted 21-23 cm along and hit the wire across.
+  (``lean_*_gain``, the measured velocity less its bias) adds to the lean. The point it holds
+  moves upwind across the line as the robot rises, along the leaning body's up axis (tan of the
+  lean per metre: the body's slot, tilted with it, then slides along the wire instead of
+  across it), flattening into at most ``max_lean_upwind_m`` (3 cm), its velocity fed forward. A
+  vertical climb in 5 m/s across the line crosses the slot diagonally, 11.5 cm of its 12 cm at
+  the bottom, and on ArduCopter, whose release swings the robot a centimetre or two, the slot's
+  wall met the wire with 0 and 1 cm of offset and cleared it with 2 cm. The lean is taken
+  against the thrust's vertical part measured from the climb's acceleration
+  (``lean_accel_filter_s``): ArduCopter's height controller winds up while the wire holds the
+  robot, and lets go with a surge of up to 0.7 m/s. Clear of the conductor the cycle goes back
+  to velocity setpoints without the wind reference: ArduCopter starts its velocity
+  controller's integrator from the lean flown (AC_PosControl's NE_init_controller). No
+  NAV_TAKEOFF is sent (the ``home`` command only has the runner report home, locked on the
+  ground). On PX4 the lift-off is NAV_TAKEOFF in PX4's Takeoff mode, armed in Hold (the
+  runner: PX4 arms in OFFBOARD only with a live setpoint stream); its setpoints while Takeoff
+  climbs are PX4's to ignore. Measured on ArduCopter (the lift-off of a short land-and-lift mission on A1 of
+  two-spans, 2026-12-21): still air 0.4 cm of drift, 5 m/s along the line 2.1 cm, across it
+  3.1 and 4.0 cm (either side), no collision; NAV_TAKEOFF there drifted 21-23 cm along and hit
+  the wire across.
 
 **Ground-station commands on the line** (``on_abort``, ``on_pause``, ``on_resume``,
 ``on_path``; the request and its answer are ``service.commands``'; in a flight they are
@@ -148,7 +154,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Literal
 
-from fplir_companion.guidance.conductors import Conductor, point_along
+from fplir_companion.guidance.conductors import Conductor, arc_length_at
 from fplir_companion.guidance.vec import Vec3
 from fplir_companion.mavlink.constants import (
     MAV_LANDED_STATE_IN_AIR,
@@ -265,6 +271,13 @@ class CycleParams:
         The attitude lift-off's horizontal law: the lean's acceleration is the hover's against
         the wind plus these gains times the position error, the measured velocity (less its
         bias) and the position error's integral; the correction at most ``max_accel_m_s2``.
+    release_climb_m_s, release_rise_m:
+        The attitude lift-off's climb while the wire holds the robot, and the rise of the CG
+        that says the wheels have let go (then ``climb_m_s``).
+    lean_accel_filter_s:
+        Time constant of the low-pass on the climb's acceleration the lean is taken against.
+    max_lean_upwind_m:
+        At most this far upwind across the line the attitude lift-off's held point moves.
     """
 
     wheel_offset_m: float = 0.35
@@ -296,8 +309,7 @@ class CycleParams:
     release_climb_m_s: float = 0.3
     release_rise_m: float = 0.02
     lean_accel_filter_s: float = 0.1
-    lean_upwind_s2: float = 0.028
-    max_lean_upwind_m: float = 0.035
+    max_lean_upwind_m: float = 0.03
 
 
 @dataclass(frozen=True, slots=True)
@@ -816,10 +828,7 @@ class WorkCycle:
         p = self.params
         c = self.conductors[s.conductor]
         wheel = (pos[0], pos[1], pos[2] - p.wheel_offset_m)
-        at = s.from_m if math.isnan(self._at_m) else self._at_m
-        for _ in range(3):
-            q, tq = point_along(c, min(max(at, 0.0), c.length_m))
-            at += sum((wheel[k] - q[k]) * tq[k] for k in range(3))
+        at = arc_length_at(c, wheel, s.from_m if math.isnan(self._at_m) else self._at_m)
         self._at_m = at
         togo = s.to_m - at
         sign = 1.0 if togo > 0.0 else -1.0
@@ -973,9 +982,21 @@ class WorkCycle:
         p = self.params
         st = self._lift_start
         assert st is not None
-        ln, le = upwind_offset_ne_m(
-            hover_ne, self._lift_yaw_rad, p.lean_upwind_s2, p.max_lean_upwind_m
-        )
+        # The held point moves upwind across the line as the robot rises, along the leaning
+        # body's up axis (tan of the lean per metre risen, so the wire stays on the slot's
+        # centre line), flattening smoothly into at most ``max_lean_upwind_m`` (tanh); its
+        # velocity is fed forward.
+        rise_m = max(st[2] - pos[2], 0.0)
+        axis_n, axis_e = upwind_offset_ne_m(hover_ne, self._lift_yaw_rad, 1.0 / GRAVITY_M_S2, 1.0)
+        slope = math.hypot(axis_n, axis_e)  # tan of the lean across the line
+        m = p.max_lean_upwind_m
+        ln = le = tn = te = 0.0
+        if slope > 0.0 and m > 0.0:
+            x = rise_m * slope / m
+            k_off = m * math.tanh(x) / slope  # metres upwind per unit of (axis_n, axis_e)
+            k_vel = max(-vel[2], 0.0) / math.cosh(x) ** 2
+            ln, le = k_off * axis_n, k_off * axis_e
+            tn, te = k_vel * axis_n, k_vel * axis_e
         en, ee = st[0] + ln - pos[0], st[1] + le - pos[1]
         dt_s = 0.0 if math.isnan(self._lean_t_s) else min(max(now_s - self._lean_t_s, 0.0), 0.2)
         self._lean_t_s = now_s
@@ -988,10 +1009,10 @@ class WorkCycle:
             bn, be = self._vel_bias_ne_m_s
             cn, ce = _clip_length(
                 p.lean_pos_gain_1_s2 * en
-                - p.lean_vel_gain_1_s * (vel[0] - bn)
+                - p.lean_vel_gain_1_s * (vel[0] - bn - tn)
                 + self._lean_i_ne[0],
                 p.lean_pos_gain_1_s2 * ee
-                - p.lean_vel_gain_1_s * (vel[1] - be)
+                - p.lean_vel_gain_1_s * (vel[1] - be - te)
                 + self._lean_i_ne[1],
                 lim,
             )

@@ -509,17 +509,29 @@ def test_the_attitude_lift_off_arms_then_climbs_leaning_into_the_measured_wind()
     assert sp.vel_ned_m_s[2] == pytest.approx(-p.climb_m_s)
     assert sp.yaw_rad == 0.0
     assert cycle._lift_start == (walked[0], walked[1], start[2])
-    # Off the wire (risen 5 cm), blown 2 cm east: leaning farther west than the hover, the
-    # held point upwind (west) of the start, 2.8 cm per m/s² of push across: 3.5 cm.
+    # Off the wire (risen 5 cm), blown 2 cm east: leaning farther west than the hover. The held
+    # point has moved upwind (west) along the leaning body's axis: 5 cm x tan(lean), flattened
+    # into 3 cm (m tanh(x / m)); its velocity, the climb's times tan(lean) (x sech²), fed forward.
     off = (walked[0], walked[1] + 0.02, start[2] - 0.05)
-    out = cycle.on_state(50.15, off, still, att, MAV_LANDED_STATE_IN_AIR, True)
+    climbing = (0.0, 0.0, -0.3)
+    out = cycle.on_state(50.15, off, climbing, att, MAV_LANDED_STATE_IN_AIR, True)
     sp = out.setpoint
     assert sp is not None and sp.lean_rp_rad is not None
-    upwind_m = min(p.lean_upwind_s2 * PUSH_5_M_S, p.max_lean_upwind_m)
-    assert upwind_m == pytest.approx(0.035)
-    want_e = -PUSH_5_M_S + p.lean_pos_gain_1_s2 * (-upwind_m - 0.02)
-    assert sp.lean_rp_rad[0] == pytest.approx(math.atan(want_e / G), abs=1e-3)
+    tan_lean = PUSH_5_M_S / G
+    m = p.max_lean_upwind_m
+    upwind_m = m * math.tanh(0.05 * tan_lean / m)
+    assert 0.0 < upwind_m < 0.05 * tan_lean
+    ff_m_s = 0.3 * tan_lean / math.cosh(0.05 * tan_lean / m) ** 2
+    err_e = -upwind_m - 0.02
+    integral_e = p.lean_int_gain_1_s3 * err_e * 0.05  # its first 50 ms off the wire
+    want_e = -PUSH_5_M_S + p.lean_pos_gain_1_s2 * err_e - p.lean_vel_gain_1_s * ff_m_s + integral_e
+    # The climb went from 0 to 0.3 m/s in 50 ms: 6 m/s² up, low-passed over 0.1 s, that the
+    # thrust gives too, so the lean is taken against g + that.
+    up_m_s2 = (1.0 - math.exp(-0.05 / p.lean_accel_filter_s)) * 0.3 / 0.05
+    want_e *= G / (G + up_m_s2)
+    assert sp.lean_rp_rad[0] == pytest.approx(math.atan(want_e / G), abs=1e-6)
     assert sp.lean_rp_rad[1] == pytest.approx(0.0, abs=1e-9)
+    assert sp.vel_ned_m_s[2] == pytest.approx(-p.climb_m_s)
     # Clear of the conductor: velocity setpoints (ArduCopter's integrator holds the lean).
     conductor = cycle.conductors[lift.conductor]
     high = (off[0], off[1], start[2] - 2.0)
