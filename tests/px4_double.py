@@ -27,9 +27,19 @@ ground or in the air, and what it answers:
   double models that choice (``docs/architecture.md``).
 - **Hold** holds the position where it was entered; **Land** descends at ``MPC_LAND_SPEED`` and
   disarms on touchdown (PX4 waits ``COM_DISARM_LAND``; the double disarms at once).
+- **Home** moves to where it arms, as PX4's does; HOME_POSITION reports it (its local position
+  and its altitude AMSL, ``home_alt_msl_m`` being the local origin's).
+- **The line** (``conductors``): the point vehicle is the robot's CG, its wheels
+  ``WHEEL_OFFSET_M`` above it. Descending with the wheels within ``GROOVE_HALF_WIDTH_M``
+  (horizontally) of a conductor, the wheels come to rest on it: the vehicle is then on the
+  ground as far as its rules go (ON_GROUND, disarm, arm, the Takeoff mode's climb off it).
+  Disarmed on a conductor it walks at ``walk_speed_m_s`` times the last MAV_CMD_DO_SET_ACTUATOR
+  param1 along the wire, braked when that command is older than ``walk_deadman_s`` (the robot's
+  motor controller's deadman, as ``docs/deploy.md`` asks of it).
 
 Not modelled: pre-flight checks, auto-disarm on the ground (``COM_DISARM_PRFLT``), RC, the
-land detector's delays, attitude, wind.
+land detector's delays, attitude, wind, the line's forces (a robot hanging on a wire is held
+there, level), collisions.
 """
 
 from __future__ import annotations
@@ -37,6 +47,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from fplir_companion.guidance.conductors import Conductor, arc_length_at, point_along
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.flavour import PX4
 
@@ -65,6 +76,10 @@ TAKEOFF_ACCEPT_M = 0.05
 POSITION_GAIN_1_S = 1.0
 #: Height above which the vehicle has left the ground (m).
 GROUND_M = 0.05
+#: The wheels' contact point above the CG (m), as the FPLIR's.
+WHEEL_OFFSET_M = 0.35
+#: The wheels' groove catches a wire within this of its centre, horizontally (m).
+GROOVE_HALF_WIDTH_M = 0.06
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +107,12 @@ class Px4Double:
     offboard_loss_mode: str = "AUTO_LOITER"  # COM_OBL_RC_ACT = 5 (Hold)
     mode: str = "POSCTL"
     armed: bool = False
+    #: Conductors the robot can land on and walk (see module doc).
+    conductors: tuple[Conductor, ...] = ()
+    walk_speed_m_s: float = 0.5
+    walk_deadman_s: float = 0.4
+    #: Home, local NED: where it last armed (the local origin until then).
+    home_ned_m: Vec3 = (0.0, 0.0, 0.0)
     pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
     vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
@@ -104,6 +125,10 @@ class Px4Double:
     _last_setpoint_s: float | None = None
     _sp_vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     _sp_pos_ned_m: Vec3 | None = None
+    _walk_cmd: float = 0.0
+    _walk_cmd_s: float = -math.inf
+    #: (conductor, arc length of the wheels, m) while resting on a conductor.
+    _on_wire: tuple[Conductor, float] | None = None
 
     # --- what it reports -----------------------------------------------------------------------
 
@@ -114,14 +139,28 @@ class Px4Double:
 
     @property
     def height_m(self) -> float:
-        """Height above home (m, up)."""
+        """Height above the local origin (m, up)."""
         return -self.pos_ned_m[2]
+
+    @property
+    def home_alt_msl(self) -> float:
+        """Home's altitude AMSL (m): HOME_POSITION's."""
+        return self.home_alt_msl_m - self.home_ned_m[2]
+
+    @property
+    def on_wire(self) -> str | None:
+        """The conductor the robot rests on, or None."""
+        return None if self._on_wire is None else self._on_wire[0].name
+
+    def _resting(self) -> bool:
+        """On the ground or on a conductor."""
+        return self.height_m <= GROUND_M or self._on_wire is not None
 
     @property
     def landed_state(self) -> int:
         """EXTENDED_SYS_STATE landed_state as PX4 sends it: ON_GROUND when landed, TAKEOFF or
         LANDING while its take-off or landing runs, IN_AIR otherwise."""
-        if self.height_m <= GROUND_M and not (self.armed and self._climbing()):
+        if self._resting() and not (self.armed and self._climbing()):
             return c.MAV_LANDED_STATE_ON_GROUND
         if self.mode == "AUTO_TAKEOFF" and self.armed:
             return c.MAV_LANDED_STATE_TAKEOFF
@@ -177,7 +216,16 @@ class Px4Double:
             return Answer(c.MAV_RESULT_DENIED, f"arming refused in {self.mode}")
         self.armed = True
         self._hold_ned_m = self.pos_ned_m
+        self.home_ned_m = self.pos_ned_m
         self.log.append((now_s, f"armed in {self.mode}"))
+        return Answer(c.MAV_RESULT_ACCEPTED)
+
+    def set_actuator(self, now_s: float, value: float) -> Answer:
+        """MAV_CMD_DO_SET_ACTUATOR param1: the walking motor's command in [-1, 1]."""
+        self.step(now_s)
+        if not (math.isfinite(value) and -1.0 <= value <= 1.0):
+            return Answer(c.MAV_RESULT_DENIED, f"actuator value {value!r} outside [-1, 1]")
+        self._walk_cmd, self._walk_cmd_s = value, now_s
         return Answer(c.MAV_RESULT_ACCEPTED)
 
     def takeoff(self, now_s: float, alt_msl_m: float) -> Answer:
@@ -216,13 +264,15 @@ class Px4Double:
             self._takeoff_height_m = None
 
     def _start_takeoff(self, now_s: float, alt_msl_m: float) -> None:
+        # Heights above the local origin; MIS_TAKEOFF_ALT is above home.
+        home_h = -self.home_ned_m[2]
         if math.isfinite(alt_msl_m):
             height_m = alt_msl_m - self.home_alt_msl_m
         else:
-            height_m = self.mis_takeoff_alt_m
-        if height_m < self.mis_takeoff_alt_m:
+            height_m = home_h + self.mis_takeoff_alt_m
+        if height_m - home_h < self.mis_takeoff_alt_m:
             self.log.append((now_s, f"using minimum takeoff altitude {self.mis_takeoff_alt_m:g} m"))
-            height_m = self.mis_takeoff_alt_m
+            height_m = home_h + self.mis_takeoff_alt_m
         self._enter(now_s, "AUTO_TAKEOFF")
         self._takeoff_height_m = height_m
 
@@ -241,9 +291,9 @@ class Px4Double:
             self.log.append((now_s, "landed: disarmed"))
             self.armed = False
 
-    def _velocity(self) -> Vec3:
+    def _velocity(self, now_s: float) -> Vec3:
         if not self.armed:
-            return (0.0, 0.0, 0.0)
+            return self._walk_velocity(now_s)
         p = self.pos_ned_m
         if self.mode == "AUTO_TAKEOFF" and self._takeoff_height_m is not None:
             err = self._takeoff_height_m - self.height_m
@@ -259,8 +309,8 @@ class Px4Double:
                 v = (v[0] + k * (q[0] - p[0]), v[1] + k * (q[1] - p[1]), v[2] + k * (q[2] - p[2]))
             return _clip(v, self.max_speed_m_s)
         hold = self._hold_ned_m if self._hold_ned_m is not None else p
-        if self.height_m <= GROUND_M and hold[2] >= -GROUND_M:
-            return (0.0, 0.0, 0.0)  # held on the ground: stays there
+        if self._resting() and hold[2] >= p[2] - GROUND_M:
+            return (0.0, 0.0, 0.0)  # held on the ground (or the wire): stays there
         return _clip(
             (
                 POSITION_GAIN_1_S * (hold[0] - p[0]),
@@ -269,6 +319,38 @@ class Px4Double:
             ),
             self.max_speed_m_s,
         )
+
+    def _walk_velocity(self, now_s: float) -> Vec3:
+        """Disarmed on a conductor: the wheels' speed along it (0 past the deadman)."""
+        if self._on_wire is None or now_s - self._walk_cmd_s > self.walk_deadman_s:
+            return (0.0, 0.0, 0.0)
+        wire, at_m = self._on_wire
+        _, t = point_along(wire, min(max(at_m, 0.0), wire.length_m))
+        v = self._walk_cmd * self.walk_speed_m_s
+        return (t[0] * v, t[1] * v, t[2] * v)
+
+    def _support_d_m(self, p: Vec3) -> float:
+        """Where the CG at ``p`` comes to rest going down (local down, m): the ground, or
+        ``WHEEL_OFFSET_M`` below a conductor whose wire passes within the groove of the wheels
+        (and not above them); it then rests on that conductor (``_on_wire``)."""
+        wheel = (p[0], p[1], p[2] - WHEEL_OFFSET_M)
+        guess = None if self._on_wire is None else self._on_wire[1]
+        for wire in self.conductors:
+            if guess is None or self._on_wire is None or self._on_wire[0] is not wire:
+                guess_m = 0.5 * wire.length_m
+            else:
+                guess_m = guess
+            at_m = arc_length_at(wire, wheel, guess_m, steps=6)
+            if not 0.0 <= at_m <= wire.length_m:
+                continue
+            q, _ = point_along(wire, at_m)
+            if math.hypot(wheel[0] - q[0], wheel[1] - q[1]) > GROOVE_HALF_WIDTH_M:
+                continue
+            if q[2] - 0.005 <= wheel[2] <= q[2] + 0.5:  # touching, not above
+                self._on_wire = (wire, at_m)
+                return q[2] + WHEEL_OFFSET_M
+        self._on_wire = None
+        return 0.0
 
     def _move_to(self, t_end_s: float) -> None:
         # Small sub-steps: the first-order pulls are exact enough for a double at 20 ms.
@@ -279,10 +361,14 @@ class Px4Double:
         h = dt_s / n
         t0 = self.t_s
         for k in range(n):
-            v = self._velocity()
+            v = self._velocity(t0 + k * h)
             x, y, z = (pi + vi * h for pi, vi in zip(self.pos_ned_m, v, strict=True))
-            if z > 0.0:  # the ground
-                z = 0.0
+            support_d = self._support_d_m((x, y, z))
+            if self._on_wire is not None and not self.armed:
+                z = support_d  # walking: the CG follows the wire under its wheels
+                v = (v[0], v[1], v[2])
+            elif z > support_d:  # the ground, or the wire under the wheels
+                z = support_d
                 v = (v[0], v[1], 0.0) if self.armed else (0.0, 0.0, 0.0)
             self.pos_ned_m = (x, y, z)
             self.vel_ned_m_s = v

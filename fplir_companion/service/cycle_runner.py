@@ -462,6 +462,13 @@ class _CycleRunner:
         link = self.link
         try:
             if cmd.kind == "arm":
+                fl = link.flavour
+                if fl is not None and fl.takeoff_mode is not None:
+                    # PX4 arms in OFFBOARD only with a live setpoint stream, and a robot
+                    # disarmed on the line streams none: it arms in the hold mode, and its
+                    # NAV_TAKEOFF then climbs in Takeoff mode (the next flight asks for
+                    # OFFBOARD after a stream, as after any take-off).
+                    await link.set_mode(fl.hold_mode)
                 await link.arm()
             elif cmd.kind == "disarm":
                 await link.disarm()

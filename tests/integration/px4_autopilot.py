@@ -4,7 +4,8 @@
 custom_mode) and EXTENDED_SYS_STATE at 2 Hz, LOCAL_POSITION_NED and ATTITUDE at 20 Hz, all
 stamped with the double's own clock (its ``time_boot_ms``: the vehicle time the tests wait on).
 It answers COMMAND_LONG as the double's rules say (DO_SET_MODE, COMPONENT_ARM_DISARM,
-NAV_TAKEOFF; REQUEST_MESSAGE of HOME_POSITION; SET_MESSAGE_INTERVAL accepted, the rates fixed)
+NAV_TAKEOFF, DO_SET_ACTUATOR (the walking motor); REQUEST_MESSAGE of HOME_POSITION (home
+where it last armed); SET_MESSAGE_INTERVAL accepted, the rates fixed)
 and feeds it every SET_POSITION_TARGET_LOCAL_NED, unless ``drop_setpoints`` is set: then the
 setpoints are lost on the way (counted in ``dropped``), as a link that loses the companion's
 stream would lose them.
@@ -150,11 +151,13 @@ class Px4Autopilot:
             )
         )
         if m.command == c.MAV_CMD_REQUEST_MESSAGE and int(m.param1) == c.MSG_ID_HOME_POSITION:
-            alt_mm = round(self.double.home_alt_msl_m * 1000.0)
+            with self.lock:
+                alt_mm = round(self.double.home_alt_msl * 1000.0)
+                hn, he, hd = self.double.home_ned_m
             q = [1.0, 0.0, 0.0, 0.0]
             self._send(
                 mavlink2.MAVLink_home_position_message(
-                    473977420, 85455940, alt_mm, 0.0, 0.0, 0.0, q, 0.0, 0.0, 0.0
+                    473977420, 85455940, alt_mm, hn, he, hd, q, 0.0, 0.0, 0.0
                 )
             )
 
@@ -169,6 +172,8 @@ class Px4Autopilot:
             return d.arm(t_s, m.param1 >= 0.5)
         if m.command == c.MAV_CMD_NAV_TAKEOFF:
             return d.takeoff(t_s, m.param7)
+        if m.command == c.MAV_CMD_DO_SET_ACTUATOR:
+            return d.set_actuator(t_s, m.param1)
         if m.command in (c.MAV_CMD_REQUEST_MESSAGE, c.MAV_CMD_SET_MESSAGE_INTERVAL):
             return Answer(c.MAV_RESULT_ACCEPTED)
         return Answer(c.MAV_RESULT_UNSUPPORTED)

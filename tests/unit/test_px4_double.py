@@ -188,3 +188,62 @@ def test_mode_of_set_mode_params() -> None:
     assert mode_of_params(c.PX4_MAIN_MODE_OFFBOARD, 0) == "OFFBOARD"
     assert mode_of_params(c.PX4_MAIN_MODE_AUTO, c.PX4_AUTO_SUB_MODE_LOITER) == "AUTO_LOITER"
     assert mode_of_params(42, 0) is None
+
+
+# --- the line: resting on a conductor, walking it, home where it arms -------------------------
+
+
+def _on_a_wire() -> tuple[Px4Double, float]:
+    """Descending in OFFBOARD onto a level wire 10 m up along north (wheels 0.35 m above the
+    CG): resting on it, disarmed, at t (returned)."""
+    from fplir_companion.guidance.conductors import Conductor
+
+    wire = Conductor("A", ((0.0, 0.0, -10.0), (50.0, 0.0, -10.0)))
+    d = Px4Double(home_alt_msl_m=HOME_MSL_M, conductors=(wire,), pos_ned_m=(10.0, 0.02, -9.85))
+    d.mode, d.armed = "OFFBOARD", True
+    stream(d, 0.0, 3.0, (0.0, 0.0, 0.1))  # 0.3 m down: the wheels meet the wire at 0.2 m
+    assert d.on_wire == "A" and d.landed_state == c.MAV_LANDED_STATE_ON_GROUND
+    assert d.pos_ned_m[2] == pytest.approx(-10.0 + 0.35)
+    assert d.arm(3.0, False).result == c.MAV_RESULT_ACCEPTED
+    return d, 3.0
+
+
+def test_the_wheels_rest_on_a_wire_under_them_and_miss_one_beside_them() -> None:
+    _on_a_wire()
+    from fplir_companion.guidance.conductors import Conductor
+
+    wire = Conductor("A", ((0.0, 0.0, -10.0), (50.0, 0.0, -10.0)))
+    d = Px4Double(conductors=(wire,), pos_ned_m=(10.0, 0.1, -9.85))  # 10 cm off: no groove
+    d.mode, d.armed = "OFFBOARD", True
+    stream(d, 0.0, 3.0, (0.0, 0.0, 0.1))
+    assert d.on_wire is None and d.pos_ned_m[2] == pytest.approx(-9.55, abs=0.01)
+
+
+def test_it_walks_the_wire_at_the_actuator_s_speed_until_its_deadman() -> None:
+    d, t = _on_a_wire()
+    # 0.6 of 0.5 m/s, refreshed every 0.2 s for 2 s: 0.6 m north, on the wire.
+    for k in range(11):
+        assert d.set_actuator(t + 0.2 * k, 0.6).result == c.MAV_RESULT_ACCEPTED
+    d.step(t + 2.0)
+    assert d.pos_ned_m[0] == pytest.approx(10.0 + 0.6, abs=0.01)
+    assert d.pos_ned_m[2] == pytest.approx(-9.65) and d.on_wire == "A"
+    # Not refreshed: it walks on for the deadman's 0.4 s, then stands.
+    d.step(t + 5.0)
+    assert d.pos_ned_m[0] == pytest.approx(10.0 + 0.6 + 0.3 * 0.4, abs=0.01)
+    assert d.set_actuator(t + 5.0, 1.5).result == c.MAV_RESULT_DENIED
+
+
+def test_home_moves_where_it_arms_and_the_take_off_height_counts_from_there() -> None:
+    d, t = _on_a_wire()
+    assert d.home_ned_m == (0.0, 0.0, 0.0)
+    # In OFFBOARD a second after the stream ended: refused, as PX4 refuses it without one.
+    assert d.arm(t + 1.0, True).result == c.MAV_RESULT_TEMPORARILY_REJECTED
+    assert d.set_mode(t + 1.0, "AUTO_LOITER").result == c.MAV_RESULT_ACCEPTED
+    assert d.arm(t + 1.0, True).result == c.MAV_RESULT_ACCEPTED
+    assert d.home_ned_m == pytest.approx(d.pos_ned_m)
+    assert d.home_alt_msl == pytest.approx(HOME_MSL_M + 9.65)
+    # 0.5 m above the wire's home: under MIS_TAKEOFF_ALT (2.5 m above home), raised to it.
+    d.takeoff(t + 1.0, HOME_MSL_M + 9.65 + 0.5)
+    d.step(t + 10.0)
+    assert d.mode == "AUTO_LOITER" and d.height_m == pytest.approx(9.65 + 2.5, abs=0.05)
+    assert d.on_wire is None
