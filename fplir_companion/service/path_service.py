@@ -131,6 +131,10 @@ async def run_service(
         return await svc.run()
 
 
+#: How long the pre-stream before OFFBOARD waits for the vehicle's first ATTITUDE (s).
+PRESTREAM_ATTITUDE_S = 5.0
+
+
 class PathService:
     """One path flown over a link: the tasks of ``run_service`` and its shutdown and report (the
     work cycle runs one per planned flight, on its own ``loop``; without one the flight makes
@@ -406,7 +410,25 @@ class PathService:
             self.prestream = False
 
     async def _prestream(self, lead_s: float) -> None:
-        """PX4: a setpoint stream must run before OFFBOARD is accepted (COM_OF_LOSS_T)."""
+        """PX4: a setpoint stream must run before OFFBOARD is accepted (COM_OF_LOSS_T). Its
+        setpoints hold the vehicle's own heading, so the stream starts only once an ATTITUDE
+        has said what it is (at most ``PRESTREAM_ATTITUDE_S``): a hold setpoint before that
+        would turn the vehicle north.
+
+        Raises
+        ------
+        MissionError
+            No ATTITUDE within ``PRESTREAM_ATTITUDE_S``.
+        """
+        if self.link.latest(Attitude) is None:
+            try:
+                att = await self.link.wait_for(Attitude, timeout_s=PRESTREAM_ATTITUDE_S)
+            except TimeoutError:
+                raise MissionError(
+                    f"no ATTITUDE within {PRESTREAM_ATTITUDE_S:g} s: the setpoint stream before "
+                    f"OFFBOARD holds the vehicle's heading, which is unknown"
+                ) from None
+            self._logic().on_attitude(att.yaw_rad)
         self.prestream = True
         self._event("prestream", f"streaming setpoints {lead_s:g} s before requesting offboard")
         await asyncio.sleep(lead_s * 1.2)
