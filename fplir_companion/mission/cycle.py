@@ -112,8 +112,8 @@ wind on the wire).
   ground). On PX4 the lift-off is NAV_TAKEOFF in PX4's Takeoff mode, armed in Hold (the
   runner: PX4 arms in OFFBOARD only with a live setpoint stream); its setpoints while Takeoff
   climbs are PX4's to ignore. Measured on ArduCopter (the lift-off of a short land-and-lift mission on A1 of
-  two-spans, 2026-12-21): still air 0.4 cm of drift, 5 m/s along the line 2.1 cm, across it
-  3.1 and 4.0 cm (either side), no collision; NAV_TAKEOFF there drifted 21-23 cm along and hit
+  two-spans, 2026-12-21): still air 0.4-1.3 cm of drift, 5 m/s along the line 2.1-2.6 cm,
+  across it 3.1-3.9 cm (either side), no collision; NAV_TAKEOFF there drifted 21-23 cm along and hit
   the wire across.
 
 **Ground-station commands on the line** (``on_abort``, ``on_pause``, ``on_resume``,
