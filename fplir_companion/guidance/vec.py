@@ -59,3 +59,18 @@ def is_finite(a: Vec3) -> bool:
 def wrap_pi(angle_rad: float) -> float:
     """``angle_rad`` wrapped to [-π, π)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def quat_from_euler(
+    roll_rad: float, pitch_rad: float, yaw_rad: float
+) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z) of ZYX (yaw, pitch, roll) Euler angles (rad)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )

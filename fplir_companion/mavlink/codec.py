@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from fplir_companion.guidance.vec import Vec3, wrap_pi
+from fplir_companion.guidance.vec import Vec3, quat_from_euler, wrap_pi
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink._dialect import mavlink2
 from fplir_companion.mavlink.flavour import flavour_of_autopilot
@@ -320,21 +320,6 @@ class AttitudeTarget:
     type_mask: int = ATTITUDE_TYPEMASK_ANGLES
 
 
-def quat_wxyz_from_euler(
-    roll_rad: float, pitch_rad: float, yaw_rad: float
-) -> tuple[float, float, float, float]:
-    """The unit quaternion (w, x, y, z) of ZYX Euler angles (rad)."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
 def climb_thrust(climb_m_s: float, speed_up_m_s: float, speed_down_m_s: float) -> float:
     """SET_ATTITUDE_TARGET's thrust that ArduCopter GUIDED reads as the climb rate
     ``climb_m_s`` (up positive): 0.5 + climb / (2 WPNAV_SPEED_UP) up, 0.5 - descent /
@@ -380,7 +365,7 @@ def attitude_target(
         raise ValueError(
             f"climb speed limits must be positive, got up {speed_up_m_s!r} down {speed_down_m_s!r}"
         )
-    q = quat_wxyz_from_euler(roll_rad, pitch_rad, wrap_pi(yaw_rad))
+    q = quat_from_euler(roll_rad, pitch_rad, wrap_pi(yaw_rad))
     return AttitudeTarget(
         int(time_boot_ms) & 0xFFFFFFFF, q, climb_thrust(climb_m_s, speed_up_m_s, speed_down_m_s)
     )

@@ -600,10 +600,13 @@ class MavlinkLink:
             If the link is closed or its receive path failed.
         """
         sp = codec.setpoint(vel_ned_m_s, yaw_rad, accel_ned_m_s2, self.time_boot_ms(), pos_ned_m)
-        self._check_alive()
-        msg = codec.setpoint_message(sp, self.target_sysid, self.target_compid)
-        self._send_frame(self._pack(msg), setpoint=True)
+        self._send_setpoint(codec.setpoint_message(sp, self.target_sysid, self.target_compid))
         return sp
+
+    def _send_setpoint(self, msg: Any) -> None:
+        """Send one setpoint message (counted in ``stats`` as a setpoint)."""
+        self._check_alive()
+        self._send_frame(self._pack(msg), setpoint=True)
 
     def send_attitude_target(
         self,
@@ -628,9 +631,9 @@ class MavlinkLink:
         at = codec.attitude_target(
             roll_rad, pitch_rad, yaw_rad, climb_m_s, up_m_s, down_m_s, self.time_boot_ms()
         )
-        self._check_alive()
-        msg = codec.attitude_target_message(at, self.target_sysid, self.target_compid)
-        self._send_frame(self._pack(msg), setpoint=True)
+        self._send_setpoint(
+            codec.attitude_target_message(at, self.target_sysid, self.target_compid)
+        )
         return at
 
     async def command_long(
