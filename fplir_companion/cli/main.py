@@ -804,13 +804,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         rc: int = args.func(args)
     except FplirError as exc:
         print(f"fplir-companion: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        rc = EXIT_USAGE
     except BrokenPipeError:
         # Output piped into a reader that left (`| head`): not an error of ours.
         with contextlib.suppress(OSError):
             sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - replaces the closed stdout
-        return 0
-    return rc
+        rc = 0
+    # A zenoh close still running would abort the interpreter's finalization (telemetry.closing).
+    from fplir_companion.telemetry.closing import exit_code
+
+    return exit_code(rc)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -57,6 +57,7 @@ from typing import IO, Any, Protocol
 
 from fplir_companion.errors import ConfigError, LinkError
 from fplir_companion.files.config import TlsConfig, ZenohConfig
+from fplir_companion.telemetry.closing import close_within
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: Where ``watch --foxglove`` serves by default (Foxglove's own default address).
@@ -70,6 +71,10 @@ EXIT_USAGE = 2
 _KINDS = ("state", "guidance", "events")
 #: Pause between two attempts to reach an endpoint where nothing listens yet (s).
 CONNECT_RETRY_S = 0.5
+
+
+#: How long closing a ground station's zenoh session is waited for (s).
+CLOSE_TIMEOUT_S = 2.0
 
 
 class NothingListening(LinkError):
@@ -444,8 +449,9 @@ class GroundStation:
                 return True
 
     def close(self) -> None:
-        """Undeclare everything and close the session."""
-        self._session.close()
+        """Undeclare everything and close the session, waiting at most ``CLOSE_TIMEOUT_S``
+        (``telemetry.closing``: a Ctrl-C ends the command however long zenoh takes)."""
+        close_within(self._session.close, CLOSE_TIMEOUT_S, "ground station")
 
 
 def open_station(

@@ -57,6 +57,7 @@ from typing import Any, Protocol
 
 from fplir_companion.errors import ConfigError
 from fplir_companion.files.config import ZenohConfig
+from fplir_companion.telemetry.closing import track
 from fplir_companion.telemetry.zenoh_config import security_items
 
 log = logging.getLogger("fplir_companion.telemetry.publisher")
@@ -368,6 +369,7 @@ class CommandDesk:
             thread = self._thread
         if thread is not None:
             thread.join(timeout_s)
+            track(thread)
 
     def _encode(self, body: Mapping[str, Any]) -> bytes:
         try:
@@ -617,6 +619,7 @@ class QueuedTelemetry:
             self._flush_deadline_s = time.monotonic() + 0.5 * self._opts.close_timeout_s
             self._cv.notify_all()
         self._thread.join(0.75 * self._opts.close_timeout_s)
+        track(self._thread)  # still closing the session: the process exit waits a little more
         with self._cv:
             # Whatever the worker could not send is lost: count it so the numbers add up.
             self._dropped += len(self._queue)
