@@ -37,6 +37,9 @@ def test_run_mission_flies_the_short_cycle_to_done(tmp_path: Path) -> None:
         speedup=SPEEDUP,
         start_ned_m=mission.start_ned_m,
         conductors=SHORT.parent / mission.conductors_file,
+        # Lockstep: the goals (the cycle's setpoint gap among them) are judged in vehicle time,
+        # whatever the host's load.
+        extra_args=("--lockstep",),
     )
     try:
         cfg = write_mission_config(tmp_path, sitl.service_url)
@@ -52,7 +55,9 @@ def test_run_mission_flies_the_short_cycle_to_done(tmp_path: Path) -> None:
     finally:
         sitl.stop()
     out = proc.stdout
-    assert proc.returncode == 0, (out[-3000:], proc.stderr[-3000:])
+    # The verdict's lines first: an unmet goal is named there.
+    verdict = [line for line in out.splitlines() if GOAL_LINE.match(line) or "goal" in line]
+    assert proc.returncode == 0, (verdict, out[-1500:], proc.stderr[-1500:])
     assert "work cycle complete: every goal met" in out
     flight = re.search(
         r"^flight short-cycle-leg1-approach: completed True, ([\d.]+) s, rms ([\d.]+) m, "

@@ -151,6 +151,8 @@ def test_run_mission_is_ready_once_fed_throughout_and_stopping_only_at_its_end(
         speedup=SPEEDUP,
         start_ned_m=mission.start_ned_m,
         conductors=SHORT.parent / mission.conductors_file,
+        # Lockstep: the cycle's goals are judged in vehicle time, whatever the host's load.
+        extra_args=("--lockstep",),
     )
     cfg = write_mission_config(tmp_path, sitl.service_url)
     try:
