@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from fplir_companion.guidance.conductors import Conductor, arc_length_at, point_along
 from fplir_companion.mavlink import constants as c
 from fplir_companion.mavlink.flavour import PX4
+from fplir_companion.mission.wheels import WALK_DEADMAN_S
 
 Vec3 = tuple[float, float, float]
 
@@ -110,7 +111,7 @@ class Px4Double:
     #: Conductors the robot can land on and walk (see module doc).
     conductors: tuple[Conductor, ...] = ()
     walk_speed_m_s: float = 0.5
-    walk_deadman_s: float = 0.4
+    walk_deadman_s: float = WALK_DEADMAN_S
     #: Home, local NED: where it last armed (the local origin until then).
     home_ned_m: Vec3 = (0.0, 0.0, 0.0)
     pos_ned_m: Vec3 = (0.0, 0.0, 0.0)

@@ -23,15 +23,17 @@ from dataclasses import dataclass
 #: The motor controller's deadman (s of vehicle time): with no wheel command (an RC override on
 #: ArduCopter, whose RC_OVERRIDE_TIME it is; DO_SET_ACTUATOR on PX4) for this long, the wheels
 #: are commanded 0 (braked) without the service. A robot walking at the full
-#: 0.5 m/s then walks at most 0.20 m after the last command before the brake, and the brake
+#: 0.5 m/s then walks at most 0.15 m after the last command before the brake, and the brake
 #: stops the wheels within 1.5 cm and 0.05 s (its hanging body settles within 0.21 s, 2.5 cm):
 #: the service killed mid-walk, the robot has walked at most 0.25 m after it and stands still
-#: within 0.5 s of the last command. (A deadman of 0.5 s would let it walk 0.275 m when the
-#: service dies just after a refresh.)
-WALK_DEADMAN_S = 0.4
+#: within 0.5 s of the last command. On ArduCopter, which drops the override after
+#: RC_OVERRIDE_TIME and whose servo output then reaches the motor controller, 0.4 s let the
+#: robot walk 0.218-0.252 m after a SIGKILL (measured from the last position before it); 0.3 s
+#: leaves that margin to the goal.
+WALK_DEADMAN_S = 0.3
 
 #: How often the service sends the wheel command in force again while walking (s of vehicle
-#: time): four refreshes per deadman, so the wheels keep turning through three lost or late
+#: time): three refreshes per deadman, so the wheels keep turning through two lost or late
 #: ones (a loaded computer, a dropped datagram).
 WALK_REFRESH_S = 0.1
 

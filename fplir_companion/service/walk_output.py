@@ -39,7 +39,7 @@ from fplir_companion.mission.wheels import WALK_DEADMAN_S, WALK_RC_CHANNEL, walk
 
 log = logging.getLogger("fplir_companion.service.walk_output")
 
-#: ``RC_OVERRIDE_TIME`` is a REAL32: 0.4 reads back as 0.4000000059604645.
+#: ``RC_OVERRIDE_TIME`` is a REAL32: 0.3 reads back as 0.30000001192092896.
 _FLOAT32_SLACK = 1e-6
 
 

@@ -3,7 +3,7 @@
 
 Skipped unless ``ARDUCOPTER_BIN`` names an ArduCopter SITL binary (as
 ``test_arducopter_service.py``). ArduCopter is started at ``--speedup 10`` with the walk's
-parameters as the FPLIR needs them (``SERVO9_FUNCTION`` 1, ``RC_OVERRIDE_TIME`` 0.4,
+parameters as the FPLIR needs them (``SERVO9_FUNCTION`` 1, ``RC_OVERRIDE_TIME`` 0.3,
 ``MAV_GCS_SYSID`` 1), the service's link (sysid 1, compid 191, the shipped config's identity)
 on its SERIAL1 and a ground station on SERIAL0 reading SERVO_OUTPUT_RAW:
 

@@ -15,7 +15,7 @@ until GUID_TIMEOUT, then brakes to a hover.
 - **A work cycle killed mid-walk** (``run --mission``) at the full 0.5 m/s, walking within
   1 cm/s of it while the service refreshes its wheel command (the SITL plays ArduCopter: an
   RC override of channel 9, 1900 µs, seen by a relay in front of the service): the SITL drops
-  the override ``RC_OVERRIDE_TIME`` (``mission.wheels.WALK_DEADMAN_S``, 0.4 s) after the last
+  the override ``RC_OVERRIDE_TIME`` (``mission.wheels.WALK_DEADMAN_S``, 0.3 s) after the last
   one and its deadman brakes the wheels (the SITL's own STATUSTEXT says so), and from the
   SITL's own positions the robot has walked at most 0.25 m after the kill and is at rest
   within the deadman and the brake's 0.25 s of the last command. Started again, the service
@@ -278,7 +278,7 @@ def test_sigkill_mid_walk_resumes_the_walk_and_completes_the_cycle(tmp_path: Pat
     port = free_udp_port()
     with UdpRelay(port) as relay:  # the service's wheel commands, as they were sent
         # 2x: a stall of the loaded machine counts twice in vehicle time, not five or ten
-        # times: the wheels' deadman (0.4 s of vehicle time) is 0.2 s of wall time here, and a
+        # times: the wheels' deadman (0.3 s of vehicle time) is 0.15 s of wall time here, and a
         # service the machine does not schedule for longer than that brakes the wheels while
         # it is alive.
         sitl = start_line_sitl(

@@ -3,7 +3,7 @@ anything moves.
 
 The SITL plays ArduCopter with the line; a ground station (sysid 255) sets one parameter wrong
 by PARAM_SET (confirmed by the SITL's PARAM_VALUE): ``SERVO9_FUNCTION`` 0 (no output passes
-the walk's channel through), ``RC_OVERRIDE_TIME`` 3 (an override outlives the wheels' 0.4 s
+the walk's channel through), ``RC_OVERRIDE_TIME`` 3 (an override outlives the wheels' 0.3 s
 deadman), ``MAV_GCS_SYSID`` 255 (overrides from the service ignored), ``GUID_OPTIONS`` 8 (the
 lift-off's climb rate would be read as a thrust). ``run --config C
 --mission M`` (the short cycle, which walks) must then exit 2 with one line naming the
@@ -60,7 +60,7 @@ def _set_param(pilot: Pilot, name: str, value: float) -> None:
             "RC_OVERRIDE_TIME",
             3.0,
             "fplir-companion: ArduCopter RC_OVERRIDE_TIME is 3: the walk's RC override must "
-            "end by itself within the wheels' deadman, so it needs > 0 and <= 0.4 s (-1 never "
+            "end by itself within the wheels' deadman, so it needs > 0 and <= 0.3 s (-1 never "
             "ends it, 0 ignores it)",
         ),
         (

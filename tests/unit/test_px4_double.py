@@ -227,9 +227,10 @@ def test_it_walks_the_wire_at_the_actuator_s_speed_until_its_deadman() -> None:
     d.step(t + 2.0)
     assert d.pos_ned_m[0] == pytest.approx(10.0 + 0.6, abs=0.01)
     assert d.pos_ned_m[2] == pytest.approx(-9.65) and d.on_wire == "A"
-    # Not refreshed: it walks on for the deadman's 0.4 s, then stands.
+    # Not refreshed: it walks on for the deadman's 0.3 s, then stands.
     d.step(t + 5.0)
-    assert d.pos_ned_m[0] == pytest.approx(10.0 + 0.6 + 0.3 * 0.4, abs=0.01)
+    assert d.pos_ned_m[0] == pytest.approx(10.0 + 0.6 + 0.3 * d.walk_deadman_s, abs=0.01)
+    assert d.walk_deadman_s == 0.3
     assert d.set_actuator(t + 5.0, 1.5).result == c.MAV_RESULT_DENIED
 
 

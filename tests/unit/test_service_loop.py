@@ -329,7 +329,7 @@ def test_a_deadman_statustext_is_an_event() -> None:
     runner, _link = _runner_in(CyclePhase.WALK)
     runner._watch_message(StatusText(4, deadman_text(WALK_DEADMAN_S), 0, 0))
     walk_events = [e for e in runner.events if e["event"] == "walk_deadman"]
-    assert [e["detail"] for e in walk_events] == ["walk deadman: no command for 0.40 s, braked"]
+    assert [e["detail"] for e in walk_events] == ["walk deadman: no command for 0.30 s, braked"]
     assert runner.cycle.phase == CyclePhase.WALK  # not a collision: nothing else changes
     runner.loop.close()
 

@@ -58,10 +58,11 @@ def test_the_sitl_and_the_service_share_one_deadman() -> None:
     assert SimConfig().walk_deadman_s == WALK_DEADMAN_S
     cfg = parse_args(["--conductors", CONDUCTORS])
     assert cfg.sim.walk_deadman_s == WALK_DEADMAN_S
-    # Four refreshes per deadman: three may be lost or late and the wheels keep turning.
-    assert WALK_REFRESH_S * 4 <= WALK_DEADMAN_S + 1e-12
-    # The goal: at the full 0.5 m/s, at most 0.25 m after the last command, the brake included.
-    assert 0.5 * WALK_DEADMAN_S <= 0.20 + 1e-12
+    # Three refreshes per deadman: two may be lost or late and the wheels keep turning.
+    assert WALK_REFRESH_S * 3 <= WALK_DEADMAN_S + 1e-12
+    # The goal: at the full 0.5 m/s, at most 0.25 m after the last command, the brake and
+    # ArduCopter's own delays included (0.4 s measured up to 0.252 m there): 0.15 m.
+    assert 0.5 * WALK_DEADMAN_S <= 0.15 + 1e-12
 
 
 def test_the_deadman_option_is_checked() -> None:
@@ -81,7 +82,7 @@ def test_the_deadman_option_is_checked() -> None:
 
 def test_the_statustext_fits_and_names_the_deadman() -> None:
     text = deadman_text(WALK_DEADMAN_S)
-    assert text == "walk deadman: no command for 0.40 s, braked"
+    assert text == "walk deadman: no command for 0.30 s, braked"
     assert text.startswith(DEADMAN_TEXT_PREFIX) and len(text) <= 50
 
 
@@ -135,7 +136,7 @@ def test_no_refresh_brakes_after_the_deadman_and_the_robot_stops_within_the_goal
     while sim.walk_cmd != 0.0:
         sim.step()
         assert sim.time_s - t_cmd < 1.0
-    # The step that braked started at t_cmd + 0.4 s (to one step).
+    # The step that braked started at t_cmd + 0.3 s (to one step).
     braked_s = sim.time_s - sim.dt_s - t_cmd
     assert braked_s == pytest.approx(WALK_DEADMAN_S, abs=sim.dt_s)
     assert sim.pop_statustexts() == [(SEVERITY_WARNING, deadman_text(WALK_DEADMAN_S))]
@@ -144,8 +145,8 @@ def test_no_refresh_brakes_after_the_deadman_and_the_robot_stops_within_the_goal
         sim.step()
         assert sim.time_s - t_cmd < WALK_DEADMAN_S + 0.25
     walked_m = math.dist(p0[:2], sim.state.pos_ned_m[:2])
-    # 0.5 m/s for 0.4 s, and the brake's 2.5 cm: at most 0.25 m after the last command.
-    assert 0.20 <= walked_m <= 0.25
+    # 0.5 m/s for 0.3 s, and the brake's 2.5 cm: well within 0.25 m after the last command.
+    assert 0.15 <= walked_m <= 0.20
     sim.run_for(1.0)
     assert sim.pop_statustexts() == []  # said once
     assert math.dist(p0[:2], sim.state.pos_ned_m[:2]) <= 0.25

@@ -91,7 +91,7 @@ def test_the_parameters_the_walk_needs() -> None:
     assert walk_param_problem("SERVO9_FUNCTION", 1.0, 9, 1) is None
     assert walk_param_problem("SERVO9_FUNCTION", 59.0, 9, 1) is None
     assert walk_param_problem("SERVO12_FUNCTION", 62.0, 12, 1) is None
-    assert walk_param_problem("RC_OVERRIDE_TIME", 0.4000000059604645, 9, 1) is None  # REAL32
+    assert walk_param_problem("RC_OVERRIDE_TIME", 0.30000001192092896, 9, 1) is None  # REAL32
     assert walk_param_problem("RC_OVERRIDE_TIME", 0.2, 9, 1) is None
     assert walk_param_problem("MAV_GCS_SYSID", 1.0, 9, 1) is None
     assert walk_param_problem("MAV_GCS_SYSID", 7.0, 9, 7) is None
@@ -141,7 +141,7 @@ class _Link:
         return ParamValue(name, self.params[name], 9, 0, 1)
 
 
-GOOD = {"SERVO9_FUNCTION": 1.0, "RC_OVERRIDE_TIME": 0.4, "MAV_GCS_SYSID": 1.0}
+GOOD = {"SERVO9_FUNCTION": 1.0, "RC_OVERRIDE_TIME": 0.3, "MAV_GCS_SYSID": 1.0}
 
 
 def _check(flavour: Flavour | None, params: dict[str, float], channel: int = 9) -> _Link:
