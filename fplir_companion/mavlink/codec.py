@@ -331,15 +331,6 @@ def climb_thrust(climb_m_s: float, speed_up_m_s: float, speed_down_m_s: float) -
     return min(max(t, 0.0), 1.0)
 
 
-def climb_of_thrust(thrust: float, speed_up_m_s: float, speed_down_m_s: float) -> float:
-    """The climb rate (m/s, up positive) ArduCopter GUIDED reads in SET_ATTITUDE_TARGET's
-    ``thrust`` (the inverse of ``climb_thrust``; a thrust outside [0, 1] clipped first)."""
-    t = min(max(thrust, 0.0), 1.0)
-    if t >= 0.5:
-        return (t - 0.5) * 2.0 * speed_up_m_s
-    return (t - 0.5) * 2.0 * speed_down_m_s
-
-
 def attitude_target(
     roll_rad: float,
     pitch_rad: float,

@@ -271,9 +271,8 @@ class CycleParams:
         The attitude lift-off's horizontal law: the lean's acceleration is the hover's against
         the wind plus these gains times the position error, the measured velocity (less its
         bias) and the position error's integral; the correction at most ``max_accel_m_s2``.
-    release_climb_m_s, release_rise_m:
-        The attitude lift-off's climb while the wire holds the robot, and the rise of the CG
-        that says the wheels have let go (then ``climb_m_s``).
+    release_rise_m:
+        The rise of the CG that says the attitude lift-off's wheels have let go of the wire.
     lean_accel_filter_s:
         Time constant of the low-pass on the climb's acceleration the lean is taken against.
     max_lean_upwind_m:
@@ -306,7 +305,6 @@ class CycleParams:
     lean_pos_gain_1_s2: float = 2.0
     lean_vel_gain_1_s: float = 2.5
     lean_int_gain_1_s3: float = 0.5
-    release_climb_m_s: float = 0.3
     release_rise_m: float = 0.02
     lean_accel_filter_s: float = 0.1
     max_lean_upwind_m: float = 0.03
@@ -1032,8 +1030,7 @@ class WorkCycle:
         lean = lean_angles_rad(
             ((hover_ne[0] + cn) * scale, (hover_ne[1] + ce) * scale), self._lift_yaw_rad
         )
-        climb = p.climb_m_s if pos[2] < st[2] - p.release_rise_m else p.release_climb_m_s
-        vd = _clip(p.vertical_gain_1_s * err_d, climb)
+        vd = _clip(p.vertical_gain_1_s * err_d, p.climb_m_s)
         return CycleSetpoint((0.0, 0.0, vd), self._lift_yaw_rad, lean_rp_rad=lean)
 
     # --- bookkeeping --------------------------------------------------------------------------

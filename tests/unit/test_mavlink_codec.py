@@ -430,9 +430,8 @@ def test_climb_thrust_is_arducopter_s_scale_of_wpnav_speeds() -> None:
     assert codec.climb_thrust(-0.3, 2.5, 1.5) == pytest.approx(0.4)
     assert codec.climb_thrust(9.0, 2.5, 1.5) == 1.0
     assert codec.climb_thrust(-9.0, 2.5, 1.5) == 0.0
-    for climb in (-1.2, -0.3, 0.0, 0.3, 2.0):
-        t = codec.climb_thrust(climb, 2.5, 1.5)
-        assert codec.climb_of_thrust(t, 2.5, 1.5) == pytest.approx(climb)
+    assert codec.climb_thrust(1.2, 2.5, 1.5) == pytest.approx(0.5 + 1.2 / 5.0)
+    assert codec.climb_thrust(-1.2, 2.5, 1.5) == pytest.approx(0.5 - 1.2 / 3.0)
 
 
 def test_attitude_target_round_trip_is_our_sitl_s_attitude() -> None:
