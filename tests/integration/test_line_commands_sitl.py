@@ -180,9 +180,6 @@ async def _fly(tap: Tap, endpoint: str, script: Any, after: Any = None) -> Cycle
         start_ned_m=mission.start_ned_m,
         conductors=SHORT.parent / mission.conductors_file,
         udp_ports=[service_port, listen_port],
-        # Lockstep: the physics waits for the service's setpoints, so what a command does is
-        # measured in vehicle time whatever the host's load.
-        extra_args=("--lockstep",),
     )
     ground = Ground(endpoint)
     try:
